@@ -1,0 +1,282 @@
+//! The whole control step, in the one direction data flows:
+//! state in -> force estimator -> admittance filter -> transferred controller -> limits -> setpoint out.
+
+use crate::admittance::{Admittance, AdmittanceFilter};
+use crate::error::{check_finite, CoreError};
+use crate::estimator::{EstimatorInput, ForceEstimator, MomentumKind};
+use crate::flat::FlatReference;
+use crate::flight_controller::{AnyFlightController, FlightControllerKind, Gains};
+use crate::model::{LoadState, SystemParams};
+use crate::setpoint::{limit, AttitudeSetpoint, Limits};
+use crate::transfer::{ForceCompensation, Transfer};
+use crate::{Quat, Vec3, E3};
+use num_traits::Float;
+use serde::{Deserialize, Serialize};
+
+/// Which controller runs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Mode {
+    /// The paper's method: estimator, admittance filter and the transferred controller.
+    Transferred,
+    /// The comparison case: the same transferred controller with no estimator and no admittance filter
+    /// (`p_des = p_ref`), and integral action on the load position error so that it holds against a push.
+    Baseline,
+}
+
+impl Mode {
+    /// The name used in configs, CSV and on the command line.
+    pub fn name(self) -> &'static str {
+        match self {
+            Mode::Transferred => "transferred",
+            Mode::Baseline => "baseline",
+        }
+    }
+}
+
+/// The force estimator's settings.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct EstimatorConfig {
+    /// Which momentum to balance.
+    pub momentum: MomentumKind,
+    /// `k_I` per NED axis, 1/s.
+    pub gain_per_s: [f64; 3],
+}
+
+/// The baseline's integrator on the load position error.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct BaselineIntegral {
+    /// Integral gain, 1/s^3 (acceleration per metre-second of error).
+    pub gain_per_s3: f64,
+    /// Anti-windup: largest force the integrator may command, N.
+    pub max_force_n: f64,
+}
+
+/// Everything the control core needs, as it appears in a config file.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ControllerConfig {
+    /// Masses and cable length the controller believes in.
+    pub system: SystemParams,
+    /// Transferred (compliant) or baseline.
+    pub mode: Mode,
+    /// The flight controller to transfer.
+    pub flight_controller: FlightControllerKind,
+    /// Its gains `K_2`, for the load.
+    pub gains: Gains,
+    /// How the force estimate enters eq. 16.
+    pub compensation: ForceCompensation,
+    /// The force estimator.
+    pub estimator: EstimatorConfig,
+    /// The admittance filter of eq. 13.
+    pub admittance: Admittance,
+    /// The baseline's integrator.
+    pub baseline_integral: BaselineIntegral,
+    /// Output limits.
+    pub limits: Limits,
+    /// Time constant of the rotors' thrust response, s, used to tell the estimator what thrust acts
+    /// now from what was commanded (0: the command acts at once).
+    pub rotor_time_constant_s: f64,
+}
+
+impl ControllerConfig {
+    /// Checks every parameter's range.
+    pub fn validate(&self) -> Result<(), CoreError> {
+        self.system.validate()?;
+        self.limits.validate()?;
+        let positive = |name, values: &[f64]| {
+            if values.iter().all(|x| x.is_finite() && *x > 0.0) {
+                Ok(())
+            } else {
+                Err(CoreError::InvalidParameter { name, reason: "must be positive and finite" })
+            }
+        };
+        let g = &self.gains;
+        positive("gains.position", &g.position)?;
+        positive("gains.velocity", &g.velocity)?;
+        positive("gains.axis_angle / axis_rate", &[g.axis_angle, g.axis_rate])?;
+        positive("estimator.gain_per_s", &self.estimator.gain_per_s)?;
+        positive("admittance.mass_kg", &self.admittance.mass_kg)?;
+        positive("admittance.damping_nspm", &self.admittance.damping_nspm)?;
+        positive("admittance.stiffness_npm", &self.admittance.stiffness_npm)?;
+        if !(self.baseline_integral.gain_per_s3 >= 0.0 && self.baseline_integral.max_force_n >= 0.0) {
+            return Err(CoreError::InvalidParameter { name: "baseline_integral", reason: "must be non-negative" });
+        }
+        if !(self.rotor_time_constant_s >= 0.0 && self.rotor_time_constant_s.is_finite()) {
+            return Err(CoreError::InvalidParameter { name: "rotor_time_constant_s", reason: "must be non-negative" });
+        }
+        Ok(())
+    }
+}
+
+/// One measurement of both bodies, NED. On the wire this comes from the autopilot (vehicle) and the
+/// load tracker (load); in simulation from the plant.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Measurement {
+    /// Vehicle position, m.
+    pub vehicle_position_ned_m: Vec3,
+    /// Vehicle velocity, m/s.
+    pub vehicle_velocity_ned_mps: Vec3,
+    /// Measured vehicle attitude, body FRD to NED.
+    pub vehicle_attitude: Quat,
+    /// Load position, m.
+    pub load_position_ned_m: Vec3,
+    /// Load velocity, m/s.
+    pub load_velocity_ned_mps: Vec3,
+}
+
+/// What one step produced, for the autopilot and for the log.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct StepOutput {
+    /// The setpoint for the autopilot.
+    pub setpoint: AttitudeSetpoint,
+    /// The compliant desired trajectory `p_des` (the admittance filter's output), with derivatives.
+    pub desired: FlatReference,
+    /// The external force estimate on the load, N, NED (`None` when no estimator runs).
+    pub force_estimate_ned_n: Option<Vec3>,
+    /// The load state the step used.
+    pub load: LoadState,
+    /// The commanded cable direction `q_d`.
+    pub cable_dir_desired_ned: Vec3,
+    /// The thrust the controller believes acts now, N (the estimator's input).
+    pub thrust_believed_n: f64,
+}
+
+/// The control core: owns the estimator, the admittance filter and the transferred controller.
+#[derive(Debug, Clone)]
+pub struct CompliantController {
+    config: ControllerConfig,
+    transfer: Transfer<AnyFlightController>,
+    estimator: ForceEstimator,
+    admittance: AdmittanceFilter,
+    /// Baseline: the integral of the load position error, m s.
+    position_error_integral: Vec3,
+    /// The thrust commanded at the last step, N (`None` before the first).
+    last_thrust_command_n: Option<f64>,
+    thrust_believed_n: Option<f64>,
+}
+
+impl CompliantController {
+    /// Builds the core from a validated config.
+    pub fn new(config: ControllerConfig) -> Result<Self, CoreError> {
+        config.validate()?;
+        Ok(Self {
+            transfer: Transfer::new(config.flight_controller.build(config.gains), config.system, config.compensation),
+            estimator: ForceEstimator::new(config.estimator.momentum, Vec3::from(config.estimator.gain_per_s), config.system),
+            admittance: AdmittanceFilter::new(config.admittance),
+            position_error_integral: Vec3::zeros(),
+            last_thrust_command_n: None,
+            thrust_believed_n: None,
+            config,
+        })
+    }
+
+    /// The config it runs.
+    pub fn config(&self) -> &ControllerConfig {
+        &self.config
+    }
+
+    /// Forgets all internal state (estimate, compliant offset, integrator, thrust history), so that a
+    /// re-engagement starts bumpless from the state at that moment.
+    pub fn reset(&mut self) {
+        self.estimator.reset();
+        self.admittance.reset();
+        self.position_error_integral = Vec3::zeros();
+        self.last_thrust_command_n = None;
+        self.thrust_believed_n = None;
+    }
+
+    /// One control step of `dt_s` seconds: `reference` is the load's reference `p_ref` at this instant.
+    ///
+    /// Any non-finite input, a degenerate cable or a non-finite result is an error, and leaves the
+    /// internal state as it was: nothing of a bad sample reaches the estimator or the autopilot.
+    pub fn step(&mut self, measurement: &Measurement, reference: &FlatReference, dt_s: f64) -> Result<StepOutput, CoreError> {
+        if !(dt_s.is_finite() && dt_s > 0.0) {
+            return Err(CoreError::BadTimeStep(dt_s));
+        }
+        check_finite("vehicle attitude", measurement.vehicle_attitude.coords.as_slice())?;
+        if !reference.is_finite() {
+            return Err(CoreError::NonFinite("reference"));
+        }
+        let load = LoadState::from_bodies(
+            &measurement.vehicle_position_ned_m,
+            &measurement.vehicle_velocity_ned_mps,
+            &measurement.load_position_ned_m,
+            &measurement.load_velocity_ned_mps,
+        )?;
+        // Work on a copy and commit only if the whole step succeeds.
+        let mut next = self.clone();
+        let output = next.step_inner(measurement, &load, reference, dt_s)?;
+        *self = next;
+        Ok(output)
+    }
+
+    fn step_inner(&mut self, m: &Measurement, load: &LoadState, reference: &FlatReference, dt_s: f64) -> Result<StepOutput, CoreError> {
+        let cfg = self.config;
+        let thrust_believed_n = self.advance_thrust_belief(dt_s);
+        let body_z = m.vehicle_attitude * E3;
+
+        let force_estimate = match cfg.mode {
+            Mode::Transferred => Some(self.estimator.update(
+                &EstimatorInput {
+                    load,
+                    vehicle_velocity_ned_mps: &m.vehicle_velocity_ned_mps,
+                    thrust_vector_ned_n: &(body_z * thrust_believed_n),
+                },
+                dt_s,
+            )),
+            Mode::Baseline => None,
+        };
+        let desired = match force_estimate {
+            Some(f) => reference.shifted(&self.admittance.step(&f, dt_s)),
+            None => *reference,
+        };
+        let integral_force = match cfg.mode {
+            Mode::Baseline => self.integrate_position_error(&load.position_ned_m, &desired.position_ned_m, dt_s),
+            Mode::Transferred => Vec3::zeros(),
+        };
+        let out = self.transfer.step(load, &desired, force_estimate.as_ref(), &integral_force);
+        let setpoint = limit(&out.thrust_vector_ned_n, desired.yaw_rad, &cfg.limits)?;
+        self.last_thrust_command_n = Some(setpoint.thrust_n);
+        Ok(StepOutput {
+            setpoint,
+            desired,
+            force_estimate_ned_n: force_estimate,
+            load: *load,
+            cable_dir_desired_ned: out.cable_dir_desired_ned,
+            thrust_believed_n,
+        })
+    }
+
+    /// The thrust acting now, from the commands: a first-order lag of the last command. Before the
+    /// first command the vehicle is taken to hover with its load (engagement happens in hover).
+    fn advance_thrust_belief(&mut self, dt_s: f64) -> f64 {
+        let p = &self.config.system;
+        let hover = p.total_mass_kg() * p.gravity_mps2;
+        let believed = self.thrust_believed_n.unwrap_or(hover);
+        let command = self.last_thrust_command_n.unwrap_or(believed);
+        let tau = self.config.rotor_time_constant_s;
+        let alpha = if tau > 0.0 { 1.0 - Float::exp(-dt_s / tau) } else { 1.0 };
+        let next = believed + alpha * (command - believed);
+        self.thrust_believed_n = Some(next);
+        next
+    }
+
+    /// Baseline: the integrator acts as a known force `-m_L k_i int(p_L - p_des)`, clamped.
+    fn integrate_position_error(&mut self, load_position: &Vec3, desired_position: &Vec3, dt_s: f64) -> Vec3 {
+        let cfg = &self.config;
+        self.position_error_integral += (load_position - desired_position) * dt_s;
+        let force = -self.position_error_integral * (cfg.system.load_mass_kg * cfg.baseline_integral.gain_per_s3);
+        let max = cfg.baseline_integral.max_force_n;
+        if force.norm() > max {
+            // Anti-windup: keep the integral where it produces exactly the largest force.
+            let scaled = force * (max / force.norm());
+            self.position_error_integral = -scaled / (cfg.system.load_mass_kg * cfg.baseline_integral.gain_per_s3);
+            scaled
+        } else {
+            force
+        }
+    }
+}

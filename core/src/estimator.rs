@@ -1,0 +1,140 @@
+//! Momentum-based estimation of the external force on the load (paper eq. 20-21).
+//!
+//! With a momentum `rho` whose rate is `d rho/dt = model + F_e`, the estimator
+//! `F^ = k_I (rho - rho(0) - int (model + F^) dt)` obeys `dF^/dt = k_I (F_e - F^)`: a first-order
+//! filter of the true force, whatever the motion, with no acceleration measurement.
+//!
+//! Two momenta are available ([`MomentumKind`]):
+//! - **Load** (the paper's eq. 20): `rho = m_L v_L`, `model = -T_L q + m_L g e3` with `T_L` from
+//!   eq. 7. Because eq. 7 has no `F_e` term while the real tension does
+//!   (`m_V/(m_V+m_L) q.F_e`, see [`crate::model`]), this converges along the cable to only
+//!   `m_L/(m_V+m_L)` of the true force.
+//! - **Total** (the default): `rho = m_V v_V + m_L v_L`, `model = -T r3 + (m_V+m_L) g e3`. The
+//!   tension is internal to the two bodies and drops out, so the estimate has no such bias.
+
+use crate::model::{CableMap, LoadState, SystemParams};
+use crate::{Vec3, E3};
+use serde::{Deserialize, Serialize};
+
+/// Which momentum the estimator balances.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum MomentumKind {
+    /// `m_L v_L`, the paper's eq. 20-21 (biased along the cable; kept for comparison).
+    Load,
+    /// `m_V v_V + m_L v_L` (unbiased; default).
+    Total,
+}
+
+/// Inputs of one estimator step, all NED.
+#[derive(Debug, Clone, Copy)]
+pub struct EstimatorInput<'a> {
+    /// The load state (velocity, cable direction and rate).
+    pub load: &'a LoadState,
+    /// Vehicle velocity, m/s.
+    pub vehicle_velocity_ned_mps: &'a Vec3,
+    /// The thrust vector `T r3` acting now: thrust believed applied times the *measured* body z axis, N.
+    pub thrust_vector_ned_n: &'a Vec3,
+}
+
+/// The estimator of eq. 21 in discrete time.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ForceEstimator {
+    kind: MomentumKind,
+    gain_per_s: Vec3,
+    params: SystemParams,
+    /// `rho(0)` and the integral, once started.
+    running: Option<Running>,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct Running {
+    initial_momentum: Vec3,
+    integral: Vec3,
+    /// `model + F^` of the previous step: the rate that acted over the interval now ending.
+    last_rate: Vec3,
+    estimate: Vec3,
+}
+
+impl ForceEstimator {
+    /// A new estimator with gain `k_I` (1/s per axis).
+    pub fn new(kind: MomentumKind, gain_per_s: Vec3, params: SystemParams) -> Self {
+        Self { kind, gain_per_s, params, running: None }
+    }
+
+    /// The current estimate, N, NED (zero before the first step).
+    pub fn estimate(&self) -> Vec3 {
+        self.running.map_or(Vec3::zeros(), |r| r.estimate)
+    }
+
+    /// Forgets everything: the next step starts from zero.
+    pub fn reset(&mut self) {
+        self.running = None;
+    }
+
+    /// Which momentum this estimator balances.
+    pub fn kind(&self) -> MomentumKind {
+        self.kind
+    }
+
+    /// One step of `dt_s` seconds ending now; returns the new estimate (N, NED).
+    pub fn update(&mut self, input: &EstimatorInput<'_>, dt_s: f64) -> Vec3 {
+        let p = &self.params;
+        let (momentum, model_rate) = match self.kind {
+            MomentumKind::Load => {
+                let tension = CableMap::new(p, input.load, None).tension_n(input.thrust_vector_ned_n);
+                (
+                    input.load.velocity_ned_mps * p.load_mass_kg,
+                    E3 * (p.load_mass_kg * p.gravity_mps2) - input.load.cable_dir_ned * tension,
+                )
+            }
+            MomentumKind::Total => (
+                input.vehicle_velocity_ned_mps * p.vehicle_mass_kg + input.load.velocity_ned_mps * p.load_mass_kg,
+                E3 * (p.total_mass_kg() * p.gravity_mps2) - input.thrust_vector_ned_n,
+            ),
+        };
+        let gain = self.gain_per_s;
+        let running = self.running.get_or_insert(Running {
+            initial_momentum: momentum,
+            integral: Vec3::zeros(),
+            last_rate: model_rate,
+            estimate: Vec3::zeros(),
+        });
+        running.integral += running.last_rate * dt_s;
+        running.estimate = gain.component_mul(&(momentum - running.initial_momentum - running.integral));
+        running.last_rate = model_rate + running.estimate;
+        running.estimate
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::model::STANDARD_GRAVITY;
+
+    const P: SystemParams = SystemParams { vehicle_mass_kg: 2.0, load_mass_kg: 1.0, cable_length_m: 1.2, gravity_mps2: STANDARD_GRAVITY };
+
+    /// A free body of total mass pushed by a constant force: the estimate converges to it at rate k_I.
+    #[test]
+    fn total_momentum_estimate_converges_as_a_first_order_filter() {
+        let force = Vec3::new(2.0, -1.5, -1.0);
+        let k = 10.0;
+        let mut est = ForceEstimator::new(MomentumKind::Total, Vec3::repeat(k), P);
+        let thrust = E3 * (P.total_mass_kg() * P.gravity_mps2);
+        let mut v = Vec3::zeros();
+        let dt = 0.001;
+        let mut at_0_1 = Vec3::zeros();
+        for i in 0..2000 {
+            let load = LoadState { position_ned_m: Vec3::zeros(), velocity_ned_mps: v, cable_dir_ned: E3, cable_rate_ned_radps: Vec3::zeros() };
+            let f = est.update(&EstimatorInput { load: &load, vehicle_velocity_ned_mps: &v, thrust_vector_ned_n: &thrust }, dt);
+            if i == 100 {
+                at_0_1 = f;
+            }
+            v += force / P.total_mass_kg() * dt; // hover thrust cancels gravity exactly
+        }
+        assert!((est.estimate() - force).norm() < 1e-3, "{}", est.estimate());
+        // After 0.1 s = one time constant, 1 - e^-1 = 63 % of the force.
+        let fraction = at_0_1.norm() / force.norm();
+        assert!((fraction - 0.632).abs() < 0.03, "{fraction}");
+    }
+}
