@@ -1,1 +1,29 @@
+//! # slungload-sitl: the physical plant
+//!
+//! The bundled stand-in for a real airframe: a rigid-body multirotor whose rotors respond with a
+//! first-order lag and saturate, flown by a model of a stock autopilot's attitude loop (attitude P,
+//! then body-rate PID, as PX4's `mc_att_control` and `mc_rate_control`), carrying a point-mass load
+//! on a cable that is a *unilateral* constraint: taut with tension >= 0, slack otherwise.
+//!
+//! This is the physical two-body system, not the controller's model (the paper's eq. 3): the
+//! external force acts on the load and changes the tension and the cable's swing as physics says.
+//! It shares no model code with the control core, so the two can check each other.
+//!
+//! Conventions: NED world, FRD body, quaternions rotate body to NED, SI units; the cable direction
+//! `q` points from the vehicle to the load.
 
+#![forbid(unsafe_code)]
+#![warn(missing_docs)]
+
+pub mod autopilot;
+pub mod disturbance;
+pub mod plant;
+
+pub use autopilot::{AttitudeGains, AttitudeTarget};
+pub use disturbance::{Disturbances, DisturbanceConfig, ForceProfile, Push};
+pub use plant::{Plant, PlantParams, PlantState};
+
+/// 3-vector, in the frame its name says.
+pub type Vec3 = nalgebra::Vector3<f64>;
+/// Unit quaternion, body FRD to NED.
+pub type Quat = nalgebra::UnitQuaternion<f64>;

@@ -1,0 +1,473 @@
+//! The two-body plant: vehicle rigid body, rotors, autopilot attitude loop, cable and load.
+
+use crate::autopilot::{AttitudeController, AttitudeGains, AttitudeTarget};
+use crate::{Quat, Vec3};
+use nalgebra::{Matrix3, Quaternion};
+use serde::{Deserialize, Serialize};
+
+const E3: Vec3 = Vec3::new(0.0, 0.0, 1.0);
+
+/// A cable this close to full length (m) counts as at full length: the integrator's drift is far
+/// smaller, a cable starting to go slack grows past it within one step.
+const TAUT_TOLERANCE_M: f64 = 1e-7;
+/// A radial relative speed (m/s) above minus this, on a cable that was pulling, is integrator drift.
+const DRIFT_SPEED_MPS: f64 = 1e-5;
+
+/// Physical parameters of the plant (the truth, which the controller's config may get wrong).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PlantParams {
+    /// Vehicle mass, kg.
+    pub vehicle_mass_kg: f64,
+    /// Vehicle principal inertia about body FRD axes, kg m^2.
+    pub vehicle_inertia_kgm2: [f64; 3],
+    /// Load mass, kg.
+    pub load_mass_kg: f64,
+    /// Cable length, m.
+    pub cable_length_m: f64,
+    /// Gravity, m/s^2.
+    pub gravity_mps2: f64,
+    /// Largest collective thrust, N.
+    pub max_thrust_n: f64,
+    /// Largest torque per body axis, N m.
+    pub max_torque_nm: [f64; 3],
+    /// Rotor time constant: thrust and torque follow their commands through this first-order lag, s.
+    pub rotor_time_constant_s: f64,
+    /// The autopilot's attitude and rate loops.
+    pub autopilot: AttitudeGains,
+}
+
+impl PlantParams {
+    /// Checks the parameters' ranges; returns the name of the first bad one.
+    pub fn validate(&self) -> Result<(), &'static str> {
+        let ok = |x: f64| x.is_finite() && x > 0.0;
+        let checks: [(&'static str, bool); 7] = [
+            ("vehicle_mass_kg", ok(self.vehicle_mass_kg)),
+            ("vehicle_inertia_kgm2", self.vehicle_inertia_kgm2.iter().all(|&x| ok(x))),
+            ("load_mass_kg", ok(self.load_mass_kg)),
+            ("cable_length_m", ok(self.cable_length_m)),
+            ("max_thrust_n", ok(self.max_thrust_n)),
+            ("max_torque_nm", self.max_torque_nm.iter().all(|&x| ok(x))),
+            ("rotor_time_constant_s", self.rotor_time_constant_s.is_finite() && self.rotor_time_constant_s >= 0.0),
+        ];
+        match checks.iter().find(|(_, good)| !good) {
+            Some((name, _)) => Err(name),
+            None => Ok(()),
+        }
+    }
+}
+
+/// The mechanical state: both bodies, NED.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PlantState {
+    /// Vehicle position, m.
+    pub vehicle_position_ned_m: Vec3,
+    /// Vehicle velocity, m/s.
+    pub vehicle_velocity_ned_mps: Vec3,
+    /// Vehicle attitude, body FRD to NED.
+    pub vehicle_attitude: Quat,
+    /// Vehicle body rates, FRD, rad/s.
+    pub vehicle_rate_frd_radps: Vec3,
+    /// Load position, m.
+    pub load_position_ned_m: Vec3,
+    /// Load velocity, m/s.
+    pub load_velocity_ned_mps: Vec3,
+}
+
+impl PlantState {
+    /// The vehicle hovering level at `load_position - l e3`, the load hanging still below it.
+    pub fn hanging(load_position_ned_m: Vec3, cable_length_m: f64) -> Self {
+        Self {
+            vehicle_position_ned_m: load_position_ned_m - E3 * cable_length_m,
+            vehicle_velocity_ned_mps: Vec3::zeros(),
+            vehicle_attitude: Quat::identity(),
+            vehicle_rate_frd_radps: Vec3::zeros(),
+            load_position_ned_m,
+            load_velocity_ned_mps: Vec3::zeros(),
+        }
+    }
+}
+
+/// Forces from outside the vehicle's own rotors, held over one step.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct ExternalInputs {
+    /// Force on the load from the environment (a push, plus `d1`), N, NED.
+    pub load_force_ned_n: Vec3,
+    /// Cable angular-acceleration disturbance `d2`, rad/s^2, NED (applied as an internal force pair).
+    pub cable_accel_disturbance_radps2: Vec3,
+}
+
+/// The plant: state, rotors, autopilot.
+#[derive(Debug, Clone)]
+pub struct Plant {
+    params: PlantParams,
+    inertia: Matrix3<f64>,
+    inertia_inv: Matrix3<f64>,
+    state: PlantState,
+    thrust_n: f64,
+    torque_frd_nm: Vec3,
+    tension_n: f64,
+    autopilot: AttitudeController,
+}
+
+/// Time derivative of the mechanical state.
+struct Rates {
+    vehicle_velocity: Vec3,
+    vehicle_accel: Vec3,
+    attitude_dot: Quaternion<f64>,
+    rate_dot: Vec3,
+    load_velocity: Vec3,
+    load_accel: Vec3,
+}
+
+impl Plant {
+    /// A plant at `state`, rotors producing hover thrust for vehicle and load.
+    pub fn new(params: PlantParams, state: PlantState) -> Self {
+        let inertia = Matrix3::from_diagonal(&Vec3::from(params.vehicle_inertia_kgm2));
+        let hover = (params.vehicle_mass_kg + params.load_mass_kg) * params.gravity_mps2;
+        Self {
+            inertia,
+            inertia_inv: inertia.try_inverse().unwrap_or_else(Matrix3::zeros),
+            state,
+            thrust_n: hover.min(params.max_thrust_n),
+            torque_frd_nm: Vec3::zeros(),
+            tension_n: params.load_mass_kg * params.gravity_mps2,
+            autopilot: AttitudeController::new(params.autopilot),
+            params,
+        }
+    }
+
+    /// The mechanical state.
+    pub fn state(&self) -> &PlantState {
+        &self.state
+    }
+
+    /// The parameters.
+    pub fn params(&self) -> &PlantParams {
+        &self.params
+    }
+
+    /// The collective thrust the rotors make now, N.
+    pub fn thrust_n(&self) -> f64 {
+        self.thrust_n
+    }
+
+    /// The cable tension at the end of the last step, N (0 when slack).
+    pub fn tension_n(&self) -> f64 {
+        self.tension_n
+    }
+
+    /// Whether the cable is at full length.
+    pub fn cable_taut(&self) -> bool {
+        self.cable_stretch_m() > -TAUT_TOLERANCE_M
+    }
+
+    /// `|p_L - p_V| - l`, m: negative when slack.
+    pub fn cable_stretch_m(&self) -> f64 {
+        (self.state.load_position_ned_m - self.state.vehicle_position_ned_m).norm() - self.params.cable_length_m
+    }
+
+    /// The thrust vector `T r3` that acts now, NED, N.
+    pub fn thrust_vector_ned_n(&self) -> Vec3 {
+        self.state.vehicle_attitude * E3 * self.thrust_n
+    }
+
+    /// Advances `dt_s`: the autopilot flies `target`, the rotors follow, and the bodies move.
+    pub fn step(&mut self, target: &AttitudeTarget, external: &ExternalInputs, dt_s: f64) {
+        let p = self.params;
+        let torque_cmd = self.autopilot.torque(
+            target,
+            &self.state.vehicle_attitude,
+            &self.state.vehicle_rate_frd_radps,
+            &self.inertia,
+            dt_s,
+        );
+        // Rotors: first-order lag towards the saturated commands, integrated exactly over the step.
+        let alpha = if p.rotor_time_constant_s > 0.0 { 1.0 - (-dt_s / p.rotor_time_constant_s).exp() } else { 1.0 };
+        let thrust_cmd = target.thrust_n.clamp(0.0, p.max_thrust_n);
+        let torque_cmd = torque_cmd.zip_map(&Vec3::from(p.max_torque_nm), |t, max| t.clamp(-max, max));
+        self.thrust_n += alpha * (thrust_cmd - self.thrust_n);
+        self.torque_frd_nm += (torque_cmd - self.torque_frd_nm) * alpha;
+        self.integrate(external, dt_s);
+    }
+
+    /// Advances the bodies alone by `dt_s` with the rotors' current thrust and torque (no autopilot):
+    /// for tests of the mechanics.
+    pub fn step_mechanics(&mut self, thrust_n: f64, torque_frd_nm: Vec3, external: &ExternalInputs, dt_s: f64) {
+        self.thrust_n = thrust_n;
+        self.torque_frd_nm = torque_frd_nm;
+        self.integrate(external, dt_s);
+    }
+
+    fn integrate(&mut self, external: &ExternalInputs, dt_s: f64) {
+        // The cable can pull only if it is at full length at the start of the step.
+        let taut = self.cable_taut();
+        let s0 = self.state;
+        let k1 = self.rates(&s0, external, taut);
+        let s1 = advance(&s0, &k1, dt_s * 0.5);
+        let k2 = self.rates(&s1, external, taut);
+        let s2 = advance(&s0, &k2, dt_s * 0.5);
+        let k3 = self.rates(&s2, external, taut);
+        let s3 = advance(&s0, &k3, dt_s);
+        let k4 = self.rates(&s3, external, taut);
+        let sum = Rates {
+            vehicle_velocity: k1.vehicle_velocity + (k2.vehicle_velocity + k3.vehicle_velocity) * 2.0 + k4.vehicle_velocity,
+            vehicle_accel: k1.vehicle_accel + (k2.vehicle_accel + k3.vehicle_accel) * 2.0 + k4.vehicle_accel,
+            attitude_dot: k1.attitude_dot + (k2.attitude_dot + k3.attitude_dot) * 2.0 + k4.attitude_dot,
+            rate_dot: k1.rate_dot + (k2.rate_dot + k3.rate_dot) * 2.0 + k4.rate_dot,
+            load_velocity: k1.load_velocity + (k2.load_velocity + k3.load_velocity) * 2.0 + k4.load_velocity,
+            load_accel: k1.load_accel + (k2.load_accel + k3.load_accel) * 2.0 + k4.load_accel,
+        };
+        self.state = advance(&s0, &sum, dt_s / 6.0);
+        self.enforce_cable(taut);
+        self.tension_n = self.tension(&self.state, external, self.cable_taut()).0;
+    }
+
+    /// Forces on each body other than the cable's: (vehicle, load), N, NED.
+    fn forces(&self, s: &PlantState, external: &ExternalInputs, q: &Vec3) -> (Vec3, Vec3) {
+        let p = &self.params;
+        // d2 as the internal pair +/- mu l (d2 x q): q x (F/m_L + F/m_V)/l = (d2)_perp.
+        let mu = p.vehicle_mass_kg * p.load_mass_kg / (p.vehicle_mass_kg + p.load_mass_kg);
+        let pair = external.cable_accel_disturbance_radps2.cross(q) * (mu * p.cable_length_m);
+        let vehicle = -(s.vehicle_attitude * E3) * self.thrust_n + E3 * (p.vehicle_mass_kg * p.gravity_mps2) - pair;
+        let load = E3 * (p.load_mass_kg * p.gravity_mps2) + external.load_force_ned_n + pair;
+        (vehicle, load)
+    }
+
+    /// The cable tension that keeps the length constant, and the direction `q` (vehicle to load).
+    /// Zero when the cable is slack or would have to push.
+    fn tension(&self, s: &PlantState, external: &ExternalInputs, taut: bool) -> (f64, Vec3, Vec3, Vec3) {
+        let p = &self.params;
+        let offset = s.load_position_ned_m - s.vehicle_position_ned_m;
+        let distance = offset.norm().max(1e-9);
+        let q = offset / distance;
+        let (f_vehicle, f_load) = self.forces(s, external, &q);
+        if !taut {
+            return (0.0, q, f_vehicle, f_load);
+        }
+        // q.(a_L - a_V) = -|dv_perp|^2 / d keeps the length: solve for the tension t.
+        let dv = s.load_velocity_ned_mps - s.vehicle_velocity_ned_mps;
+        let dv_perp_sq = dv.norm_squared() - q.dot(&dv).powi(2);
+        let free = f_load / p.load_mass_kg - f_vehicle / p.vehicle_mass_kg;
+        let reduced_mass = p.vehicle_mass_kg * p.load_mass_kg / (p.vehicle_mass_kg + p.load_mass_kg);
+        let t = reduced_mass * (q.dot(&free) + dv_perp_sq / distance);
+        (t.max(0.0), q, f_vehicle, f_load)
+    }
+
+    fn rates(&self, s: &PlantState, external: &ExternalInputs, taut: bool) -> Rates {
+        let p = &self.params;
+        let (t, q, f_vehicle, f_load) = self.tension(s, external, taut);
+        let w = s.vehicle_rate_frd_radps;
+        let omega = Quaternion::new(0.0, w.x, w.y, w.z);
+        Rates {
+            vehicle_velocity: s.vehicle_velocity_ned_mps,
+            vehicle_accel: (f_vehicle + q * t) / p.vehicle_mass_kg,
+            attitude_dot: s.vehicle_attitude.quaternion() * omega * 0.5,
+            rate_dot: self.inertia_inv * (self.torque_frd_nm - w.cross(&(self.inertia * w))),
+            load_velocity: s.load_velocity_ned_mps,
+            load_accel: (f_load - q * t) / p.load_mass_kg,
+        }
+    }
+
+    /// Keeps the cable at most `l` long. Corrections are mass-weighted along `q`, so they move neither
+    /// the centre of mass nor the total momentum:
+    /// - a cable that was pulling stays at length, with no relative radial velocity (removes the
+    ///   integrator's drift);
+    /// - a slack cable that reaches full length catches the load inelastically (the radial relative
+    ///   velocity is removed, as a real rope that does not bounce).
+    fn enforce_cable(&mut self, was_taut: bool) {
+        let p = &self.params;
+        let s = &mut self.state;
+        let offset = s.load_position_ned_m - s.vehicle_position_ned_m;
+        let distance = offset.norm();
+        if distance < 1e-9 {
+            return;
+        }
+        let q = offset / distance;
+        let total = p.vehicle_mass_kg + p.load_mass_kg;
+        let (share_vehicle, share_load) = (p.load_mass_kg / total, p.vehicle_mass_kg / total);
+        let stretch = distance - p.cable_length_m;
+        let radial_speed = q.dot(&(s.load_velocity_ned_mps - s.vehicle_velocity_ned_mps));
+        if stretch > 0.0 || (was_taut && stretch > -TAUT_TOLERANCE_M) {
+            s.vehicle_position_ned_m += q * (stretch * share_vehicle);
+            s.load_position_ned_m -= q * (stretch * share_load);
+            if radial_speed > 0.0 || (was_taut && radial_speed > -DRIFT_SPEED_MPS) {
+                s.vehicle_velocity_ned_mps += q * (radial_speed * share_vehicle);
+                s.load_velocity_ned_mps -= q * (radial_speed * share_load);
+            }
+        }
+    }
+}
+
+fn advance(s: &PlantState, k: &Rates, h: f64) -> PlantState {
+    let q = s.vehicle_attitude.quaternion() + k.attitude_dot * h;
+    PlantState {
+        vehicle_position_ned_m: s.vehicle_position_ned_m + k.vehicle_velocity * h,
+        vehicle_velocity_ned_mps: s.vehicle_velocity_ned_mps + k.vehicle_accel * h,
+        vehicle_attitude: Quat::from_quaternion(q),
+        vehicle_rate_frd_radps: s.vehicle_rate_frd_radps + k.rate_dot * h,
+        load_position_ned_m: s.load_position_ned_m + k.load_velocity * h,
+        load_velocity_ned_mps: s.load_velocity_ned_mps + k.load_accel * h,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn params(gravity: f64) -> PlantParams {
+        PlantParams {
+            vehicle_mass_kg: 2.0,
+            vehicle_inertia_kgm2: [0.025, 0.0636, 0.0809],
+            load_mass_kg: 1.0,
+            cable_length_m: 1.2,
+            gravity_mps2: gravity,
+            max_thrust_n: 60.0,
+            max_torque_nm: [2.0, 2.0, 1.0],
+            rotor_time_constant_s: 0.02,
+            autopilot: AttitudeGains {
+                attitude_p: [6.5, 6.5, 2.8],
+                max_rate_radps: [3.8, 3.8, 3.5],
+                rate_p: [20.0; 3],
+                rate_i: [5.0; 3],
+                rate_d: [0.0; 3],
+                rate_integral_limit: 0.3,
+            },
+        }
+    }
+
+    fn energy(p: &PlantParams, s: &PlantState, inertia: &Matrix3<f64>) -> f64 {
+        let w = s.vehicle_rate_frd_radps;
+        0.5 * p.vehicle_mass_kg * s.vehicle_velocity_ned_mps.norm_squared()
+            + 0.5 * p.load_mass_kg * s.load_velocity_ned_mps.norm_squared()
+            + 0.5 * w.dot(&(inertia * w))
+            - p.gravity_mps2 * (p.vehicle_mass_kg * s.vehicle_position_ned_m.z + p.load_mass_kg * s.load_position_ned_m.z)
+    }
+
+    fn momentum(p: &PlantParams, s: &PlantState) -> Vec3 {
+        s.vehicle_velocity_ned_mps * p.vehicle_mass_kg + s.load_velocity_ned_mps * p.load_mass_kg
+    }
+
+    fn angular_momentum(p: &PlantParams, s: &PlantState) -> Vec3 {
+        s.vehicle_position_ned_m.cross(&s.vehicle_velocity_ned_mps) * p.vehicle_mass_kg
+            + s.load_position_ned_m.cross(&s.load_velocity_ned_mps) * p.load_mass_kg
+    }
+
+    /// A tumbling vehicle and a load whirling on a taut cable, no thrust, no gravity: energy, linear and
+    /// angular momentum are conserved, and the cable keeps its length.
+    #[test]
+    fn free_whirl_conserves_energy_and_momentum() {
+        let p = params(0.0);
+        let mut s = PlantState::hanging(Vec3::new(0.0, 0.0, -3.0), p.cable_length_m);
+        s.load_velocity_ned_mps = Vec3::new(1.5, 0.7, 0.0);
+        s.vehicle_velocity_ned_mps = Vec3::new(-0.5, 0.1, 0.3);
+        s.vehicle_rate_frd_radps = Vec3::new(0.5, -1.0, 2.0);
+        // Start with no radial relative velocity so the cable is taut and stays so.
+        let q = (s.load_position_ned_m - s.vehicle_position_ned_m).normalize();
+        let dv = s.load_velocity_ned_mps - s.vehicle_velocity_ned_mps;
+        s.load_velocity_ned_mps -= q * q.dot(&dv);
+        let mut plant = Plant::new(p, s);
+        let (e0, m0, l0) = (energy(&p, plant.state(), &plant.inertia), momentum(&p, plant.state()), angular_momentum(&p, plant.state()));
+        let mut min_tension = f64::INFINITY;
+        for _ in 0..10_000 {
+            plant.step_mechanics(0.0, Vec3::zeros(), &ExternalInputs::default(), 1e-3);
+            min_tension = min_tension.min(plant.tension_n());
+        }
+        let s = plant.state();
+        let e1 = energy(&p, s, &plant.inertia);
+        assert!(((e1 - e0) / e0).abs() < 1e-7, "energy {e0} -> {e1}");
+        assert!((momentum(&p, s) - m0).norm() < 1e-9);
+        assert!((angular_momentum(&p, s) - l0).norm() < 1e-6 * l0.norm(), "{} vs {}", angular_momentum(&p, s), l0);
+        assert!(plant.cable_stretch_m().abs() < 1e-9);
+        assert!(min_tension > 0.1, "the cable must be pulling throughout: {min_tension}");
+    }
+
+    /// With gravity and no thrust both bodies fall while the load swings: the total energy, potential
+    /// included, is conserved.
+    #[test]
+    fn falling_pendulum_conserves_energy() {
+        let p = params(9.81);
+        let mut s = PlantState::hanging(Vec3::new(0.0, 0.0, -3.0), p.cable_length_m);
+        s.load_velocity_ned_mps = Vec3::new(0.8, 0.0, 0.0);
+        let mut plant = Plant::new(p, s);
+        let e0 = energy(&p, plant.state(), &plant.inertia);
+        for _ in 0..3000 {
+            plant.step_mechanics(0.0, Vec3::zeros(), &ExternalInputs::default(), 1e-3);
+        }
+        let e1 = energy(&p, plant.state(), &plant.inertia);
+        assert!((e1 - e0).abs() < 1e-6 * (1.0 + e0.abs()), "{e0} -> {e1}");
+    }
+
+    /// A push up on the load stronger than its weight slackens the cable (it cannot push); the load
+    /// rises towards the vehicle and the tension is zero.
+    #[test]
+    fn cable_goes_slack_when_the_load_is_pushed_up() {
+        let p = params(9.81);
+        let s = PlantState::hanging(Vec3::new(0.0, 0.0, -3.0), p.cable_length_m);
+        let mut plant = Plant::new(p, s);
+        let push = ExternalInputs { load_force_ned_n: Vec3::new(0.0, 0.0, -15.0), ..Default::default() };
+        let hover = (p.vehicle_mass_kg) * p.gravity_mps2;
+        for _ in 0..200 {
+            plant.step_mechanics(hover, Vec3::zeros(), &push, 1e-3);
+        }
+        assert_eq!(plant.tension_n(), 0.0);
+        assert!(plant.cable_stretch_m() < -0.05, "slack by {}", plant.cable_stretch_m());
+        // The vehicle, held by its own weight's thrust, has not moved.
+        assert!((plant.state().vehicle_position_ned_m - s.vehicle_position_ned_m).norm() < 1e-9);
+    }
+
+    /// A slack cable snapping taut conserves momentum and loses energy (an inelastic catch).
+    #[test]
+    fn snap_taut_conserves_momentum_and_dissipates() {
+        let p = params(0.0);
+        let mut s = PlantState::hanging(Vec3::new(0.0, 0.0, -3.0), p.cable_length_m);
+        s.load_position_ned_m -= E3 * 0.3; // 0.3 m of slack
+        s.load_velocity_ned_mps = E3 * 2.0; // flying away from the vehicle
+        let mut plant = Plant::new(p, s);
+        let (e0, m0) = (energy(&p, plant.state(), &plant.inertia), momentum(&p, plant.state()));
+        for _ in 0..400 {
+            plant.step_mechanics(0.0, Vec3::zeros(), &ExternalInputs::default(), 1e-3);
+        }
+        let st = *plant.state();
+        assert!((momentum(&p, &st) - m0).norm() < 1e-9);
+        assert!(energy(&p, &st, &plant.inertia) < 0.5 * e0, "the catch dissipates the radial energy");
+        assert!(plant.cable_stretch_m() <= 1e-9);
+        // After the catch both bodies move together at the centre-of-mass velocity.
+        assert!((st.load_velocity_ned_mps - st.vehicle_velocity_ned_mps).norm() < 1e-6);
+    }
+
+    /// The autopilot holds level hover: thrust equal to the weight keeps the vehicle where it is.
+    #[test]
+    fn autopilot_holds_level_hover() {
+        let p = params(9.81);
+        let s = PlantState::hanging(Vec3::new(0.0, 0.0, -3.0), p.cable_length_m);
+        let mut plant = Plant::new(p, s);
+        let target = AttitudeTarget { attitude: Quat::identity(), thrust_n: 3.0 * 9.81, body_rate_ff_radps: None };
+        for _ in 0..2000 {
+            plant.step(&target, &ExternalInputs::default(), 1e-3);
+        }
+        assert!((plant.state().vehicle_position_ned_m - s.vehicle_position_ned_m).norm() < 1e-9);
+        assert!(plant.state().vehicle_attitude.angle() < 1e-12);
+        assert!((plant.tension_n() - 9.81).abs() < 1e-9);
+    }
+
+    /// A tilt step is tracked like a stock autopilot: within 10 % by 0.5 s, no overshoot beyond 20 %.
+    #[test]
+    fn autopilot_tracks_a_tilt_step() {
+        let p = params(9.81);
+        let mut plant = Plant::new(p, PlantState::hanging(Vec3::new(0.0, 0.0, -30.0), p.cable_length_m));
+        let target = AttitudeTarget { attitude: Quat::from_euler_angles(0.2, 0.0, 0.0), thrust_n: 3.0 * 9.81, body_rate_ff_radps: None };
+        let mut peak = 0.0f64;
+        let mut roll = 0.0;
+        for k in 0..1000 {
+            plant.step(&target, &ExternalInputs::default(), 1e-3);
+            roll = plant.state().vehicle_attitude.euler_angles().0;
+            peak = peak.max(roll);
+            if k == 499 {
+                assert!((roll - 0.2f64).abs() < 0.02, "roll at 0.5 s: {roll}");
+            }
+        }
+        assert!(peak < 0.24, "overshoot: {peak}");
+        assert!((roll - 0.2f64).abs() < 0.01);
+    }
+}
