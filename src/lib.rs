@@ -1,1 +1,23 @@
+//! # slungload
+//!
+//! Compliant interaction control of a load slung under a multirotor, by transferring any stable
+//! multirotor flight controller to the load (Yu, Wang, Guo, Lippiello & Yi, 2021).
+//!
+//! The crates, in the direction data flows:
+//! - [`slungload_core`]: the pure control core (`no_std`: model, estimator, admittance filter,
+//!   flight controllers, transfer). No IO, no clock.
+//! - [`slungload_sitl`]: the physical plant that stands in for the airframe.
+//! - this crate: scenarios ([`scenario`]), the in-process closed loop ([`sim`]), and its outputs
+//!   ([`record`], [`summary`], [`output`], [`plots`]); the `slungload` binary is its command line.
 
+#![forbid(unsafe_code)]
+
+pub mod output;
+pub mod plots;
+pub mod record;
+pub mod scenario;
+pub mod sim;
+pub mod summary;
+
+pub use slungload_core as core;
+pub use slungload_sitl as sitl;

@@ -1,1 +1,180 @@
-fn main(){}
+//! The `slungload` command line.
+
+use anyhow::{Context, Result};
+use clap::{Parser, Subcommand, ValueEnum};
+use slungload::scenario::Scenario;
+use slungload::sim::{self, RunOptions};
+use slungload::summary::Summary;
+use slungload::{output, plots};
+use slungload_core::estimator::MomentumKind;
+use slungload_core::flight_controller::FlightControllerKind;
+use slungload_core::transfer::ForceCompensation;
+use slungload_core::Mode;
+use std::path::PathBuf;
+use std::time::Instant;
+
+#[derive(Parser)]
+#[command(name = "slungload", version, about = "Compliant control of a drone's slung load: the transferred flight controller, its plant and its tools")]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Run a scenario in-process (plant and control core in one loop) and write state.csv,
+    /// summary.json and the plots.
+    Sim(SimArgs),
+}
+
+#[derive(clap::Args)]
+struct SimArgs {
+    /// Scenario: a name under config/ (paper) or a path to a TOML file.
+    #[arg(long, default_value = "paper")]
+    scenario: String,
+    /// Controller mode (default: the scenario's).
+    #[arg(long, value_enum)]
+    controller: Option<ControllerArg>,
+    /// Flight controller to transfer (default: the scenario's).
+    #[arg(long, value_enum)]
+    flight_controller: Option<FlightControllerArg>,
+    /// Momentum the force estimator balances (default: the scenario's).
+    #[arg(long, value_enum)]
+    estimator: Option<EstimatorArg>,
+    /// How the force estimate enters the inversion (default: the scenario's).
+    #[arg(long, value_enum)]
+    compensation: Option<CompensationArg>,
+    /// Disturbance seed (default: the scenario's).
+    #[arg(long)]
+    seed: Option<u64>,
+    /// Turn the random disturbances d1, d2 off.
+    #[arg(long)]
+    no_disturbance: bool,
+    /// Flight duration, s (default: the scenario's).
+    #[arg(long)]
+    duration: Option<f64>,
+    /// Skip the PNG plots.
+    #[arg(long)]
+    no_plots: bool,
+    /// Output directory.
+    #[arg(long)]
+    out: PathBuf,
+}
+
+#[derive(Clone, Copy, ValueEnum)]
+enum ControllerArg {
+    /// Estimator + admittance filter + transferred controller (the paper's method).
+    Transferred,
+    /// No estimator, no admittance filter, integral action: the comparison case.
+    Baseline,
+}
+
+#[derive(Clone, Copy, ValueEnum)]
+enum FlightControllerArg {
+    /// The paper's eq. 22-24.
+    SeedPd,
+    /// Lee's geometric tracking controller.
+    LeeGeometric,
+}
+
+#[derive(Clone, Copy, ValueEnum)]
+enum EstimatorArg {
+    /// Total momentum of vehicle and load (unbiased).
+    Total,
+    /// Load momentum, the paper's eq. 20-21 (biased along the cable).
+    Load,
+}
+
+#[derive(Clone, Copy, ValueEnum)]
+enum CompensationArg {
+    /// Estimate in the translational loop and in B (default).
+    Full,
+    /// The paper's eq. 16 as written: along the cable only.
+    Seed,
+}
+
+fn main() -> std::process::ExitCode {
+    tracing_subscriber::fmt()
+        .with_env_filter(tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()))
+        .with_writer(std::io::stderr)
+        .init();
+    match run(Cli::parse()) {
+        Ok(()) => std::process::ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            std::process::ExitCode::FAILURE
+        }
+    }
+}
+
+fn run(cli: Cli) -> Result<()> {
+    match cli.command {
+        Command::Sim(args) => sim_command(args),
+    }
+}
+
+fn sim_command(args: SimArgs) -> Result<()> {
+    let mut scenario = Scenario::load(&args.scenario)?;
+    if let Some(c) = args.controller {
+        scenario.controller.mode = match c {
+            ControllerArg::Transferred => Mode::Transferred,
+            ControllerArg::Baseline => Mode::Baseline,
+        };
+    }
+    if let Some(f) = args.flight_controller {
+        scenario.controller.flight_controller = match f {
+            FlightControllerArg::SeedPd => FlightControllerKind::SeedPd,
+            FlightControllerArg::LeeGeometric => FlightControllerKind::LeeGeometric,
+        };
+    }
+    if let Some(e) = args.estimator {
+        scenario.controller.estimator.momentum = match e {
+            EstimatorArg::Total => MomentumKind::Total,
+            EstimatorArg::Load => MomentumKind::Load,
+        };
+    }
+    if let Some(c) = args.compensation {
+        scenario.controller.compensation = match c {
+            CompensationArg::Full => ForceCompensation::Full,
+            CompensationArg::Seed => ForceCompensation::Seed,
+        };
+    }
+    if let Some(d) = args.duration {
+        scenario.duration_s = d;
+    }
+    scenario.validate().map_err(|reason| anyhow::anyhow!("scenario {}: {reason}", args.scenario))?;
+    let options = RunOptions { seed: args.seed.unwrap_or(scenario.seed), disturbances: !args.no_disturbance };
+
+    tracing::info!(scenario = %scenario.name, mode = scenario.controller.mode.name(), seed = options.seed, "simulating {} s", scenario.duration_s);
+    let started = Instant::now();
+    let rows = sim::run(&scenario, options).context("the control core rejected a step")?;
+    let elapsed = started.elapsed().as_secs_f64();
+    let realtime_factor = scenario.duration_s / elapsed.max(1e-9);
+
+    std::fs::create_dir_all(&args.out).with_context(|| format!("cannot create {}", args.out.display()))?;
+    let mut summary = Summary::of(&scenario, &rows, options.seed, options.disturbances);
+    summary.realtime_factor = Some(realtime_factor);
+    output::write_state_csv(&args.out.join("state.csv"), &rows)?;
+    output::write_summary(&args.out.join("summary.json"), &summary)?;
+    if !args.no_plots {
+        let files = plots::write_all(&args.out, &rows)?;
+        tracing::info!("wrote {} plots", files.len());
+    }
+
+    println!("scenario {} ({}, {}), seed {}, disturbances {}", summary.scenario, summary.mode, summary.flight_controller, summary.seed, if summary.disturbances { "on" } else { "off" });
+    println!("  tracking RMS |p_L - p_des| over [{}, {}] s: {:.4} m (max {:.4} m)", summary.tracking_window_s[0], summary.tracking_window_s[1], summary.tracking_rms_m, summary.tracking_max_m);
+    for (i, h) in summary.holds.iter().enumerate() {
+        let est = h.estimation_error_n.map_or("-".to_string(), |e| format!("{e:.3} N"));
+        println!(
+            "  push {} at t = {:.2} s: |f_hat - f_ext| = {est}, p_des - p_ref off K^-1 f by {:.1} %, load displaced {:.3} m",
+            i + 1,
+            h.t_s,
+            100.0 * h.compliance_error_ratio,
+            h.load_displacement_m
+        );
+    }
+    println!("  max tilt {:.1} deg, max cable angle {:.1} deg, tension {:.2}..{:.2} N", summary.max_tilt_deg, summary.max_cable_angle_deg, summary.tension_range_n[0], summary.tension_range_n[1]);
+    println!("  real-time factor {:.0}x ({:.1} ms for {} s)", realtime_factor, elapsed * 1e3, scenario.duration_s);
+    println!("  wrote {}", args.out.display());
+    Ok(())
+}

@@ -264,16 +264,18 @@ impl CompliantController {
         next
     }
 
-    /// Baseline: the integrator acts as a known force `-m_L k_i int(p_L - p_des)`, clamped.
+    /// Baseline: the integrator is the disturbance estimate of a PID loop. It acts as a known force
+    /// `m_L k_i int(p_L - p_des) dt` that the flight controller cancels, so a load pushed to +x gets an
+    /// extra `-k_i int(...)` of commanded acceleration. Clamped (anti-windup).
     fn integrate_position_error(&mut self, load_position: &Vec3, desired_position: &Vec3, dt_s: f64) -> Vec3 {
         let cfg = &self.config;
         self.position_error_integral += (load_position - desired_position) * dt_s;
-        let force = -self.position_error_integral * (cfg.system.load_mass_kg * cfg.baseline_integral.gain_per_s3);
+        let force = self.position_error_integral * (cfg.system.load_mass_kg * cfg.baseline_integral.gain_per_s3);
         let max = cfg.baseline_integral.max_force_n;
         if force.norm() > max {
             // Anti-windup: keep the integral where it produces exactly the largest force.
             let scaled = force * (max / force.norm());
-            self.position_error_integral = -scaled / (cfg.system.load_mass_kg * cfg.baseline_integral.gain_per_s3);
+            self.position_error_integral = scaled / (cfg.system.load_mass_kg * cfg.baseline_integral.gain_per_s3);
             scaled
         } else {
             force

@@ -1,0 +1,247 @@
+//! PNG plots of a flight, matching the paper's Figs. 2-12.
+
+use crate::record::Row;
+use plotters::prelude::*;
+use std::path::Path;
+use thiserror::Error;
+
+/// A plot could not be drawn or written.
+#[derive(Debug, Error)]
+#[error("plot {file}: {message}")]
+pub struct PlotError {
+    file: String,
+    message: String,
+}
+
+/// One line of a panel.
+struct Series<'a> {
+    label: &'a str,
+    points: Vec<(f64, f64)>,
+    color: RGBColor,
+    dashed: bool,
+}
+
+/// One panel (one y axis) of a time-series figure.
+struct Panel<'a> {
+    y_label: &'a str,
+    series: Vec<Series<'a>>,
+}
+
+const SOLID: RGBColor = RGBColor(31, 119, 180);
+const DESIRED: RGBColor = RGBColor(214, 39, 40);
+const THIRD: RGBColor = RGBColor(44, 160, 44);
+
+fn series<'a>(rows: &[Row], label: &'a str, color: RGBColor, dashed: bool, f: impl Fn(&Row) -> Option<f64>) -> Series<'a> {
+    Series { label, points: rows.iter().filter_map(|r| Some((r.t, f(r)?))).collect(), color, dashed }
+}
+
+fn draw_time_series(path: &Path, title: &str, panels: &[Panel<'_>]) -> Result<(), PlotError> {
+    let err = |e: &dyn std::fmt::Display| PlotError { file: path.display().to_string(), message: e.to_string() };
+    let height = 260 * panels.len() as u32 + 40;
+    let root = BitMapBackend::new(path, (1000, height)).into_drawing_area();
+    root.fill(&WHITE).map_err(|e| err(&e))?;
+    let root = root.titled(title, ("sans-serif", 22)).map_err(|e| err(&e))?;
+    let areas = root.split_evenly((panels.len(), 1));
+    for (panel, area) in panels.iter().zip(areas.iter()) {
+        let all = panel.series.iter().flat_map(|s| s.points.iter());
+        let (mut t0, mut t1, mut y0, mut y1) = (f64::INFINITY, f64::NEG_INFINITY, f64::INFINITY, f64::NEG_INFINITY);
+        for &(t, y) in all {
+            t0 = t0.min(t);
+            t1 = t1.max(t);
+            y0 = y0.min(y);
+            y1 = y1.max(y);
+        }
+        if !t0.is_finite() {
+            continue;
+        }
+        let pad = ((y1 - y0) * 0.08).max(1e-3);
+        let mut chart = ChartBuilder::on(area)
+            .margin(8)
+            .x_label_area_size(30)
+            .y_label_area_size(60)
+            .build_cartesian_2d(t0..t1.max(t0 + 1e-9), (y0 - pad)..(y1 + pad))
+            .map_err(|e| err(&e))?;
+        chart.configure_mesh().x_desc("t [s]").y_desc(panel.y_label).draw().map_err(|e| err(&e))?;
+        for s in &panel.series {
+            let style = ShapeStyle::from(&s.color).stroke_width(2);
+            let color = s.color;
+            if s.dashed {
+                chart
+                    .draw_series(DashedLineSeries::new(s.points.iter().copied(), 6, 4, style))
+                    .map_err(|e| err(&e))?
+                    .label(s.label)
+                    .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], color));
+            } else {
+                chart
+                    .draw_series(LineSeries::new(s.points.iter().copied(), style))
+                    .map_err(|e| err(&e))?
+                    .label(s.label)
+                    .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], color));
+            }
+        }
+        chart
+            .configure_series_labels()
+            .background_style(WHITE.mix(0.8))
+            .border_style(BLACK)
+            .position(SeriesLabelPosition::UpperRight)
+            .draw()
+            .map_err(|e| err(&e))?;
+    }
+    root.present().map_err(|e| err(&e))
+}
+
+/// Three panels (x, y, z) comparing an actual and a desired vector.
+fn xyz_panels<'a>(
+    rows: &[Row],
+    labels: [&'a str; 3],
+    actual: (&'a str, fn(&Row) -> [Option<f64>; 3]),
+    desired: (&'a str, fn(&Row) -> [Option<f64>; 3]),
+    third: Option<(&'a str, fn(&Row) -> [Option<f64>; 3])>,
+) -> Vec<Panel<'a>> {
+    (0..3)
+        .map(|i| {
+            let mut s = vec![
+                series(rows, actual.0, SOLID, false, |r| actual.1(r)[i]),
+                series(rows, desired.0, DESIRED, true, |r| desired.1(r)[i]),
+            ];
+            if let Some((label, f)) = third {
+                s.push(series(rows, label, THIRD, true, |r| f(r)[i]));
+            }
+            Panel { y_label: labels[i], series: s }
+        })
+        .collect()
+}
+
+fn some3(v: [f64; 3]) -> [Option<f64>; 3] {
+    v.map(Some)
+}
+
+/// Euler angles (roll, pitch, yaw) in degrees, ZYX as PX4 logs them.
+fn euler_deg(q: &slungload_core::Quat) -> [Option<f64>; 3] {
+    let (r, p, y) = q.euler_angles();
+    [Some(r.to_degrees()), Some(p.to_degrees()), Some(y.to_degrees())]
+}
+
+/// Writes every figure of the flight into `dir`; returns the files written.
+pub fn write_all(dir: &Path, rows: &[Row]) -> Result<Vec<String>, PlotError> {
+    let mut written = Vec::new();
+    let mut out = |name: &str, title: &str, panels: Vec<Panel<'_>>| -> Result<(), PlotError> {
+        draw_time_series(&dir.join(name), title, &panels)?;
+        written.push(name.to_string());
+        Ok(())
+    };
+    out(
+        "force.png",
+        "External force on the load: actual and estimated (Fig. 2)",
+        xyz_panels(
+            rows,
+            ["F_x [N]", "F_y [N]", "F_z [N]"],
+            ("estimated f_hat", |r| [r.f_hat_x, r.f_hat_y, r.f_hat_z]),
+            ("actual f_ext", |r| some3([r.f_ext_x, r.f_ext_y, r.f_ext_z])),
+            None,
+        ),
+    )?;
+    out(
+        "load_position.png",
+        "Load position: actual, compliant desired p_des, reference p_ref (Figs. 3, 9)",
+        xyz_panels(
+            rows,
+            ["north [m]", "east [m]", "down [m]"],
+            ("actual p_L", |r| some3([r.p_l_x, r.p_l_y, r.p_l_z])),
+            ("desired p_des", |r| some3([r.p_des_x, r.p_des_y, r.p_des_z])),
+            Some(("reference p_ref", |r| some3([r.p_ref_x, r.p_ref_y, r.p_ref_z]))),
+        ),
+    )?;
+    out(
+        "cable_direction.png",
+        "Cable direction q (vehicle to load): actual and commanded (Figs. 4, 10)",
+        xyz_panels(
+            rows,
+            ["q_x", "q_y", "q_z"],
+            ("actual q", |r| some3([r.q_x, r.q_y, r.q_z])),
+            ("commanded q_d", |r| some3([r.q_d_x, r.q_d_y, r.q_d_z])),
+            None,
+        ),
+    )?;
+    out(
+        "attitude.png",
+        "Vehicle attitude: actual and setpoint, Euler ZYX (Figs. 6, 11)",
+        xyz_panels(
+            rows,
+            ["roll [deg]", "pitch [deg]", "yaw [deg]"],
+            ("actual", |r| euler_deg(&r.attitude())),
+            ("setpoint", |r| euler_deg(&r.setpoint_attitude())),
+            None,
+        ),
+    )?;
+    out(
+        "cable_thrust.png",
+        "Cable thrust vector on the load, T_L q (Fig. 7)",
+        xyz_panels(
+            rows,
+            ["T_L q_x [N]", "T_L q_y [N]", "T_L q_z [N]"],
+            ("T_L q", |r| some3([r.tension_n * r.q_x, r.tension_n * r.q_y, r.tension_n * r.q_z])),
+            ("|T_L|", |r| [None, None, Some(r.tension_n)]),
+            None,
+        ),
+    )?;
+    out(
+        "vehicle_thrust.png",
+        "Vehicle thrust: applied and setpoint (Fig. 8)",
+        vec![Panel {
+            y_label: "thrust [N]",
+            series: vec![
+                series(rows, "applied", SOLID, false, |r| Some(r.thrust_n)),
+                series(rows, "setpoint", DESIRED, true, |r| Some(r.sp_thrust_n)),
+            ],
+        }],
+    )?;
+    draw_path_3d(&dir.join("path_3d.png"), rows)?;
+    written.push("path_3d.png".to_string());
+    Ok(written)
+}
+
+/// The 3D path of reference, load and vehicle (Figs. 5, 12), drawn with height up.
+fn draw_path_3d(path: &Path, rows: &[Row]) -> Result<(), PlotError> {
+    let err = |e: &dyn std::fmt::Display| PlotError { file: path.display().to_string(), message: e.to_string() };
+    let root = BitMapBackend::new(path, (900, 800)).into_drawing_area();
+    root.fill(&WHITE).map_err(|e| err(&e))?;
+    let bounds = |f: fn(&Row) -> [f64; 3]| {
+        rows.iter().map(f).fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), p| {
+            (p.iter().copied().fold(lo, f64::min), p.iter().copied().fold(hi, f64::max))
+        })
+    };
+    // North, east and height (up = -down) of the three paths.
+    let ne = |r: &Row| [r.p_l_x, r.p_l_y, r.p_ref_x, r.p_ref_y, r.p_v_x, r.p_v_y];
+    let (h_lo, h_hi) = bounds(|r| [-r.p_l_z, -r.p_v_z, -r.p_ref_z]);
+    let (lo, hi) = rows.iter().map(ne).fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), p| {
+        (p.iter().copied().fold(lo, f64::min), p.iter().copied().fold(hi, f64::max))
+    });
+    let mut chart = ChartBuilder::on(&root)
+        .caption("3D path: reference, load and vehicle (Figs. 5, 12)", ("sans-serif", 22))
+        .margin(20)
+        .build_cartesian_3d((lo - 0.2)..(hi + 0.2), (h_lo - 0.2)..(h_hi + 0.2), (lo - 0.2)..(hi + 0.2))
+        .map_err(|e| err(&e))?;
+    chart.with_projection(|mut p| {
+        p.pitch = 0.5;
+        p.yaw = 0.7;
+        p.scale = 0.85;
+        p.into_matrix()
+    });
+    chart.configure_axes().x_labels(5).y_labels(5).z_labels(5).draw().map_err(|e| err(&e))?;
+    // Plotters' 3D axes are (x, y-up, z): north, height, east.
+    let paths: [(&str, RGBColor, fn(&Row) -> (f64, f64, f64)); 3] = [
+        ("reference p_ref", THIRD, |r| (r.p_ref_x, -r.p_ref_z, r.p_ref_y)),
+        ("load p_L", SOLID, |r| (r.p_l_x, -r.p_l_z, r.p_l_y)),
+        ("vehicle p_V", DESIRED, |r| (r.p_v_x, -r.p_v_z, r.p_v_y)),
+    ];
+    for (label, color, f) in paths {
+        chart
+            .draw_series(LineSeries::new(rows.iter().map(f), ShapeStyle::from(&color).stroke_width(2)))
+            .map_err(|e| err(&e))?
+            .label(label)
+            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], color));
+    }
+    chart.configure_series_labels().border_style(BLACK).background_style(WHITE.mix(0.8)).draw().map_err(|e| err(&e))?;
+    root.present().map_err(|e| err(&e))
+}

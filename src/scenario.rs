@@ -1,0 +1,184 @@
+//! Scenario files: everything one simulated flight needs, read from TOML under `config/`.
+
+use serde::{Deserialize, Serialize};
+use slungload_core::trajectory::HoverThenCircle;
+use slungload_core::ControllerConfig;
+use slungload_sitl::{DisturbanceConfig, ForceProfile, PlantParams};
+use std::path::{Path, PathBuf};
+use thiserror::Error;
+
+/// The scenarios built into the binary, so that `--scenario paper` works from any directory.
+const BUILT_IN: [(&str, &str); 1] = [("paper", include_str!("../config/paper.toml"))];
+
+/// A whole simulated flight.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Scenario {
+    /// Short name, used in logs and summaries.
+    pub name: String,
+    /// Length of the flight, s.
+    pub duration_s: f64,
+    /// Rate of the control core, Hz.
+    pub control_rate_hz: f64,
+    /// Rate of the plant's integrator, Hz (an integer multiple of the control rate).
+    pub physics_rate_hz: f64,
+    /// Seed of the disturbances when none is given on the command line.
+    pub seed: u64,
+    /// The load's reference `p_ref`.
+    pub reference: HoverThenCircle,
+    /// The scheduled external force on the load.
+    #[serde(default)]
+    pub external_force: ForceProfile,
+    /// The random disturbances `d1`, `d2` (absent: none).
+    pub disturbance: Option<DisturbanceConfig>,
+    /// The physical plant.
+    pub plant: PlantParams,
+    /// The control core.
+    pub controller: ControllerConfig,
+    /// Windows over which the figures are computed.
+    pub metrics: Metrics,
+}
+
+/// Where the figures are measured.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Metrics {
+    /// Tracking RMS window `[start, end]`, s.
+    pub tracking_window_s: [f64; 2],
+}
+
+/// Why a scenario could not be loaded.
+#[derive(Debug, Error)]
+pub enum ScenarioError {
+    /// Neither a built-in name nor a readable file.
+    #[error("no scenario '{name}': not a built-in ({builtins}) and {path} cannot be read: {source}")]
+    NotFound {
+        /// What was asked for.
+        name: String,
+        /// The built-in names.
+        builtins: String,
+        /// The path tried.
+        path: PathBuf,
+        /// The IO error.
+        source: std::io::Error,
+    },
+    /// Not valid TOML, or fields missing, unknown or of the wrong type.
+    #[error("scenario {origin}: {source}")]
+    Parse {
+        /// File or built-in name.
+        origin: String,
+        /// The TOML error, with line and column.
+        source: Box<toml::de::Error>,
+    },
+    /// Parsed, but a value is out of range.
+    #[error("scenario {origin}: {reason}")]
+    Invalid {
+        /// File or built-in name.
+        origin: String,
+        /// What is wrong.
+        reason: String,
+    },
+}
+
+impl Scenario {
+    /// Loads `name_or_path`: a file under `config/` (`paper` -> `config/paper.toml`), a path to a TOML
+    /// file, or else a scenario built into the binary.
+    pub fn load(name_or_path: &str) -> Result<Self, ScenarioError> {
+        let as_path = Path::new(name_or_path);
+        let path = if as_path.extension().is_some() || as_path.components().count() > 1 {
+            as_path.to_path_buf()
+        } else {
+            Path::new("config").join(format!("{name_or_path}.toml"))
+        };
+        match std::fs::read_to_string(&path) {
+            Ok(text) => Self::parse(&text, &path.display().to_string()),
+            Err(source) => match BUILT_IN.iter().find(|(n, _)| *n == name_or_path) {
+                Some((n, text)) => Self::parse(text, &format!("built-in '{n}'")),
+                None => Err(ScenarioError::NotFound {
+                    name: name_or_path.to_string(),
+                    builtins: BUILT_IN.iter().map(|(n, _)| *n).collect::<Vec<_>>().join(", "),
+                    path,
+                    source,
+                }),
+            },
+        }
+    }
+
+    /// Parses and validates a scenario's TOML text; `origin` names it in errors.
+    pub fn parse(text: &str, origin: &str) -> Result<Self, ScenarioError> {
+        let scenario: Scenario =
+            toml::from_str(text).map_err(|e| ScenarioError::Parse { origin: origin.to_string(), source: Box::new(e) })?;
+        scenario.validate().map_err(|reason| ScenarioError::Invalid { origin: origin.to_string(), reason })?;
+        Ok(scenario)
+    }
+
+    /// Checks ranges and consistency.
+    pub fn validate(&self) -> Result<(), String> {
+        let positive = |name: &str, x: f64| if x.is_finite() && x > 0.0 { Ok(()) } else { Err(format!("{name} must be positive, got {x}")) };
+        positive("duration_s", self.duration_s)?;
+        positive("control_rate_hz", self.control_rate_hz)?;
+        positive("physics_rate_hz", self.physics_rate_hz)?;
+        if self.physics_rate_hz < 500.0 {
+            return Err(format!("physics_rate_hz must be at least 500, got {}", self.physics_rate_hz));
+        }
+        let ratio = self.physics_rate_hz / self.control_rate_hz;
+        if (ratio - ratio.round()).abs() > 1e-9 || ratio < 1.0 {
+            return Err(format!("physics_rate_hz ({}) must be an integer multiple of control_rate_hz ({})", self.physics_rate_hz, self.control_rate_hz));
+        }
+        positive("reference.period_s", self.reference.period_s)?;
+        if !(self.reference.blend_s > 0.0 && self.reference.radius_m >= 0.0) {
+            return Err("reference.blend_s must be positive and reference.radius_m non-negative".into());
+        }
+        if let Some(bad) = self.external_force.pushes.iter().position(|p| !p.is_valid()) {
+            return Err(format!("external_force.pushes[{bad}]: times must be ordered start <= full <= release <= end"));
+        }
+        self.plant.validate().map_err(|name| format!("plant.{name} is out of range"))?;
+        self.controller.validate().map_err(|e| format!("controller: {e}"))?;
+        let [a, b] = self.metrics.tracking_window_s;
+        if !(a < b) {
+            return Err("metrics.tracking_window_s must be [start, end] with start < end".into());
+        }
+        Ok(())
+    }
+
+    /// Control steps per physics step ratio.
+    pub fn physics_steps_per_control(&self) -> usize {
+        (self.physics_rate_hz / self.control_rate_hz).round() as usize
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn built_in_paper_parses_and_validates() {
+        let s = Scenario::parse(BUILT_IN[0].1, "built-in").unwrap();
+        assert_eq!(s.name, "paper");
+        assert_eq!(s.physics_steps_per_control(), 10);
+        assert_eq!(s.controller.system.vehicle_mass_kg, 2.0);
+        assert_eq!(s.plant.vehicle_inertia_kgm2, [0.025, 0.0636, 0.0809]);
+    }
+
+    #[test]
+    fn unknown_field_is_a_clear_error() {
+        let text = BUILT_IN[0].1.replace("duration_s = 30.0", "duration_s = 30.0\nduraton = 3");
+        let err = Scenario::parse(&text, "x.toml").unwrap_err().to_string();
+        assert!(err.contains("unknown field") && err.contains("duraton"), "{err}");
+    }
+
+    #[test]
+    fn out_of_range_value_is_a_clear_error() {
+        let text = BUILT_IN[0].1.replace("physics_rate_hz = 1000.0", "physics_rate_hz = 250.0");
+        let err = Scenario::parse(&text, "x.toml").unwrap_err().to_string();
+        assert!(err.contains("physics_rate_hz must be at least 500"), "{err}");
+        let text = BUILT_IN[0].1.replace("load_mass_kg = 1.0", "load_mass_kg = -1.0");
+        assert!(Scenario::parse(&text, "x.toml").is_err());
+    }
+
+    #[test]
+    fn missing_scenario_names_the_built_ins() {
+        let err = Scenario::load("no-such-scenario").unwrap_err().to_string();
+        assert!(err.contains("paper"), "{err}");
+    }
+}

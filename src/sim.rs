@@ -1,0 +1,121 @@
+//! The in-process closed loop: plant -> measurement -> control core -> setpoint -> plant.
+//!
+//! No IO here: [`run`] returns the rows, and the caller decides what to write.
+
+use crate::record::{Row, RowParts};
+use crate::scenario::Scenario;
+use slungload_core::{CompliantController, CoreError, Measurement};
+use slungload_sitl::plant::ExternalInputs;
+use slungload_sitl::{AttitudeTarget, Disturbances, Plant, PlantState, Vec3};
+
+/// How to run a scenario.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RunOptions {
+    /// Seed of the disturbances.
+    pub seed: u64,
+    /// Whether `d1`, `d2` act.
+    pub disturbances: bool,
+}
+
+/// One physics step, as the plant took it: for checking the plant against an independent model.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PhysicsStep {
+    /// Time at the start of the step, s.
+    pub t_s: f64,
+    /// Step length, s.
+    pub dt_s: f64,
+    /// State at the start.
+    pub before: PlantState,
+    /// State at the end.
+    pub after: PlantState,
+    /// Collective thrust over the step, N (along the body z axis as it turns during the step).
+    pub thrust_n: f64,
+    /// Forces from outside the rotors over the step.
+    pub external: ExternalInputs,
+    /// Cable tension at the end, N.
+    pub tension_n: f64,
+}
+
+/// Runs `scenario` to its end and returns one row per control step.
+pub fn run(scenario: &Scenario, options: RunOptions) -> Result<Vec<Row>, CoreError> {
+    run_observed(scenario, options, |_| {})
+}
+
+/// As [`run`], calling `observe` after every physics step.
+pub fn run_observed(scenario: &Scenario, options: RunOptions, mut observe: impl FnMut(&PhysicsStep)) -> Result<Vec<Row>, CoreError> {
+    let mut controller = CompliantController::new(scenario.controller)?;
+    let mode = scenario.controller.mode.name();
+    let dt_control = 1.0 / scenario.control_rate_hz;
+    let substeps = scenario.physics_steps_per_control();
+    let dt_physics = dt_control / substeps as f64;
+    let steps = (scenario.duration_s * scenario.control_rate_hz).round() as usize;
+
+    let start = scenario.reference.sample(0.0).position_ned_m;
+    let mut plant = Plant::new(scenario.plant, PlantState::hanging(start, scenario.plant.cable_length_m));
+    let mut disturbances = options
+        .disturbances
+        .then_some(scenario.disturbance)
+        .flatten()
+        .map(|cfg| Disturbances::new(cfg, options.seed));
+
+    let mut rows = Vec::with_capacity(steps + 1);
+    for k in 0..=steps {
+        let t = k as f64 * dt_control;
+        let s = *plant.state();
+        let measurement = Measurement {
+            vehicle_position_ned_m: s.vehicle_position_ned_m,
+            vehicle_velocity_ned_mps: s.vehicle_velocity_ned_mps,
+            vehicle_attitude: s.vehicle_attitude,
+            load_position_ned_m: s.load_position_ned_m,
+            load_velocity_ned_mps: s.load_velocity_ned_mps,
+        };
+        let reference = scenario.reference.sample(t);
+        let out = controller.step(&measurement, &reference, dt_control)?;
+        let force_true = scenario.external_force.force_at(t);
+        rows.push(Row::from(RowParts {
+            t,
+            load_position: &s.load_position_ned_m,
+            load_velocity: &s.load_velocity_ned_mps,
+            vehicle_position: &s.vehicle_position_ned_m,
+            vehicle_velocity: &s.vehicle_velocity_ned_mps,
+            cable_dir: &out.load.cable_dir_ned,
+            cable_rate: &out.load.cable_rate_ned_radps,
+            attitude: &s.vehicle_attitude,
+            reference: &reference.position_ned_m,
+            desired: &out.desired.position_ned_m,
+            force_true: &force_true,
+            force_estimate: out.force_estimate_ned_n.as_ref(),
+            thrust_n: plant.thrust_n(),
+            setpoint_attitude: &out.setpoint.attitude,
+            setpoint_thrust_n: out.setpoint.thrust_n,
+            tension_n: plant.tension_n(),
+            mode,
+            cable_dir_desired: &out.cable_dir_desired_ned,
+            saturated: out.setpoint.saturated,
+        }));
+        if k == steps {
+            break;
+        }
+        let target = AttitudeTarget { attitude: out.setpoint.attitude, thrust_n: out.setpoint.thrust_n, body_rate_ff_radps: None };
+        for i in 0..substeps {
+            let tp = t + i as f64 * dt_physics;
+            let (d1, d2) = disturbances.as_mut().map_or((Vec3::zeros(), Vec3::zeros()), |d| d.at(tp));
+            let external = ExternalInputs {
+                load_force_ned_n: scenario.external_force.force_at(tp) + d1,
+                cable_accel_disturbance_radps2: d2,
+            };
+            let before = *plant.state();
+            plant.step(&target, &external, dt_physics);
+            observe(&PhysicsStep {
+                t_s: tp,
+                dt_s: dt_physics,
+                before,
+                after: *plant.state(),
+                thrust_n: plant.thrust_n(),
+                external,
+                tension_n: plant.tension_n(),
+            });
+        }
+    }
+    Ok(rows)
+}

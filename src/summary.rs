@@ -1,0 +1,137 @@
+//! The figures of a flight (`summary.json`), computed from its rows.
+
+use crate::record::Row;
+use crate::scenario::Scenario;
+use serde::{Deserialize, Serialize};
+use slungload_core::Vec3;
+
+/// Figures at the end of one constant-force hold.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct HoldFigures {
+    /// Time of the end of the hold, s.
+    pub t_s: f64,
+    /// True external force, N, NED.
+    pub f_ext_n: [f64; 3],
+    /// Estimated force, N, NED (absent without an estimator).
+    pub f_hat_n: Option<[f64; 3]>,
+    /// `|f_hat - f_ext|`, N.
+    pub estimation_error_n: Option<f64>,
+    /// `p_des - p_ref`, m: how far the admittance filter moved the desired position.
+    pub compliant_offset_m: [f64; 3],
+    /// `K^-1 f_ext`, m: the compliance asked for.
+    pub expected_offset_m: [f64; 3],
+    /// `|(p_des - p_ref) - K^-1 f_ext| / |K^-1 f_ext|`.
+    pub compliance_error_ratio: f64,
+    /// `|p_L - p_ref|`, m: how far the load actually yielded.
+    pub load_displacement_m: f64,
+}
+
+/// The figures of a whole flight.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Summary {
+    /// Scenario name.
+    pub scenario: String,
+    /// `transferred` or `baseline`.
+    pub mode: String,
+    /// The flight controller that was transferred.
+    pub flight_controller: String,
+    /// The estimator's momentum (`total` or `load`).
+    pub estimator: String,
+    /// How the estimate enters eq. 16 (`full` or `seed`).
+    pub compensation: String,
+    /// Disturbance seed.
+    pub seed: u64,
+    /// Whether `d1`, `d2` acted.
+    pub disturbances: bool,
+    /// Window of the tracking figure, s.
+    pub tracking_window_s: [f64; 2],
+    /// RMS of `|p_L - p_des|` over the window, m.
+    pub tracking_rms_m: f64,
+    /// Largest `|p_L - p_des|` over the window, m.
+    pub tracking_max_m: f64,
+    /// One entry per push.
+    pub holds: Vec<HoldFigures>,
+    /// Largest vehicle tilt, deg.
+    pub max_tilt_deg: f64,
+    /// Largest cable angle from vertical, deg.
+    pub max_cable_angle_deg: f64,
+    /// Smallest and largest cable tension, N.
+    pub tension_range_n: [f64; 2],
+    /// Share of control steps whose setpoint hit a limit.
+    pub saturated_fraction: f64,
+    /// Simulated seconds per wall-clock second (filled in by the command that timed the run).
+    pub realtime_factor: Option<f64>,
+}
+
+fn arr(v: &Vec3) -> [f64; 3] {
+    [v.x, v.y, v.z]
+}
+
+impl Summary {
+    /// Computes the figures of `rows`, a flight of `scenario`.
+    pub fn of(scenario: &Scenario, rows: &[Row], seed: u64, disturbances: bool) -> Self {
+        let [w0, w1] = scenario.metrics.tracking_window_s;
+        let errors: Vec<f64> = rows
+            .iter()
+            .filter(|r| r.t >= w0 - 1e-9 && r.t <= w1 + 1e-9)
+            .map(|r| (r.load_position() - r.desired()).norm())
+            .collect();
+        let tracking_rms_m = (errors.iter().map(|e| e * e).sum::<f64>() / errors.len().max(1) as f64).sqrt();
+        let stiffness = Vec3::from(scenario.controller.admittance.stiffness_npm);
+        let holds = scenario
+            .external_force
+            .pushes
+            .iter()
+            .filter_map(|push| {
+                let row = rows.iter().rev().find(|r| r.t <= push.release_s + 1e-9)?;
+                let f = row.force_true();
+                let f_hat = row.force_estimate();
+                let offset = row.desired() - row.reference();
+                let expected = f.component_div(&stiffness);
+                Some(HoldFigures {
+                    t_s: row.t,
+                    f_ext_n: arr(&f),
+                    f_hat_n: f_hat.as_ref().map(arr),
+                    estimation_error_n: f_hat.map(|e| (e - f).norm()),
+                    compliant_offset_m: arr(&offset),
+                    expected_offset_m: arr(&expected),
+                    compliance_error_ratio: (offset - expected).norm() / expected.norm().max(1e-12),
+                    load_displacement_m: (row.load_position() - row.reference()).norm(),
+                })
+            })
+            .collect();
+        let max_tilt_deg = rows
+            .iter()
+            .map(|r| (r.attitude() * Vec3::z()).z.clamp(-1.0, 1.0).acos().to_degrees())
+            .fold(0.0, f64::max);
+        let max_cable_angle_deg = rows.iter().map(|r| r.cable_dir().z.clamp(-1.0, 1.0).acos().to_degrees()).fold(0.0, f64::max);
+        let tension_range_n = [
+            rows.iter().map(|r| r.tension_n).fold(f64::INFINITY, f64::min),
+            rows.iter().map(|r| r.tension_n).fold(0.0, f64::max),
+        ];
+        let c = &scenario.controller;
+        Summary {
+            scenario: scenario.name.clone(),
+            mode: c.mode.name().to_string(),
+            flight_controller: config_name(&c.flight_controller),
+            estimator: config_name(&c.estimator.momentum),
+            compensation: config_name(&c.compensation),
+            seed,
+            disturbances,
+            tracking_window_s: [w0, w1],
+            tracking_rms_m,
+            tracking_max_m: errors.iter().copied().fold(0.0, f64::max),
+            holds,
+            max_tilt_deg,
+            max_cable_angle_deg,
+            tension_range_n,
+            saturated_fraction: rows.iter().filter(|r| r.sp_saturated != 0).count() as f64 / rows.len().max(1) as f64,
+            realtime_factor: None,
+        }
+    }
+}
+
+/// A config enum by the name it has in TOML (serde writes it as a bare string).
+fn config_name<T: Serialize>(value: &T) -> String {
+    serde_json::to_value(value).ok().and_then(|v| v.as_str().map(str::to_string)).unwrap_or_default()
+}
