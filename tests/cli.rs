@@ -1,0 +1,107 @@
+//! The `slungload` binary as a user runs it.
+
+use std::path::Path;
+use std::process::{Command, Output};
+
+fn slungload(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_slungload")).args(args).output().expect("the binary runs")
+}
+
+fn stderr(o: &Output) -> String {
+    String::from_utf8_lossy(&o.stderr).into_owned()
+}
+
+const COLUMNS: &str = "t,p_l_x,p_l_y,p_l_z,v_l_x,v_l_y,v_l_z,p_v_x,p_v_y,p_v_z,v_v_x,v_v_y,v_v_z,q_x,q_y,q_z,w_l_x,w_l_y,w_l_z,att_w,att_x,att_y,att_z,p_ref_x,p_ref_y,p_ref_z,p_des_x,p_des_y,p_des_z,f_ext_x,f_ext_y,f_ext_z,f_hat_x,f_hat_y,f_hat_z,thrust_n,sp_w,sp_x,sp_y,sp_z,sp_thrust_n,tension_n,mode";
+
+#[test]
+fn sim_writes_csv_summary_and_plots() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("paper");
+    let o = slungload(&["sim", "--scenario", "paper", "--duration", "6", "--out", out.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    assert!(stdout.contains("real-time factor"), "{stdout}");
+
+    let csv = std::fs::read_to_string(out.join("state.csv")).unwrap();
+    let header = csv.lines().next().unwrap();
+    assert!(header.starts_with(COLUMNS), "header: {header}");
+    // One row per control step at 100 Hz over 6 s, plus the header.
+    assert_eq!(csv.lines().count(), 602);
+    let width = header.split(',').count();
+    assert!(csv.lines().all(|l| l.split(',').count() == width), "every row has every column");
+
+    let summary: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap()).unwrap();
+    assert!(summary["tracking_rms_m"].as_f64().unwrap() > 0.0);
+    assert!(summary["realtime_factor"].as_f64().unwrap() > 1.0);
+    assert_eq!(summary["mode"], "transferred");
+
+    for png in ["force.png", "load_position.png", "cable_direction.png", "path_3d.png", "attitude.png", "cable_thrust.png", "vehicle_thrust.png"] {
+        let bytes = std::fs::read(out.join(png)).unwrap_or_else(|_| panic!("{png} missing"));
+        assert!(bytes.len() > 10_000 && bytes.starts_with(b"\x89PNG"), "{png} is not a real plot");
+    }
+}
+
+#[test]
+fn baseline_leaves_the_estimate_columns_empty() {
+    let dir = tempfile::tempdir().unwrap();
+    let o = slungload(&["sim", "--controller", "baseline", "--duration", "1", "--no-plots", "--out", dir.path().to_str().unwrap()]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let rows = slungload::output::read_state_csv(&dir.path().join("state.csv")).unwrap();
+    assert!(rows.iter().all(|r| r.force_estimate().is_none() && r.mode == "baseline"));
+}
+
+#[test]
+fn bad_arguments_are_a_clear_error_not_a_panic() {
+    for args in [
+        vec!["sim"],
+        vec!["sim", "--out", "x", "--controller", "bogus"],
+        vec!["sim", "--out", "x", "--flight-controller", "nope"],
+        vec!["sim", "--out", "x", "--seed", "-3"],
+        vec!["fly"],
+    ] {
+        let o = slungload(&args);
+        assert!(!o.status.success(), "{args:?} must fail");
+        let e = stderr(&o);
+        assert!(!e.contains("panicked"), "{args:?}: {e}");
+        assert!(e.contains("error"), "{args:?}: {e}");
+    }
+}
+
+#[test]
+fn bad_scenarios_are_a_clear_error_not_a_panic() {
+    let dir = tempfile::tempdir().unwrap();
+    let write = |name: &str, text: &str| {
+        let p = dir.path().join(name);
+        std::fs::write(&p, text).unwrap();
+        p
+    };
+    let paper = std::fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).join("config/paper.toml")).unwrap();
+    let cases = [
+        (write("garbage.toml", "this is = = not toml"), "garbage.toml"),
+        (write("nan.toml", &paper.replace("duration_s = 30.0", "duration_s = nan")), "duration_s must be positive"),
+        (write("mass.toml", &paper.replace("vehicle_mass_kg = 2.0", "vehicle_mass_kg = 0.0")), "vehicle_mass_kg"),
+        (write("typo.toml", &paper.replace("[controller.gains]", "[controller.gain]")), "unknown field"),
+    ];
+    for (path, expect) in cases {
+        let o = slungload(&["sim", "--scenario", path.to_str().unwrap(), "--out", dir.path().join("o").to_str().unwrap()]);
+        let e = stderr(&o);
+        assert_eq!(o.status.code(), Some(1), "{}: {e}", path.display());
+        assert!(e.contains(expect) && !e.contains("panicked"), "{}: {e}", path.display());
+    }
+    let o = slungload(&["sim", "--scenario", "no-such", "--out", "x"]);
+    assert!(!o.status.success() && stderr(&o).contains("built-in"), "{}", stderr(&o));
+    let o = slungload(&["sim", "--duration=-1", "--out", dir.path().join("o").to_str().unwrap()]);
+    assert!(!o.status.success() && stderr(&o).contains("duration_s"), "{}", stderr(&o));
+}
+
+#[test]
+fn help_documents_the_subcommands() {
+    let o = slungload(&["--help"]);
+    assert!(o.status.success());
+    assert!(String::from_utf8_lossy(&o.stdout).contains("sim"));
+    let o = slungload(&["sim", "--help"]);
+    let text = String::from_utf8_lossy(&o.stdout);
+    for flag in ["--scenario", "--controller", "--flight-controller", "--seed", "--no-disturbance", "--duration", "--out"] {
+        assert!(text.contains(flag), "sim --help lacks {flag}");
+    }
+}
