@@ -108,6 +108,8 @@ pub struct Plant {
     torque_frd_nm: Vec3,
     tension_n: f64,
     autopilot: AttitudeController,
+    /// False once the load is released: the load then flies free and the cable carries nothing.
+    load_attached: bool,
 }
 
 /// Time derivative of the mechanical state.
@@ -133,8 +135,15 @@ impl Plant {
             torque_frd_nm: Vec3::zeros(),
             tension_n: params.load_mass_kg * params.gravity_mps2,
             autopilot: AttitudeController::new(params.autopilot),
+            load_attached: true,
             params,
         }
+    }
+
+    /// Releases the load: from now on the vehicle flies bare and the load falls on its own.
+    pub fn release_load(&mut self) {
+        self.load_attached = false;
+        self.tension_n = 0.0;
     }
 
     /// The mechanical state.
@@ -201,7 +210,7 @@ impl Plant {
 
     fn integrate(&mut self, external: &ExternalInputs, dt_s: f64) {
         // The cable can pull only if it is at full length at the start of the step.
-        let taut = self.cable_taut();
+        let taut = self.load_attached && self.cable_taut();
         let s0 = self.state;
         let k1 = self.rates(&s0, external, taut);
         let s1 = advance(&s0, &k1, dt_s * 0.5);
@@ -219,8 +228,10 @@ impl Plant {
             load_accel: k1.load_accel + (k2.load_accel + k3.load_accel) * 2.0 + k4.load_accel,
         };
         self.state = advance(&s0, &sum, dt_s / 6.0);
-        self.enforce_cable(taut);
-        self.tension_n = self.tension(&self.state, external, self.cable_taut()).0;
+        if self.load_attached {
+            self.enforce_cable(taut);
+            self.tension_n = self.tension(&self.state, external, self.cable_taut()).0;
+        }
     }
 
     /// Forces on each body other than the cable's: (vehicle, load), N, NED.
@@ -449,6 +460,27 @@ mod tests {
         assert!((plant.state().vehicle_position_ned_m - s.vehicle_position_ned_m).norm() < 1e-9);
         assert!(plant.state().vehicle_attitude.angle() < 1e-12);
         assert!((plant.tension_n() - 9.81).abs() < 1e-9);
+    }
+
+    /// A released load falls free and pulls nothing: the vehicle alone holds hover at its own weight.
+    #[test]
+    fn released_load_falls_away() {
+        let p = params(9.81);
+        let s = PlantState::hanging(Vec3::new(0.0, 0.0, -3.0), p.cable_length_m);
+        let mut plant = Plant::new(p, s);
+        plant.release_load();
+        // Rotors already at the bare vehicle's hover thrust.
+        plant.step_mechanics(2.0 * 9.81, Vec3::zeros(), &ExternalInputs::default(), 1e-3);
+        let s = *plant.state();
+        let target = AttitudeTarget { attitude: Quat::identity(), thrust_n: 2.0 * 9.81, body_rate_ff_radps: None };
+        for _ in 0..1000 {
+            plant.step(&target, &ExternalInputs::default(), 1e-3);
+        }
+        assert!((plant.state().vehicle_position_ned_m - s.vehicle_position_ned_m).norm() < 1e-9);
+        let fallen = plant.state().load_position_ned_m.z - s.load_position_ned_m.z;
+        let expected = s.load_velocity_ned_mps.z * 1.0 + 0.5 * 9.81;
+        assert!((fallen - expected).abs() < 1e-6, "fell {fallen} m, expected {expected} m");
+        assert_eq!(plant.tension_n(), 0.0);
     }
 
     /// A tilt step is tracked like a stock autopilot: within 10 % by 0.5 s, no overshoot beyond 20 %.
