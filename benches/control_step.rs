@@ -19,18 +19,41 @@ fn control_step(c: &mut Criterion) {
         load_velocity_ned_mps: Vec3::new(0.2, 0.3, 0.01),
     };
     let reference = scenario.reference.sample(10.0);
-    c.bench_function("control_step (estimator + admittance + transfer + limits)", |b| {
-        b.iter(|| controller.step(black_box(&measurement), black_box(&reference), black_box(0.01)).unwrap())
-    });
+    c.bench_function(
+        "control_step (estimator + admittance + transfer + limits)",
+        |b| {
+            b.iter(|| {
+                controller
+                    .step(
+                        black_box(&measurement),
+                        black_box(&reference),
+                        black_box(0.01),
+                    )
+                    .unwrap()
+            })
+        },
+    );
 }
 
 fn paper_flight(c: &mut Criterion) {
     let scenario = Scenario::load("paper").unwrap();
     let mut group = c.benchmark_group("sim");
     group.sample_size(20);
-    group.bench_function("paper scenario, 30 s at 1 kHz physics / 100 Hz control", |b| {
-        b.iter(|| sim::run(black_box(&scenario), RunOptions { seed: 1, disturbances: true }).unwrap())
-    });
+    group.bench_function(
+        "paper scenario, 30 s at 1 kHz physics / 100 Hz control",
+        |b| {
+            b.iter(|| {
+                sim::run(
+                    black_box(&scenario),
+                    RunOptions {
+                        seed: 1,
+                        disturbances: true,
+                    },
+                )
+                .unwrap()
+            })
+        },
+    );
     group.finish();
 }
 

@@ -14,7 +14,11 @@ use std::path::PathBuf;
 use std::time::Instant;
 
 #[derive(Parser)]
-#[command(name = "slungload", version, about = "Compliant control of a drone's slung load: the transferred flight controller, its plant and its tools")]
+#[command(
+    name = "slungload",
+    version,
+    about = "Compliant control of a drone's slung load: the transferred flight controller, its plant and its tools"
+)]
 struct Cli {
     #[command(subcommand)]
     command: Command,
@@ -95,7 +99,9 @@ enum CompensationArg {
 
 fn main() -> std::process::ExitCode {
     tracing_subscriber::fmt()
-        .with_env_filter(tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()))
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()),
+        )
         .with_writer(std::io::stderr)
         .init();
     match run(Cli::parse()) {
@@ -142,8 +148,13 @@ fn sim_command(args: SimArgs) -> Result<()> {
     if let Some(d) = args.duration {
         scenario.duration_s = d;
     }
-    scenario.validate().map_err(|reason| anyhow::anyhow!("scenario {}: {reason}", args.scenario))?;
-    let options = RunOptions { seed: args.seed.unwrap_or(scenario.seed), disturbances: !args.no_disturbance };
+    scenario
+        .validate()
+        .map_err(|reason| anyhow::anyhow!("scenario {}: {reason}", args.scenario))?;
+    let options = RunOptions {
+        seed: args.seed.unwrap_or(scenario.seed),
+        disturbances: !args.no_disturbance,
+    };
 
     tracing::info!(scenario = %scenario.name, mode = scenario.controller.mode.name(), seed = options.seed, "simulating {} s", scenario.duration_s);
     let started = Instant::now();
@@ -151,7 +162,8 @@ fn sim_command(args: SimArgs) -> Result<()> {
     let elapsed = started.elapsed().as_secs_f64();
     let realtime_factor = scenario.duration_s / elapsed.max(1e-9);
 
-    std::fs::create_dir_all(&args.out).with_context(|| format!("cannot create {}", args.out.display()))?;
+    std::fs::create_dir_all(&args.out)
+        .with_context(|| format!("cannot create {}", args.out.display()))?;
     let mut summary = Summary::of(&scenario, &rows, options.seed, options.disturbances);
     summary.realtime_factor = Some(realtime_factor);
     output::write_state_csv(&args.out.join("state.csv"), &rows)?;
@@ -161,10 +173,25 @@ fn sim_command(args: SimArgs) -> Result<()> {
         tracing::info!("wrote {} plots", files.len());
     }
 
-    println!("scenario {} ({}, {}), seed {}, disturbances {}", summary.scenario, summary.mode, summary.flight_controller, summary.seed, if summary.disturbances { "on" } else { "off" });
-    println!("  tracking RMS |p_L - p_des| over [{}, {}] s: {:.4} m (max {:.4} m)", summary.tracking_window_s[0], summary.tracking_window_s[1], summary.tracking_rms_m, summary.tracking_max_m);
+    println!(
+        "scenario {} ({}, {}), seed {}, disturbances {}",
+        summary.scenario,
+        summary.mode,
+        summary.flight_controller,
+        summary.seed,
+        if summary.disturbances { "on" } else { "off" }
+    );
+    println!(
+        "  tracking RMS |p_L - p_des| over [{}, {}] s: {:.4} m (max {:.4} m)",
+        summary.tracking_window_s[0],
+        summary.tracking_window_s[1],
+        summary.tracking_rms_m,
+        summary.tracking_max_m
+    );
     for (i, h) in summary.holds.iter().enumerate() {
-        let est = h.estimation_error_n.map_or("-".to_string(), |e| format!("{e:.3} N"));
+        let est = h
+            .estimation_error_n
+            .map_or("-".to_string(), |e| format!("{e:.3} N"));
         println!(
             "  push {} at t = {:.2} s: |f_hat - f_ext| = {est}, p_des - p_ref off K^-1 f by {:.1} %, load displaced {:.3} m",
             i + 1,
@@ -173,8 +200,19 @@ fn sim_command(args: SimArgs) -> Result<()> {
             h.load_displacement_m
         );
     }
-    println!("  max tilt {:.1} deg, max cable angle {:.1} deg, tension {:.2}..{:.2} N", summary.max_tilt_deg, summary.max_cable_angle_deg, summary.tension_range_n[0], summary.tension_range_n[1]);
-    println!("  real-time factor {:.0}x ({:.1} ms for {} s)", realtime_factor, elapsed * 1e3, scenario.duration_s);
+    println!(
+        "  max tilt {:.1} deg, max cable angle {:.1} deg, tension {:.2}..{:.2} N",
+        summary.max_tilt_deg,
+        summary.max_cable_angle_deg,
+        summary.tension_range_n[0],
+        summary.tension_range_n[1]
+    );
+    println!(
+        "  real-time factor {:.0}x ({:.1} ms for {} s)",
+        realtime_factor,
+        elapsed * 1e3,
+        scenario.duration_s
+    );
     println!("  wrote {}", args.out.display());
     Ok(())
 }

@@ -30,24 +30,38 @@ pub enum OutputError {
 
 /// Writes `rows` as CSV with a header line.
 pub fn write_state_csv(path: &Path, rows: &[Row]) -> Result<(), OutputError> {
-    let csv_err = |source| OutputError::Csv { path: path.display().to_string(), source };
+    let csv_err = |source| OutputError::Csv {
+        path: path.display().to_string(),
+        source,
+    };
     let mut w = csv::Writer::from_path(path).map_err(csv_err)?;
     for row in rows {
         w.serialize(row).map_err(csv_err)?;
     }
-    w.flush().map_err(|source| OutputError::Io { path: path.display().to_string(), source })
+    w.flush().map_err(|source| OutputError::Io {
+        path: path.display().to_string(),
+        source,
+    })
 }
 
 /// Reads a `state.csv` back.
 pub fn read_state_csv(path: &Path) -> Result<Vec<Row>, OutputError> {
-    let csv_err = |source| OutputError::Csv { path: path.display().to_string(), source };
+    let csv_err = |source| OutputError::Csv {
+        path: path.display().to_string(),
+        source,
+    };
     let mut r = csv::Reader::from_path(path).map_err(csv_err)?;
-    r.deserialize().collect::<Result<Vec<Row>, _>>().map_err(csv_err)
+    r.deserialize()
+        .collect::<Result<Vec<Row>, _>>()
+        .map_err(csv_err)
 }
 
 /// Writes the summary as pretty JSON.
 pub fn write_summary(path: &Path, summary: &Summary) -> Result<(), OutputError> {
-    let io_err = |source| OutputError::Io { path: path.display().to_string(), source };
+    let io_err = |source| OutputError::Io {
+        path: path.display().to_string(),
+        source,
+    };
     let mut w = BufWriter::new(File::create(path).map_err(io_err)?);
     serde_json::to_writer_pretty(&mut w, summary).map_err(|e| io_err(e.into()))?;
     writeln!(w).map_err(io_err)?;

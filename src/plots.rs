@@ -31,20 +31,41 @@ const SOLID: RGBColor = RGBColor(31, 119, 180);
 const DESIRED: RGBColor = RGBColor(214, 39, 40);
 const THIRD: RGBColor = RGBColor(44, 160, 44);
 
-fn series<'a>(rows: &[Row], label: &'a str, color: RGBColor, dashed: bool, f: impl Fn(&Row) -> Option<f64>) -> Series<'a> {
-    Series { label, points: rows.iter().filter_map(|r| Some((r.t, f(r)?))).collect(), color, dashed }
+fn series<'a>(
+    rows: &[Row],
+    label: &'a str,
+    color: RGBColor,
+    dashed: bool,
+    f: impl Fn(&Row) -> Option<f64>,
+) -> Series<'a> {
+    Series {
+        label,
+        points: rows.iter().filter_map(|r| Some((r.t, f(r)?))).collect(),
+        color,
+        dashed,
+    }
 }
 
 fn draw_time_series(path: &Path, title: &str, panels: &[Panel<'_>]) -> Result<(), PlotError> {
-    let err = |e: &dyn std::fmt::Display| PlotError { file: path.display().to_string(), message: e.to_string() };
+    let err = |e: &dyn std::fmt::Display| PlotError {
+        file: path.display().to_string(),
+        message: e.to_string(),
+    };
     let height = 260 * panels.len() as u32 + 40;
     let root = BitMapBackend::new(path, (1000, height)).into_drawing_area();
     root.fill(&WHITE).map_err(|e| err(&e))?;
-    let root = root.titled(title, ("sans-serif", 22)).map_err(|e| err(&e))?;
+    let root = root
+        .titled(title, ("sans-serif", 22))
+        .map_err(|e| err(&e))?;
     let areas = root.split_evenly((panels.len(), 1));
     for (panel, area) in panels.iter().zip(areas.iter()) {
         let all = panel.series.iter().flat_map(|s| s.points.iter());
-        let (mut t0, mut t1, mut y0, mut y1) = (f64::INFINITY, f64::NEG_INFINITY, f64::INFINITY, f64::NEG_INFINITY);
+        let (mut t0, mut t1, mut y0, mut y1) = (
+            f64::INFINITY,
+            f64::NEG_INFINITY,
+            f64::INFINITY,
+            f64::NEG_INFINITY,
+        );
         for &(t, y) in all {
             t0 = t0.min(t);
             t1 = t1.max(t);
@@ -61,7 +82,12 @@ fn draw_time_series(path: &Path, title: &str, panels: &[Panel<'_>]) -> Result<()
             .y_label_area_size(60)
             .build_cartesian_2d(t0..t1.max(t0 + 1e-9), (y0 - pad)..(y1 + pad))
             .map_err(|e| err(&e))?;
-        chart.configure_mesh().x_desc("t [s]").y_desc(panel.y_label).draw().map_err(|e| err(&e))?;
+        chart
+            .configure_mesh()
+            .x_desc("t [s]")
+            .y_desc(panel.y_label)
+            .draw()
+            .map_err(|e| err(&e))?;
         for s in &panel.series {
             let style = ShapeStyle::from(&s.color).stroke_width(2);
             let color = s.color;
@@ -90,13 +116,16 @@ fn draw_time_series(path: &Path, title: &str, panels: &[Panel<'_>]) -> Result<()
     root.present().map_err(|e| err(&e))
 }
 
+/// A labelled vector quantity of a row, per axis (`None` where it does not exist).
+type Quantity<'a> = (&'a str, fn(&Row) -> [Option<f64>; 3]);
+
 /// Three panels (x, y, z) comparing an actual and a desired vector.
 fn xyz_panels<'a>(
     rows: &[Row],
     labels: [&'a str; 3],
-    actual: (&'a str, fn(&Row) -> [Option<f64>; 3]),
-    desired: (&'a str, fn(&Row) -> [Option<f64>; 3]),
-    third: Option<(&'a str, fn(&Row) -> [Option<f64>; 3])>,
+    actual: Quantity<'a>,
+    desired: Quantity<'a>,
+    third: Option<Quantity<'a>>,
 ) -> Vec<Panel<'a>> {
     (0..3)
         .map(|i| {
@@ -107,7 +136,10 @@ fn xyz_panels<'a>(
             if let Some((label, f)) = third {
                 s.push(series(rows, label, THIRD, true, |r| f(r)[i]));
             }
-            Panel { y_label: labels[i], series: s }
+            Panel {
+                y_label: labels[i],
+                series: s,
+            }
         })
         .collect()
 }
@@ -119,7 +151,11 @@ fn some3(v: [f64; 3]) -> [Option<f64>; 3] {
 /// Euler angles (roll, pitch, yaw) in degrees, ZYX as PX4 logs them.
 fn euler_deg(q: &slungload_core::Quat) -> [Option<f64>; 3] {
     let (r, p, y) = q.euler_angles();
-    [Some(r.to_degrees()), Some(p.to_degrees()), Some(y.to_degrees())]
+    [
+        Some(r.to_degrees()),
+        Some(p.to_degrees()),
+        Some(y.to_degrees()),
+    ]
 }
 
 /// Writes every figure of the flight into `dir`; returns the files written.
@@ -148,8 +184,12 @@ pub fn write_all(dir: &Path, rows: &[Row]) -> Result<Vec<String>, PlotError> {
             rows,
             ["north [m]", "east [m]", "down [m]"],
             ("actual p_L", |r| some3([r.p_l_x, r.p_l_y, r.p_l_z])),
-            ("desired p_des", |r| some3([r.p_des_x, r.p_des_y, r.p_des_z])),
-            Some(("reference p_ref", |r| some3([r.p_ref_x, r.p_ref_y, r.p_ref_z]))),
+            ("desired p_des", |r| {
+                some3([r.p_des_x, r.p_des_y, r.p_des_z])
+            }),
+            Some(("reference p_ref", |r| {
+                some3([r.p_ref_x, r.p_ref_y, r.p_ref_z])
+            })),
         ),
     )?;
     out(
@@ -180,7 +220,13 @@ pub fn write_all(dir: &Path, rows: &[Row]) -> Result<Vec<String>, PlotError> {
         xyz_panels(
             rows,
             ["T_L q_x [N]", "T_L q_y [N]", "T_L q_z [N]"],
-            ("T_L q", |r| some3([r.tension_n * r.q_x, r.tension_n * r.q_y, r.tension_n * r.q_z])),
+            ("T_L q", |r| {
+                some3([
+                    r.tension_n * r.q_x,
+                    r.tension_n * r.q_y,
+                    r.tension_n * r.q_z,
+                ])
+            }),
             ("|T_L|", |r| [None, None, Some(r.tension_n)]),
             None,
         ),
@@ -203,24 +249,45 @@ pub fn write_all(dir: &Path, rows: &[Row]) -> Result<Vec<String>, PlotError> {
 
 /// The 3D path of reference, load and vehicle (Figs. 5, 12), drawn with height up.
 fn draw_path_3d(path: &Path, rows: &[Row]) -> Result<(), PlotError> {
-    let err = |e: &dyn std::fmt::Display| PlotError { file: path.display().to_string(), message: e.to_string() };
+    let err = |e: &dyn std::fmt::Display| PlotError {
+        file: path.display().to_string(),
+        message: e.to_string(),
+    };
     let root = BitMapBackend::new(path, (900, 800)).into_drawing_area();
     root.fill(&WHITE).map_err(|e| err(&e))?;
     let bounds = |f: fn(&Row) -> [f64; 3]| {
-        rows.iter().map(f).fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), p| {
-            (p.iter().copied().fold(lo, f64::min), p.iter().copied().fold(hi, f64::max))
-        })
+        rows.iter()
+            .map(f)
+            .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), p| {
+                (
+                    p.iter().copied().fold(lo, f64::min),
+                    p.iter().copied().fold(hi, f64::max),
+                )
+            })
     };
     // North, east and height (up = -down) of the three paths.
     let ne = |r: &Row| [r.p_l_x, r.p_l_y, r.p_ref_x, r.p_ref_y, r.p_v_x, r.p_v_y];
     let (h_lo, h_hi) = bounds(|r| [-r.p_l_z, -r.p_v_z, -r.p_ref_z]);
-    let (lo, hi) = rows.iter().map(ne).fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), p| {
-        (p.iter().copied().fold(lo, f64::min), p.iter().copied().fold(hi, f64::max))
-    });
+    let (lo, hi) = rows
+        .iter()
+        .map(ne)
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), p| {
+            (
+                p.iter().copied().fold(lo, f64::min),
+                p.iter().copied().fold(hi, f64::max),
+            )
+        });
     let mut chart = ChartBuilder::on(&root)
-        .caption("3D path: reference, load and vehicle (Figs. 5, 12)", ("sans-serif", 22))
+        .caption(
+            "3D path: reference, load and vehicle (Figs. 5, 12)",
+            ("sans-serif", 22),
+        )
         .margin(20)
-        .build_cartesian_3d((lo - 0.2)..(hi + 0.2), (h_lo - 0.2)..(h_hi + 0.2), (lo - 0.2)..(hi + 0.2))
+        .build_cartesian_3d(
+            (lo - 0.2)..(hi + 0.2),
+            (h_lo - 0.2)..(h_hi + 0.2),
+            (lo - 0.2)..(hi + 0.2),
+        )
         .map_err(|e| err(&e))?;
     chart.with_projection(|mut p| {
         p.pitch = 0.5;
@@ -228,20 +295,37 @@ fn draw_path_3d(path: &Path, rows: &[Row]) -> Result<(), PlotError> {
         p.scale = 0.85;
         p.into_matrix()
     });
-    chart.configure_axes().x_labels(5).y_labels(5).z_labels(5).draw().map_err(|e| err(&e))?;
+    chart
+        .configure_axes()
+        .x_labels(5)
+        .y_labels(5)
+        .z_labels(5)
+        .draw()
+        .map_err(|e| err(&e))?;
     // Plotters' 3D axes are (x, y-up, z): north, height, east.
-    let paths: [(&str, RGBColor, fn(&Row) -> (f64, f64, f64)); 3] = [
-        ("reference p_ref", THIRD, |r| (r.p_ref_x, -r.p_ref_z, r.p_ref_y)),
+    type Path3 = fn(&Row) -> (f64, f64, f64);
+    let paths: [(&str, RGBColor, Path3); 3] = [
+        ("reference p_ref", THIRD, |r| {
+            (r.p_ref_x, -r.p_ref_z, r.p_ref_y)
+        }),
         ("load p_L", SOLID, |r| (r.p_l_x, -r.p_l_z, r.p_l_y)),
         ("vehicle p_V", DESIRED, |r| (r.p_v_x, -r.p_v_z, r.p_v_y)),
     ];
     for (label, color, f) in paths {
         chart
-            .draw_series(LineSeries::new(rows.iter().map(f), ShapeStyle::from(&color).stroke_width(2)))
+            .draw_series(LineSeries::new(
+                rows.iter().map(f),
+                ShapeStyle::from(&color).stroke_width(2),
+            ))
             .map_err(|e| err(&e))?
             .label(label)
             .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], color));
     }
-    chart.configure_series_labels().border_style(BLACK).background_style(WHITE.mix(0.8)).draw().map_err(|e| err(&e))?;
+    chart
+        .configure_series_labels()
+        .border_style(BLACK)
+        .background_style(WHITE.mix(0.8))
+        .draw()
+        .map_err(|e| err(&e))?;
     root.present().map_err(|e| err(&e))
 }

@@ -176,11 +176,15 @@ impl Row {
     }
     /// Vehicle attitude.
     pub fn attitude(&self) -> Quat {
-        Quat::from_quaternion(nalgebra::Quaternion::new(self.att_w, self.att_x, self.att_y, self.att_z))
+        Quat::from_quaternion(nalgebra::Quaternion::new(
+            self.att_w, self.att_x, self.att_y, self.att_z,
+        ))
     }
     /// Setpoint attitude.
     pub fn setpoint_attitude(&self) -> Quat {
-        Quat::from_quaternion(nalgebra::Quaternion::new(self.sp_w, self.sp_x, self.sp_y, self.sp_z))
+        Quat::from_quaternion(nalgebra::Quaternion::new(
+            self.sp_w, self.sp_x, self.sp_y, self.sp_z,
+        ))
     }
     /// Cable direction.
     pub fn cable_dir(&self) -> Vec3 {

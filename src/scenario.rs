@@ -51,7 +51,9 @@ pub struct Metrics {
 #[derive(Debug, Error)]
 pub enum ScenarioError {
     /// Neither a built-in name nor a readable file.
-    #[error("no scenario '{name}': not a built-in ({builtins}) and {path} cannot be read: {source}")]
+    #[error(
+        "no scenario '{name}': not a built-in ({builtins}) and {path} cannot be read: {source}"
+    )]
     NotFound {
         /// What was asked for.
         name: String,
@@ -96,7 +98,11 @@ impl Scenario {
                 Some((n, text)) => Self::parse(text, &format!("built-in '{n}'")),
                 None => Err(ScenarioError::NotFound {
                     name: name_or_path.to_string(),
-                    builtins: BUILT_IN.iter().map(|(n, _)| *n).collect::<Vec<_>>().join(", "),
+                    builtins: BUILT_IN
+                        .iter()
+                        .map(|(n, _)| *n)
+                        .collect::<Vec<_>>()
+                        .join(", "),
                     path,
                     source,
                 }),
@@ -106,36 +112,66 @@ impl Scenario {
 
     /// Parses and validates a scenario's TOML text; `origin` names it in errors.
     pub fn parse(text: &str, origin: &str) -> Result<Self, ScenarioError> {
-        let scenario: Scenario =
-            toml::from_str(text).map_err(|e| ScenarioError::Parse { origin: origin.to_string(), source: Box::new(e) })?;
-        scenario.validate().map_err(|reason| ScenarioError::Invalid { origin: origin.to_string(), reason })?;
+        let scenario: Scenario = toml::from_str(text).map_err(|e| ScenarioError::Parse {
+            origin: origin.to_string(),
+            source: Box::new(e),
+        })?;
+        scenario
+            .validate()
+            .map_err(|reason| ScenarioError::Invalid {
+                origin: origin.to_string(),
+                reason,
+            })?;
         Ok(scenario)
     }
 
     /// Checks ranges and consistency.
     pub fn validate(&self) -> Result<(), String> {
-        let positive = |name: &str, x: f64| if x.is_finite() && x > 0.0 { Ok(()) } else { Err(format!("{name} must be positive, got {x}")) };
+        let positive = |name: &str, x: f64| {
+            if x.is_finite() && x > 0.0 {
+                Ok(())
+            } else {
+                Err(format!("{name} must be positive, got {x}"))
+            }
+        };
         positive("duration_s", self.duration_s)?;
         positive("control_rate_hz", self.control_rate_hz)?;
         positive("physics_rate_hz", self.physics_rate_hz)?;
         if self.physics_rate_hz < 500.0 {
-            return Err(format!("physics_rate_hz must be at least 500, got {}", self.physics_rate_hz));
+            return Err(format!(
+                "physics_rate_hz must be at least 500, got {}",
+                self.physics_rate_hz
+            ));
         }
         let ratio = self.physics_rate_hz / self.control_rate_hz;
         if (ratio - ratio.round()).abs() > 1e-9 || ratio < 1.0 {
-            return Err(format!("physics_rate_hz ({}) must be an integer multiple of control_rate_hz ({})", self.physics_rate_hz, self.control_rate_hz));
+            return Err(format!(
+                "physics_rate_hz ({}) must be an integer multiple of control_rate_hz ({})",
+                self.physics_rate_hz, self.control_rate_hz
+            ));
         }
         positive("reference.period_s", self.reference.period_s)?;
         if !(self.reference.blend_s > 0.0 && self.reference.radius_m >= 0.0) {
-            return Err("reference.blend_s must be positive and reference.radius_m non-negative".into());
+            return Err(
+                "reference.blend_s must be positive and reference.radius_m non-negative".into(),
+            );
         }
-        if let Some(bad) = self.external_force.pushes.iter().position(|p| !p.is_valid()) {
+        if let Some(bad) = self
+            .external_force
+            .pushes
+            .iter()
+            .position(|p| !p.is_valid())
+        {
             return Err(format!("external_force.pushes[{bad}]: times must be ordered start <= full <= release <= end"));
         }
-        self.plant.validate().map_err(|name| format!("plant.{name} is out of range"))?;
-        self.controller.validate().map_err(|e| format!("controller: {e}"))?;
+        self.plant
+            .validate()
+            .map_err(|name| format!("plant.{name} is out of range"))?;
+        self.controller
+            .validate()
+            .map_err(|e| format!("controller: {e}"))?;
         let [a, b] = self.metrics.tracking_window_s;
-        if !(a < b) {
+        if a.partial_cmp(&b) != Some(std::cmp::Ordering::Less) {
             return Err("metrics.tracking_window_s must be [start, end] with start < end".into());
         }
         Ok(())
@@ -162,17 +198,29 @@ mod tests {
 
     #[test]
     fn unknown_field_is_a_clear_error() {
-        let text = BUILT_IN[0].1.replace("duration_s = 30.0", "duration_s = 30.0\nduraton = 3");
+        let text = BUILT_IN[0]
+            .1
+            .replace("duration_s = 30.0", "duration_s = 30.0\nduraton = 3");
         let err = Scenario::parse(&text, "x.toml").unwrap_err().to_string();
-        assert!(err.contains("unknown field") && err.contains("duraton"), "{err}");
+        assert!(
+            err.contains("unknown field") && err.contains("duraton"),
+            "{err}"
+        );
     }
 
     #[test]
     fn out_of_range_value_is_a_clear_error() {
-        let text = BUILT_IN[0].1.replace("physics_rate_hz = 1000.0", "physics_rate_hz = 250.0");
+        let text = BUILT_IN[0]
+            .1
+            .replace("physics_rate_hz = 1000.0", "physics_rate_hz = 250.0");
         let err = Scenario::parse(&text, "x.toml").unwrap_err().to_string();
-        assert!(err.contains("physics_rate_hz must be at least 500"), "{err}");
-        let text = BUILT_IN[0].1.replace("load_mass_kg = 1.0", "load_mass_kg = -1.0");
+        assert!(
+            err.contains("physics_rate_hz must be at least 500"),
+            "{err}"
+        );
+        let text = BUILT_IN[0]
+            .1
+            .replace("load_mass_kg = 1.0", "load_mass_kg = -1.0");
         assert!(Scenario::parse(&text, "x.toml").is_err());
     }
 

@@ -42,7 +42,11 @@ pub fn run(scenario: &Scenario, options: RunOptions) -> Result<Vec<Row>, CoreErr
 }
 
 /// As [`run`], calling `observe` after every physics step.
-pub fn run_observed(scenario: &Scenario, options: RunOptions, mut observe: impl FnMut(&PhysicsStep)) -> Result<Vec<Row>, CoreError> {
+pub fn run_observed(
+    scenario: &Scenario,
+    options: RunOptions,
+    mut observe: impl FnMut(&PhysicsStep),
+) -> Result<Vec<Row>, CoreError> {
     let mut controller = CompliantController::new(scenario.controller)?;
     let mode = scenario.controller.mode.name();
     let dt_control = 1.0 / scenario.control_rate_hz;
@@ -51,7 +55,10 @@ pub fn run_observed(scenario: &Scenario, options: RunOptions, mut observe: impl 
     let steps = (scenario.duration_s * scenario.control_rate_hz).round() as usize;
 
     let start = scenario.reference.sample(0.0).position_ned_m;
-    let mut plant = Plant::new(scenario.plant, PlantState::hanging(start, scenario.plant.cable_length_m));
+    let mut plant = Plant::new(
+        scenario.plant,
+        PlantState::hanging(start, scenario.plant.cable_length_m),
+    );
     let mut disturbances = options
         .disturbances
         .then_some(scenario.disturbance)
@@ -96,10 +103,16 @@ pub fn run_observed(scenario: &Scenario, options: RunOptions, mut observe: impl 
         if k == steps {
             break;
         }
-        let target = AttitudeTarget { attitude: out.setpoint.attitude, thrust_n: out.setpoint.thrust_n, body_rate_ff_radps: None };
+        let target = AttitudeTarget {
+            attitude: out.setpoint.attitude,
+            thrust_n: out.setpoint.thrust_n,
+            body_rate_ff_radps: None,
+        };
         for i in 0..substeps {
             let tp = t + i as f64 * dt_physics;
-            let (d1, d2) = disturbances.as_mut().map_or((Vec3::zeros(), Vec3::zeros()), |d| d.at(tp));
+            let (d1, d2) = disturbances
+                .as_mut()
+                .map_or((Vec3::zeros(), Vec3::zeros()), |d| d.at(tp));
             let external = ExternalInputs {
                 load_force_ned_n: scenario.external_force.force_at(tp) + d1,
                 cable_accel_disturbance_radps2: d2,

@@ -76,7 +76,8 @@ impl Summary {
             .filter(|r| r.t >= w0 - 1e-9 && r.t <= w1 + 1e-9)
             .map(|r| (r.load_position() - r.desired()).norm())
             .collect();
-        let tracking_rms_m = (errors.iter().map(|e| e * e).sum::<f64>() / errors.len().max(1) as f64).sqrt();
+        let tracking_rms_m =
+            (errors.iter().map(|e| e * e).sum::<f64>() / errors.len().max(1) as f64).sqrt();
         let stiffness = Vec3::from(scenario.controller.admittance.stiffness_npm);
         let holds = scenario
             .external_force
@@ -102,11 +103,22 @@ impl Summary {
             .collect();
         let max_tilt_deg = rows
             .iter()
-            .map(|r| (r.attitude() * Vec3::z()).z.clamp(-1.0, 1.0).acos().to_degrees())
+            .map(|r| {
+                (r.attitude() * Vec3::z())
+                    .z
+                    .clamp(-1.0, 1.0)
+                    .acos()
+                    .to_degrees()
+            })
             .fold(0.0, f64::max);
-        let max_cable_angle_deg = rows.iter().map(|r| r.cable_dir().z.clamp(-1.0, 1.0).acos().to_degrees()).fold(0.0, f64::max);
+        let max_cable_angle_deg = rows
+            .iter()
+            .map(|r| r.cable_dir().z.clamp(-1.0, 1.0).acos().to_degrees())
+            .fold(0.0, f64::max);
         let tension_range_n = [
-            rows.iter().map(|r| r.tension_n).fold(f64::INFINITY, f64::min),
+            rows.iter()
+                .map(|r| r.tension_n)
+                .fold(f64::INFINITY, f64::min),
             rows.iter().map(|r| r.tension_n).fold(0.0, f64::max),
         ];
         let c = &scenario.controller;
@@ -125,7 +137,8 @@ impl Summary {
             max_tilt_deg,
             max_cable_angle_deg,
             tension_range_n,
-            saturated_fraction: rows.iter().filter(|r| r.sp_saturated != 0).count() as f64 / rows.len().max(1) as f64,
+            saturated_fraction: rows.iter().filter(|r| r.sp_saturated != 0).count() as f64
+                / rows.len().max(1) as f64,
             realtime_factor: None,
         }
     }
@@ -133,5 +146,8 @@ impl Summary {
 
 /// A config enum by the name it has in TOML (serde writes it as a bare string).
 fn config_name<T: Serialize>(value: &T) -> String {
-    serde_json::to_value(value).ok().and_then(|v| v.as_str().map(str::to_string)).unwrap_or_default()
+    serde_json::to_value(value)
+        .ok()
+        .and_then(|v| v.as_str().map(str::to_string))
+        .unwrap_or_default()
 }

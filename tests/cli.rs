@@ -4,7 +4,10 @@ use std::path::Path;
 use std::process::{Command, Output};
 
 fn slungload(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_slungload")).args(args).output().expect("the binary runs")
+    Command::new(env!("CARGO_BIN_EXE_slungload"))
+        .args(args)
+        .output()
+        .expect("the binary runs")
 }
 
 fn stderr(o: &Output) -> String {
@@ -17,7 +20,15 @@ const COLUMNS: &str = "t,p_l_x,p_l_y,p_l_z,v_l_x,v_l_y,v_l_z,p_v_x,p_v_y,p_v_z,v
 fn sim_writes_csv_summary_and_plots() {
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("paper");
-    let o = slungload(&["sim", "--scenario", "paper", "--duration", "6", "--out", out.to_str().unwrap()]);
+    let o = slungload(&[
+        "sim",
+        "--scenario",
+        "paper",
+        "--duration",
+        "6",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
     assert!(o.status.success(), "{}", stderr(&o));
     let stdout = String::from_utf8_lossy(&o.stdout);
     assert!(stdout.contains("real-time factor"), "{stdout}");
@@ -28,26 +39,52 @@ fn sim_writes_csv_summary_and_plots() {
     // One row per control step at 100 Hz over 6 s, plus the header.
     assert_eq!(csv.lines().count(), 602);
     let width = header.split(',').count();
-    assert!(csv.lines().all(|l| l.split(',').count() == width), "every row has every column");
+    assert!(
+        csv.lines().all(|l| l.split(',').count() == width),
+        "every row has every column"
+    );
 
-    let summary: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap()).unwrap();
+    let summary: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap()).unwrap();
     assert!(summary["tracking_rms_m"].as_f64().unwrap() > 0.0);
     assert!(summary["realtime_factor"].as_f64().unwrap() > 1.0);
     assert_eq!(summary["mode"], "transferred");
 
-    for png in ["force.png", "load_position.png", "cable_direction.png", "path_3d.png", "attitude.png", "cable_thrust.png", "vehicle_thrust.png"] {
+    for png in [
+        "force.png",
+        "load_position.png",
+        "cable_direction.png",
+        "path_3d.png",
+        "attitude.png",
+        "cable_thrust.png",
+        "vehicle_thrust.png",
+    ] {
         let bytes = std::fs::read(out.join(png)).unwrap_or_else(|_| panic!("{png} missing"));
-        assert!(bytes.len() > 10_000 && bytes.starts_with(b"\x89PNG"), "{png} is not a real plot");
+        assert!(
+            bytes.len() > 10_000 && bytes.starts_with(b"\x89PNG"),
+            "{png} is not a real plot"
+        );
     }
 }
 
 #[test]
 fn baseline_leaves_the_estimate_columns_empty() {
     let dir = tempfile::tempdir().unwrap();
-    let o = slungload(&["sim", "--controller", "baseline", "--duration", "1", "--no-plots", "--out", dir.path().to_str().unwrap()]);
+    let o = slungload(&[
+        "sim",
+        "--controller",
+        "baseline",
+        "--duration",
+        "1",
+        "--no-plots",
+        "--out",
+        dir.path().to_str().unwrap(),
+    ]);
     assert!(o.status.success(), "{}", stderr(&o));
     let rows = slungload::output::read_state_csv(&dir.path().join("state.csv")).unwrap();
-    assert!(rows.iter().all(|r| r.force_estimate().is_none() && r.mode == "baseline"));
+    assert!(rows
+        .iter()
+        .all(|r| r.force_estimate().is_none() && r.mode == "baseline"));
 }
 
 #[test]
@@ -75,23 +112,69 @@ fn bad_scenarios_are_a_clear_error_not_a_panic() {
         std::fs::write(&p, text).unwrap();
         p
     };
-    let paper = std::fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).join("config/paper.toml")).unwrap();
+    let paper =
+        std::fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).join("config/paper.toml"))
+            .unwrap();
     let cases = [
-        (write("garbage.toml", "this is = = not toml"), "garbage.toml"),
-        (write("nan.toml", &paper.replace("duration_s = 30.0", "duration_s = nan")), "duration_s must be positive"),
-        (write("mass.toml", &paper.replace("vehicle_mass_kg = 2.0", "vehicle_mass_kg = 0.0")), "vehicle_mass_kg"),
-        (write("typo.toml", &paper.replace("[controller.gains]", "[controller.gain]")), "unknown field"),
+        (
+            write("garbage.toml", "this is = = not toml"),
+            "garbage.toml",
+        ),
+        (
+            write(
+                "nan.toml",
+                &paper.replace("duration_s = 30.0", "duration_s = nan"),
+            ),
+            "duration_s must be positive",
+        ),
+        (
+            write(
+                "mass.toml",
+                &paper.replace("vehicle_mass_kg = 2.0", "vehicle_mass_kg = 0.0"),
+            ),
+            "vehicle_mass_kg",
+        ),
+        (
+            write(
+                "typo.toml",
+                &paper.replace("[controller.gains]", "[controller.gain]"),
+            ),
+            "unknown field",
+        ),
     ];
     for (path, expect) in cases {
-        let o = slungload(&["sim", "--scenario", path.to_str().unwrap(), "--out", dir.path().join("o").to_str().unwrap()]);
+        let o = slungload(&[
+            "sim",
+            "--scenario",
+            path.to_str().unwrap(),
+            "--out",
+            dir.path().join("o").to_str().unwrap(),
+        ]);
         let e = stderr(&o);
         assert_eq!(o.status.code(), Some(1), "{}: {e}", path.display());
-        assert!(e.contains(expect) && !e.contains("panicked"), "{}: {e}", path.display());
+        assert!(
+            e.contains(expect) && !e.contains("panicked"),
+            "{}: {e}",
+            path.display()
+        );
     }
     let o = slungload(&["sim", "--scenario", "no-such", "--out", "x"]);
-    assert!(!o.status.success() && stderr(&o).contains("built-in"), "{}", stderr(&o));
-    let o = slungload(&["sim", "--duration=-1", "--out", dir.path().join("o").to_str().unwrap()]);
-    assert!(!o.status.success() && stderr(&o).contains("duration_s"), "{}", stderr(&o));
+    assert!(
+        !o.status.success() && stderr(&o).contains("built-in"),
+        "{}",
+        stderr(&o)
+    );
+    let o = slungload(&[
+        "sim",
+        "--duration=-1",
+        "--out",
+        dir.path().join("o").to_str().unwrap(),
+    ]);
+    assert!(
+        !o.status.success() && stderr(&o).contains("duration_s"),
+        "{}",
+        stderr(&o)
+    );
 }
 
 #[test]
@@ -101,7 +184,15 @@ fn help_documents_the_subcommands() {
     assert!(String::from_utf8_lossy(&o.stdout).contains("sim"));
     let o = slungload(&["sim", "--help"]);
     let text = String::from_utf8_lossy(&o.stdout);
-    for flag in ["--scenario", "--controller", "--flight-controller", "--seed", "--no-disturbance", "--duration", "--out"] {
+    for flag in [
+        "--scenario",
+        "--controller",
+        "--flight-controller",
+        "--seed",
+        "--no-disturbance",
+        "--duration",
+        "--out",
+    ] {
         assert!(text.contains(flag), "sim --help lacks {flag}");
     }
 }

@@ -8,8 +8,17 @@
 use std::path::Path;
 
 const ALLOWED_DEPENDENCIES: [&str; 4] = ["nalgebra", "num-traits", "serde", "thiserror"];
-const FORBIDDEN: [&str; 9] =
-    ["extern crate std", "std::", "tokio", "mavlink", "Instant", "SystemTime", "async ", ".await", "println!"];
+const FORBIDDEN: [&str; 9] = [
+    "extern crate std",
+    "std::",
+    "tokio",
+    "mavlink",
+    "Instant",
+    "SystemTime",
+    "async ",
+    ".await",
+    "println!",
+];
 
 fn core_dir() -> std::path::PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("core")
@@ -17,17 +26,26 @@ fn core_dir() -> std::path::PathBuf {
 
 #[test]
 fn core_dependencies_are_pure() {
-    let manifest: toml::Table = std::fs::read_to_string(core_dir().join("Cargo.toml")).unwrap().parse().unwrap();
+    let manifest: toml::Table = std::fs::read_to_string(core_dir().join("Cargo.toml"))
+        .unwrap()
+        .parse()
+        .unwrap();
     let deps = manifest["dependencies"].as_table().unwrap();
     for name in deps.keys() {
-        assert!(ALLOWED_DEPENDENCIES.contains(&name.as_str()), "slungload-core must not depend on {name}");
+        assert!(
+            ALLOWED_DEPENDENCIES.contains(&name.as_str()),
+            "slungload-core must not depend on {name}"
+        );
     }
 }
 
 #[test]
 fn core_is_no_std_and_names_no_io() {
     let lib = std::fs::read_to_string(core_dir().join("src/lib.rs")).unwrap();
-    assert!(lib.contains("#![cfg_attr(not(test), no_std)]"), "slungload-core must stay no_std");
+    assert!(
+        lib.contains("#![cfg_attr(not(test), no_std)]"),
+        "slungload-core must stay no_std"
+    );
     let mut files = 0;
     for entry in std::fs::read_dir(core_dir().join("src")).unwrap() {
         let path = entry.unwrap().path();
@@ -37,10 +55,18 @@ fn core_is_no_std_and_names_no_io() {
             for (n, line) in text.lines().enumerate() {
                 let code = line.split("//").next().unwrap();
                 for word in FORBIDDEN {
-                    assert!(!code.contains(word), "{}:{}: the core must not use `{word}`: {line}", path.display(), n + 1);
+                    assert!(
+                        !code.contains(word),
+                        "{}:{}: the core must not use `{word}`: {line}",
+                        path.display(),
+                        n + 1
+                    );
                 }
             }
         }
     }
-    assert!(files >= 10, "scanned {files} files: the core's layout changed, update this guard");
+    assert!(
+        files >= 10,
+        "scanned {files} files: the core's layout changed, update this guard"
+    );
 }

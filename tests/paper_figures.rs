@@ -11,7 +11,10 @@ use slungload_core::Mode;
 fn fly(configure: impl FnOnce(&mut Scenario), disturbances: bool) -> Summary {
     let mut scenario = Scenario::load("paper").expect("paper scenario");
     configure(&mut scenario);
-    let options = RunOptions { seed: 1, disturbances };
+    let options = RunOptions {
+        seed: 1,
+        disturbances,
+    };
     let rows = sim::run(&scenario, options).expect("flight");
     Summary::of(&scenario, &rows, options.seed, disturbances)
 }
@@ -19,16 +22,28 @@ fn fly(configure: impl FnOnce(&mut Scenario), disturbances: bool) -> Summary {
 fn assert_compliant(s: &Summary) {
     assert_eq!(s.holds.len(), 2);
     for h in &s.holds {
-        assert!(h.compliance_error_ratio <= 0.10, "{}: p_des - p_ref = {:?}, K^-1 f = {:?}", s.flight_controller, h.compliant_offset_m, h.expected_offset_m);
+        assert!(
+            h.compliance_error_ratio <= 0.10,
+            "{}: p_des - p_ref = {:?}, K^-1 f = {:?}",
+            s.flight_controller,
+            h.compliant_offset_m,
+            h.expected_offset_m
+        );
     }
 }
 
 #[test]
 fn tracking_estimation_and_compliance_without_disturbance() {
     let s = fly(|_| {}, false);
-    assert!(s.tracking_rms_m <= 0.05, "tracking RMS {} m", s.tracking_rms_m);
+    assert!(
+        s.tracking_rms_m <= 0.05,
+        "tracking RMS {} m",
+        s.tracking_rms_m
+    );
     for h in &s.holds {
-        let e = h.estimation_error_n.expect("the transferred controller runs an estimator");
+        let e = h
+            .estimation_error_n
+            .expect("the transferred controller runs an estimator");
         assert!(e <= 0.2, "estimation error {e} N at t = {}", h.t_s);
     }
     assert_compliant(&s);
@@ -37,7 +52,11 @@ fn tracking_estimation_and_compliance_without_disturbance() {
 #[test]
 fn tracking_with_disturbances() {
     let s = fly(|_| {}, true);
-    assert!(s.tracking_rms_m <= 0.10, "tracking RMS {} m", s.tracking_rms_m);
+    assert!(
+        s.tracking_rms_m <= 0.10,
+        "tracking RMS {} m",
+        s.tracking_rms_m
+    );
     assert_compliant(&s);
 }
 
@@ -46,9 +65,17 @@ fn both_flight_controllers_transferred_meet_the_tracking_figure() {
     for (kind, name) in FlightControllerKind::ALL {
         let s = fly(|sc| sc.controller.flight_controller = kind, false);
         assert_eq!(s.flight_controller, name);
-        assert!(s.tracking_rms_m <= 0.05, "{name}: tracking RMS {} m", s.tracking_rms_m);
+        assert!(
+            s.tracking_rms_m <= 0.05,
+            "{name}: tracking RMS {} m",
+            s.tracking_rms_m
+        );
         let d = fly(|sc| sc.controller.flight_controller = kind, true);
-        assert!(d.tracking_rms_m <= 0.10, "{name} with disturbances: tracking RMS {} m", d.tracking_rms_m);
+        assert!(
+            d.tracking_rms_m <= 0.10,
+            "{name} with disturbances: tracking RMS {} m",
+            d.tracking_rms_m
+        );
         assert_compliant(&s);
     }
 }
@@ -57,9 +84,21 @@ fn both_flight_controllers_transferred_meet_the_tracking_figure() {
 fn baseline_resists_where_the_compliant_controller_yields() {
     let compliant = fly(|_| {}, false);
     let baseline = fly(|sc| sc.controller.mode = Mode::Baseline, false);
-    assert!(baseline.holds.iter().all(|h| h.estimation_error_n.is_none()), "the baseline runs no estimator");
-    let (c, b) = (compliant.holds[0].load_displacement_m, baseline.holds[0].load_displacement_m);
-    assert!(c > 0.4, "the compliant load must yield about K^-1 f = 0.5 m, yielded {c}");
+    assert!(
+        baseline
+            .holds
+            .iter()
+            .all(|h| h.estimation_error_n.is_none()),
+        "the baseline runs no estimator"
+    );
+    let (c, b) = (
+        compliant.holds[0].load_displacement_m,
+        baseline.holds[0].load_displacement_m,
+    );
+    assert!(
+        c > 0.4,
+        "the compliant load must yield about K^-1 f = 0.5 m, yielded {c}"
+    );
     assert!(b < 0.25 * c, "baseline displaced {b} m, compliant {c} m");
 }
 
@@ -69,17 +108,35 @@ fn baseline_resists_where_the_compliant_controller_yields() {
 #[test]
 fn load_momentum_estimator_is_biased_along_the_cable_and_total_is_not() {
     let scenario = Scenario::load("paper").unwrap();
-    for (momentum, expected_along) in [(MomentumKind::Load, 1.0 / 3.0), (MomentumKind::Total, 1.0)] {
+    for (momentum, expected_along) in [(MomentumKind::Load, 1.0 / 3.0), (MomentumKind::Total, 1.0)]
+    {
         let mut sc = scenario.clone();
         sc.controller.estimator.momentum = momentum;
-        let rows = sim::run(&sc, RunOptions { seed: 1, disturbances: false }).unwrap();
+        let rows = sim::run(
+            &sc,
+            RunOptions {
+                seed: 1,
+                disturbances: false,
+            },
+        )
+        .unwrap();
         for push in &sc.external_force.pushes {
             let row = rows.iter().rev().find(|r| r.t <= push.release_s).unwrap();
-            let (q, f, f_hat) = (row.cable_dir(), row.force_true(), row.force_estimate().unwrap());
+            let (q, f, f_hat) = (
+                row.cable_dir(),
+                row.force_true(),
+                row.force_estimate().unwrap(),
+            );
             let along = q.dot(&f_hat) / q.dot(&f);
             let across_error = ((f_hat - q * q.dot(&f_hat)) - (f - q * q.dot(&f))).norm();
-            assert!((along - expected_along).abs() < 0.03, "{momentum:?}: along-cable ratio {along}, expected {expected_along}");
-            assert!(across_error < 0.02, "{momentum:?}: across-cable error {across_error} N");
+            assert!(
+                (along - expected_along).abs() < 0.03,
+                "{momentum:?}: along-cable ratio {along}, expected {expected_along}"
+            );
+            assert!(
+                across_error < 0.02,
+                "{momentum:?}: across-cable error {across_error} N"
+            );
         }
     }
 }
@@ -88,9 +145,17 @@ fn load_momentum_estimator_is_biased_along_the_cable_and_total_is_not() {
 /// and the load is pushed past p_des.
 #[test]
 fn seed_compensation_tracks_worse_than_full() {
-    let seed = fly(|sc| sc.controller.compensation = ForceCompensation::Seed, false);
+    let seed = fly(
+        |sc| sc.controller.compensation = ForceCompensation::Seed,
+        false,
+    );
     let full = fly(|_| {}, false);
-    assert!(seed.tracking_rms_m > 2.0 * full.tracking_rms_m, "seed {} vs full {}", seed.tracking_rms_m, full.tracking_rms_m);
+    assert!(
+        seed.tracking_rms_m > 2.0 * full.tracking_rms_m,
+        "seed {} vs full {}",
+        seed.tracking_rms_m,
+        full.tracking_rms_m
+    );
 }
 
 #[test]
@@ -98,9 +163,30 @@ fn the_same_seed_gives_the_same_flight_bit_for_bit() {
     let scenario = Scenario::load("paper").unwrap();
     let mut short = scenario.clone();
     short.duration_s = 3.0;
-    let a = sim::run(&short, RunOptions { seed: 7, disturbances: true }).unwrap();
-    let b = sim::run(&short, RunOptions { seed: 7, disturbances: true }).unwrap();
-    let c = sim::run(&short, RunOptions { seed: 8, disturbances: true }).unwrap();
+    let a = sim::run(
+        &short,
+        RunOptions {
+            seed: 7,
+            disturbances: true,
+        },
+    )
+    .unwrap();
+    let b = sim::run(
+        &short,
+        RunOptions {
+            seed: 7,
+            disturbances: true,
+        },
+    )
+    .unwrap();
+    let c = sim::run(
+        &short,
+        RunOptions {
+            seed: 8,
+            disturbances: true,
+        },
+    )
+    .unwrap();
     assert_eq!(a, b);
     assert_ne!(a, c);
 }

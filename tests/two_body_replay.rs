@@ -23,7 +23,13 @@ struct TwoBody {
 type State = SVector<f64, 12>;
 
 impl TwoBody {
-    fn derivative(&self, x: &State, thrust_vector: &Vec3, load_force: &Vec3, vehicle_force: &Vec3) -> State {
+    fn derivative(
+        &self,
+        x: &State,
+        thrust_vector: &Vec3,
+        load_force: &Vec3,
+        vehicle_force: &Vec3,
+    ) -> State {
         let p_v = x.fixed_rows::<3>(0).into_owned();
         let v_v = x.fixed_rows::<3>(3).into_owned();
         let p_l = x.fixed_rows::<3>(6).into_owned();
@@ -53,17 +59,30 @@ impl TwoBody {
         let phi_dot = d.dot(&dv);
         let w = 50.0;
         rhs[6] = -dv.norm_squared() - 2.0 * w * phi_dot - w * w * phi;
-        let sol = k.lu().solve(&rhs).expect("KKT system is regular for a non-degenerate cable");
+        let sol = k
+            .lu()
+            .solve(&rhs)
+            .expect("KKT system is regular for a non-degenerate cable");
         let mut out = State::zeros();
         out.fixed_rows_mut::<3>(0).copy_from(&v_v);
-        out.fixed_rows_mut::<3>(3).copy_from(&sol.fixed_rows::<3>(0));
+        out.fixed_rows_mut::<3>(3)
+            .copy_from(&sol.fixed_rows::<3>(0));
         out.fixed_rows_mut::<3>(6).copy_from(&v_l);
-        out.fixed_rows_mut::<3>(9).copy_from(&sol.fixed_rows::<3>(3));
+        out.fixed_rows_mut::<3>(9)
+            .copy_from(&sol.fixed_rows::<3>(3));
         out
     }
 
     /// One RK4 step with the thrust vector varying linearly from `u0` to `u1` over the step.
-    fn step(&self, x: &State, u0: &Vec3, u1: &Vec3, load_force: &Vec3, vehicle_force: &Vec3, h: f64) -> State {
+    fn step(
+        &self,
+        x: &State,
+        u0: &Vec3,
+        u1: &Vec3,
+        load_force: &Vec3,
+        vehicle_force: &Vec3,
+        h: f64,
+    ) -> State {
         let um = (u0 + u1) * 0.5;
         let k1 = self.derivative(x, u0, load_force, vehicle_force);
         let k2 = self.derivative(&(x + k1 * (h / 2.0)), &um, load_force, vehicle_force);
@@ -75,8 +94,10 @@ impl TwoBody {
 
 fn pack(s: &slungload_sitl::PlantState) -> State {
     let mut x = State::zeros();
-    x.fixed_rows_mut::<3>(0).copy_from(&s.vehicle_position_ned_m);
-    x.fixed_rows_mut::<3>(3).copy_from(&s.vehicle_velocity_ned_mps);
+    x.fixed_rows_mut::<3>(0)
+        .copy_from(&s.vehicle_position_ned_m);
+    x.fixed_rows_mut::<3>(3)
+        .copy_from(&s.vehicle_velocity_ned_mps);
     x.fixed_rows_mut::<3>(6).copy_from(&s.load_position_ned_m);
     x.fixed_rows_mut::<3>(9).copy_from(&s.load_velocity_ned_mps);
     x
@@ -86,16 +107,32 @@ fn pack(s: &slungload_sitl::PlantState) -> State {
 fn plant_agrees_with_an_independent_constrained_two_body_model() {
     let scenario = Scenario::load("paper").unwrap();
     let mut log: Vec<PhysicsStep> = Vec::new();
-    sim::run_observed(&scenario, RunOptions { seed: 1, disturbances: true }, |s| log.push(*s)).unwrap();
+    sim::run_observed(
+        &scenario,
+        RunOptions {
+            seed: 1,
+            disturbances: true,
+        },
+        |s| log.push(*s),
+    )
+    .unwrap();
     let p = &scenario.plant;
-    let model = TwoBody { m_v: p.vehicle_mass_kg, m_l: p.load_mass_kg, l: p.cable_length_m, g: p.gravity_mps2 };
+    let model = TwoBody {
+        m_v: p.vehicle_mass_kg,
+        m_l: p.load_mass_kg,
+        l: p.cable_length_m,
+        g: p.gravity_mps2,
+    };
     let mu = p.vehicle_mass_kg * p.load_mass_kg / (p.vehicle_mass_kg + p.load_mass_kg);
 
     let window = (0.2 / log[0].dt_s).round() as usize;
     let mut worst = 0.0f64;
     let mut windows = 0;
     for chunk in log.chunks_exact(window) {
-        assert!(chunk.iter().all(|s| s.tension_n > 0.0), "the replay model is bilateral: the cable must stay taut");
+        assert!(
+            chunk.iter().all(|s| s.tension_n > 0.0),
+            "the replay model is bilateral: the cable must stay taut"
+        );
         let mut x = pack(&chunk[0].before);
         for s in chunk {
             let e3 = Vec3::z();
@@ -103,8 +140,16 @@ fn plant_agrees_with_an_independent_constrained_two_body_model() {
             let u1 = s.after.vehicle_attitude * e3 * s.thrust_n;
             // d2 acts as an internal pair +/- mu l (d2 x q) (slungload_sitl::DisturbanceConfig).
             let q = (s.before.load_position_ned_m - s.before.vehicle_position_ned_m).normalize();
-            let pair = s.external.cable_accel_disturbance_radps2.cross(&q) * (mu * p.cable_length_m);
-            x = model.step(&x, &u0, &u1, &(s.external.load_force_ned_n + pair), &(-pair), s.dt_s);
+            let pair =
+                s.external.cable_accel_disturbance_radps2.cross(&q) * (mu * p.cable_length_m);
+            x = model.step(
+                &x,
+                &u0,
+                &u1,
+                &(s.external.load_force_ned_n + pair),
+                &(-pair),
+                s.dt_s,
+            );
             let err = (x.fixed_rows::<3>(6) - s.after.load_position_ned_m).norm();
             worst = worst.max(err);
         }

@@ -26,7 +26,11 @@ pub struct AdmittanceFilter {
 impl AdmittanceFilter {
     /// A filter at rest (`p_des = p_ref`).
     pub fn new(params: Admittance) -> Self {
-        Self { params, offset_m: Vec3::zeros(), rate_mps: Vec3::zeros() }
+        Self {
+            params,
+            offset_m: Vec3::zeros(),
+            rate_mps: Vec3::zeros(),
+        }
     }
 
     /// Back to rest.
@@ -91,7 +95,11 @@ mod tests {
 
     #[test]
     fn jerk_is_the_rate_of_acceleration_under_constant_force() {
-        let mut filter = AdmittanceFilter::new(Admittance { mass_kg: [1.0; 3], damping_nspm: [4.0; 3], stiffness_npm: [4.0; 3] });
+        let mut filter = AdmittanceFilter::new(Admittance {
+            mass_kg: [1.0; 3],
+            damping_nspm: [4.0; 3],
+            stiffness_npm: [4.0; 3],
+        });
         let force = Vec3::new(2.0, 0.0, -1.0);
         let dt = 1e-5;
         for _ in 0..30_000 {
@@ -101,6 +109,10 @@ mod tests {
         filter.step(&force, dt);
         let after = filter.derivatives(&force);
         let fd = (after[2] - before[2]) / dt;
-        assert!((fd - before[3]).norm() < 1e-3 * (1.0 + fd.norm()), "{fd} vs {}", before[3]);
+        assert!(
+            (fd - before[3]).norm() < 1e-3 * (1.0 + fd.norm()),
+            "{fd} vs {}",
+            before[3]
+        );
     }
 }

@@ -90,7 +90,10 @@ impl ControllerConfig {
             if values.iter().all(|x| x.is_finite() && *x > 0.0) {
                 Ok(())
             } else {
-                Err(CoreError::InvalidParameter { name, reason: "must be positive and finite" })
+                Err(CoreError::InvalidParameter {
+                    name,
+                    reason: "must be positive and finite",
+                })
             }
         };
         let g = &self.gains;
@@ -101,11 +104,18 @@ impl ControllerConfig {
         positive("admittance.mass_kg", &self.admittance.mass_kg)?;
         positive("admittance.damping_nspm", &self.admittance.damping_nspm)?;
         positive("admittance.stiffness_npm", &self.admittance.stiffness_npm)?;
-        if !(self.baseline_integral.gain_per_s3 >= 0.0 && self.baseline_integral.max_force_n >= 0.0) {
-            return Err(CoreError::InvalidParameter { name: "baseline_integral", reason: "must be non-negative" });
+        if !(self.baseline_integral.gain_per_s3 >= 0.0 && self.baseline_integral.max_force_n >= 0.0)
+        {
+            return Err(CoreError::InvalidParameter {
+                name: "baseline_integral",
+                reason: "must be non-negative",
+            });
         }
         if !(self.rotor_time_constant_s >= 0.0 && self.rotor_time_constant_s.is_finite()) {
-            return Err(CoreError::InvalidParameter { name: "rotor_time_constant_s", reason: "must be non-negative" });
+            return Err(CoreError::InvalidParameter {
+                name: "rotor_time_constant_s",
+                reason: "must be non-negative",
+            });
         }
         Ok(())
     }
@@ -163,8 +173,16 @@ impl CompliantController {
     pub fn new(config: ControllerConfig) -> Result<Self, CoreError> {
         config.validate()?;
         Ok(Self {
-            transfer: Transfer::new(config.flight_controller.build(config.gains), config.system, config.compensation),
-            estimator: ForceEstimator::new(config.estimator.momentum, Vec3::from(config.estimator.gain_per_s), config.system),
+            transfer: Transfer::new(
+                config.flight_controller.build(config.gains),
+                config.system,
+                config.compensation,
+            ),
+            estimator: ForceEstimator::new(
+                config.estimator.momentum,
+                Vec3::from(config.estimator.gain_per_s),
+                config.system,
+            ),
             admittance: AdmittanceFilter::new(config.admittance),
             position_error_integral: Vec3::zeros(),
             last_thrust_command_n: None,
@@ -192,11 +210,19 @@ impl CompliantController {
     ///
     /// Any non-finite input, a degenerate cable or a non-finite result is an error, and leaves the
     /// internal state as it was: nothing of a bad sample reaches the estimator or the autopilot.
-    pub fn step(&mut self, measurement: &Measurement, reference: &FlatReference, dt_s: f64) -> Result<StepOutput, CoreError> {
+    pub fn step(
+        &mut self,
+        measurement: &Measurement,
+        reference: &FlatReference,
+        dt_s: f64,
+    ) -> Result<StepOutput, CoreError> {
         if !(dt_s.is_finite() && dt_s > 0.0) {
             return Err(CoreError::BadTimeStep(dt_s));
         }
-        check_finite("vehicle attitude", measurement.vehicle_attitude.coords.as_slice())?;
+        check_finite(
+            "vehicle attitude",
+            measurement.vehicle_attitude.coords.as_slice(),
+        )?;
         if !reference.is_finite() {
             return Err(CoreError::NonFinite("reference"));
         }
@@ -213,7 +239,13 @@ impl CompliantController {
         Ok(output)
     }
 
-    fn step_inner(&mut self, m: &Measurement, load: &LoadState, reference: &FlatReference, dt_s: f64) -> Result<StepOutput, CoreError> {
+    fn step_inner(
+        &mut self,
+        m: &Measurement,
+        load: &LoadState,
+        reference: &FlatReference,
+        dt_s: f64,
+    ) -> Result<StepOutput, CoreError> {
         let cfg = self.config;
         let thrust_believed_n = self.advance_thrust_belief(dt_s);
         let body_z = m.vehicle_attitude * E3;
@@ -234,10 +266,14 @@ impl CompliantController {
             None => *reference,
         };
         let integral_force = match cfg.mode {
-            Mode::Baseline => self.integrate_position_error(&load.position_ned_m, &desired.position_ned_m, dt_s),
+            Mode::Baseline => {
+                self.integrate_position_error(&load.position_ned_m, &desired.position_ned_m, dt_s)
+            }
             Mode::Transferred => Vec3::zeros(),
         };
-        let out = self.transfer.step(load, &desired, force_estimate.as_ref(), &integral_force);
+        let out = self
+            .transfer
+            .step(load, &desired, force_estimate.as_ref(), &integral_force);
         let setpoint = limit(&out.thrust_vector_ned_n, desired.yaw_rad, &cfg.limits)?;
         self.last_thrust_command_n = Some(setpoint.thrust_n);
         Ok(StepOutput {
@@ -258,7 +294,11 @@ impl CompliantController {
         let believed = self.thrust_believed_n.unwrap_or(hover);
         let command = self.last_thrust_command_n.unwrap_or(believed);
         let tau = self.config.rotor_time_constant_s;
-        let alpha = if tau > 0.0 { 1.0 - Float::exp(-dt_s / tau) } else { 1.0 };
+        let alpha = if tau > 0.0 {
+            1.0 - Float::exp(-dt_s / tau)
+        } else {
+            1.0
+        };
         let next = believed + alpha * (command - believed);
         self.thrust_believed_n = Some(next);
         next
@@ -267,15 +307,22 @@ impl CompliantController {
     /// Baseline: the integrator is the disturbance estimate of a PID loop. It acts as a known force
     /// `m_L k_i int(p_L - p_des) dt` that the flight controller cancels, so a load pushed to +x gets an
     /// extra `-k_i int(...)` of commanded acceleration. Clamped (anti-windup).
-    fn integrate_position_error(&mut self, load_position: &Vec3, desired_position: &Vec3, dt_s: f64) -> Vec3 {
+    fn integrate_position_error(
+        &mut self,
+        load_position: &Vec3,
+        desired_position: &Vec3,
+        dt_s: f64,
+    ) -> Vec3 {
         let cfg = &self.config;
         self.position_error_integral += (load_position - desired_position) * dt_s;
-        let force = self.position_error_integral * (cfg.system.load_mass_kg * cfg.baseline_integral.gain_per_s3);
+        let force = self.position_error_integral
+            * (cfg.system.load_mass_kg * cfg.baseline_integral.gain_per_s3);
         let max = cfg.baseline_integral.max_force_n;
         if force.norm() > max {
             // Anti-windup: keep the integral where it produces exactly the largest force.
             let scaled = force * (max / force.norm());
-            self.position_error_integral = scaled / (cfg.system.load_mass_kg * cfg.baseline_integral.gain_per_s3);
+            self.position_error_integral =
+                scaled / (cfg.system.load_mass_kg * cfg.baseline_integral.gain_per_s3);
             scaled
         } else {
             force

@@ -59,7 +59,12 @@ struct Running {
 impl ForceEstimator {
     /// A new estimator with gain `k_I` (1/s per axis).
     pub fn new(kind: MomentumKind, gain_per_s: Vec3, params: SystemParams) -> Self {
-        Self { kind, gain_per_s, params, running: None }
+        Self {
+            kind,
+            gain_per_s,
+            params,
+            running: None,
+        }
     }
 
     /// The current estimate, N, NED (zero before the first step).
@@ -82,14 +87,16 @@ impl ForceEstimator {
         let p = &self.params;
         let (momentum, model_rate) = match self.kind {
             MomentumKind::Load => {
-                let tension = CableMap::new(p, input.load, None).tension_n(input.thrust_vector_ned_n);
+                let tension =
+                    CableMap::new(p, input.load, None).tension_n(input.thrust_vector_ned_n);
                 (
                     input.load.velocity_ned_mps * p.load_mass_kg,
                     E3 * (p.load_mass_kg * p.gravity_mps2) - input.load.cable_dir_ned * tension,
                 )
             }
             MomentumKind::Total => (
-                input.vehicle_velocity_ned_mps * p.vehicle_mass_kg + input.load.velocity_ned_mps * p.load_mass_kg,
+                input.vehicle_velocity_ned_mps * p.vehicle_mass_kg
+                    + input.load.velocity_ned_mps * p.load_mass_kg,
                 E3 * (p.total_mass_kg() * p.gravity_mps2) - input.thrust_vector_ned_n,
             ),
         };
@@ -101,7 +108,8 @@ impl ForceEstimator {
             estimate: Vec3::zeros(),
         });
         running.integral += running.last_rate * dt_s;
-        running.estimate = gain.component_mul(&(momentum - running.initial_momentum - running.integral));
+        running.estimate =
+            gain.component_mul(&(momentum - running.initial_momentum - running.integral));
         running.last_rate = model_rate + running.estimate;
         running.estimate
     }
@@ -112,7 +120,12 @@ mod tests {
     use super::*;
     use crate::model::STANDARD_GRAVITY;
 
-    const P: SystemParams = SystemParams { vehicle_mass_kg: 2.0, load_mass_kg: 1.0, cable_length_m: 1.2, gravity_mps2: STANDARD_GRAVITY };
+    const P: SystemParams = SystemParams {
+        vehicle_mass_kg: 2.0,
+        load_mass_kg: 1.0,
+        cable_length_m: 1.2,
+        gravity_mps2: STANDARD_GRAVITY,
+    };
 
     /// A free body of total mass pushed by a constant force: the estimate converges to it at rate k_I.
     #[test]
@@ -125,8 +138,20 @@ mod tests {
         let dt = 0.001;
         let mut at_0_1 = Vec3::zeros();
         for i in 0..2000 {
-            let load = LoadState { position_ned_m: Vec3::zeros(), velocity_ned_mps: v, cable_dir_ned: E3, cable_rate_ned_radps: Vec3::zeros() };
-            let f = est.update(&EstimatorInput { load: &load, vehicle_velocity_ned_mps: &v, thrust_vector_ned_n: &thrust }, dt);
+            let load = LoadState {
+                position_ned_m: Vec3::zeros(),
+                velocity_ned_mps: v,
+                cable_dir_ned: E3,
+                cable_rate_ned_radps: Vec3::zeros(),
+            };
+            let f = est.update(
+                &EstimatorInput {
+                    load: &load,
+                    vehicle_velocity_ned_mps: &v,
+                    thrust_vector_ned_n: &thrust,
+                },
+                dt,
+            );
             if i == 100 {
                 at_0_1 = f;
             }

@@ -103,7 +103,12 @@ pub struct AxisFeedForward {
 /// measurable). With `n = f/|f|`, `s = |f|`: `dn = (df - n ds)/s` with `ds = n.df`, and
 /// `d2n = (d2f - 2 dn ds - n d2s)/s` with `d2s = dn.df + n.d2f`. The feedback part of the desired
 /// axis is left to the attitude loop's gains, as in Mellinger & Kumar's and PX4's controllers.
-pub fn axis_feed_forward(reference: &FlatReference, mass_kg: f64, gravity_mps2: f64, known_force_ned_n: &Vec3) -> AxisFeedForward {
+pub fn axis_feed_forward(
+    reference: &FlatReference,
+    mass_kg: f64,
+    gravity_mps2: f64,
+    known_force_ned_n: &Vec3,
+) -> AxisFeedForward {
     let f = (E3 * gravity_mps2 - reference.acceleration_ned_mps2) * mass_kg + known_force_ned_n;
     let df = -reference.jerk_ned_mps3 * mass_kg;
     let d2f = -reference.snap_ned_mps4 * mass_kg;
@@ -113,7 +118,11 @@ pub fn axis_feed_forward(reference: &FlatReference, mass_kg: f64, gravity_mps2: 
     let dn = (df - n * ds) / s;
     let d2s = dn.dot(&df) + n.dot(&d2f);
     let d2n = (d2f - dn * (2.0 * ds) - n * d2s) / s;
-    AxisFeedForward { axis_ned: n, rate_ned_radps: n.cross(&dn), accel_ned_radps2: reject(&n.cross(&d2n), &n) }
+    AxisFeedForward {
+        axis_ned: n,
+        rate_ned_radps: n.cross(&dn),
+        accel_ned_radps2: reject(&n.cross(&d2n), &n),
+    }
 }
 
 #[cfg(test)]
@@ -137,13 +146,22 @@ mod tests {
                 yaw_rad: 0.0,
             }
         };
-        let ff = |t: f64| axis_feed_forward(&reference_at(t), 1.0, 9.81, &Vec3::new(0.3, -0.2, 0.1));
+        let ff =
+            |t: f64| axis_feed_forward(&reference_at(t), 1.0, 9.81, &Vec3::new(0.3, -0.2, 0.1));
         let (t, h) = (0.7, 1e-5);
         let axis_dot = (ff(t + h).axis_ned - ff(t - h).axis_ned) / (2.0 * h);
         let rate_dot = (ff(t + h).rate_ned_radps - ff(t - h).rate_ned_radps) / (2.0 * h);
         let now = ff(t);
         assert!((now.rate_ned_radps.cross(&now.axis_ned) - axis_dot).norm() < 1e-6);
-        assert!((now.accel_ned_radps2 - rate_dot).norm() < 1e-5, "{} vs {}", now.accel_ned_radps2, rate_dot);
-        assert!(now.rate_ned_radps.norm() > 0.1, "the test must exercise a moving axis");
+        assert!(
+            (now.accel_ned_radps2 - rate_dot).norm() < 1e-5,
+            "{} vs {}",
+            now.accel_ned_radps2,
+            rate_dot
+        );
+        assert!(
+            now.rate_ned_radps.norm() > 0.1,
+            "the test must exercise a moving axis"
+        );
     }
 }

@@ -32,7 +32,13 @@ pub struct Body {
 pub trait FlightController {
     /// One control step. `known_force_ned_n` is a force known to act on the body (an estimate of the
     /// external force, an integrator's output): the controller cancels it in its translational loop.
-    fn command(&mut self, body: &Body, state: &ReducedState, reference: &FlatReference, known_force_ned_n: &Vec3) -> AxisCommand;
+    fn command(
+        &mut self,
+        body: &Body,
+        state: &ReducedState,
+        reference: &FlatReference,
+        known_force_ned_n: &Vec3,
+    ) -> AxisCommand;
 }
 
 /// Gains shared by both controllers: a PD position loop and a PD loop of the thrust axis.
@@ -66,13 +72,24 @@ pub struct SeedPd {
 }
 
 impl FlightController for SeedPd {
-    fn command(&mut self, body: &Body, state: &ReducedState, reference: &FlatReference, known_force_ned_n: &Vec3) -> AxisCommand {
+    fn command(
+        &mut self,
+        body: &Body,
+        state: &ReducedState,
+        reference: &FlatReference,
+        known_force_ned_n: &Vec3,
+    ) -> AxisCommand {
         let m = body.mass_kg;
         // Eq. 22: F_d = m(-k_T (p~, v~) + a_d); the thrust vector is m g e3 - F_d, less the known force.
-        let force_d = (self.gains.position_loop(state, reference) + reference.acceleration_ned_mps2) * m;
+        let force_d =
+            (self.gains.position_loop(state, reference) + reference.acceleration_ned_mps2) * m;
         let thrust_vector = E3 * (m * body.gravity_mps2) - force_d + known_force_ned_n;
         let thrust_n = thrust_vector.norm();
-        let axis_d = if thrust_n > 1e-9 { thrust_vector / thrust_n } else { E3 };
+        let axis_d = if thrust_n > 1e-9 {
+            thrust_vector / thrust_n
+        } else {
+            E3
+        };
         let ff = axis_feed_forward(reference, m, body.gravity_mps2, known_force_ned_n);
 
         // Eq. 23 on the sphere: xi_e is the rotation vector taking r_d onto r, exp(xi_e) carries the
@@ -81,9 +98,14 @@ impl FlightController for SeedPd {
         let xi_e = rotation_vector_between(&axis_d, &r);
         let transport = so3_exp(&xi_e);
         let omega_e = state.axis_rate_ned_radps - transport * ff.rate_ned_radps;
-        let tau = -xi_e * self.gains.axis_angle - omega_e * self.gains.axis_rate + transport * ff.accel_ned_radps2;
+        let tau = -xi_e * self.gains.axis_angle - omega_e * self.gains.axis_rate
+            + transport * ff.accel_ned_radps2;
         // Eq. 24: project onto the plane orthogonal to the axis.
-        AxisCommand { thrust_n, axis_accel_ned_radps2: reject(&tau, &r), axis_desired_ned: axis_d }
+        AxisCommand {
+            thrust_n,
+            axis_accel_ned_radps2: reject(&tau, &r),
+            axis_desired_ned: axis_d,
+        }
     }
 }
 
@@ -97,7 +119,13 @@ pub struct LeeGeometric {
 }
 
 impl FlightController for LeeGeometric {
-    fn command(&mut self, body: &Body, state: &ReducedState, reference: &FlatReference, known_force_ned_n: &Vec3) -> AxisCommand {
+    fn command(
+        &mut self,
+        body: &Body,
+        state: &ReducedState,
+        reference: &FlatReference,
+        known_force_ned_n: &Vec3,
+    ) -> AxisCommand {
         let m = body.mass_kg;
         let r = state.axis_ned;
         let desired = E3 * (m * body.gravity_mps2)
@@ -113,9 +141,15 @@ impl FlightController for LeeGeometric {
         let e_w = w - w_d_perp;
         // tau = -k_r e_r - k_W e_W - (r . W_d) dr/dt - r^2 dW_d/dt, with r^2 x = -(x)_perp.
         let r_dot = w.cross(&r);
-        let tau = -e_r * self.gains.axis_angle - e_w * self.gains.axis_rate - r_dot * r.dot(&ff.rate_ned_radps)
+        let tau = -e_r * self.gains.axis_angle
+            - e_w * self.gains.axis_rate
+            - r_dot * r.dot(&ff.rate_ned_radps)
             + reject(&ff.accel_ned_radps2, &r);
-        AxisCommand { thrust_n, axis_accel_ned_radps2: reject(&tau, &r), axis_desired_ned: axis_d }
+        AxisCommand {
+            thrust_n,
+            axis_accel_ned_radps2: reject(&tau, &r),
+            axis_desired_ned: axis_d,
+        }
     }
 }
 
@@ -131,14 +165,18 @@ pub enum FlightControllerKind {
 
 impl FlightControllerKind {
     /// Every kind, with its config name.
-    pub const ALL: [(FlightControllerKind, &'static str); 2] =
-        [(FlightControllerKind::SeedPd, "seed-pd"), (FlightControllerKind::LeeGeometric, "lee-geometric")];
+    pub const ALL: [(FlightControllerKind, &'static str); 2] = [
+        (FlightControllerKind::SeedPd, "seed-pd"),
+        (FlightControllerKind::LeeGeometric, "lee-geometric"),
+    ];
 
     /// Builds the controller.
     pub fn build(self, gains: Gains) -> AnyFlightController {
         match self {
             FlightControllerKind::SeedPd => AnyFlightController::SeedPd(SeedPd { gains }),
-            FlightControllerKind::LeeGeometric => AnyFlightController::LeeGeometric(LeeGeometric { gains }),
+            FlightControllerKind::LeeGeometric => {
+                AnyFlightController::LeeGeometric(LeeGeometric { gains })
+            }
         }
     }
 }
@@ -153,10 +191,18 @@ pub enum AnyFlightController {
 }
 
 impl FlightController for AnyFlightController {
-    fn command(&mut self, body: &Body, state: &ReducedState, reference: &FlatReference, known_force_ned_n: &Vec3) -> AxisCommand {
+    fn command(
+        &mut self,
+        body: &Body,
+        state: &ReducedState,
+        reference: &FlatReference,
+        known_force_ned_n: &Vec3,
+    ) -> AxisCommand {
         match self {
             AnyFlightController::SeedPd(c) => c.command(body, state, reference, known_force_ned_n),
-            AnyFlightController::LeeGeometric(c) => c.command(body, state, reference, known_force_ned_n),
+            AnyFlightController::LeeGeometric(c) => {
+                c.command(body, state, reference, known_force_ned_n)
+            }
         }
     }
 }
@@ -166,12 +212,27 @@ mod tests {
     use super::*;
     use crate::trajectory::HoverThenCircle;
 
-    const GAINS: Gains = Gains { position: [4.0; 3], velocity: [4.0; 3], axis_angle: 100.0, axis_rate: 20.0 };
+    const GAINS: Gains = Gains {
+        position: [4.0; 3],
+        velocity: [4.0; 3],
+        axis_angle: 100.0,
+        axis_rate: 20.0,
+    };
 
     /// Integrates the reduced model exactly as written in [`crate::flat`] under `controller`.
     fn fly(mut controller: impl FlightController, force: Vec3, known: Vec3) -> f64 {
-        let body = Body { mass_kg: 1.5, gravity_mps2: 9.81 };
-        let reference = HoverThenCircle { center_ned_m: [0.0, 0.0, -2.0], radius_m: 1.0, period_s: 8.0, hover_s: 0.5, blend_s: 2.0, yaw_rad: 0.0 };
+        let body = Body {
+            mass_kg: 1.5,
+            gravity_mps2: 9.81,
+        };
+        let reference = HoverThenCircle {
+            center_ned_m: [0.0, 0.0, -2.0],
+            radius_m: 1.0,
+            period_s: 8.0,
+            hover_s: 0.5,
+            blend_s: 2.0,
+            yaw_rad: 0.0,
+        };
         let mut s = ReducedState {
             position_ned_m: Vec3::new(0.3, -0.2, -1.8),
             velocity_ned_mps: Vec3::zeros(),
@@ -184,7 +245,8 @@ mod tests {
             let t = k as f64 * dt;
             let r = reference.sample(t);
             let cmd = controller.command(&body, &s, &r, &known);
-            let acc = E3 * body.gravity_mps2 - s.axis_ned * (cmd.thrust_n / body.mass_kg) + force / body.mass_kg;
+            let acc = E3 * body.gravity_mps2 - s.axis_ned * (cmd.thrust_n / body.mass_kg)
+                + force / body.mass_kg;
             s.velocity_ned_mps += acc * dt;
             s.position_ned_m += s.velocity_ned_mps * dt;
             s.axis_rate_ned_radps += cmd.axis_accel_ned_radps2 * dt;
@@ -212,12 +274,18 @@ mod tests {
     #[test]
     fn a_known_force_is_cancelled_and_an_unknown_one_is_not() {
         let f = Vec3::new(2.0, -1.0, 0.5);
-        for kind in [FlightControllerKind::SeedPd, FlightControllerKind::LeeGeometric] {
+        for kind in [
+            FlightControllerKind::SeedPd,
+            FlightControllerKind::LeeGeometric,
+        ] {
             let known = fly(kind.build(GAINS), f, f);
             let unknown = fly(kind.build(GAINS), f, Vec3::zeros());
             assert!(known < 0.01, "{kind:?}: {known}");
             // A PD loop without integral leaves F/(m k_p) of steady error.
-            assert!(unknown > 0.5 * f.norm() / (1.5 * 4.0), "{kind:?}: {unknown}");
+            assert!(
+                unknown > 0.5 * f.norm() / (1.5 * 4.0),
+                "{kind:?}: {unknown}"
+            );
         }
     }
 }

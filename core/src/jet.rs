@@ -36,12 +36,18 @@ impl Jet {
         let (s, c) = Float::sin_cos(self.0[0]);
         let w = self.0[1];
         let (w2, w3, w4) = (w * w, w * w * w, w * w * w * w);
-        (Jet([s, w * c, -w2 * s, -w3 * c, w4 * s]), Jet([c, -w * s, -w2 * c, w3 * s, w4 * c]))
+        (
+            Jet([s, w * c, -w2 * s, -w3 * c, w4 * s]),
+            Jet([c, -w * s, -w2 * c, w3 * s, w4 * c]),
+        )
     }
 
     /// A polynomial `sum c_k x^k` of a jet (Horner's scheme).
     pub fn polynomial(self, coefficients: &[f64]) -> Jet {
-        coefficients.iter().rev().fold(Jet::constant(0.0), |acc, &c| acc * self + Jet::constant(c))
+        coefficients
+            .iter()
+            .rev()
+            .fold(Jet::constant(0.0), |acc, &c| acc * self + Jet::constant(c))
     }
 
     /// The value.
@@ -75,7 +81,11 @@ impl Mul for Jet {
     type Output = Jet;
     /// Leibniz: `(fg)^(n) = sum_k C(n,k) f^(k) g^(n-k)`.
     fn mul(self, o: Jet) -> Jet {
-        Jet(core::array::from_fn(|n| (0..=n).map(|k| BINOMIAL[n][k] * self.0[k] * o.0[n - k]).sum()))
+        Jet(core::array::from_fn(|n| {
+            (0..=n)
+                .map(|k| BINOMIAL[n][k] * self.0[k] * o.0[n - k])
+                .sum()
+        }))
     }
 }
 
@@ -130,7 +140,11 @@ mod tests {
         let start = smooth_step(1e-12, 0.0, 1.0);
         let end = smooth_step(1.0 - 1e-12, 0.0, 1.0);
         for k in 1..5 {
-            assert!(start.0[k].abs() < 1e-5, "start derivative {k}: {}", start.0[k]);
+            assert!(
+                start.0[k].abs() < 1e-5,
+                "start derivative {k}: {}",
+                start.0[k]
+            );
             assert!(end.0[k].abs() < 1e-4, "end derivative {k}: {}", end.0[k]);
         }
         assert!((smooth_step(0.5, 0.0, 1.0).value() - 0.5).abs() < 1e-12);

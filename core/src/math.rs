@@ -16,7 +16,8 @@ pub fn so3_exp(xi: &Vec3) -> Mat3 {
         // Second-order series: exact to rounding for such small angles.
         Mat3::identity() + k + k * k * 0.5
     } else {
-        Mat3::identity() + k * (Float::sin(angle) / angle)
+        Mat3::identity()
+            + k * (Float::sin(angle) / angle)
             + k * k * ((1.0 - Float::cos(angle)) / (angle * angle))
     }
 }
@@ -35,7 +36,11 @@ pub fn rotation_vector_between(from: &Vec3, to: &Vec3) -> Vec3 {
         Vec3::zeros()
     } else {
         // Antipodal: rotate by pi about an axis orthogonal to `from`.
-        let helper = if from.x.abs() < 0.9 { Vec3::x() } else { Vec3::y() };
+        let helper = if from.x.abs() < 0.9 {
+            Vec3::x()
+        } else {
+            Vec3::y()
+        };
         from.cross(&helper).normalize() * core::f64::consts::PI
     }
 }

@@ -76,7 +76,10 @@ impl SystemParams {
             if x.is_finite() && x > 0.0 {
                 Ok(())
             } else {
-                Err(CoreError::InvalidParameter { name, reason: "must be positive and finite" })
+                Err(CoreError::InvalidParameter {
+                    name,
+                    reason: "must be positive and finite",
+                })
             }
         };
         positive("vehicle_mass_kg", self.vehicle_mass_kg)?;
@@ -163,7 +166,11 @@ pub struct CableMap {
 impl CableMap {
     /// The map at `state`, with `force_on_load_ned_n` the external force believed to act on the load
     /// (`None` for the paper's eq. 7, which has no such term).
-    pub fn new(params: &SystemParams, state: &LoadState, force_on_load_ned_n: Option<&Vec3>) -> Self {
+    pub fn new(
+        params: &SystemParams,
+        state: &LoadState,
+        force_on_load_ned_n: Option<&Vec3>,
+    ) -> Self {
         let m_v = params.vehicle_mass_kg;
         let m_l = params.load_mass_kg;
         let l = params.cable_length_m;
@@ -178,7 +185,13 @@ impl CableMap {
             offset.tension_per_mass_mps2 += m_v * q.dot(f) / (m_l * m);
             offset.cable_accel_ned_radps2 = q.cross(f) / (m_l * l);
         }
-        Self { q, total_mass_kg: m, vehicle_mass_kg: m_v, vehicle_mass_times_length: m_v * l, offset }
+        Self {
+            q,
+            total_mass_kg: m,
+            vehicle_mass_kg: m_v,
+            vehicle_mass_times_length: m_v * l,
+            offset,
+        }
     }
 
     /// `B(x_L)` of eq. 9.
@@ -216,8 +229,14 @@ impl CableMap {
 }
 
 /// The load's acceleration under the controller's model (eq. 7 without `d_1`), NED, m/s^2.
-pub fn load_acceleration(params: &SystemParams, state: &LoadState, input: &VirtualInput, force_ned_n: &Vec3) -> Vec3 {
-    E3 * params.gravity_mps2 - state.cable_dir_ned * input.tension_per_mass_mps2 + force_ned_n / params.load_mass_kg
+pub fn load_acceleration(
+    params: &SystemParams,
+    state: &LoadState,
+    input: &VirtualInput,
+    force_ned_n: &Vec3,
+) -> Vec3 {
+    E3 * params.gravity_mps2 - state.cable_dir_ned * input.tension_per_mass_mps2
+        + force_ned_n / params.load_mass_kg
 }
 
 #[cfg(test)]
@@ -226,8 +245,12 @@ mod tests {
     use nalgebra::{Matrix4x3, Vector4};
     use proptest::prelude::*;
 
-    const PAPER: SystemParams =
-        SystemParams { vehicle_mass_kg: 2.0, load_mass_kg: 1.0, cable_length_m: 1.2, gravity_mps2: STANDARD_GRAVITY };
+    const PAPER: SystemParams = SystemParams {
+        vehicle_mass_kg: 2.0,
+        load_mass_kg: 1.0,
+        cable_length_m: 1.2,
+        gravity_mps2: STANDARD_GRAVITY,
+    };
 
     fn unit() -> impl Strategy<Value = Vec3> {
         (-1.0f64..1.0, -1.0f64..1.0, -1.0f64..1.0)
@@ -340,7 +363,9 @@ mod tests {
         let tilt = 0.2_f64;
         // Thrust force -T r3 points up and north, so r3 points down and south.
         let u = Vec3::new(-tilt.sin(), 0.0, tilt.cos()) * 30.0;
-        let w_dot = CableMap::new(&PAPER, &s, None).forward(&u).cable_accel_ned_radps2;
+        let w_dot = CableMap::new(&PAPER, &s, None)
+            .forward(&u)
+            .cable_accel_ned_radps2;
         let q_ddot = w_dot.cross(&E3);
         assert!(q_ddot.x < -1.0, "q'' = {q_ddot}");
         assert!(q_ddot.y.abs() < 1e-12);
@@ -351,7 +376,8 @@ mod tests {
         let p_v = Vec3::new(1.0, 2.0, -4.0);
         let p_l = p_v + E3 * 1.2;
         // Load moving north relative to the vehicle: q turns towards north, w_L about -y... check by definition.
-        let s = LoadState::from_bodies(&p_v, &Vec3::zeros(), &p_l, &Vec3::new(0.6, 0.0, 0.0)).unwrap();
+        let s =
+            LoadState::from_bodies(&p_v, &Vec3::zeros(), &p_l, &Vec3::new(0.6, 0.0, 0.0)).unwrap();
         assert!((s.cable_dir_ned - E3).norm() < 1e-12);
         let q_dot = s.cable_rate_ned_radps.cross(&s.cable_dir_ned);
         assert!((q_dot - Vec3::new(0.5, 0.0, 0.0)).norm() < 1e-12);
@@ -362,7 +388,13 @@ mod tests {
     fn load_state_rejects_nan_and_coincident_bodies() {
         let z = Vec3::zeros();
         let nan = Vec3::new(f64::NAN, 0.0, 0.0);
-        assert_eq!(LoadState::from_bodies(&nan, &z, &E3, &z), Err(CoreError::NonFinite("vehicle position")));
-        assert!(matches!(LoadState::from_bodies(&z, &z, &z, &z), Err(CoreError::DegenerateCable { .. })));
+        assert_eq!(
+            LoadState::from_bodies(&nan, &z, &E3, &z),
+            Err(CoreError::NonFinite("vehicle position"))
+        );
+        assert!(matches!(
+            LoadState::from_bodies(&z, &z, &z, &z),
+            Err(CoreError::DegenerateCable { .. })
+        ));
     }
 }

@@ -21,10 +21,19 @@ impl Limits {
     /// Checks the limits' ranges.
     pub fn validate(&self) -> Result<(), CoreError> {
         if !(self.max_tilt_rad > 0.0 && self.max_tilt_rad < core::f64::consts::FRAC_PI_2) {
-            return Err(CoreError::InvalidParameter { name: "max_tilt_rad", reason: "must be in (0, pi/2)" });
+            return Err(CoreError::InvalidParameter {
+                name: "max_tilt_rad",
+                reason: "must be in (0, pi/2)",
+            });
         }
-        if !(self.min_thrust_n >= 0.0 && self.max_thrust_n > self.min_thrust_n && self.max_thrust_n.is_finite()) {
-            return Err(CoreError::InvalidParameter { name: "thrust limits", reason: "need 0 <= min < max < inf" });
+        if !(self.min_thrust_n >= 0.0
+            && self.max_thrust_n > self.min_thrust_n
+            && self.max_thrust_n.is_finite())
+        {
+            return Err(CoreError::InvalidParameter {
+                name: "thrust limits",
+                reason: "need 0 <= min < max < inf",
+            });
         }
         Ok(())
     }
@@ -72,14 +81,19 @@ pub fn attitude_from_axis(axis: &Vec3, yaw_rad: f64) -> Quat {
 /// A tilt beyond the limit is brought back to it keeping the horizontal direction and the thrust's
 /// vertical part, which is what holds the vehicle and load up (PX4 gives altitude the same priority).
 /// Never returns a non-finite setpoint.
-pub fn limit(thrust_vector_ned_n: &Vec3, yaw_rad: f64, limits: &Limits) -> Result<AttitudeSetpoint, CoreError> {
+pub fn limit(
+    thrust_vector_ned_n: &Vec3,
+    yaw_rad: f64,
+    limits: &Limits,
+) -> Result<AttitudeSetpoint, CoreError> {
     if !crate::math::is_finite(thrust_vector_ned_n) || !yaw_rad.is_finite() {
         return Err(CoreError::NonFiniteOutput);
     }
     let mut saturated = false;
     let mut u = *thrust_vector_ned_n;
     // A thrust vector pointing up (r3 with a negative z part) would need the vehicle upside down.
-    let vertical = u.z.max(limits.min_thrust_n.max(1e-3) * Float::cos(limits.max_tilt_rad));
+    let vertical =
+        u.z.max(limits.min_thrust_n.max(1e-3) * Float::cos(limits.max_tilt_rad));
     if vertical != u.z {
         saturated = true;
     }
@@ -100,7 +114,12 @@ pub fn limit(thrust_vector_ned_n: &Vec3, yaw_rad: f64, limits: &Limits) -> Resul
     }
     let axis = u / norm;
     let attitude = attitude_from_axis(&axis, yaw_rad);
-    let setpoint = AttitudeSetpoint { attitude, thrust_n, thrust_vector_ned_n: axis * thrust_n, saturated };
+    let setpoint = AttitudeSetpoint {
+        attitude,
+        thrust_n,
+        thrust_vector_ned_n: axis * thrust_n,
+        saturated,
+    };
     if setpoint.attitude.coords.iter().all(|x| x.is_finite()) && thrust_n.is_finite() {
         Ok(setpoint)
     } else {
@@ -113,7 +132,11 @@ mod tests {
     use super::*;
     use proptest::prelude::*;
 
-    const LIMITS: Limits = Limits { max_tilt_rad: 35.0 * core::f64::consts::PI / 180.0, min_thrust_n: 2.0, max_thrust_n: 60.0 };
+    const LIMITS: Limits = Limits {
+        max_tilt_rad: 35.0 * core::f64::consts::PI / 180.0,
+        min_thrust_n: 2.0,
+        max_thrust_n: 60.0,
+    };
 
     proptest! {
         /// Whatever is asked, the setpoint is finite, within the tilt and thrust limits, with the yaw kept.
@@ -143,7 +166,10 @@ mod tests {
 
     #[test]
     fn non_finite_request_is_rejected() {
-        assert_eq!(limit(&Vec3::new(f64::NAN, 0.0, 1.0), 0.0, &LIMITS), Err(CoreError::NonFiniteOutput));
+        assert_eq!(
+            limit(&Vec3::new(f64::NAN, 0.0, 1.0), 0.0, &LIMITS),
+            Err(CoreError::NonFiniteOutput)
+        );
     }
 
     #[test]

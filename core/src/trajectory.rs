@@ -55,7 +55,14 @@ mod tests {
     use super::*;
 
     fn paper() -> HoverThenCircle {
-        HoverThenCircle { center_ned_m: [0.0, 0.0, -3.0], radius_m: 1.0, period_s: 15.0, hover_s: 3.0, blend_s: 4.0, yaw_rad: 0.0 }
+        HoverThenCircle {
+            center_ned_m: [0.0, 0.0, -3.0],
+            radius_m: 1.0,
+            period_s: 15.0,
+            hover_s: 3.0,
+            blend_s: 4.0,
+            yaw_rad: 0.0,
+        }
     }
 
     #[test]
@@ -74,7 +81,10 @@ mod tests {
         let h = 1e-6;
         for t in [3.0, 7.0] {
             let (a, b) = (r.sample(t - h), r.sample(t + h));
-            assert!((a.snap_ned_mps4 - b.snap_ned_mps4).norm() < 1e-3, "snap jumps at {t}");
+            assert!(
+                (a.snap_ned_mps4 - b.snap_ned_mps4).norm() < 1e-3,
+                "snap jumps at {t}"
+            );
             assert!((a.jerk_ned_mps3 - b.jerk_ned_mps3).norm() < 1e-4);
         }
     }
@@ -86,7 +96,8 @@ mod tests {
         for t in [4.0, 5.5, 12.0] {
             let fd = (r.sample(t + h).position_ned_m - r.sample(t - h).position_ned_m) / (2.0 * h);
             assert!((fd - r.sample(t).velocity_ned_mps).norm() < 1e-8);
-            let fd_snap = (r.sample(t + h).jerk_ned_mps3 - r.sample(t - h).jerk_ned_mps3) / (2.0 * h);
+            let fd_snap =
+                (r.sample(t + h).jerk_ned_mps3 - r.sample(t - h).jerk_ned_mps3) / (2.0 * h);
             assert!((fd_snap - r.sample(t).snap_ned_mps4).norm() < 1e-6);
         }
     }

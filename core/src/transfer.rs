@@ -46,8 +46,16 @@ pub struct TransferOutput {
 
 impl<C: FlightController> Transfer<C> {
     /// Transfers `flight_controller` to the load of `params`.
-    pub fn new(flight_controller: C, params: SystemParams, compensation: ForceCompensation) -> Self {
-        Self { flight_controller, params, compensation }
+    pub fn new(
+        flight_controller: C,
+        params: SystemParams,
+        compensation: ForceCompensation,
+    ) -> Self {
+        Self {
+            flight_controller,
+            params,
+            compensation,
+        }
     }
 
     /// Eq. 27. `force_estimate_ned_n` is the estimated external force on the load (`None`: no
@@ -61,7 +69,10 @@ impl<C: FlightController> Transfer<C> {
         extra_known_force_ned_n: &Vec3,
     ) -> TransferOutput {
         let p = &self.params;
-        let body = Body { mass_kg: p.load_mass_kg, gravity_mps2: p.gravity_mps2 };
+        let body = Body {
+            mass_kg: p.load_mass_kg,
+            gravity_mps2: p.gravity_mps2,
+        };
         let reduced = ReducedState {
             position_ned_m: load.position_ned_m,
             velocity_ned_mps: load.velocity_ned_mps,
@@ -72,7 +83,9 @@ impl<C: FlightController> Transfer<C> {
             (ForceCompensation::Full, Some(f)) => (f + extra_known_force_ned_n, Some(f)),
             _ => (*extra_known_force_ned_n, None),
         };
-        let command = self.flight_controller.command(&body, &reduced, desired, &known_force);
+        let command = self
+            .flight_controller
+            .command(&body, &reduced, desired, &known_force);
         let mut virtual_input = VirtualInput {
             tension_per_mass_mps2: command.thrust_n / p.load_mass_kg,
             cable_accel_ned_radps2: command.axis_accel_ned_radps2,
@@ -97,17 +110,41 @@ mod tests {
     use crate::model::STANDARD_GRAVITY;
     use crate::E3;
 
-    const P: SystemParams = SystemParams { vehicle_mass_kg: 2.0, load_mass_kg: 1.0, cable_length_m: 1.2, gravity_mps2: STANDARD_GRAVITY };
-    const GAINS: Gains = Gains { position: [1.0; 3], velocity: [1.5; 3], axis_angle: 12.0, axis_rate: 5.0 };
+    const P: SystemParams = SystemParams {
+        vehicle_mass_kg: 2.0,
+        load_mass_kg: 1.0,
+        cable_length_m: 1.2,
+        gravity_mps2: STANDARD_GRAVITY,
+    };
+    const GAINS: Gains = Gains {
+        position: [1.0; 3],
+        velocity: [1.5; 3],
+        axis_angle: 12.0,
+        axis_rate: 5.0,
+    };
 
     #[test]
     fn hanging_at_rest_on_target_needs_the_total_weight() {
         for (kind, _) in FlightControllerKind::ALL {
             let mut t = Transfer::new(kind.build(GAINS), P, ForceCompensation::Full);
-            let load = LoadState { position_ned_m: Vec3::zeros(), velocity_ned_mps: Vec3::zeros(), cable_dir_ned: E3, cable_rate_ned_radps: Vec3::zeros() };
-            let out = t.step(&load, &FlatReference::hold(Vec3::zeros(), 0.0), Some(&Vec3::zeros()), &Vec3::zeros());
+            let load = LoadState {
+                position_ned_m: Vec3::zeros(),
+                velocity_ned_mps: Vec3::zeros(),
+                cable_dir_ned: E3,
+                cable_rate_ned_radps: Vec3::zeros(),
+            };
+            let out = t.step(
+                &load,
+                &FlatReference::hold(Vec3::zeros(), 0.0),
+                Some(&Vec3::zeros()),
+                &Vec3::zeros(),
+            );
             let weight = P.total_mass_kg() * P.gravity_mps2;
-            assert!((out.thrust_vector_ned_n - E3 * weight).norm() < 1e-9, "{kind:?}: {}", out.thrust_vector_ned_n);
+            assert!(
+                (out.thrust_vector_ned_n - E3 * weight).norm() < 1e-9,
+                "{kind:?}: {}",
+                out.thrust_vector_ned_n
+            );
         }
     }
 
@@ -115,15 +152,32 @@ mod tests {
     /// vehicle must move south of the load and `q_d` (vehicle to load) points north and down.
     #[test]
     fn full_compensation_tilts_the_cable_against_the_force_and_seed_does_not() {
-        let load = LoadState { position_ned_m: Vec3::zeros(), velocity_ned_mps: Vec3::zeros(), cable_dir_ned: E3, cable_rate_ned_radps: Vec3::zeros() };
+        let load = LoadState {
+            position_ned_m: Vec3::zeros(),
+            velocity_ned_mps: Vec3::zeros(),
+            cable_dir_ned: E3,
+            cable_rate_ned_radps: Vec3::zeros(),
+        };
         let f = Vec3::new(2.0, 0.0, 0.0);
         let reference = FlatReference::hold(Vec3::zeros(), 0.0);
-        let mut full = Transfer::new(FlightControllerKind::SeedPd.build(GAINS), P, ForceCompensation::Full);
-        let mut seed = Transfer::new(FlightControllerKind::SeedPd.build(GAINS), P, ForceCompensation::Seed);
+        let mut full = Transfer::new(
+            FlightControllerKind::SeedPd.build(GAINS),
+            P,
+            ForceCompensation::Full,
+        );
+        let mut seed = Transfer::new(
+            FlightControllerKind::SeedPd.build(GAINS),
+            P,
+            ForceCompensation::Seed,
+        );
         let of = full.step(&load, &reference, Some(&f), &Vec3::zeros());
         let os = seed.step(&load, &reference, Some(&f), &Vec3::zeros());
         // The cable must pull the load towards -x: -T_L q_d has a -x part, so q_d has a +x part.
-        assert!(of.cable_dir_desired_ned.x > 0.1, "{}", of.cable_dir_desired_ned);
+        assert!(
+            of.cable_dir_desired_ned.x > 0.1,
+            "{}",
+            of.cable_dir_desired_ned
+        );
         // It asks the cable to swing that way now: tau_L x q has a +x part.
         assert!(of.virtual_input.cable_accel_ned_radps2.cross(&E3).x > 0.1);
         // The seed form, with the force across the cable, leaves the cable alone at first.

@@ -45,12 +45,23 @@ pub struct AttitudeController {
 impl AttitudeController {
     /// A controller at rest.
     pub fn new(gains: AttitudeGains) -> Self {
-        Self { gains, integral: Vec3::zeros(), last_rate: None }
+        Self {
+            gains,
+            integral: Vec3::zeros(),
+            last_rate: None,
+        }
     }
 
     /// The torque (body FRD, N m) that steers `attitude`/`rate_body` towards `target`, for a body of
     /// inertia `inertia` (body axes, kg m^2), over a loop period of `dt_s`.
-    pub fn torque(&mut self, target: &AttitudeTarget, attitude: &Quat, rate_body: &Vec3, inertia: &Matrix3<f64>, dt_s: f64) -> Vec3 {
+    pub fn torque(
+        &mut self,
+        target: &AttitudeTarget,
+        attitude: &Quat,
+        rate_body: &Vec3,
+        inertia: &Matrix3<f64>,
+        dt_s: f64,
+    ) -> Vec3 {
         let g = &self.gains;
         // Attitude error in the body frame, the shorter way round (PX4's AttitudeControl::update).
         let error = attitude.inverse() * target.attitude;
@@ -64,9 +75,12 @@ impl AttitudeController {
         let rate_error = rate_sp - rate_body;
         let limit = g.rate_integral_limit;
         self.integral = (self.integral + rate_error * dt_s).map(|x| x.clamp(-limit, limit));
-        let rate_derivative = self.last_rate.map_or(Vec3::zeros(), |last| (rate_body - last) / dt_s);
+        let rate_derivative = self
+            .last_rate
+            .map_or(Vec3::zeros(), |last| (rate_body - last) / dt_s);
         self.last_rate = Some(*rate_body);
-        let accel = Vec3::from(g.rate_p).component_mul(&rate_error) + Vec3::from(g.rate_i).component_mul(&self.integral)
+        let accel = Vec3::from(g.rate_p).component_mul(&rate_error)
+            + Vec3::from(g.rate_i).component_mul(&self.integral)
             - Vec3::from(g.rate_d).component_mul(&rate_derivative);
         inertia * accel + rate_body.cross(&(inertia * rate_body))
     }
@@ -87,8 +101,21 @@ mod tests {
             rate_integral_limit: 0.3,
         };
         let mut c = AttitudeController::new(gains);
-        let target = AttitudeTarget { attitude: Quat::from_euler_angles(0.1, 0.0, 0.0), thrust_n: 10.0, body_rate_ff_radps: None };
-        let torque = c.torque(&target, &Quat::identity(), &Vec3::zeros(), &Matrix3::identity(), 0.001);
-        assert!(torque.x > 0.0 && torque.y.abs() < 1e-12 && torque.z.abs() < 1e-12, "{torque}");
+        let target = AttitudeTarget {
+            attitude: Quat::from_euler_angles(0.1, 0.0, 0.0),
+            thrust_n: 10.0,
+            body_rate_ff_radps: None,
+        };
+        let torque = c.torque(
+            &target,
+            &Quat::identity(),
+            &Vec3::zeros(),
+            &Matrix3::identity(),
+            0.001,
+        );
+        assert!(
+            torque.x > 0.0 && torque.y.abs() < 1e-12 && torque.z.abs() < 1e-12,
+            "{torque}"
+        );
     }
 }

@@ -44,12 +44,24 @@ impl Push {
         self.start_s <= self.full_s
             && self.full_s <= self.release_s
             && self.release_s <= self.end_s
-            && self.force_ned_n.iter().chain([self.start_s, self.end_s].iter()).all(|x| x.is_finite())
+            && self
+                .force_ned_n
+                .iter()
+                .chain([self.start_s, self.end_s].iter())
+                .all(|x| x.is_finite())
     }
 
     /// The push's force at `t_s`, N, NED.
     pub fn force_at(&self, t_s: f64) -> Vec3 {
-        let ramp = |a: f64, b: f64| if b > a { smooth_ramp((t_s - a) / (b - a)) } else if t_s >= a { 1.0 } else { 0.0 };
+        let ramp = |a: f64, b: f64| {
+            if b > a {
+                smooth_ramp((t_s - a) / (b - a))
+            } else if t_s >= a {
+                1.0
+            } else {
+                0.0
+            }
+        };
         let scale = ramp(self.start_s, self.full_s) - ramp(self.release_s, self.end_s);
         Vec3::from(self.force_ned_n) * scale
     }
@@ -90,7 +102,13 @@ pub struct Disturbances {
 impl Disturbances {
     /// A process seeded with `seed`; `None` config means no disturbance at all.
     pub fn new(config: DisturbanceConfig, seed: u64) -> Self {
-        Self { config, rng: ChaCha8Rng::seed_from_u64(seed), next_draw_s: 0.0, load_force_n: Vec3::zeros(), cable_accel_radps2: Vec3::zeros() }
+        Self {
+            config,
+            rng: ChaCha8Rng::seed_from_u64(seed),
+            next_draw_s: 0.0,
+            load_force_n: Vec3::zeros(),
+            cable_accel_radps2: Vec3::zeros(),
+        }
     }
 
     /// `(d1, d2)` at `t_s`: `d1` a force on the load (N, NED), `d2` a cable angular acceleration (rad/s^2, NED).
@@ -101,7 +119,11 @@ impl Disturbances {
             let b = self.config.cable_accel_amplitude_radps2;
             let mut draw = |amp: f64| {
                 if amp > 0.0 {
-                    Vec3::new(self.rng.gen_range(-amp..amp), self.rng.gen_range(-amp..amp), self.rng.gen_range(-amp..amp))
+                    Vec3::new(
+                        self.rng.gen_range(-amp..amp),
+                        self.rng.gen_range(-amp..amp),
+                        self.rng.gen_range(-amp..amp),
+                    )
                 } else {
                     Vec3::zeros()
                 }
@@ -121,8 +143,20 @@ mod tests {
     fn paper_pushes() -> ForceProfile {
         ForceProfile {
             pushes: vec![
-                Push { start_s: 5.0, full_s: 6.0, release_s: 12.0, end_s: 13.0, force_ned_n: [2.0, 0.0, 0.0] },
-                Push { start_s: 17.0, full_s: 18.0, release_s: 24.0, end_s: 25.0, force_ned_n: [0.0, -1.5, -1.0] },
+                Push {
+                    start_s: 5.0,
+                    full_s: 6.0,
+                    release_s: 12.0,
+                    end_s: 13.0,
+                    force_ned_n: [2.0, 0.0, 0.0],
+                },
+                Push {
+                    start_s: 17.0,
+                    full_s: 18.0,
+                    release_s: 24.0,
+                    end_s: 25.0,
+                    force_ned_n: [0.0, -1.5, -1.0],
+                },
             ],
         }
     }
@@ -140,8 +174,16 @@ mod tests {
 
     #[test]
     fn same_seed_same_sequence_and_bounded() {
-        let cfg = DisturbanceConfig { load_force_amplitude_n: 0.5, cable_accel_amplitude_radps2: 0.5, hold_s: 0.01 };
-        let (mut a, mut b, mut c) = (Disturbances::new(cfg, 1), Disturbances::new(cfg, 1), Disturbances::new(cfg, 2));
+        let cfg = DisturbanceConfig {
+            load_force_amplitude_n: 0.5,
+            cable_accel_amplitude_radps2: 0.5,
+            hold_s: 0.01,
+        };
+        let (mut a, mut b, mut c) = (
+            Disturbances::new(cfg, 1),
+            Disturbances::new(cfg, 1),
+            Disturbances::new(cfg, 2),
+        );
         let mut differs = false;
         for k in 0..1000 {
             let t = k as f64 * 0.001;
@@ -155,7 +197,11 @@ mod tests {
 
     #[test]
     fn draws_are_held_for_the_hold_time() {
-        let cfg = DisturbanceConfig { load_force_amplitude_n: 0.5, cable_accel_amplitude_radps2: 0.0, hold_s: 0.01 };
+        let cfg = DisturbanceConfig {
+            load_force_amplitude_n: 0.5,
+            cable_accel_amplitude_radps2: 0.0,
+            hold_s: 0.01,
+        };
         let mut d = Disturbances::new(cfg, 7);
         let first = d.at(0.0).0;
         assert_eq!(d.at(0.009).0, first);

@@ -20,7 +20,7 @@ pub mod disturbance;
 pub mod plant;
 
 pub use autopilot::{AttitudeGains, AttitudeTarget};
-pub use disturbance::{Disturbances, DisturbanceConfig, ForceProfile, Push};
+pub use disturbance::{DisturbanceConfig, Disturbances, ForceProfile, Push};
 pub use plant::{Plant, PlantParams, PlantState};
 
 /// 3-vector, in the frame its name says.

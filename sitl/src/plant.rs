@@ -43,12 +43,18 @@ impl PlantParams {
         let ok = |x: f64| x.is_finite() && x > 0.0;
         let checks: [(&'static str, bool); 7] = [
             ("vehicle_mass_kg", ok(self.vehicle_mass_kg)),
-            ("vehicle_inertia_kgm2", self.vehicle_inertia_kgm2.iter().all(|&x| ok(x))),
+            (
+                "vehicle_inertia_kgm2",
+                self.vehicle_inertia_kgm2.iter().all(|&x| ok(x)),
+            ),
             ("load_mass_kg", ok(self.load_mass_kg)),
             ("cable_length_m", ok(self.cable_length_m)),
             ("max_thrust_n", ok(self.max_thrust_n)),
             ("max_torque_nm", self.max_torque_nm.iter().all(|&x| ok(x))),
-            ("rotor_time_constant_s", self.rotor_time_constant_s.is_finite() && self.rotor_time_constant_s >= 0.0),
+            (
+                "rotor_time_constant_s",
+                self.rotor_time_constant_s.is_finite() && self.rotor_time_constant_s >= 0.0,
+            ),
         ];
         match checks.iter().find(|(_, good)| !good) {
             Some((name, _)) => Err(name),
@@ -102,11 +108,13 @@ pub struct ExternalInputs {
 pub struct Plant {
     params: PlantParams,
     inertia: Matrix3<f64>,
-    inertia_inv: Matrix3<f64>,
+    /// The principal inertia as a vector: the body axes are principal, so J w is component-wise.
+    inertia_diag: Vec3,
     state: PlantState,
     thrust_n: f64,
     torque_frd_nm: Vec3,
-    tension_n: f64,
+    /// The forces of the last step, to compute the tension on demand.
+    last_external: ExternalInputs,
     autopilot: AttitudeController,
     /// False once the load is released: the load then flies free and the cable carries nothing.
     load_attached: bool,
@@ -129,11 +137,11 @@ impl Plant {
         let hover = (params.vehicle_mass_kg + params.load_mass_kg) * params.gravity_mps2;
         Self {
             inertia,
-            inertia_inv: inertia.try_inverse().unwrap_or_else(Matrix3::zeros),
+            inertia_diag: Vec3::from(params.vehicle_inertia_kgm2),
             state,
             thrust_n: hover.min(params.max_thrust_n),
             torque_frd_nm: Vec3::zeros(),
-            tension_n: params.load_mass_kg * params.gravity_mps2,
+            last_external: ExternalInputs::default(),
             autopilot: AttitudeController::new(params.autopilot),
             load_attached: true,
             params,
@@ -143,7 +151,6 @@ impl Plant {
     /// Releases the load: from now on the vehicle flies bare and the load falls on its own.
     pub fn release_load(&mut self) {
         self.load_attached = false;
-        self.tension_n = 0.0;
     }
 
     /// The mechanical state.
@@ -161,9 +168,10 @@ impl Plant {
         self.thrust_n
     }
 
-    /// The cable tension at the end of the last step, N (0 when slack).
+    /// The cable tension now, under the forces of the last step, N (0 when slack or released).
     pub fn tension_n(&self) -> f64 {
-        self.tension_n
+        let taut = self.load_attached && self.cable_taut();
+        self.tension(&self.state, &self.last_external, taut).0
     }
 
     /// Whether the cable is at full length.
@@ -173,7 +181,8 @@ impl Plant {
 
     /// `|p_L - p_V| - l`, m: negative when slack.
     pub fn cable_stretch_m(&self) -> f64 {
-        (self.state.load_position_ned_m - self.state.vehicle_position_ned_m).norm() - self.params.cable_length_m
+        (self.state.load_position_ned_m - self.state.vehicle_position_ned_m).norm()
+            - self.params.cable_length_m
     }
 
     /// The thrust vector `T r3` that acts now, NED, N.
@@ -192,9 +201,14 @@ impl Plant {
             dt_s,
         );
         // Rotors: first-order lag towards the saturated commands, integrated exactly over the step.
-        let alpha = if p.rotor_time_constant_s > 0.0 { 1.0 - (-dt_s / p.rotor_time_constant_s).exp() } else { 1.0 };
+        let alpha = if p.rotor_time_constant_s > 0.0 {
+            1.0 - (-dt_s / p.rotor_time_constant_s).exp()
+        } else {
+            1.0
+        };
         let thrust_cmd = target.thrust_n.clamp(0.0, p.max_thrust_n);
-        let torque_cmd = torque_cmd.zip_map(&Vec3::from(p.max_torque_nm), |t, max| t.clamp(-max, max));
+        let torque_cmd =
+            torque_cmd.zip_map(&Vec3::from(p.max_torque_nm), |t, max| t.clamp(-max, max));
         self.thrust_n += alpha * (thrust_cmd - self.thrust_n);
         self.torque_frd_nm += (torque_cmd - self.torque_frd_nm) * alpha;
         self.integrate(external, dt_s);
@@ -202,7 +216,13 @@ impl Plant {
 
     /// Advances the bodies alone by `dt_s` with the rotors' current thrust and torque (no autopilot):
     /// for tests of the mechanics.
-    pub fn step_mechanics(&mut self, thrust_n: f64, torque_frd_nm: Vec3, external: &ExternalInputs, dt_s: f64) {
+    pub fn step_mechanics(
+        &mut self,
+        thrust_n: f64,
+        torque_frd_nm: Vec3,
+        external: &ExternalInputs,
+        dt_s: f64,
+    ) {
         self.thrust_n = thrust_n;
         self.torque_frd_nm = torque_frd_nm;
         self.integrate(external, dt_s);
@@ -220,18 +240,26 @@ impl Plant {
         let s3 = advance(&s0, &k3, dt_s);
         let k4 = self.rates(&s3, external, taut);
         let sum = Rates {
-            vehicle_velocity: k1.vehicle_velocity + (k2.vehicle_velocity + k3.vehicle_velocity) * 2.0 + k4.vehicle_velocity,
-            vehicle_accel: k1.vehicle_accel + (k2.vehicle_accel + k3.vehicle_accel) * 2.0 + k4.vehicle_accel,
-            attitude_dot: k1.attitude_dot + (k2.attitude_dot + k3.attitude_dot) * 2.0 + k4.attitude_dot,
+            vehicle_velocity: k1.vehicle_velocity
+                + (k2.vehicle_velocity + k3.vehicle_velocity) * 2.0
+                + k4.vehicle_velocity,
+            vehicle_accel: k1.vehicle_accel
+                + (k2.vehicle_accel + k3.vehicle_accel) * 2.0
+                + k4.vehicle_accel,
+            attitude_dot: k1.attitude_dot
+                + (k2.attitude_dot + k3.attitude_dot) * 2.0
+                + k4.attitude_dot,
             rate_dot: k1.rate_dot + (k2.rate_dot + k3.rate_dot) * 2.0 + k4.rate_dot,
-            load_velocity: k1.load_velocity + (k2.load_velocity + k3.load_velocity) * 2.0 + k4.load_velocity,
+            load_velocity: k1.load_velocity
+                + (k2.load_velocity + k3.load_velocity) * 2.0
+                + k4.load_velocity,
             load_accel: k1.load_accel + (k2.load_accel + k3.load_accel) * 2.0 + k4.load_accel,
         };
         self.state = advance(&s0, &sum, dt_s / 6.0);
         if self.load_attached {
             self.enforce_cable(taut);
-            self.tension_n = self.tension(&self.state, external, self.cable_taut()).0;
         }
+        self.last_external = *external;
     }
 
     /// Forces on each body other than the cable's: (vehicle, load), N, NED.
@@ -240,14 +268,21 @@ impl Plant {
         // d2 as the internal pair +/- mu l (d2 x q): q x (F/m_L + F/m_V)/l = (d2)_perp.
         let mu = p.vehicle_mass_kg * p.load_mass_kg / (p.vehicle_mass_kg + p.load_mass_kg);
         let pair = external.cable_accel_disturbance_radps2.cross(q) * (mu * p.cable_length_m);
-        let vehicle = -(s.vehicle_attitude * E3) * self.thrust_n + E3 * (p.vehicle_mass_kg * p.gravity_mps2) - pair;
+        let vehicle = -(s.vehicle_attitude * E3) * self.thrust_n
+            + E3 * (p.vehicle_mass_kg * p.gravity_mps2)
+            - pair;
         let load = E3 * (p.load_mass_kg * p.gravity_mps2) + external.load_force_ned_n + pair;
         (vehicle, load)
     }
 
     /// The cable tension that keeps the length constant, and the direction `q` (vehicle to load).
     /// Zero when the cable is slack or would have to push.
-    fn tension(&self, s: &PlantState, external: &ExternalInputs, taut: bool) -> (f64, Vec3, Vec3, Vec3) {
+    fn tension(
+        &self,
+        s: &PlantState,
+        external: &ExternalInputs,
+        taut: bool,
+    ) -> (f64, Vec3, Vec3, Vec3) {
         let p = &self.params;
         let offset = s.load_position_ned_m - s.vehicle_position_ned_m;
         let distance = offset.norm().max(1e-9);
@@ -260,7 +295,8 @@ impl Plant {
         let dv = s.load_velocity_ned_mps - s.vehicle_velocity_ned_mps;
         let dv_perp_sq = dv.norm_squared() - q.dot(&dv).powi(2);
         let free = f_load / p.load_mass_kg - f_vehicle / p.vehicle_mass_kg;
-        let reduced_mass = p.vehicle_mass_kg * p.load_mass_kg / (p.vehicle_mass_kg + p.load_mass_kg);
+        let reduced_mass =
+            p.vehicle_mass_kg * p.load_mass_kg / (p.vehicle_mass_kg + p.load_mass_kg);
         let t = reduced_mass * (q.dot(&free) + dv_perp_sq / distance);
         (t.max(0.0), q, f_vehicle, f_load)
     }
@@ -274,7 +310,8 @@ impl Plant {
             vehicle_velocity: s.vehicle_velocity_ned_mps,
             vehicle_accel: (f_vehicle + q * t) / p.vehicle_mass_kg,
             attitude_dot: s.vehicle_attitude.quaternion() * omega * 0.5,
-            rate_dot: self.inertia_inv * (self.torque_frd_nm - w.cross(&(self.inertia * w))),
+            rate_dot: (self.torque_frd_nm - w.cross(&self.inertia_diag.component_mul(&w)))
+                .component_div(&self.inertia_diag),
             load_velocity: s.load_velocity_ned_mps,
             load_accel: (f_load - q * t) / p.load_mass_kg,
         }
@@ -352,7 +389,9 @@ mod tests {
         0.5 * p.vehicle_mass_kg * s.vehicle_velocity_ned_mps.norm_squared()
             + 0.5 * p.load_mass_kg * s.load_velocity_ned_mps.norm_squared()
             + 0.5 * w.dot(&(inertia * w))
-            - p.gravity_mps2 * (p.vehicle_mass_kg * s.vehicle_position_ned_m.z + p.load_mass_kg * s.load_position_ned_m.z)
+            - p.gravity_mps2
+                * (p.vehicle_mass_kg * s.vehicle_position_ned_m.z
+                    + p.load_mass_kg * s.load_position_ned_m.z)
     }
 
     fn momentum(p: &PlantParams, s: &PlantState) -> Vec3 {
@@ -378,7 +417,11 @@ mod tests {
         let dv = s.load_velocity_ned_mps - s.vehicle_velocity_ned_mps;
         s.load_velocity_ned_mps -= q * q.dot(&dv);
         let mut plant = Plant::new(p, s);
-        let (e0, m0, l0) = (energy(&p, plant.state(), &plant.inertia), momentum(&p, plant.state()), angular_momentum(&p, plant.state()));
+        let (e0, m0, l0) = (
+            energy(&p, plant.state(), &plant.inertia),
+            momentum(&p, plant.state()),
+            angular_momentum(&p, plant.state()),
+        );
         let mut min_tension = f64::INFINITY;
         for _ in 0..10_000 {
             plant.step_mechanics(0.0, Vec3::zeros(), &ExternalInputs::default(), 1e-3);
@@ -388,9 +431,17 @@ mod tests {
         let e1 = energy(&p, s, &plant.inertia);
         assert!(((e1 - e0) / e0).abs() < 1e-7, "energy {e0} -> {e1}");
         assert!((momentum(&p, s) - m0).norm() < 1e-9);
-        assert!((angular_momentum(&p, s) - l0).norm() < 1e-6 * l0.norm(), "{} vs {}", angular_momentum(&p, s), l0);
+        assert!(
+            (angular_momentum(&p, s) - l0).norm() < 1e-6 * l0.norm(),
+            "{} vs {}",
+            angular_momentum(&p, s),
+            l0
+        );
         assert!(plant.cable_stretch_m().abs() < 1e-9);
-        assert!(min_tension > 0.1, "the cable must be pulling throughout: {min_tension}");
+        assert!(
+            min_tension > 0.1,
+            "the cable must be pulling throughout: {min_tension}"
+        );
     }
 
     /// With gravity and no thrust both bodies fall while the load swings: the total energy, potential
@@ -416,13 +467,20 @@ mod tests {
         let p = params(9.81);
         let s = PlantState::hanging(Vec3::new(0.0, 0.0, -3.0), p.cable_length_m);
         let mut plant = Plant::new(p, s);
-        let push = ExternalInputs { load_force_ned_n: Vec3::new(0.0, 0.0, -15.0), ..Default::default() };
+        let push = ExternalInputs {
+            load_force_ned_n: Vec3::new(0.0, 0.0, -15.0),
+            ..Default::default()
+        };
         let hover = (p.vehicle_mass_kg) * p.gravity_mps2;
         for _ in 0..200 {
             plant.step_mechanics(hover, Vec3::zeros(), &push, 1e-3);
         }
         assert_eq!(plant.tension_n(), 0.0);
-        assert!(plant.cable_stretch_m() < -0.05, "slack by {}", plant.cable_stretch_m());
+        assert!(
+            plant.cable_stretch_m() < -0.05,
+            "slack by {}",
+            plant.cable_stretch_m()
+        );
         // The vehicle, held by its own weight's thrust, has not moved.
         assert!((plant.state().vehicle_position_ned_m - s.vehicle_position_ned_m).norm() < 1e-9);
     }
@@ -435,13 +493,19 @@ mod tests {
         s.load_position_ned_m -= E3 * 0.3; // 0.3 m of slack
         s.load_velocity_ned_mps = E3 * 2.0; // flying away from the vehicle
         let mut plant = Plant::new(p, s);
-        let (e0, m0) = (energy(&p, plant.state(), &plant.inertia), momentum(&p, plant.state()));
+        let (e0, m0) = (
+            energy(&p, plant.state(), &plant.inertia),
+            momentum(&p, plant.state()),
+        );
         for _ in 0..400 {
             plant.step_mechanics(0.0, Vec3::zeros(), &ExternalInputs::default(), 1e-3);
         }
         let st = *plant.state();
         assert!((momentum(&p, &st) - m0).norm() < 1e-9);
-        assert!(energy(&p, &st, &plant.inertia) < 0.5 * e0, "the catch dissipates the radial energy");
+        assert!(
+            energy(&p, &st, &plant.inertia) < 0.5 * e0,
+            "the catch dissipates the radial energy"
+        );
         assert!(plant.cable_stretch_m() <= 1e-9);
         // After the catch both bodies move together at the centre-of-mass velocity.
         assert!((st.load_velocity_ned_mps - st.vehicle_velocity_ned_mps).norm() < 1e-6);
@@ -453,7 +517,11 @@ mod tests {
         let p = params(9.81);
         let s = PlantState::hanging(Vec3::new(0.0, 0.0, -3.0), p.cable_length_m);
         let mut plant = Plant::new(p, s);
-        let target = AttitudeTarget { attitude: Quat::identity(), thrust_n: 3.0 * 9.81, body_rate_ff_radps: None };
+        let target = AttitudeTarget {
+            attitude: Quat::identity(),
+            thrust_n: 3.0 * 9.81,
+            body_rate_ff_radps: None,
+        };
         for _ in 0..2000 {
             plant.step(&target, &ExternalInputs::default(), 1e-3);
         }
@@ -472,14 +540,21 @@ mod tests {
         // Rotors already at the bare vehicle's hover thrust.
         plant.step_mechanics(2.0 * 9.81, Vec3::zeros(), &ExternalInputs::default(), 1e-3);
         let s = *plant.state();
-        let target = AttitudeTarget { attitude: Quat::identity(), thrust_n: 2.0 * 9.81, body_rate_ff_radps: None };
+        let target = AttitudeTarget {
+            attitude: Quat::identity(),
+            thrust_n: 2.0 * 9.81,
+            body_rate_ff_radps: None,
+        };
         for _ in 0..1000 {
             plant.step(&target, &ExternalInputs::default(), 1e-3);
         }
         assert!((plant.state().vehicle_position_ned_m - s.vehicle_position_ned_m).norm() < 1e-9);
         let fallen = plant.state().load_position_ned_m.z - s.load_position_ned_m.z;
         let expected = s.load_velocity_ned_mps.z * 1.0 + 0.5 * 9.81;
-        assert!((fallen - expected).abs() < 1e-6, "fell {fallen} m, expected {expected} m");
+        assert!(
+            (fallen - expected).abs() < 1e-6,
+            "fell {fallen} m, expected {expected} m"
+        );
         assert_eq!(plant.tension_n(), 0.0);
     }
 
@@ -487,8 +562,15 @@ mod tests {
     #[test]
     fn autopilot_tracks_a_tilt_step() {
         let p = params(9.81);
-        let mut plant = Plant::new(p, PlantState::hanging(Vec3::new(0.0, 0.0, -30.0), p.cable_length_m));
-        let target = AttitudeTarget { attitude: Quat::from_euler_angles(0.2, 0.0, 0.0), thrust_n: 3.0 * 9.81, body_rate_ff_radps: None };
+        let mut plant = Plant::new(
+            p,
+            PlantState::hanging(Vec3::new(0.0, 0.0, -30.0), p.cable_length_m),
+        );
+        let target = AttitudeTarget {
+            attitude: Quat::from_euler_angles(0.2, 0.0, 0.0),
+            thrust_n: 3.0 * 9.81,
+            body_rate_ff_radps: None,
+        };
         let mut peak = 0.0f64;
         let mut roll = 0.0;
         for k in 0..1000 {
