@@ -184,12 +184,8 @@ pub fn write_all(dir: &Path, rows: &[Row]) -> Result<Vec<String>, PlotError> {
             rows,
             ["north [m]", "east [m]", "down [m]"],
             ("actual p_L", |r| some3([r.p_l_x, r.p_l_y, r.p_l_z])),
-            ("desired p_des", |r| {
-                some3([r.p_des_x, r.p_des_y, r.p_des_z])
-            }),
-            Some(("reference p_ref", |r| {
-                some3([r.p_ref_x, r.p_ref_y, r.p_ref_z])
-            })),
+            ("desired p_des", |r| [r.p_des_x, r.p_des_y, r.p_des_z]),
+            Some(("reference p_ref", |r| [r.p_ref_x, r.p_ref_y, r.p_ref_z])),
         ),
     )?;
     out(
@@ -199,7 +195,7 @@ pub fn write_all(dir: &Path, rows: &[Row]) -> Result<Vec<String>, PlotError> {
             rows,
             ["q_x", "q_y", "q_z"],
             ("actual q", |r| some3([r.q_x, r.q_y, r.q_z])),
-            ("commanded q_d", |r| some3([r.q_d_x, r.q_d_y, r.q_d_z])),
+            ("commanded q_d", |r| [r.q_d_x, r.q_d_y, r.q_d_z]),
             None,
         ),
     )?;
@@ -253,34 +249,42 @@ fn draw_path_3d(path: &Path, rows: &[Row]) -> Result<(), PlotError> {
         file: path.display().to_string(),
         message: e.to_string(),
     };
+    // Plotters' 3D axes are (x, y-up, z): north, height (= -down), east.
+    type Path3 = fn(&Row) -> Option<(f64, f64, f64)>;
+    let paths: [(&str, RGBColor, Path3); 3] = [
+        ("reference p_ref", THIRD, |r| {
+            r.reference().map(|p| (p.x, -p.z, p.y))
+        }),
+        ("load p_L", SOLID, |r| Some((r.p_l_x, -r.p_l_z, r.p_l_y))),
+        ("vehicle p_V", DESIRED, |r| {
+            Some((r.p_v_x, -r.p_v_z, r.p_v_y))
+        }),
+    ];
+    let points = || paths.iter().flat_map(|(_, _, f)| rows.iter().filter_map(f));
+    let (mut lo, mut hi, mut h_lo, mut h_hi) = (
+        f64::INFINITY,
+        f64::NEG_INFINITY,
+        f64::INFINITY,
+        f64::NEG_INFINITY,
+    );
+    for (n, h, e) in points() {
+        lo = lo.min(n).min(e);
+        hi = hi.max(n).max(e);
+        h_lo = h_lo.min(h);
+        h_hi = h_hi.max(h);
+    }
+    if !lo.is_finite() {
+        return Err(PlotError {
+            file: path.display().to_string(),
+            message: "no rows".into(),
+        });
+    }
     let root = BitMapBackend::new(path, (900, 800)).into_drawing_area();
     root.fill(&WHITE).map_err(|e| err(&e))?;
-    let bounds = |f: fn(&Row) -> [f64; 3]| {
-        rows.iter()
-            .map(f)
-            .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), p| {
-                (
-                    p.iter().copied().fold(lo, f64::min),
-                    p.iter().copied().fold(hi, f64::max),
-                )
-            })
-    };
-    // North, east and height (up = -down) of the three paths.
-    let ne = |r: &Row| [r.p_l_x, r.p_l_y, r.p_ref_x, r.p_ref_y, r.p_v_x, r.p_v_y];
-    let (h_lo, h_hi) = bounds(|r| [-r.p_l_z, -r.p_v_z, -r.p_ref_z]);
-    let (lo, hi) = rows
-        .iter()
-        .map(ne)
-        .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), p| {
-            (
-                p.iter().copied().fold(lo, f64::min),
-                p.iter().copied().fold(hi, f64::max),
-            )
-        });
     let mut chart = ChartBuilder::on(&root)
         .caption(
-            "3D path: reference, load and vehicle (Figs. 5, 12)",
-            ("sans-serif", 22),
+            "3D path: reference, load, vehicle (Figs. 5, 12); axes north, up, east [m]",
+            ("sans-serif", 20),
         )
         .margin(20)
         .build_cartesian_3d(
@@ -302,19 +306,10 @@ fn draw_path_3d(path: &Path, rows: &[Row]) -> Result<(), PlotError> {
         .z_labels(5)
         .draw()
         .map_err(|e| err(&e))?;
-    // Plotters' 3D axes are (x, y-up, z): north, height, east.
-    type Path3 = fn(&Row) -> (f64, f64, f64);
-    let paths: [(&str, RGBColor, Path3); 3] = [
-        ("reference p_ref", THIRD, |r| {
-            (r.p_ref_x, -r.p_ref_z, r.p_ref_y)
-        }),
-        ("load p_L", SOLID, |r| (r.p_l_x, -r.p_l_z, r.p_l_y)),
-        ("vehicle p_V", DESIRED, |r| (r.p_v_x, -r.p_v_z, r.p_v_y)),
-    ];
     for (label, color, f) in paths {
         chart
             .draw_series(LineSeries::new(
-                rows.iter().map(f),
+                rows.iter().filter_map(f),
                 ShapeStyle::from(&color).stroke_width(2),
             ))
             .map_err(|e| err(&e))?

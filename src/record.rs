@@ -6,7 +6,8 @@
 use serde::{Deserialize, Serialize};
 use slungload_core::{Quat, Vec3};
 
-/// A row of `state.csv`.
+/// A row of `state.csv`. Columns only a controller knows (`p_ref`, `p_des`, `f_hat`, `q_d`) are
+/// empty in the SITL's ground truth.
 #[allow(missing_docs)]
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Row {
@@ -36,12 +37,12 @@ pub struct Row {
     pub att_x: f64,
     pub att_y: f64,
     pub att_z: f64,
-    pub p_ref_x: f64,
-    pub p_ref_y: f64,
-    pub p_ref_z: f64,
-    pub p_des_x: f64,
-    pub p_des_y: f64,
-    pub p_des_z: f64,
+    pub p_ref_x: Option<f64>,
+    pub p_ref_y: Option<f64>,
+    pub p_ref_z: Option<f64>,
+    pub p_des_x: Option<f64>,
+    pub p_des_y: Option<f64>,
+    pub p_des_z: Option<f64>,
     /// True scheduled external force on the load, N (without the random `d1`).
     pub f_ext_x: f64,
     pub f_ext_y: f64,
@@ -63,9 +64,9 @@ pub struct Row {
     /// `transferred` or `baseline`.
     pub mode: String,
     /// Commanded cable direction `q_d`.
-    pub q_d_x: f64,
-    pub q_d_y: f64,
-    pub q_d_z: f64,
+    pub q_d_x: Option<f64>,
+    pub q_d_y: Option<f64>,
+    pub q_d_z: Option<f64>,
     /// 1 when the tilt or thrust limit cut the request.
     pub sp_saturated: u8,
 }
@@ -80,8 +81,8 @@ pub struct RowParts<'a> {
     pub cable_dir: &'a Vec3,
     pub cable_rate: &'a Vec3,
     pub attitude: &'a Quat,
-    pub reference: &'a Vec3,
-    pub desired: &'a Vec3,
+    pub reference: Option<&'a Vec3>,
+    pub desired: Option<&'a Vec3>,
     pub force_true: &'a Vec3,
     pub force_estimate: Option<&'a Vec3>,
     pub thrust_n: f64,
@@ -89,7 +90,7 @@ pub struct RowParts<'a> {
     pub setpoint_thrust_n: f64,
     pub tension_n: f64,
     pub mode: &'a str,
-    pub cable_dir_desired: &'a Vec3,
+    pub cable_dir_desired: Option<&'a Vec3>,
     pub saturated: bool,
 }
 
@@ -121,12 +122,12 @@ impl From<RowParts<'_>> for Row {
             att_x: a.i,
             att_y: a.j,
             att_z: a.k,
-            p_ref_x: p.reference.x,
-            p_ref_y: p.reference.y,
-            p_ref_z: p.reference.z,
-            p_des_x: p.desired.x,
-            p_des_y: p.desired.y,
-            p_des_z: p.desired.z,
+            p_ref_x: p.reference.map(|v| v.x),
+            p_ref_y: p.reference.map(|v| v.y),
+            p_ref_z: p.reference.map(|v| v.z),
+            p_des_x: p.desired.map(|v| v.x),
+            p_des_y: p.desired.map(|v| v.y),
+            p_des_z: p.desired.map(|v| v.z),
             f_ext_x: p.force_true.x,
             f_ext_y: p.force_true.y,
             f_ext_z: p.force_true.z,
@@ -141,9 +142,9 @@ impl From<RowParts<'_>> for Row {
             sp_thrust_n: p.setpoint_thrust_n,
             tension_n: p.tension_n,
             mode: p.mode.to_string(),
-            q_d_x: p.cable_dir_desired.x,
-            q_d_y: p.cable_dir_desired.y,
-            q_d_z: p.cable_dir_desired.z,
+            q_d_x: p.cable_dir_desired.map(|v| v.x),
+            q_d_y: p.cable_dir_desired.map(|v| v.y),
+            q_d_z: p.cable_dir_desired.map(|v| v.z),
             sp_saturated: p.saturated as u8,
         }
     }
@@ -158,13 +159,13 @@ impl Row {
     pub fn vehicle_position(&self) -> Vec3 {
         Vec3::new(self.p_v_x, self.p_v_y, self.p_v_z)
     }
-    /// Reference `p_ref`.
-    pub fn reference(&self) -> Vec3 {
-        Vec3::new(self.p_ref_x, self.p_ref_y, self.p_ref_z)
+    /// Reference `p_ref`, where a controller logged one.
+    pub fn reference(&self) -> Option<Vec3> {
+        Some(Vec3::new(self.p_ref_x?, self.p_ref_y?, self.p_ref_z?))
     }
-    /// Compliant desired position `p_des`.
-    pub fn desired(&self) -> Vec3 {
-        Vec3::new(self.p_des_x, self.p_des_y, self.p_des_z)
+    /// Compliant desired position `p_des`, where a controller logged one.
+    pub fn desired(&self) -> Option<Vec3> {
+        Some(Vec3::new(self.p_des_x?, self.p_des_y?, self.p_des_z?))
     }
     /// True external force.
     pub fn force_true(&self) -> Vec3 {
@@ -190,8 +191,8 @@ impl Row {
     pub fn cable_dir(&self) -> Vec3 {
         Vec3::new(self.q_x, self.q_y, self.q_z)
     }
-    /// Commanded cable direction.
-    pub fn cable_dir_desired(&self) -> Vec3 {
-        Vec3::new(self.q_d_x, self.q_d_y, self.q_d_z)
+    /// Commanded cable direction, where a controller logged one.
+    pub fn cable_dir_desired(&self) -> Option<Vec3> {
+        Some(Vec3::new(self.q_d_x?, self.q_d_y?, self.q_d_z?))
     }
 }

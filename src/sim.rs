@@ -88,8 +88,8 @@ pub fn run_observed(
             cable_dir: &out.load.cable_dir_ned,
             cable_rate: &out.load.cable_rate_ned_radps,
             attitude: &s.vehicle_attitude,
-            reference: &reference.position_ned_m,
-            desired: &out.desired.position_ned_m,
+            reference: Some(&reference.position_ned_m),
+            desired: Some(&out.desired.position_ned_m),
             force_true: &force_true,
             force_estimate: out.force_estimate_ned_n.as_ref(),
             thrust_n: plant.thrust_n(),
@@ -97,7 +97,7 @@ pub fn run_observed(
             setpoint_thrust_n: out.setpoint.thrust_n,
             tension_n: plant.tension_n(),
             mode,
-            cable_dir_desired: &out.cable_dir_desired_ned,
+            cable_dir_desired: Some(&out.cable_dir_desired_ned),
             saturated: out.setpoint.saturated,
         }));
         if k == steps {

@@ -74,7 +74,7 @@ impl Summary {
         let errors: Vec<f64> = rows
             .iter()
             .filter(|r| r.t >= w0 - 1e-9 && r.t <= w1 + 1e-9)
-            .map(|r| (r.load_position() - r.desired()).norm())
+            .filter_map(|r| Some((r.load_position() - r.desired()?).norm()))
             .collect();
         let tracking_rms_m =
             (errors.iter().map(|e| e * e).sum::<f64>() / errors.len().max(1) as f64).sqrt();
@@ -87,7 +87,8 @@ impl Summary {
                 let row = rows.iter().rev().find(|r| r.t <= push.release_s + 1e-9)?;
                 let f = row.force_true();
                 let f_hat = row.force_estimate();
-                let offset = row.desired() - row.reference();
+                let reference = row.reference()?;
+                let offset = row.desired()? - reference;
                 let expected = f.component_div(&stiffness);
                 Some(HoldFigures {
                     t_s: row.t,
@@ -97,7 +98,7 @@ impl Summary {
                     compliant_offset_m: arr(&offset),
                     expected_offset_m: arr(&expected),
                     compliance_error_ratio: (offset - expected).norm() / expected.norm().max(1e-12),
-                    load_displacement_m: (row.load_position() - row.reference()).norm(),
+                    load_displacement_m: (row.load_position() - reference).norm(),
                 })
             })
             .collect();

@@ -35,6 +35,9 @@ pub struct PlantParams {
     pub rotor_time_constant_s: f64,
     /// The autopilot's attitude and rate loops.
     pub autopilot: AttitudeGains,
+    /// Height of the ground as a NED down coordinate, m (`None`: no ground, free flight only).
+    #[serde(default)]
+    pub ground_down_m: Option<f64>,
 }
 
 impl PlantParams {
@@ -259,6 +262,9 @@ impl Plant {
         if self.load_attached {
             self.enforce_cable(taut);
         }
+        if let Some(ground) = self.params.ground_down_m {
+            self.enforce_ground(ground, dt_s);
+        }
         self.last_external = *external;
     }
 
@@ -314,6 +320,42 @@ impl Plant {
                 .component_div(&self.inertia_diag),
             load_velocity: s.load_velocity_ned_mps,
             load_accel: (f_load - q * t) / p.load_mass_kg,
+        }
+    }
+
+    /// Whether the vehicle rests on the ground (with the rotors unable to lift it).
+    pub fn vehicle_on_ground(&self) -> bool {
+        self.params
+            .ground_down_m
+            .is_some_and(|g| self.state.vehicle_position_ned_m.z >= g - 1e-3)
+            && self.thrust_n < self.params.vehicle_mass_kg * self.params.gravity_mps2
+    }
+
+    /// The ground is a floor with friction for both bodies: no body goes below it, a body on it stops
+    /// sinking and its horizontal motion dies out; a vehicle resting on it sits level (the ground's
+    /// reaction torque), keeping its heading.
+    fn enforce_ground(&mut self, ground: f64, dt_s: f64) {
+        let friction = (-dt_s / 0.05).exp();
+        let on_ground = self.vehicle_on_ground();
+        let s = &mut self.state;
+        for (p, v) in [
+            (
+                &mut s.vehicle_position_ned_m,
+                &mut s.vehicle_velocity_ned_mps,
+            ),
+            (&mut s.load_position_ned_m, &mut s.load_velocity_ned_mps),
+        ] {
+            if p.z >= ground {
+                p.z = ground;
+                v.z = v.z.min(0.0);
+                v.x *= friction;
+                v.y *= friction;
+            }
+        }
+        if on_ground {
+            let (_, _, yaw) = s.vehicle_attitude.euler_angles();
+            s.vehicle_attitude = Quat::from_euler_angles(0.0, 0.0, yaw);
+            s.vehicle_rate_frd_radps = Vec3::zeros();
         }
     }
 
@@ -373,6 +415,7 @@ mod tests {
             max_thrust_n: 60.0,
             max_torque_nm: [2.0, 2.0, 1.0],
             rotor_time_constant_s: 0.02,
+            ground_down_m: None,
             autopilot: AttitudeGains {
                 attitude_p: [6.5, 6.5, 2.8],
                 max_rate_radps: [3.8, 3.8, 3.5],
