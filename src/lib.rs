@@ -12,12 +12,15 @@
 
 #![forbid(unsafe_code)]
 
+pub mod faults;
 pub mod output;
 pub mod plots;
 pub mod record;
 pub mod scenario;
 pub mod sim;
+pub mod sitl_server;
 pub mod summary;
+pub mod wire;
 
 pub use slungload_core as core;
 pub use slungload_sitl as sitl;

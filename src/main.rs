@@ -29,6 +29,42 @@ enum Command {
     /// Run a scenario in-process (plant and control core in one loop) and write state.csv,
     /// summary.json and the plots.
     Sim(SimArgs),
+    /// Run the bundled SITL vehicle: the plant as a PX4 (default) or ArduPilot autopilot on MAVLink 2
+    /// over UDP, with a load tracker. Ctrl-C or SIGTERM stops it.
+    Sitl(SitlArgs),
+}
+
+#[derive(clap::Args)]
+struct SitlArgs {
+    /// SITL config (default: config/sitl.toml, else the built-in one).
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// Which autopilot to imitate.
+    #[arg(long, value_enum)]
+    flavor: Option<FlavorArg>,
+    /// Sim seconds per wall second.
+    #[arg(long)]
+    speedup: Option<f64>,
+    /// Scenario for plant, disturbances and pushes.
+    #[arg(long)]
+    scenario: Option<String>,
+    /// Seed of disturbances, noise and link faults.
+    #[arg(long)]
+    seed: Option<u64>,
+    /// Instance: offsets ports and system id, as PX4's -i.
+    #[arg(long, short = 'i')]
+    instance: Option<u16>,
+    /// Where to write the ground truth state.csv.
+    #[arg(long)]
+    log_dir: Option<PathBuf>,
+}
+
+#[derive(Clone, Copy, ValueEnum)]
+enum FlavorArg {
+    /// PX4: OFFBOARD, COM_OF_LOSS_T.
+    Px4,
+    /// ArduPilot Copter: GUIDED, GUID_OPTIONS, GUID_TIMEOUT.
+    Ardupilot,
 }
 
 #[derive(clap::Args)]
@@ -116,7 +152,64 @@ fn main() -> std::process::ExitCode {
 fn run(cli: Cli) -> Result<()> {
     match cli.command {
         Command::Sim(args) => sim_command(args),
+        Command::Sitl(args) => sitl_command(args),
     }
+}
+
+fn sitl_command(args: SitlArgs) -> Result<()> {
+    use slungload::sitl_server::{self, SitlConfig};
+    let mut config = SitlConfig::load(args.config.as_deref())?;
+    if let Some(f) = args.flavor {
+        config.flavor = match f {
+            FlavorArg::Px4 => slungload_sitl::stock::Flavor::Px4,
+            FlavorArg::Ardupilot => slungload_sitl::stock::Flavor::Ardupilot,
+        };
+    }
+    if let Some(x) = args.speedup {
+        config.speedup = x;
+    }
+    if let Some(s) = args.scenario {
+        config.scenario = s;
+    }
+    if let Some(s) = args.seed {
+        config.seed = s;
+    }
+    if let Some(i) = args.instance {
+        config.instance = i;
+    }
+    if let Some(d) = args.log_dir {
+        config.log_dir = Some(d);
+    }
+    config
+        .validate()
+        .map_err(|e| anyhow::anyhow!("sitl config: {e}"))?;
+    let runtime = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(1)
+        .enable_all()
+        .build()?;
+    let report = runtime.block_on(async {
+        let links = sitl_server::bind(&config).await?;
+        let counters = std::sync::Arc::new(sitl_server::Counters::default());
+        anyhow::Ok(sitl_server::run(config, links, counters, shutdown_signal()).await?)
+    })?;
+    println!("{}", serde_json::to_string_pretty(&report)?);
+    Ok(())
+}
+
+/// Resolves on Ctrl-C or SIGTERM.
+async fn shutdown_signal() {
+    let ctrl_c = tokio::signal::ctrl_c();
+    #[cfg(unix)]
+    {
+        let mut term = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate())
+            .expect("SIGTERM handler");
+        tokio::select! {
+            _ = ctrl_c => {},
+            _ = term.recv() => {},
+        }
+    }
+    #[cfg(not(unix))]
+    let _ = ctrl_c.await;
 }
 
 fn sim_command(args: SimArgs) -> Result<()> {

@@ -18,6 +18,7 @@
 pub mod autopilot;
 pub mod disturbance;
 pub mod plant;
+pub mod stock;
 
 pub use autopilot::{AttitudeGains, AttitudeTarget};
 pub use disturbance::{DisturbanceConfig, Disturbances, ForceProfile, Push};

@@ -1,0 +1,265 @@
+//! `config/sitl.toml`: the SITL vehicle's identity, links, faults and world.
+
+use crate::faults::LinkFaults;
+use serde::{Deserialize, Serialize};
+use slungload_sitl::stock::{Flavor, StockParams, ThrustCurve};
+use std::net::SocketAddr;
+use std::path::{Path, PathBuf};
+use thiserror::Error;
+
+/// When the scenario's scheduled pushes start.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum ForceStart {
+    /// At boot (t = 0).
+    Boot,
+    /// When the vehicle first flies armed in OFFBOARD or GUIDED: the profile's t = 0 is that moment.
+    External,
+    /// Never: only manual pushes.
+    Never,
+}
+
+/// One MAVLink link: a local UDP port, a partner it sends to, and its faults.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct LinkConfig {
+    /// Local address to listen on (port 0: any free port).
+    pub bind: SocketAddr,
+    /// Where to send before anyone has talked to us (PX4: 14540 offboard, 14550 GCS). Whoever sends to
+    /// the link is answered too.
+    pub remote: Option<SocketAddr>,
+    /// Whether `--instance` offsets the remote port as well (PX4 does for the offboard link).
+    #[serde(default)]
+    pub offset_remote: bool,
+    /// Faults on what arrives.
+    #[serde(default)]
+    pub inbound: LinkFaults,
+    /// Faults on what leaves.
+    #[serde(default)]
+    pub outbound: LinkFaults,
+}
+
+/// Gaussian noise of the state estimates (standard deviations).
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SensorNoise {
+    /// Vehicle position, m.
+    pub vehicle_position_m: f64,
+    /// Vehicle velocity, m/s.
+    pub vehicle_velocity_mps: f64,
+    /// Vehicle attitude, rad per axis.
+    pub attitude_rad: f64,
+    /// Load position, m.
+    pub load_position_m: f64,
+    /// Load velocity, m/s.
+    pub load_velocity_mps: f64,
+}
+
+/// A period with no load-tracker output.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Dropout {
+    /// Start, s of sim time.
+    pub start_s: f64,
+    /// End, s.
+    pub end_s: f64,
+}
+
+/// The home position.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Home {
+    /// Latitude, deg.
+    pub latitude_deg: f64,
+    /// Longitude, deg.
+    pub longitude_deg: f64,
+    /// Altitude AMSL, m.
+    pub altitude_m: f64,
+}
+
+/// The whole SITL config.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SitlConfig {
+    /// Which autopilot to imitate.
+    pub flavor: Flavor,
+    /// Sim seconds per wall second.
+    pub speedup: f64,
+    /// The scenario whose plant, disturbances and pushes are used.
+    pub scenario: String,
+    /// Seed of disturbances, noise and link faults.
+    pub seed: u64,
+    /// Instance number: offsets ports and the system id, as PX4's `-i`.
+    #[serde(default)]
+    pub instance: u16,
+    /// MAVLink system id of instance 0.
+    pub system_id: u8,
+    /// Component id of the load tracker.
+    pub load_tracker_component: u8,
+    /// Load tracker ODOMETRY rate, Hz.
+    pub load_tracker_rate_hz: f64,
+    /// Where the load lies at boot, relative to the vehicle (north, east; down is the ground), m.
+    pub load_start_offset_ned_m: [f64; 3],
+    /// When the scenario's pushes start.
+    pub external_force_start: ForceStart,
+    /// Where to write `state.csv` (none: no log).
+    pub log_dir: Option<PathBuf>,
+    /// Rate of the truth log, Hz.
+    pub truth_rate_hz: f64,
+    /// Home position.
+    pub home: Home,
+    /// The airframe's thrust curve.
+    pub thrust_curve: ThrustCurve,
+    /// The stock autopilot's parameters.
+    #[serde(default)]
+    pub stock: StockParams,
+    /// The GCS link.
+    pub gcs: LinkConfig,
+    /// The offboard/companion link.
+    pub offboard: LinkConfig,
+    /// Sensor noise.
+    #[serde(default)]
+    pub noise: SensorNoise,
+    /// Load-tracker dropouts.
+    #[serde(default)]
+    pub load_tracker_dropouts: Vec<Dropout>,
+}
+
+/// A bad SITL config.
+#[derive(Debug, Error)]
+pub enum ConfigError {
+    /// Unreadable file.
+    #[error("{path}: {source}")]
+    Io {
+        /// The file.
+        path: String,
+        /// Why.
+        source: std::io::Error,
+    },
+    /// Not a valid config.
+    #[error("{path}: {message}")]
+    Invalid {
+        /// The file.
+        path: String,
+        /// What is wrong.
+        message: String,
+    },
+}
+
+const BUILT_IN: &str = include_str!("../../config/sitl.toml");
+
+impl SitlConfig {
+    /// Reads `path`, or the built-in default when `None` and `config/sitl.toml` is absent.
+    pub fn load(path: Option<&Path>) -> Result<Self, ConfigError> {
+        let default = Path::new("config/sitl.toml");
+        let (text, origin) = match path {
+            Some(p) => (
+                std::fs::read_to_string(p).map_err(|source| ConfigError::Io {
+                    path: p.display().to_string(),
+                    source,
+                })?,
+                p.display().to_string(),
+            ),
+            None => match std::fs::read_to_string(default) {
+                Ok(t) => (t, default.display().to_string()),
+                Err(_) => (BUILT_IN.to_string(), "built-in sitl.toml".to_string()),
+            },
+        };
+        Self::parse(&text, &origin)
+    }
+
+    /// Parses and validates.
+    pub fn parse(text: &str, origin: &str) -> Result<Self, ConfigError> {
+        let invalid = |message: String| ConfigError::Invalid {
+            path: origin.to_string(),
+            message,
+        };
+        let config: SitlConfig = toml::from_str(text).map_err(|e| invalid(e.to_string()))?;
+        config.validate().map_err(invalid)?;
+        Ok(config)
+    }
+
+    /// Checks ranges.
+    pub fn validate(&self) -> Result<(), String> {
+        if !(self.speedup.is_finite() && self.speedup > 0.0) {
+            return Err(format!("speedup must be positive, got {}", self.speedup));
+        }
+        if !(self.load_tracker_rate_hz > 0.0 && self.truth_rate_hz > 0.0) {
+            return Err("load_tracker_rate_hz and truth_rate_hz must be positive".into());
+        }
+        if !(self.thrust_curve.max_thrust_n > 0.0
+            && (0.0..=1.0).contains(&self.thrust_curve.model_factor))
+        {
+            return Err("thrust_curve: max_thrust_n > 0 and model_factor in 0..1".into());
+        }
+        for (name, link) in [("gcs", &self.gcs), ("offboard", &self.offboard)] {
+            link.inbound
+                .validate()
+                .map_err(|e| format!("{name}.inbound: {e}"))?;
+            link.outbound
+                .validate()
+                .map_err(|e| format!("{name}.outbound: {e}"))?;
+        }
+        if u16::from(self.system_id) + self.instance > 255 || self.system_id == 0 {
+            return Err("system_id + instance must be in 1..255".into());
+        }
+        Ok(())
+    }
+
+    /// The system id of this instance.
+    pub fn system_id(&self) -> u8 {
+        (u16::from(self.system_id) + self.instance) as u8
+    }
+
+    /// A link's bind and remote addresses with the instance offset applied.
+    pub fn addresses(&self, link: &LinkConfig) -> (SocketAddr, Option<SocketAddr>) {
+        let offset = |mut a: SocketAddr| {
+            if a.port() != 0 {
+                a.set_port(a.port() + self.instance);
+            }
+            a
+        };
+        (
+            offset(link.bind),
+            link.remote
+                .map(|r| if link.offset_remote { offset(r) } else { r }),
+        )
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn built_in_config_parses() {
+        let c = SitlConfig::parse(BUILT_IN, "built-in").unwrap();
+        assert_eq!(c.system_id(), 1);
+        assert_eq!(c.offboard.remote.unwrap().port(), 14540);
+    }
+
+    #[test]
+    fn instance_offsets_ports_and_system_id_as_px4() {
+        let mut c = SitlConfig::parse(BUILT_IN, "built-in").unwrap();
+        c.instance = 2;
+        assert_eq!(c.system_id(), 3);
+        let (bind, remote) = c.addresses(&c.offboard);
+        assert_eq!((bind.port(), remote.unwrap().port()), (14582, 14542));
+        let (bind, remote) = c.addresses(&c.gcs);
+        assert_eq!((bind.port(), remote.unwrap().port()), (18572, 14550));
+    }
+
+    #[test]
+    fn bad_values_are_named() {
+        let text = BUILT_IN.replace("speedup = 1.0", "speedup = -2.0");
+        assert!(SitlConfig::parse(&text, "x")
+            .unwrap_err()
+            .to_string()
+            .contains("speedup"));
+        let text = BUILT_IN.replace("loss = 0.0", "loss = 1.5");
+        assert!(SitlConfig::parse(&text, "x")
+            .unwrap_err()
+            .to_string()
+            .contains("loss"));
+    }
+}

@@ -1,0 +1,14 @@
+//! `slungload sitl`: the bundled plant as a MAVLink 2 autopilot that PX4 and ArduPilot tools accept.
+//!
+//! - [`config`]: `config/sitl.toml`.
+//! - [`vehicle`]: the simulated vehicle in simulated time (no IO).
+//! - [`modes`]: flight modes on the wire.
+//! - [`server`]: the UDP service: `bind`, then `run(links, shutdown)`.
+
+pub mod config;
+pub mod modes;
+pub mod server;
+pub mod vehicle;
+
+pub use config::SitlConfig;
+pub use server::{bind, run, BoundLinks, Counters, SitlError, SitlReport};

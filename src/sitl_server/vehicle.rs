@@ -1,0 +1,193 @@
+//! The simulated vehicle in simulated time: plant, stock autopilot, the scenario's forces and
+//! disturbances, a person's pushes, and noisy sensors. No IO.
+
+use super::config::{ForceStart, SensorNoise, SitlConfig};
+use crate::scenario::Scenario;
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use rand_distr::{Distribution, Normal};
+use slungload_sitl::plant::ExternalInputs;
+use slungload_sitl::stock::{Mode, StockAutopilot};
+use slungload_sitl::{AttitudeTarget, Disturbances, ForceProfile, Plant, PlantState, Quat, Vec3};
+
+/// What a sensor reports about one body, NED.
+#[derive(Debug, Clone, Copy)]
+pub struct BodyEstimate {
+    /// Position, m.
+    pub position_ned_m: Vec3,
+    /// Velocity, m/s.
+    pub velocity_ned_mps: Vec3,
+}
+
+/// A push on the load by a person, commanded over MAVLink.
+#[derive(Debug, Clone, Copy)]
+struct ManualPush {
+    force_ned_n: Vec3,
+    until_s: f64,
+}
+
+/// The vehicle, its load and its world.
+pub struct SimVehicle {
+    /// The physics.
+    pub plant: Plant,
+    /// The simulated stock autopilot.
+    pub autopilot: StockAutopilot,
+    disturbances: Option<Disturbances>,
+    profile: ForceProfile,
+    force_start: ForceStart,
+    profile_origin_s: Option<f64>,
+    manual_push: Option<ManualPush>,
+    noise: SensorNoise,
+    rng: ChaCha8Rng,
+    time_s: f64,
+    dt_s: f64,
+    last_target: AttitudeTarget,
+}
+
+impl SimVehicle {
+    /// The vehicle on the ground at the origin, disarmed, its load beside it on a slack cable.
+    pub fn new(config: &SitlConfig, scenario: &Scenario) -> Self {
+        let mut params = scenario.plant;
+        params.ground_down_m = Some(0.0);
+        let load = Vec3::from(config.load_start_offset_ned_m);
+        let state = PlantState {
+            vehicle_position_ned_m: Vec3::zeros(),
+            vehicle_velocity_ned_mps: Vec3::zeros(),
+            vehicle_attitude: Quat::identity(),
+            vehicle_rate_frd_radps: Vec3::zeros(),
+            load_position_ned_m: Vec3::new(load.x, load.y, 0.0),
+            load_velocity_ned_mps: Vec3::zeros(),
+        };
+        let mut plant = Plant::new(params, state);
+        // Rotors stopped on the ground.
+        plant.step_mechanics(0.0, Vec3::zeros(), &ExternalInputs::default(), 1e-6);
+        let autopilot = StockAutopilot::new(
+            config.flavor,
+            config.stock,
+            config.thrust_curve,
+            params.vehicle_mass_kg,
+            params.gravity_mps2,
+            0.0,
+        );
+        Self {
+            plant,
+            autopilot,
+            disturbances: scenario
+                .disturbance
+                .map(|d| Disturbances::new(d, config.seed)),
+            profile: scenario.external_force.clone(),
+            force_start: config.external_force_start,
+            profile_origin_s: match config.external_force_start {
+                ForceStart::Boot => Some(0.0),
+                ForceStart::External | ForceStart::Never => None,
+            },
+            manual_push: None,
+            noise: config.noise,
+            rng: ChaCha8Rng::seed_from_u64(config.seed ^ 0x5eed),
+            time_s: 0.0,
+            dt_s: 1.0 / scenario.physics_rate_hz,
+            last_target: AttitudeTarget {
+                attitude: Quat::identity(),
+                thrust_n: 0.0,
+                body_rate_ff_radps: None,
+            },
+        }
+    }
+
+    /// Simulated time since boot, s.
+    pub fn time_s(&self) -> f64 {
+        self.time_s
+    }
+
+    /// The physics step, s.
+    pub fn dt_s(&self) -> f64 {
+        self.dt_s
+    }
+
+    /// The attitude target the attitude loop flew in the last step.
+    pub fn last_target(&self) -> &AttitudeTarget {
+        &self.last_target
+    }
+
+    /// A person pushes the load with `force_ned_n` for `duration_s`.
+    pub fn push_load(&mut self, force_ned_n: Vec3, duration_s: f64) {
+        self.manual_push = Some(ManualPush {
+            force_ned_n,
+            until_s: self.time_s + duration_s.max(0.0),
+        });
+    }
+
+    /// The external force on the load now: the scenario's profile plus any manual push, N (no `d1`).
+    pub fn external_force_ned_n(&self) -> Vec3 {
+        let scheduled = self
+            .profile_origin_s
+            .map_or(Vec3::zeros(), |t0| self.profile.force_at(self.time_s - t0));
+        let manual = self
+            .manual_push
+            .filter(|p| self.time_s < p.until_s)
+            .map_or(Vec3::zeros(), |p| p.force_ned_n);
+        scheduled + manual
+    }
+
+    /// One physics step.
+    pub fn step(&mut self) {
+        let t = self.time_s;
+        if self.profile_origin_s.is_none()
+            && self.force_start == ForceStart::External
+            && self.autopilot.mode() == Mode::External
+            && self.autopilot.armed()
+        {
+            self.profile_origin_s = Some(t);
+        }
+        let target = self.autopilot.update(t, self.dt_s, &self.plant);
+        let (d1, d2) = match (&mut self.disturbances, self.plant.vehicle_on_ground()) {
+            (Some(d), false) => d.at(t),
+            _ => (Vec3::zeros(), Vec3::zeros()),
+        };
+        let external = ExternalInputs {
+            load_force_ned_n: self.external_force_ned_n() + d1,
+            cable_accel_disturbance_radps2: d2,
+        };
+        self.plant.step(&target, &external, self.dt_s);
+        self.last_target = target;
+        self.time_s += self.dt_s;
+    }
+
+    fn gaussian(&mut self, sigma: f64) -> Vec3 {
+        if sigma <= 0.0 {
+            return Vec3::zeros();
+        }
+        let n = Normal::new(0.0, sigma).expect("positive sigma");
+        Vec3::new(
+            n.sample(&mut self.rng),
+            n.sample(&mut self.rng),
+            n.sample(&mut self.rng),
+        )
+    }
+
+    /// The vehicle's state as its estimator reports it: truth plus configured noise.
+    pub fn measured_vehicle(&mut self) -> (BodyEstimate, Quat, Vec3) {
+        let s = *self.plant.state();
+        let n = self.noise;
+        let estimate = BodyEstimate {
+            position_ned_m: s.vehicle_position_ned_m + self.gaussian(n.vehicle_position_m),
+            velocity_ned_mps: s.vehicle_velocity_ned_mps + self.gaussian(n.vehicle_velocity_mps),
+        };
+        let tilt = self.gaussian(n.attitude_rad);
+        (
+            estimate,
+            s.vehicle_attitude * Quat::from_scaled_axis(tilt),
+            s.vehicle_rate_frd_radps,
+        )
+    }
+
+    /// The load as the tracker measures it.
+    pub fn measured_load(&mut self) -> BodyEstimate {
+        let s = *self.plant.state();
+        let n = self.noise;
+        BodyEstimate {
+            position_ned_m: s.load_position_ned_m + self.gaussian(n.load_position_m),
+            velocity_ned_mps: s.load_velocity_ned_mps + self.gaussian(n.load_velocity_mps),
+        }
+    }
+}

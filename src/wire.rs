@@ -1,0 +1,120 @@
+//! MAVLink 2 on the wire, through the `mavlink` crate: datagrams to frames and back. No framing is
+//! written here; this module only keeps parsing apart from sockets, and counts what it cannot parse.
+
+use mavlink::error::MessageReadError;
+use mavlink::{MavHeader, MavlinkReader, MavlinkVersion};
+
+/// The common dialect's types, by their MAVLink names.
+pub use mavlink::dialects::ardupilotmega as dialect;
+pub use mavlink::dialects::ardupilotmega::MavMessage;
+
+/// One parsed frame.
+#[derive(Debug, Clone)]
+pub struct Frame {
+    /// Sender and sequence.
+    pub header: MavHeader,
+    /// The message.
+    pub message: MavMessage,
+}
+
+/// What a datagram held.
+#[derive(Debug, Default)]
+pub struct Decoded {
+    /// Frames that parsed.
+    pub frames: Vec<Frame>,
+    /// Frames with a valid CRC but a payload that does not parse (a bad enum value, say).
+    pub malformed: usize,
+    /// Datagrams or tails with no valid frame at all (noise, a truncated or corrupted frame, or a
+    /// message id this dialect does not know, whose CRC cannot be checked).
+    pub garbage_bytes: usize,
+}
+
+/// Parses every MAVLink 1 or 2 frame in a datagram.
+pub fn decode(datagram: &[u8]) -> Decoded {
+    let mut out = Decoded::default();
+    let mut reader = MavlinkReader::new(datagram);
+    loop {
+        match reader.read_any_message::<MavMessage>() {
+            Ok((header, message)) => out.frames.push(Frame { header, message }),
+            Err(MessageReadError::Parse(_)) => out.malformed += 1,
+            Err(_) => break, // end of the datagram
+        }
+    }
+    // Whatever was not consumed by a frame is garbage. The reader cannot tell us how much it skipped,
+    // so compare with what the frames account for.
+    let used: usize = out
+        .frames
+        .iter()
+        .map(|f| encoded_len(&f.header, &f.message))
+        .sum();
+    out.garbage_bytes = datagram.len().saturating_sub(used);
+    out
+}
+
+fn encoded_len(header: &MavHeader, message: &MavMessage) -> usize {
+    encode(header, message).len()
+}
+
+/// Serializes one MAVLink 2 frame.
+pub fn encode(header: &MavHeader, message: &MavMessage) -> Vec<u8> {
+    let mut bytes = Vec::with_capacity(64);
+    // Writing into a Vec cannot fail for a message of the dialect.
+    let _ = mavlink::write_versioned_msg(&mut bytes, MavlinkVersion::V2, *header, message);
+    bytes
+}
+
+/// A header from `system_id`/`component_id` with sequence `sequence`.
+pub fn header(system_id: u8, component_id: u8, sequence: u8) -> MavHeader {
+    MavHeader {
+        system_id: system_id.into(),
+        component_id,
+        sequence,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use dialect::*;
+
+    fn heartbeat() -> MavMessage {
+        MavMessage::HEARTBEAT(HEARTBEAT_DATA {
+            custom_mode: 0,
+            mavtype: MavType::MAV_TYPE_QUADROTOR,
+            autopilot: MavAutopilot::MAV_AUTOPILOT_PX4,
+            base_mode: MavModeFlag::empty(),
+            system_status: MavState::MAV_STATE_STANDBY,
+            mavlink_version: 3,
+        })
+    }
+
+    #[test]
+    fn round_trips_and_counts_garbage() {
+        let h = header(1, 1, 7);
+        let mut datagram = encode(&h, &heartbeat());
+        datagram.extend_from_slice(&[0xFD, 0x09, 0x00, 0x00]); // a truncated frame
+        let d = decode(&datagram);
+        assert_eq!(d.frames.len(), 1);
+        assert_eq!(d.frames[0].header.system_id, 1);
+        assert_eq!(d.frames[0].header.sequence, 7);
+        assert!(matches!(d.frames[0].message, MavMessage::HEARTBEAT(_)));
+        assert_eq!(d.garbage_bytes, 4);
+    }
+
+    #[test]
+    fn corrupted_crc_is_not_a_frame() {
+        let mut datagram = encode(&header(1, 1, 0), &heartbeat());
+        let last = datagram.len() - 1;
+        datagram[last] ^= 0xFF;
+        let d = decode(&datagram);
+        assert!(d.frames.is_empty());
+        assert_eq!(d.garbage_bytes, datagram.len());
+    }
+
+    #[test]
+    fn noise_yields_nothing() {
+        let d = decode(&[0u8, 1, 2, 3, 0xFD, 0xFE, 0xFF]);
+        assert!(d.frames.is_empty());
+        assert_eq!(d.garbage_bytes, 7);
+    }
+}

@@ -1,0 +1,280 @@
+//! A MAVLink client on the `mavlink` crate, as a companion or a GCS would be, for the SITL tests.
+#![allow(dead_code)]
+
+use slungload::sitl_server::{self, Counters, SitlConfig, SitlReport};
+use slungload::wire::{self, dialect::*, MavMessage};
+use std::net::SocketAddr;
+use std::sync::Arc;
+use std::time::Duration;
+use tokio::net::UdpSocket;
+use tokio::sync::oneshot;
+use tokio::task::JoinHandle;
+
+/// A SITL running in this process on free loopback ports.
+pub struct Sitl {
+    pub gcs: SocketAddr,
+    pub offboard: SocketAddr,
+    pub counters: Arc<Counters>,
+    stop: Option<oneshot::Sender<()>>,
+    task: JoinHandle<Result<SitlReport, sitl_server::SitlError>>,
+}
+
+impl Sitl {
+    /// Starts the SITL with `edit` applied to the built-in config (loopback, port 0, no remotes).
+    pub async fn start(edit: impl FnOnce(&mut SitlConfig)) -> Sitl {
+        let mut config = SitlConfig::load(None).unwrap();
+        config.gcs.bind = "127.0.0.1:0".parse().unwrap();
+        config.gcs.remote = None;
+        config.offboard.bind = "127.0.0.1:0".parse().unwrap();
+        config.offboard.remote = None;
+        config.log_dir = None;
+        config.speedup = 10.0;
+        edit(&mut config);
+        let links = sitl_server::bind(&config).await.unwrap();
+        let (gcs, offboard) = links.local_addrs();
+        let counters = Arc::new(Counters::default());
+        let (tx, rx) = oneshot::channel::<()>();
+        let c = counters.clone();
+        let task = tokio::spawn(async move {
+            sitl_server::run(config, links, c, async {
+                let _ = rx.await;
+            })
+            .await
+        });
+        Sitl {
+            gcs,
+            offboard,
+            counters,
+            stop: Some(tx),
+            task,
+        }
+    }
+
+    /// Stops it and returns its report.
+    pub async fn stop(mut self) -> SitlReport {
+        let _ = self.stop.take().unwrap().send(());
+        self.task.await.unwrap().unwrap()
+    }
+}
+
+/// What the client has heard.
+#[derive(Debug, Default, Clone)]
+pub struct Heard {
+    pub heartbeat: Option<HEARTBEAT_DATA>,
+    pub acks: Vec<COMMAND_ACK_DATA>,
+    pub texts: Vec<(u32, String)>,
+    pub time_boot_ms: u32,
+    pub position: Option<LOCAL_POSITION_NED_DATA>,
+    pub landed: Option<MavLandedState>,
+    pub load_odometry: Vec<(u8, ODOMETRY_DATA)>,
+    pub params: Vec<PARAM_VALUE_DATA>,
+    pub home: Option<HOME_POSITION_DATA>,
+    pub timesync: Option<TIMESYNC_DATA>,
+    pub attitude_times: Vec<u32>,
+}
+
+pub struct Client {
+    pub socket: UdpSocket,
+    pub peer: SocketAddr,
+    pub heard: Heard,
+    sequence: u8,
+    pub system_id: u8,
+    pub component_id: u8,
+}
+
+impl Client {
+    pub async fn connect(peer: SocketAddr) -> Client {
+        let socket = UdpSocket::bind("127.0.0.1:0").await.unwrap();
+        let mut c = Client {
+            socket,
+            peer,
+            heard: Heard::default(),
+            sequence: 0,
+            system_id: 255,
+            component_id: 190,
+        };
+        c.send(&MavMessage::HEARTBEAT(HEARTBEAT_DATA {
+            mavtype: MavType::MAV_TYPE_GCS,
+            autopilot: MavAutopilot::MAV_AUTOPILOT_INVALID,
+            mavlink_version: 3,
+            ..Default::default()
+        }))
+        .await;
+        c
+    }
+
+    pub async fn send(&mut self, m: &MavMessage) {
+        self.sequence = self.sequence.wrapping_add(1);
+        let bytes = wire::encode(
+            &wire::header(self.system_id, self.component_id, self.sequence),
+            m,
+        );
+        self.socket.send_to(&bytes, self.peer).await.unwrap();
+    }
+
+    pub async fn send_raw(&mut self, bytes: &[u8]) {
+        self.socket.send_to(bytes, self.peer).await.unwrap();
+    }
+
+    /// Reads whatever arrives for up to `wait`, updating `heard`.
+    pub async fn pump(&mut self, wait: Duration) {
+        let mut buf = vec![0u8; 65536];
+        if let Ok(Ok((n, _))) = tokio::time::timeout(wait, self.socket.recv_from(&mut buf)).await {
+            for frame in wire::decode(&buf[..n]).frames {
+                let from = (frame.header.system_id as u8, frame.header.component_id);
+                match frame.message {
+                    MavMessage::HEARTBEAT(h) if from.1 == 1 => self.heard.heartbeat = Some(h),
+                    MavMessage::COMMAND_ACK(a) => self.heard.acks.push(a),
+                    MavMessage::STATUSTEXT(t) => {
+                        let text = t
+                            .text
+                            .to_str()
+                            .unwrap_or("")
+                            .trim_end_matches('\0')
+                            .to_string();
+                        self.heard.texts.push((self.heard.time_boot_ms, text));
+                    }
+                    MavMessage::ATTITUDE(a) => {
+                        self.heard.time_boot_ms = a.time_boot_ms;
+                        self.heard.attitude_times.push(a.time_boot_ms);
+                    }
+                    MavMessage::LOCAL_POSITION_NED(p) => self.heard.position = Some(p),
+                    MavMessage::EXTENDED_SYS_STATE(s) => self.heard.landed = Some(s.landed_state),
+                    MavMessage::ODOMETRY(o) if from.1 != 1 => {
+                        self.heard.load_odometry.push((from.1, o))
+                    }
+                    MavMessage::PARAM_VALUE(p) => self.heard.params.push(p),
+                    MavMessage::HOME_POSITION(h) => self.heard.home = Some(h),
+                    MavMessage::TIMESYNC(t) => self.heard.timesync = Some(t),
+                    _ => {}
+                }
+            }
+        }
+    }
+
+    /// Pumps until `done(heard)` or `limit` of wall time; panics with `what` on time-out.
+    pub async fn until(
+        &mut self,
+        what: &str,
+        limit: Duration,
+        mut done: impl FnMut(&Heard) -> bool,
+    ) {
+        let deadline = tokio::time::Instant::now() + limit;
+        while !done(&self.heard) {
+            assert!(
+                tokio::time::Instant::now() < deadline,
+                "timed out waiting for {what}; heard {:?}",
+                self.summary()
+            );
+            self.pump(Duration::from_millis(20)).await;
+        }
+    }
+
+    fn summary(&self) -> String {
+        format!(
+            "t={} ms, hb={:?}, last acks={:?}, texts={:?}, pos={:?}",
+            self.heard.time_boot_ms,
+            self.heard
+                .heartbeat
+                .as_ref()
+                .map(|h| (h.custom_mode, h.base_mode)),
+            self.heard
+                .acks
+                .iter()
+                .rev()
+                .take(3)
+                .map(|a| (a.command, a.result))
+                .collect::<Vec<_>>(),
+            self.heard.texts.iter().rev().take(3).collect::<Vec<_>>(),
+            self.heard.position.as_ref().map(|p| (p.x, p.y, p.z))
+        )
+    }
+
+    /// Sends a COMMAND_LONG to (1, component) and waits for its ack.
+    pub async fn command(&mut self, component: u8, command: MavCmd, params: [f32; 7]) -> MavResult {
+        let before = self.heard.acks.len();
+        self.send(&MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
+            param1: params[0],
+            param2: params[1],
+            param3: params[2],
+            param4: params[3],
+            param5: params[4],
+            param6: params[5],
+            param7: params[6],
+            command,
+            target_system: 1,
+            target_component: component,
+            confirmation: 0,
+        }))
+        .await;
+        self.until(
+            &format!("ack of {command:?}"),
+            Duration::from_secs(5),
+            |h| h.acks[before..].iter().any(|a| a.command == command),
+        )
+        .await;
+        self.heard.acks[before..]
+            .iter()
+            .find(|a| a.command == command)
+            .unwrap()
+            .result
+    }
+
+    /// A level attitude setpoint at normalized `thrust`.
+    pub fn level_setpoint(thrust: f32, time_boot_ms: u32) -> MavMessage {
+        MavMessage::SET_ATTITUDE_TARGET(SET_ATTITUDE_TARGET_DATA {
+            time_boot_ms,
+            q: [1.0, 0.0, 0.0, 0.0],
+            thrust,
+            target_system: 1,
+            target_component: 1,
+            type_mask: AttitudeTargetTypemask::ATTITUDE_TARGET_TYPEMASK_BODY_ROLL_RATE_IGNORE
+                | AttitudeTargetTypemask::ATTITUDE_TARGET_TYPEMASK_BODY_PITCH_RATE_IGNORE
+                | AttitudeTargetTypemask::ATTITUDE_TARGET_TYPEMASK_BODY_YAW_RATE_IGNORE,
+            ..Default::default()
+        })
+    }
+
+    /// Streams level setpoints every `period_ms` of sim time until `done` (or `limit`).
+    pub async fn stream_until(
+        &mut self,
+        thrust: f32,
+        period_ms: u32,
+        limit: Duration,
+        mut done: impl FnMut(&Heard) -> bool,
+    ) {
+        let deadline = tokio::time::Instant::now() + limit;
+        let mut last_sent = 0u32;
+        while !done(&self.heard) {
+            assert!(
+                tokio::time::Instant::now() < deadline,
+                "timed out while streaming; {}",
+                self.summary()
+            );
+            if self.heard.time_boot_ms >= last_sent + period_ms {
+                last_sent = self.heard.time_boot_ms;
+                let m = Client::level_setpoint(thrust, last_sent);
+                self.send(&m).await;
+            }
+            self.pump(Duration::from_millis(5)).await;
+        }
+    }
+
+    pub fn altitude_m(&self) -> f32 {
+        self.heard.position.as_ref().map_or(0.0, |p| -p.z)
+    }
+
+    pub fn armed(&self) -> bool {
+        self.heard.heartbeat.as_ref().is_some_and(|h| {
+            h.base_mode
+                .contains(MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED)
+        })
+    }
+
+    pub fn custom_mode(&self) -> Option<u32> {
+        self.heard.heartbeat.as_ref().map(|h| h.custom_mode)
+    }
+}
+
+/// Hover thrust, normalized, for the paper's 2 kg vehicle with its 1 kg load on a 60 N linear curve.
+pub const HOVER_THRUST: f32 = (3.0 * 9.80665 / 60.0) as f32;

@@ -1,0 +1,497 @@
+//! The SITL vehicle flown over real loopback UDP by a client built on the `mavlink` crate, as a
+//! companion would fly PX4 SITL or ArduPilot SITL.
+
+mod common;
+
+use common::{Client, Sitl, HOVER_THRUST};
+use slungload::sitl_server::modes::{custom_mode, px4_custom_mode};
+use slungload::wire::{self, dialect::*, MavMessage};
+use slungload_sitl::stock::{Flavor, Mode};
+use std::sync::atomic::Ordering;
+use std::time::Duration;
+
+const WAIT: Duration = Duration::from_secs(30);
+const NO_PARAMS: [f32; 7] = [0.0; 7];
+
+fn arm() -> [f32; 7] {
+    [1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn px4_flight_arm_takeoff_offboard_failsafe_land() {
+    let sitl = Sitl::start(|_| {}).await;
+    let mut c = Client::connect(sitl.offboard).await;
+    c.until("a PX4 heartbeat", WAIT, |h| {
+        h.heartbeat
+            .as_ref()
+            .is_some_and(|hb| hb.autopilot == MavAutopilot::MAV_AUTOPILOT_PX4)
+    })
+    .await;
+    let hb = c.heard.heartbeat.as_ref().unwrap();
+    assert_eq!(hb.mavtype, MavType::MAV_TYPE_QUADROTOR);
+    assert!(hb
+        .base_mode
+        .contains(MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED));
+
+    // Arm and take off in the stock mode.
+    assert_eq!(
+        c.command(1, MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, arm())
+            .await,
+        MavResult::MAV_RESULT_ACCEPTED
+    );
+    let mut takeoff = NO_PARAMS;
+    takeoff[6] = f32::NAN; // default altitude (MIS_TAKEOFF_ALT 2.5 m)
+    assert_eq!(
+        c.command(1, MavCmd::MAV_CMD_NAV_TAKEOFF, takeoff).await,
+        MavResult::MAV_RESULT_ACCEPTED
+    );
+    c.until("takeoff complete, in AUTO.LOITER", WAIT, |h| {
+        h.heartbeat
+            .as_ref()
+            .is_some_and(|hb| hb.custom_mode == px4_custom_mode(4, 3))
+            && h.position.as_ref().is_some_and(|p| p.z < -2.0)
+    })
+    .await;
+    assert!(c.armed());
+    assert_eq!(
+        c.heard.landed,
+        Some(MavLandedState::MAV_LANDED_STATE_IN_AIR)
+    );
+
+    // OFFBOARD without a stream is denied.
+    let offboard = [1.0, 6.0, 0.0, 0.0, 0.0, 0.0, 0.0];
+    assert_eq!(
+        c.command(1, MavCmd::MAV_CMD_DO_SET_MODE, offboard).await,
+        MavResult::MAV_RESULT_DENIED
+    );
+    // Still denied after 0.5 s of streaming at 50 Hz.
+    let start = c.heard.time_boot_ms;
+    c.stream_until(HOVER_THRUST, 20, WAIT, |h| h.time_boot_ms > start + 500)
+        .await;
+    assert_eq!(
+        c.command(1, MavCmd::MAV_CMD_DO_SET_MODE, offboard).await,
+        MavResult::MAV_RESULT_DENIED
+    );
+    // Accepted once the stream has run for more than 1 s.
+    c.stream_until(HOVER_THRUST, 20, WAIT, |h| h.time_boot_ms > start + 1200)
+        .await;
+    assert_eq!(
+        c.command(1, MavCmd::MAV_CMD_DO_SET_MODE, offboard).await,
+        MavResult::MAV_RESULT_ACCEPTED
+    );
+    let engaged = c.heard.time_boot_ms;
+    c.stream_until(HOVER_THRUST, 20, WAIT, |h| {
+        h.time_boot_ms > engaged + 2000
+            && h.heartbeat
+                .as_ref()
+                .is_some_and(|hb| hb.custom_mode == custom_mode(Flavor::Px4, Mode::External))
+    })
+    .await;
+    let altitude = c.altitude_m();
+    assert!(
+        altitude > 1.5,
+        "hover thrust on a level attitude keeps it up: {altitude} m"
+    );
+
+    // Stop streaming: Hold within COM_OF_LOSS_T + 0.2 s, said in a STATUSTEXT.
+    let stopped = c.heard.time_boot_ms;
+    c.until("offboard-loss failsafe", WAIT, |h| {
+        h.texts.iter().any(|(_, t)| t.contains("offboard lost"))
+    })
+    .await;
+    let (failsafe_at, _) = c
+        .heard
+        .texts
+        .iter()
+        .find(|(_, t)| t.contains("offboard lost"))
+        .cloned()
+        .unwrap();
+    let delay_s = (failsafe_at - stopped) as f64 / 1e3;
+    assert!(delay_s <= 1.0 + 0.2, "failsafe after {delay_s} s");
+    assert!(delay_s >= 0.9, "failsafe too early: {delay_s} s");
+    c.until("AUTO.LOITER after the failsafe", WAIT, |h| {
+        h.heartbeat
+            .as_ref()
+            .is_some_and(|hb| hb.custom_mode == px4_custom_mode(4, 3))
+    })
+    .await;
+
+    // Land: on the ground and disarmed.
+    assert_eq!(
+        c.command(1, MavCmd::MAV_CMD_NAV_LAND, NO_PARAMS).await,
+        MavResult::MAV_RESULT_ACCEPTED
+    );
+    c.until("landed and disarmed", Duration::from_secs(60), |h| {
+        h.landed == Some(MavLandedState::MAV_LANDED_STATE_ON_GROUND)
+            && h.heartbeat.as_ref().is_some_and(|hb| {
+                !hb.base_mode
+                    .contains(MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED)
+            })
+    })
+    .await;
+    assert!(c.altitude_m() < 0.1);
+    let report = sitl.stop().await;
+    assert!(report.accepted_setpoints > 100);
+    assert_eq!(report.rejected_setpoints, 0);
+}
+
+/// PX4 #27622: setpoints with THROTTLE_IGNORE must not keep OFFBOARD alive while the vehicle falls.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn px4_throttle_ignore_does_not_keep_offboard_alive() {
+    let sitl = Sitl::start(|_| {}).await;
+    let mut c = Client::connect(sitl.offboard).await;
+    c.until("heartbeat", WAIT, |h| h.heartbeat.is_some()).await;
+    assert_eq!(
+        c.command(1, MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, arm())
+            .await,
+        MavResult::MAV_RESULT_ACCEPTED
+    );
+    let mut takeoff = NO_PARAMS;
+    takeoff[6] = f32::NAN;
+    c.command(1, MavCmd::MAV_CMD_NAV_TAKEOFF, takeoff).await;
+    c.until("in the air", WAIT, |h| {
+        h.position.as_ref().is_some_and(|p| p.z < -2.0)
+    })
+    .await;
+    let start = c.heard.time_boot_ms;
+    c.stream_until(HOVER_THRUST, 20, WAIT, |h| h.time_boot_ms > start + 1200)
+        .await;
+    assert_eq!(
+        c.command(
+            1,
+            MavCmd::MAV_CMD_DO_SET_MODE,
+            [1.0, 6.0, 0.0, 0.0, 0.0, 0.0, 0.0]
+        )
+        .await,
+        MavResult::MAV_RESULT_ACCEPTED
+    );
+    // Now only THROTTLE_IGNORE setpoints.
+    let switched = c.heard.time_boot_ms;
+    let mut last = 0;
+    while !c
+        .heard
+        .texts
+        .iter()
+        .any(|(_, t)| t.contains("offboard lost"))
+    {
+        assert!(
+            c.heard.time_boot_ms < switched + 3000,
+            "offboard stayed alive on THROTTLE_IGNORE setpoints"
+        );
+        if c.heard.time_boot_ms >= last + 20 {
+            last = c.heard.time_boot_ms;
+            let mut m = Client::level_setpoint(0.0, last);
+            if let MavMessage::SET_ATTITUDE_TARGET(ref mut d) = m {
+                d.type_mask |= AttitudeTargetTypemask::ATTITUDE_TARGET_TYPEMASK_THROTTLE_IGNORE;
+            }
+            c.send(&m).await;
+        }
+        c.pump(Duration::from_millis(5)).await;
+    }
+    assert!(sitl.counters.rejected_setpoints.load(Ordering::Relaxed) > 10);
+    assert!(c
+        .heard
+        .texts
+        .iter()
+        .any(|(_, t)| t.contains("thrust ignored")));
+    sitl.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn ardupilot_flight_in_guided_with_guid_options_and_timeout() {
+    let sitl = Sitl::start(|c| c.flavor = Flavor::Ardupilot).await;
+    let mut c = Client::connect(sitl.gcs).await;
+    c.until("an ArduPilot heartbeat", WAIT, |h| {
+        h.heartbeat
+            .as_ref()
+            .is_some_and(|hb| hb.autopilot == MavAutopilot::MAV_AUTOPILOT_ARDUPILOTMEGA)
+    })
+    .await;
+    assert_eq!(c.custom_mode(), Some(0), "boots in STABILIZE");
+
+    // GUID_OPTIONS over the parameter protocol.
+    c.send(&MavMessage::PARAM_SET(PARAM_SET_DATA {
+        param_value: 8.0,
+        target_system: 1,
+        target_component: 1,
+        param_id: "GUID_OPTIONS".into(),
+        param_type: MavParamType::MAV_PARAM_TYPE_INT32,
+    }))
+    .await;
+    c.until("GUID_OPTIONS = 8", WAIT, |h| {
+        h.params.iter().any(|p| {
+            p.param_id
+                .to_str()
+                .unwrap_or("")
+                .starts_with("GUID_OPTIONS")
+                && p.param_value == 8.0
+        })
+    })
+    .await;
+
+    let guided = [1.0, 4.0, 0.0, 0.0, 0.0, 0.0, 0.0];
+    assert_eq!(
+        c.command(1, MavCmd::MAV_CMD_DO_SET_MODE, guided).await,
+        MavResult::MAV_RESULT_ACCEPTED
+    );
+    assert_eq!(
+        c.command(1, MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, arm())
+            .await,
+        MavResult::MAV_RESULT_ACCEPTED
+    );
+    let mut takeoff = NO_PARAMS;
+    takeoff[6] = 3.0; // relative altitude, as ArduPilot takes it
+    assert_eq!(
+        c.command(1, MavCmd::MAV_CMD_NAV_TAKEOFF, takeoff).await,
+        MavResult::MAV_RESULT_ACCEPTED
+    );
+    c.until("at 3 m", WAIT, |h| {
+        h.position.as_ref().is_some_and(|p| p.z < -2.6)
+    })
+    .await;
+    assert_eq!(c.custom_mode(), Some(4), "GUIDED throughout");
+
+    // Attitude targets with thrust as thrust (GUID_OPTIONS bit 3): hover thrust holds height.
+    let start = c.heard.time_boot_ms;
+    let z0 = c.heard.position.as_ref().unwrap().z;
+    c.stream_until(HOVER_THRUST, 20, WAIT, |h| h.time_boot_ms > start + 2000)
+        .await;
+    let dz = (c.heard.position.as_ref().unwrap().z - z0).abs();
+    assert!(dz < 1.0, "hover thrust drifted {dz} m in 2 s");
+    // Idle thrust as thrust makes it sink: proof the value is a thrust, not a climb rate of 0.
+    let sink_start = c.heard.time_boot_ms;
+    let z1 = c.heard.position.as_ref().unwrap().z;
+    c.stream_until(0.2, 20, WAIT, |h| h.time_boot_ms > sink_start + 600)
+        .await;
+    assert!(
+        c.heard.position.as_ref().unwrap().z > z1 + 0.2,
+        "0.2 thrust must sink"
+    );
+    let recover = c.heard.time_boot_ms;
+    c.stream_until(HOVER_THRUST, 20, WAIT, |h| h.time_boot_ms > recover + 1000)
+        .await;
+
+    // Stop the targets: after GUID_TIMEOUT (3 s) it levels and holds altitude, still in GUIDED.
+    let stopped = c.heard.time_boot_ms;
+    c.until("GUID_TIMEOUT passed", WAIT, |h| {
+        h.time_boot_ms > stopped + 3500
+    })
+    .await;
+    let z_hold = c.heard.position.as_ref().unwrap().z;
+    c.until("holding", WAIT, |h| h.time_boot_ms > stopped + 6500)
+        .await;
+    assert!(
+        (c.heard.position.as_ref().unwrap().z - z_hold).abs() < 0.5,
+        "altitude hold after GUID_TIMEOUT"
+    );
+    assert_eq!(c.custom_mode(), Some(4));
+
+    // LAND (mode 9) lands and disarms.
+    assert_eq!(
+        c.command(
+            1,
+            MavCmd::MAV_CMD_DO_SET_MODE,
+            [1.0, 9.0, 0.0, 0.0, 0.0, 0.0, 0.0]
+        )
+        .await,
+        MavResult::MAV_RESULT_ACCEPTED
+    );
+    c.until("landed and disarmed", Duration::from_secs(60), |h| {
+        h.landed == Some(MavLandedState::MAV_LANDED_STATE_ON_GROUND)
+            && !h.heartbeat.as_ref().is_some_and(|hb| {
+                hb.base_mode
+                    .contains(MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED)
+            })
+    })
+    .await;
+    sitl.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn telemetry_streams_intervals_params_timesync_and_load_tracker() {
+    let sitl = Sitl::start(|_| {}).await;
+    let mut c = Client::connect(sitl.offboard).await;
+    c.until("heartbeat", WAIT, |h| h.heartbeat.is_some()).await;
+    // The load tracker: component 25, ODOMETRY of the load at 100 Hz of sim time.
+    let t0 = c.heard.time_boot_ms;
+    c.until("a second of sim time", WAIT, |h| h.time_boot_ms > t0 + 1000)
+        .await;
+    let n = c
+        .heard
+        .load_odometry
+        .iter()
+        .filter(|(comp, o)| {
+            *comp == 25
+                && o.time_usec / 1000 > t0 as u64 + 100
+                && o.time_usec / 1000 <= t0 as u64 + 900
+        })
+        .count();
+    assert!(
+        (75..=85).contains(&n),
+        "load tracker sent {n} ODOMETRY in 0.8 s"
+    );
+    let (_, o) = c.heard.load_odometry.last().unwrap();
+    assert_eq!(o.frame_id, MavFrame::MAV_FRAME_LOCAL_NED);
+    assert!(
+        (o.x - 0.3).abs() < 1e-3 && o.z.abs() < 1e-3,
+        "the load lies 0.3 m north on the ground"
+    );
+
+    // ATTITUDE at 100 Hz by default; SET_MESSAGE_INTERVAL makes it 10 Hz.
+    let interval = [30.0, 100_000.0, 0.0, 0.0, 0.0, 0.0, 0.0];
+    assert_eq!(
+        c.command(1, MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL, interval)
+            .await,
+        MavResult::MAV_RESULT_ACCEPTED
+    );
+    let t1 = c.heard.time_boot_ms;
+    c.heard.attitude_times.clear();
+    c.until("2 s of sim time", WAIT, |h| h.time_boot_ms > t1 + 2000)
+        .await;
+    let n = c.heard.attitude_times.len();
+    assert!((18..=22).contains(&n), "{n} ATTITUDE in 2 s at 10 Hz");
+
+    // REQUEST_MESSAGE for HOME_POSITION; unsupported command.
+    assert_eq!(
+        c.command(
+            1,
+            MavCmd::MAV_CMD_REQUEST_MESSAGE,
+            [242.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]
+        )
+        .await,
+        MavResult::MAV_RESULT_ACCEPTED
+    );
+    c.until("HOME_POSITION", WAIT, |h| h.home.is_some()).await;
+    assert_eq!(c.heard.home.as_ref().unwrap().latitude, 473_977_420);
+    assert_eq!(
+        c.command(1, MavCmd::MAV_CMD_DO_SET_SERVO, NO_PARAMS).await,
+        MavResult::MAV_RESULT_UNSUPPORTED
+    );
+
+    // Parameters and TIMESYNC.
+    c.send(&MavMessage::PARAM_REQUEST_LIST(PARAM_REQUEST_LIST_DATA {
+        target_system: 1,
+        target_component: 1,
+    }))
+    .await;
+    c.until("COM_OF_LOSS_T", WAIT, |h| {
+        h.params.iter().any(|p| {
+            p.param_id
+                .to_str()
+                .unwrap_or("")
+                .starts_with("COM_OF_LOSS_T")
+                && p.param_value == 1.0
+        })
+    })
+    .await;
+    c.send(&MavMessage::TIMESYNC(TIMESYNC_DATA {
+        tc1: 0,
+        ts1: 12345,
+        target_system: 1,
+        target_component: 1,
+    }))
+    .await;
+    c.until("TIMESYNC reply", WAIT, |h| {
+        h.timesync
+            .as_ref()
+            .is_some_and(|t| t.ts1 == 12345 && t.tc1 > 0)
+    })
+    .await;
+    let tc1_ms = c.heard.timesync.as_ref().unwrap().tc1 / 1_000_000;
+    assert!(
+        (tc1_ms - i64::from(c.heard.time_boot_ms)).abs() < 100,
+        "TIMESYNC is in sim time"
+    );
+
+    // A push on the load, through the load tracker component.
+    let push = [2.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0];
+    assert_eq!(
+        c.command(25, MavCmd::MAV_CMD_USER_1, push).await,
+        MavResult::MAV_RESULT_ACCEPTED
+    );
+    sitl.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn bad_input_is_dropped_counted_and_the_sitl_keeps_running() {
+    let sitl = Sitl::start(|_| {}).await;
+    let mut c = Client::connect(sitl.offboard).await;
+    c.until("heartbeat", WAIT, |h| h.heartbeat.is_some()).await;
+
+    // Noise, a truncated frame, and a frame with a corrupted CRC.
+    c.send_raw(&[0xde, 0xad, 0xbe, 0xef]).await;
+    let good = wire::encode(&wire::header(255, 190, 1), &Client::level_setpoint(0.5, 0));
+    c.send_raw(&good[..good.len() / 2]).await;
+    let mut corrupt = good.clone();
+    corrupt[12] ^= 0x55;
+    c.send_raw(&corrupt).await;
+    // An unknown message id: a valid frame whose id byte is changed (its CRC no longer checks).
+    let mut unknown = good.clone();
+    unknown[7] = 0xEE;
+    c.send_raw(&unknown).await;
+    // A command for another system: no answer.
+    let before_acks = c.heard.acks.len();
+    c.send(&MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
+        command: MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
+        param1: 1.0,
+        target_system: 42,
+        target_component: 1,
+        ..Default::default()
+    }))
+    .await;
+    // NaN in a setpoint, and a quaternion off unit length.
+    let mut nan = Client::level_setpoint(f32::NAN, 0);
+    c.send(&nan).await;
+    if let MavMessage::SET_ATTITUDE_TARGET(ref mut d) = nan {
+        d.thrust = 0.5;
+        d.q = [0.9, 0.0, 0.0, 0.0];
+    }
+    c.send(&nan).await;
+
+    let t = c.heard.time_boot_ms;
+    c.until("half a second more of heartbeats and attitude", WAIT, |h| {
+        h.time_boot_ms > t + 500
+    })
+    .await;
+    assert_eq!(
+        c.heard.acks.len(),
+        before_acks,
+        "a command for system 42 must not be answered"
+    );
+    assert!(!c.armed(), "and must not arm us");
+    assert!(
+        c.heard.texts.iter().any(|(_, t)| t.contains("NaN")),
+        "{:?}",
+        c.heard.texts
+    );
+    let k = &sitl.counters;
+    assert!(
+        k.garbage_bytes.load(Ordering::Relaxed) >= (4 + good.len() / 2 + 2 * good.len()) as u64,
+        "garbage {}",
+        k.garbage_bytes.load(Ordering::Relaxed)
+    );
+    assert_eq!(k.wrong_target.load(Ordering::Relaxed), 1);
+    assert_eq!(k.rejected_setpoints.load(Ordering::Relaxed), 2);
+    // Still answering.
+    assert_eq!(
+        c.command(1, MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, arm())
+            .await,
+        MavResult::MAV_RESULT_ACCEPTED
+    );
+    let report = sitl.stop().await;
+    assert_eq!(report.rejected_setpoints, 2);
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn two_instances_side_by_side() {
+    let a = Sitl::start(|c| c.instance = 0).await;
+    let b = Sitl::start(|c| c.instance = 1).await;
+    let mut ca = Client::connect(a.offboard).await;
+    let mut cb = Client::connect(b.offboard).await;
+    ca.until("heartbeat a", WAIT, |h| h.heartbeat.is_some())
+        .await;
+    cb.until("heartbeat b", WAIT, |h| h.heartbeat.is_some())
+        .await;
+    a.stop().await;
+    b.stop().await;
+}
