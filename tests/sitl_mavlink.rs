@@ -53,10 +53,11 @@ async fn px4_flight_arm_takeoff_offboard_failsafe_land() {
     })
     .await;
     assert!(c.armed());
-    assert_eq!(
-        c.heard.landed,
-        Some(MavLandedState::MAV_LANDED_STATE_IN_AIR)
-    );
+    // EXTENDED_SYS_STATE streams at 5 Hz, the heartbeat at 1 Hz: either may be the first to tell.
+    c.until("landed state IN_AIR", WAIT, |h| {
+        h.landed == Some(MavLandedState::MAV_LANDED_STATE_IN_AIR)
+    })
+    .await;
 
     // OFFBOARD without a stream is denied.
     let offboard = [1.0, 6.0, 0.0, 0.0, 0.0, 0.0, 0.0];
@@ -308,8 +309,10 @@ async fn ardupilot_flight_in_guided_with_guid_options_and_timeout() {
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn telemetry_streams_intervals_params_timesync_and_load_tracker() {
-    let sitl = Sitl::start(|_| {}).await;
+async fn telemetry_streams_intervals_params_timesync_load_tracker_and_truth_log() {
+    let logs = tempfile::tempdir().unwrap();
+    let log_dir = logs.path().to_path_buf();
+    let sitl = Sitl::start(move |c| c.log_dir = Some(log_dir)).await;
     let mut c = Client::connect(sitl.offboard).await;
     c.until("heartbeat", WAIT, |h| h.heartbeat.is_some()).await;
     // The load tracker: component 25, ODOMETRY of the load at 100 Hz of sim time.

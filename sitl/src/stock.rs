@@ -631,3 +631,40 @@ fn attitude_with_axis(axis: &Vec3, yaw_rad: f64) -> Quat {
         x, y, *axis,
     ])))
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use proptest::prelude::*;
+
+    proptest! {
+        /// The thrust curve and its inverse round-trip, for PX4's THR_MDL_FAC from linear to quadratic.
+        #[test]
+        fn thrust_curve_inverts(u in 0.0f64..1.0, k in 0.0f64..1.0) {
+            let c = ThrustCurve { max_thrust_n: 60.0, model_factor: k };
+            prop_assert!((c.normalized(c.newtons(u)) - u).abs() < 1e-9);
+        }
+
+        /// More command is more thrust.
+        #[test]
+        fn thrust_curve_is_monotonic(u in 0.0f64..0.99, k in 0.0f64..1.0) {
+            let c = ThrustCurve { max_thrust_n: 60.0, model_factor: k };
+            prop_assert!(c.newtons(u + 0.01) > c.newtons(u));
+        }
+    }
+
+    #[test]
+    fn linear_curve_is_linear_and_quadratic_is_not() {
+        let linear = ThrustCurve {
+            max_thrust_n: 60.0,
+            model_factor: 0.0,
+        };
+        let quadratic = ThrustCurve {
+            max_thrust_n: 60.0,
+            model_factor: 1.0,
+        };
+        assert_eq!(linear.newtons(0.5), 30.0);
+        assert_eq!(quadratic.newtons(0.5), 15.0);
+        assert_eq!(linear.newtons(1.5), 60.0, "clamped");
+    }
+}

@@ -1,9 +1,9 @@
 //! `slungload sitl`: the bundled plant as a MAVLink 2 autopilot that PX4 and ArduPilot tools accept.
 //!
-//! - [`config`]: `config/sitl.toml`.
-//! - [`vehicle`]: the simulated vehicle in simulated time (no IO).
-//! - [`modes`]: flight modes on the wire.
-//! - [`server`]: the UDP service: `bind`, then `run(links, shutdown)`.
+//! - `config`: `config/sitl.toml`.
+//! - `vehicle`: the simulated vehicle in simulated time (no IO).
+//! - `modes`: flight modes on the wire.
+//! - `server`: the UDP service: `bind`, then `run(links, counters, shutdown)`.
 
 pub mod config;
 pub mod modes;

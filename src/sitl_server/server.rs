@@ -298,20 +298,19 @@ pub async fn run(
     tokio::pin!(shutdown);
     loop {
         let [b0, b1] = &mut buffers;
+        // Where the wall clock says the sim should be; behind it, the sim runs a chunk at a time, as
+        // fast as it can, and the sockets are read between chunks.
+        let target = started.elapsed().as_secs_f64() * sitl.config.speedup;
+        let behind = target > sitl.vehicle.time_s() + 0.5 * sitl.vehicle.dt_s();
         tokio::select! {
             biased;
             _ = &mut shutdown => break,
             r = sockets[0].recv_from(b0) => if let Ok((n, from)) = r { sitl.receive(0, from, &b0[..n]) },
             r = sockets[1].recv_from(b1) => if let Ok((n, from)) = r { sitl.receive(1, from, &b1[..n]) },
-            _ = tick.tick() => {
-                // Advance to where the wall clock says, at most a chunk at a time so the sockets are read.
-                let target = started.elapsed().as_secs_f64() * sitl.config.speedup;
+            _ = std::future::ready(()), if behind => {
                 let chunk_end = (sitl.vehicle.time_s() + MAX_CHUNK_S).min(target);
                 while sitl.vehicle.time_s() + 0.5 * sitl.vehicle.dt_s() < chunk_end {
                     sitl.step(&sockets);
-                }
-                if target > sitl.vehicle.time_s() + MAX_CHUNK_S {
-                    tick.reset_immediately();
                 }
                 if sitl.vehicle.time_s() >= next_report_s {
                     next_report_s += 10.0;
@@ -319,6 +318,7 @@ pub async fn run(
                     tracing::info!(t = sitl.vehicle.time_s(), frames = r.frames, garbage_bytes = r.garbage_bytes, malformed = r.malformed, wrong_target = r.wrong_target, rejected_setpoints = r.rejected_setpoints, "SITL counters");
                 }
             }
+            _ = tick.tick(), if !behind => {}
         }
     }
     let mut report = counters.report();
@@ -354,16 +354,14 @@ pub async fn run(
     Ok(report)
 }
 
+/// The truth log's queue and its writer thread.
+type TruthLog = (
+    std::sync::mpsc::SyncSender<Row>,
+    std::thread::JoinHandle<Result<(), String>>,
+);
+
 /// A thread that writes the truth rows, so the sim never waits on the disk.
-fn spawn_truth_log(
-    dir: PathBuf,
-) -> Result<
-    (
-        std::sync::mpsc::SyncSender<Row>,
-        std::thread::JoinHandle<Result<(), String>>,
-    ),
-    SitlError,
-> {
+fn spawn_truth_log(dir: PathBuf) -> Result<TruthLog, SitlError> {
     std::fs::create_dir_all(&dir).map_err(|e| SitlError::Log {
         path: dir.display().to_string(),
         message: e.to_string(),
@@ -659,7 +657,7 @@ impl Sitl {
         };
         stream.interval_s = match interval_us {
             x if x < 0.0 => None,
-            x if x == 0.0 => self.defaults.get(&id).copied(),
+            0.0 => self.defaults.get(&id).copied(),
             x => Some(f64::from(x) * 1e-6),
         };
         stream.next_s = self.vehicle.time_s();
