@@ -59,6 +59,13 @@ impl AdmittanceFilter {
         self.derivatives(force_ned_n)
     }
 
+    /// Holds the offset where it is, at rest: `[x, 0, 0, 0, 0]`. Used when the force estimate is not
+    /// to be trusted, so that nothing can run away.
+    pub fn freeze(&mut self) -> [Vec3; 5] {
+        self.rate_mps = Vec3::zeros();
+        [self.offset_m, Vec3::zeros(), Vec3::zeros(), Vec3::zeros(), Vec3::zeros()]
+    }
+
     /// `[x, x', x'', x''', x'''']` now, under `force_ned_n`.
     pub fn derivatives(&self, force_ned_n: &Vec3) -> [Vec3; 5] {
         let m = Vec3::from(self.params.mass_kg);

@@ -166,6 +166,8 @@ pub struct CompliantController {
     /// The thrust commanded at the last step, N (`None` before the first).
     last_thrust_command_n: Option<f64>,
     thrust_believed_n: Option<f64>,
+    /// While set, the admittance filter holds its offset (the force estimate is not trusted).
+    admittance_frozen: bool,
 }
 
 impl CompliantController {
@@ -187,6 +189,7 @@ impl CompliantController {
             position_error_integral: Vec3::zeros(),
             last_thrust_command_n: None,
             thrust_believed_n: None,
+            admittance_frozen: false,
             config,
         })
     }
@@ -194,6 +197,12 @@ impl CompliantController {
     /// The config it runs.
     pub fn config(&self) -> &ControllerConfig {
         &self.config
+    }
+
+    /// Freezes (or releases) the admittance filter: a frozen filter holds the desired position's
+    /// offset still, whatever the force estimate says.
+    pub fn set_admittance_frozen(&mut self, frozen: bool) {
+        self.admittance_frozen = frozen;
     }
 
     /// Forgets all internal state (estimate, compliant offset, integrator, thrust history), so that a
@@ -262,6 +271,7 @@ impl CompliantController {
             Mode::Baseline => None,
         };
         let desired = match force_estimate {
+            Some(_) if self.admittance_frozen => reference.shifted(&self.admittance.freeze()),
             Some(f) => reference.shifted(&self.admittance.step(&f, dt_s)),
             None => *reference,
         };

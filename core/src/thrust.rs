@@ -1,0 +1,86 @@
+//! The airframe's thrust curve: normalized thrust (what MAVLink's SET_ATTITUDE_TARGET carries, 0..1)
+//! to newtons and back. The autopilot (or the SITL) turns a command into rotor thrust through it;
+//! the companion inverts it to send a thrust it computed in newtons.
+
+use num_traits::Float;
+use serde::{Deserialize, Serialize};
+
+/// Normalized thrust (0..1) to newtons: the airframe's thrust curve.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ThrustCurve {
+    /// Thrust at full command, N.
+    pub max_thrust_n: f64,
+    /// PX4's THR_MDL_FAC: `F = F_max ((1 - k) u + k u^2)`; 0 is linear.
+    #[serde(default)]
+    pub model_factor: f64,
+}
+
+impl ThrustCurve {
+    /// Newtons for a normalized command `u` (clamped to 0..1).
+    pub fn newtons(&self, u: f64) -> f64 {
+        let u = u.clamp(0.0, 1.0);
+        let k = self.model_factor;
+        self.max_thrust_n * ((1.0 - k) * u + k * u * u)
+    }
+
+    /// The normalized command that gives `newtons` (the inverse of [`Self::newtons`]).
+    pub fn normalized(&self, newtons: f64) -> f64 {
+        let f = (newtons / self.max_thrust_n).clamp(0.0, 1.0);
+        let k = self.model_factor;
+        if k.abs() < 1e-9 {
+            f
+        } else {
+            // k u^2 + (1 - k) u - f = 0, the positive root.
+            ((-(1.0 - k) + Float::sqrt((1.0 - k) * (1.0 - k) + 4.0 * k * f)) / (2.0 * k)).clamp(0.0, 1.0)
+        }
+    }
+}
+
+
+impl ThrustCurve {
+    /// Checks the curve's parameters.
+    pub fn validate(&self) -> Result<(), crate::CoreError> {
+        if !(self.max_thrust_n.is_finite() && self.max_thrust_n > 0.0 && (0.0..=1.0).contains(&self.model_factor)) {
+            return Err(crate::CoreError::InvalidParameter { name: "thrust_curve", reason: "max_thrust_n > 0 and model_factor in 0..1" });
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use proptest::prelude::*;
+
+    proptest! {
+        /// The thrust curve and its inverse round-trip, for PX4's THR_MDL_FAC from linear to quadratic.
+        #[test]
+        fn thrust_curve_inverts(u in 0.0f64..1.0, k in 0.0f64..1.0) {
+            let c = ThrustCurve { max_thrust_n: 60.0, model_factor: k };
+            prop_assert!((c.normalized(c.newtons(u)) - u).abs() < 1e-9);
+        }
+
+        /// More command is more thrust.
+        #[test]
+        fn thrust_curve_is_monotonic(u in 0.0f64..0.99, k in 0.0f64..1.0) {
+            let c = ThrustCurve { max_thrust_n: 60.0, model_factor: k };
+            prop_assert!(c.newtons(u + 0.01) > c.newtons(u));
+        }
+    }
+
+    #[test]
+    fn linear_curve_is_linear_and_quadratic_is_not() {
+        let linear = ThrustCurve {
+            max_thrust_n: 60.0,
+            model_factor: 0.0,
+        };
+        let quadratic = ThrustCurve {
+            max_thrust_n: 60.0,
+            model_factor: 1.0,
+        };
+        assert_eq!(linear.newtons(0.5), 30.0);
+        assert_eq!(quadratic.newtons(0.5), 15.0);
+        assert_eq!(linear.newtons(1.5), 60.0, "clamped");
+    }
+}
