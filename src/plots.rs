@@ -173,7 +173,7 @@ pub fn write_all(dir: &Path, rows: &[Row]) -> Result<Vec<String>, PlotError> {
             rows,
             ["F_x [N]", "F_y [N]", "F_z [N]"],
             ("estimated f_hat", |r| [r.f_hat_x, r.f_hat_y, r.f_hat_z]),
-            ("actual f_ext", |r| some3([r.f_ext_x, r.f_ext_y, r.f_ext_z])),
+            ("actual f_ext", |r| [r.f_ext_x, r.f_ext_y, r.f_ext_z]),
             None,
         ),
     )?;

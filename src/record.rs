@@ -7,7 +7,7 @@ use serde::{Deserialize, Serialize};
 use slungload_core::{Quat, Vec3};
 
 /// A row of `state.csv`. Columns only a controller knows (`p_ref`, `p_des`, `f_hat`, `q_d`) are
-/// empty in the SITL's ground truth.
+/// empty in the SITL's ground truth, and the true force `f_ext` is empty in the bridge's log.
 #[allow(missing_docs)]
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Row {
@@ -44,9 +44,9 @@ pub struct Row {
     pub p_des_y: Option<f64>,
     pub p_des_z: Option<f64>,
     /// True scheduled external force on the load, N (without the random `d1`).
-    pub f_ext_x: f64,
-    pub f_ext_y: f64,
-    pub f_ext_z: f64,
+    pub f_ext_x: Option<f64>,
+    pub f_ext_y: Option<f64>,
+    pub f_ext_z: Option<f64>,
     /// Estimated external force, N (empty when no estimator runs).
     pub f_hat_x: Option<f64>,
     pub f_hat_y: Option<f64>,
@@ -83,7 +83,7 @@ pub struct RowParts<'a> {
     pub attitude: &'a Quat,
     pub reference: Option<&'a Vec3>,
     pub desired: Option<&'a Vec3>,
-    pub force_true: &'a Vec3,
+    pub force_true: Option<&'a Vec3>,
     pub force_estimate: Option<&'a Vec3>,
     pub thrust_n: f64,
     pub setpoint_attitude: &'a Quat,
@@ -128,9 +128,9 @@ impl From<RowParts<'_>> for Row {
             p_des_x: p.desired.map(|v| v.x),
             p_des_y: p.desired.map(|v| v.y),
             p_des_z: p.desired.map(|v| v.z),
-            f_ext_x: p.force_true.x,
-            f_ext_y: p.force_true.y,
-            f_ext_z: p.force_true.z,
+            f_ext_x: p.force_true.map(|f| f.x),
+            f_ext_y: p.force_true.map(|f| f.y),
+            f_ext_z: p.force_true.map(|f| f.z),
             f_hat_x: p.force_estimate.map(|f| f.x),
             f_hat_y: p.force_estimate.map(|f| f.y),
             f_hat_z: p.force_estimate.map(|f| f.z),
@@ -167,9 +167,9 @@ impl Row {
     pub fn desired(&self) -> Option<Vec3> {
         Some(Vec3::new(self.p_des_x?, self.p_des_y?, self.p_des_z?))
     }
-    /// True external force.
-    pub fn force_true(&self) -> Vec3 {
-        Vec3::new(self.f_ext_x, self.f_ext_y, self.f_ext_z)
+    /// True external force, where the writer knew it (the simulator, the SITL; not the bridge).
+    pub fn force_true(&self) -> Option<Vec3> {
+        Some(Vec3::new(self.f_ext_x?, self.f_ext_y?, self.f_ext_z?))
     }
     /// Estimated external force, if an estimator ran.
     pub fn force_estimate(&self) -> Option<Vec3> {

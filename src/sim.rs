@@ -90,7 +90,7 @@ pub fn run_observed(
             attitude: &s.vehicle_attitude,
             reference: Some(&reference.position_ned_m),
             desired: Some(&out.desired.position_ned_m),
-            force_true: &force_true,
+            force_true: Some(&force_true),
             force_estimate: out.force_estimate_ned_n.as_ref(),
             thrust_n: plant.thrust_n(),
             setpoint_attitude: &out.setpoint.attitude,

@@ -85,7 +85,7 @@ impl Summary {
             .iter()
             .filter_map(|push| {
                 let row = rows.iter().rev().find(|r| r.t <= push.release_s + 1e-9)?;
-                let f = row.force_true();
+                let f = row.force_true()?;
                 let f_hat = row.force_estimate();
                 let reference = row.reference()?;
                 let offset = row.desired()? - reference;

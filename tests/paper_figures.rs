@@ -124,7 +124,7 @@ fn load_momentum_estimator_is_biased_along_the_cable_and_total_is_not() {
             let row = rows.iter().rev().find(|r| r.t <= push.release_s).unwrap();
             let (q, f, f_hat) = (
                 row.cable_dir(),
-                row.force_true(),
+                row.force_true().unwrap(),
                 row.force_estimate().unwrap(),
             );
             let along = q.dot(&f_hat) / q.dot(&f);

@@ -63,7 +63,13 @@ impl AdmittanceFilter {
     /// to be trusted, so that nothing can run away.
     pub fn freeze(&mut self) -> [Vec3; 5] {
         self.rate_mps = Vec3::zeros();
-        [self.offset_m, Vec3::zeros(), Vec3::zeros(), Vec3::zeros(), Vec3::zeros()]
+        [
+            self.offset_m,
+            Vec3::zeros(),
+            Vec3::zeros(),
+            Vec3::zeros(),
+            Vec3::zeros(),
+        ]
     }
 
     /// `[x, x', x'', x''', x'''']` now, under `force_ned_n`.

@@ -32,17 +32,23 @@ impl ThrustCurve {
             f
         } else {
             // k u^2 + (1 - k) u - f = 0, the positive root.
-            ((-(1.0 - k) + Float::sqrt((1.0 - k) * (1.0 - k) + 4.0 * k * f)) / (2.0 * k)).clamp(0.0, 1.0)
+            ((-(1.0 - k) + Float::sqrt((1.0 - k) * (1.0 - k) + 4.0 * k * f)) / (2.0 * k))
+                .clamp(0.0, 1.0)
         }
     }
 }
 
-
 impl ThrustCurve {
     /// Checks the curve's parameters.
     pub fn validate(&self) -> Result<(), crate::CoreError> {
-        if !(self.max_thrust_n.is_finite() && self.max_thrust_n > 0.0 && (0.0..=1.0).contains(&self.model_factor)) {
-            return Err(crate::CoreError::InvalidParameter { name: "thrust_curve", reason: "max_thrust_n > 0 and model_factor in 0..1" });
+        if !(self.max_thrust_n.is_finite()
+            && self.max_thrust_n > 0.0
+            && (0.0..=1.0).contains(&self.model_factor))
+        {
+            return Err(crate::CoreError::InvalidParameter {
+                name: "thrust_curve",
+                reason: "max_thrust_n > 0 and model_factor in 0..1",
+            });
         }
         Ok(())
     }

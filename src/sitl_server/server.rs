@@ -993,7 +993,7 @@ impl Sitl {
             attitude: &s.vehicle_attitude,
             reference: None,
             desired: None,
-            force_true: &self.vehicle.external_force_ned_n(),
+            force_true: Some(&self.vehicle.external_force_ned_n()),
             force_estimate: None,
             thrust_n: self.vehicle.plant.thrust_n(),
             setpoint_attitude: &target.attitude,
