@@ -12,6 +12,8 @@
 
 #![forbid(unsafe_code)]
 
+pub mod bridge;
+pub mod demo;
 pub mod faults;
 pub mod output;
 pub mod plots;

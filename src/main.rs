@@ -35,6 +35,38 @@ enum Command {
     /// Push the load of a running SITL, as a person would: sends MAV_CMD_USER_1 (force N, E, D in
     /// newtons, duration in seconds) to its load tracker component and waits for the ack.
     Push(PushArgs),
+    /// The bridge: the companion service that flies a stock PX4 or ArduPilot autopilot with the
+    /// transferred controller, over MAVLink.
+    Bridge(BridgeArgs),
+    /// The main job on the bundled SITL: SITL and bridge as MAVLink peers over loopback; arm, take
+    /// off, OFFBOARD, the paper scenario with its pushes, hand back, land. Prints the figures.
+    Demo(DemoArgs),
+}
+
+#[derive(clap::Args)]
+struct BridgeArgs {
+    /// Bridge config (default: config/px4.toml, else the built-in one).
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// The autopilot link: udpin:ADDR:PORT, udpout:ADDR:PORT, tcpout:ADDR:PORT, serial:PORT:BAUD.
+    #[arg(long)]
+    link: Option<String>,
+    /// Where setpoints.csv and state.csv go.
+    #[arg(long)]
+    log: Option<PathBuf>,
+}
+
+#[derive(clap::Args)]
+struct DemoArgs {
+    /// SITL speedup.
+    #[arg(long, default_value_t = 5.0)]
+    speedup: f64,
+    /// Output directory.
+    #[arg(long, default_value = "out/demo")]
+    out: PathBuf,
+    /// Seconds of sim time the bridge flies the paper scenario.
+    #[arg(long, default_value_t = 30.0)]
+    fly: f64,
 }
 
 #[derive(clap::Args)]
@@ -181,7 +213,67 @@ fn run(cli: Cli) -> Result<()> {
         Command::Sim(args) => sim_command(args),
         Command::Sitl(args) => sitl_command(args),
         Command::Push(args) => push_command(args),
+        Command::Bridge(args) => bridge_command(args),
+        Command::Demo(args) => demo_command(args),
     }
+}
+
+fn runtime() -> Result<tokio::runtime::Runtime> {
+    Ok(tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()?)
+}
+
+fn bridge_command(args: BridgeArgs) -> Result<()> {
+    let mut config = slungload::bridge::BridgeConfig::load(args.config.as_deref())?;
+    if let Some(link) = args.link {
+        config.link = link;
+    }
+    if let Some(log) = args.log {
+        config.log_dir = Some(log);
+    }
+    let report = runtime()?.block_on(slungload::bridge::run(config, shutdown_signal()))?;
+    println!("{}", serde_json::to_string_pretty(&report)?);
+    Ok(())
+}
+
+fn demo_command(args: DemoArgs) -> Result<()> {
+    if !(args.speedup.is_finite() && args.speedup > 0.0 && args.fly.is_finite() && args.fly > 0.0) {
+        anyhow::bail!("--speedup and --fly must be positive");
+    }
+    let options = slungload::demo::DemoOptions {
+        speedup: args.speedup,
+        out: args.out.clone(),
+        fly_s: args.fly,
+    };
+    let summary = runtime()?.block_on(slungload::demo::run(options))?;
+    println!(
+        "demo: the bridge flew the paper scenario on the SITL (PX4 flavour) from t = {:.2} s",
+        summary.engaged_at_s
+    );
+    println!(
+        "  tracking RMS |p_L (truth) - p_des| over [+5, +{}] s: {:.4} m",
+        args.fly, summary.tracking_rms_m
+    );
+    for (i, h) in summary.holds.iter().enumerate() {
+        println!(
+            "  push {}: |f_hat - f_ext| = {}, p_des - p_ref off K^-1 f by {:.1} %, load displaced {:.3} m",
+            i + 1,
+            h.estimation_error_n.map_or("-".into(), |e| format!("{e:.3} N")),
+            100.0 * h.compliance_error_ratio,
+            h.load_displacement_m
+        );
+    }
+    println!(
+        "  setpoints sent {} (logged {}), holds {}, rejected states {}",
+        summary.bridge.setpoints_sent,
+        summary.bridge.setpoint_rows,
+        summary.bridge.hold_setpoints,
+        summary.bridge.rejected_states
+    );
+    println!("  wrote {}", slungload::demo::describe(&args.out));
+    Ok(())
 }
 
 fn push_command(args: PushArgs) -> Result<()> {

@@ -1,0 +1,201 @@
+//! When the bridge may fly, holds, or falls silent: engagement and the failsafes, as pure logic.
+
+use super::config::Failsafe;
+
+/// Why the vehicle is held.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum HoldReason {
+    /// No fresh vehicle state.
+    StaleVehicle,
+    /// No fresh load state.
+    StaleLoad,
+    /// The cable carries (almost) nothing.
+    SlackCable,
+    /// The control core rejected its step (non-finite or out of range).
+    BadStep,
+    /// Vehicle and load are not a cable length apart: one of the two states is wrong.
+    ImplausibleCable,
+}
+
+impl HoldReason {
+    /// For STATUSTEXT and logs.
+    pub fn text(self) -> &'static str {
+        match self {
+            HoldReason::StaleVehicle => "vehicle state stale",
+            HoldReason::StaleLoad => "load state stale",
+            HoldReason::SlackCable => "cable slack",
+            HoldReason::BadStep => "control step rejected",
+            HoldReason::ImplausibleCable => "load not a cable length away",
+        }
+    }
+}
+
+/// What goes out this control period.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Decision {
+    /// The transferred controller's setpoint.
+    Fly,
+    /// Level at the current heading, hover thrust for vehicle and load.
+    Hold(HoldReason),
+    /// Nothing: the autopilot's own setpoint-loss failsafe takes over.
+    Silent(HoldReason),
+}
+
+/// The failsafe state.
+#[derive(Debug, Clone)]
+pub struct Supervisor {
+    thresholds: Failsafe,
+    hold_since_s: Option<(f64, HoldReason)>,
+    slack_since_s: Option<f64>,
+}
+
+/// What the supervisor sees this period.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Health {
+    /// Vehicle state age, s.
+    pub vehicle_age_s: Option<f64>,
+    /// Load state age, s.
+    pub load_age_s: Option<f64>,
+    /// Estimated cable tension, N (`None` if unknown).
+    pub tension_n: Option<f64>,
+    /// The core's step succeeded.
+    pub step_ok: bool,
+    /// `|p_L - p_V|` is within tolerance of the cable length.
+    pub cable_plausible: bool,
+}
+
+impl Supervisor {
+    /// A supervisor with these thresholds.
+    pub fn new(thresholds: Failsafe) -> Self {
+        Self {
+            thresholds,
+            hold_since_s: None,
+            slack_since_s: None,
+        }
+    }
+
+    /// The decision for autopilot time `now_s`.
+    pub fn decide(&mut self, now_s: f64, health: &Health) -> Decision {
+        let t = &self.thresholds;
+        let stale = |age: Option<f64>, limit: f64| age.is_none_or(|a| a > limit);
+        let slack = match health.tension_n {
+            Some(tension) if tension < t.slack_tension_n => {
+                let since = *self.slack_since_s.get_or_insert(now_s);
+                now_s - since >= t.slack_s
+            }
+            _ => {
+                self.slack_since_s = None;
+                false
+            }
+        };
+        let problem = if stale(health.vehicle_age_s, t.vehicle_stale_s) {
+            Some(HoldReason::StaleVehicle)
+        } else if stale(health.load_age_s, t.load_stale_s) {
+            Some(HoldReason::StaleLoad)
+        } else if slack {
+            Some(HoldReason::SlackCable)
+        } else if !health.cable_plausible {
+            Some(HoldReason::ImplausibleCable)
+        } else if !health.step_ok {
+            Some(HoldReason::BadStep)
+        } else {
+            None
+        };
+        match problem {
+            None => {
+                self.hold_since_s = None;
+                Decision::Fly
+            }
+            Some(reason) => {
+                let (since, _) = *self.hold_since_s.get_or_insert((now_s, reason));
+                if now_s - since < t.hold_s {
+                    Decision::Hold(reason)
+                } else {
+                    Decision::Silent(reason)
+                }
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const F: Failsafe = Failsafe {
+        vehicle_stale_s: 0.1,
+        load_stale_s: 0.2,
+        hold_s: 2.0,
+        slack_tension_n: 2.0,
+        slack_s: 0.3,
+        max_force_estimate_n: 10.0,
+        cable_length_tolerance_m: 0.3,
+    };
+
+    fn healthy() -> Health {
+        Health {
+            vehicle_age_s: Some(0.01),
+            load_age_s: Some(0.01),
+            tension_n: Some(9.8),
+            step_ok: true,
+            cable_plausible: true,
+        }
+    }
+
+    #[test]
+    fn stale_load_holds_then_falls_silent_then_recovers() {
+        let mut s = Supervisor::new(F);
+        assert_eq!(s.decide(0.0, &healthy()), Decision::Fly);
+        let stale = Health {
+            load_age_s: Some(0.25),
+            ..healthy()
+        };
+        assert_eq!(s.decide(1.0, &stale), Decision::Hold(HoldReason::StaleLoad));
+        assert_eq!(s.decide(2.9, &stale), Decision::Hold(HoldReason::StaleLoad));
+        assert_eq!(
+            s.decide(3.0, &stale),
+            Decision::Silent(HoldReason::StaleLoad)
+        );
+        assert_eq!(s.decide(3.5, &healthy()), Decision::Fly);
+    }
+
+    #[test]
+    fn slack_cable_must_last_before_it_holds() {
+        let mut s = Supervisor::new(F);
+        let slack = Health {
+            tension_n: Some(0.5),
+            ..healthy()
+        };
+        assert_eq!(s.decide(0.0, &slack), Decision::Fly);
+        assert_eq!(s.decide(0.2, &slack), Decision::Fly);
+        assert_eq!(
+            s.decide(0.31, &slack),
+            Decision::Hold(HoldReason::SlackCable)
+        );
+        assert_eq!(s.decide(0.4, &healthy()), Decision::Fly);
+    }
+
+    #[test]
+    fn never_received_is_stale_and_a_bad_step_holds() {
+        let mut s = Supervisor::new(F);
+        let none = Health {
+            vehicle_age_s: None,
+            ..healthy()
+        };
+        assert_eq!(
+            s.decide(0.0, &none),
+            Decision::Hold(HoldReason::StaleVehicle)
+        );
+        let mut s = Supervisor::new(F);
+        assert_eq!(
+            s.decide(
+                0.0,
+                &Health {
+                    step_ok: false,
+                    ..healthy()
+                }
+            ),
+            Decision::Hold(HoldReason::BadStep)
+        );
+    }
+}

@@ -1,0 +1,397 @@
+//! `slungload demo`: the main job on the bundled SITL. The SITL and the bridge run as real MAVLink
+//! peers over loopback UDP; a pilot on the GCS link arms, takes off in the stock mode, switches to
+//! OFFBOARD, lets the bridge fly the paper scenario (the SITL applies its pushes), hands back and
+//! lands. The figures are measured on the SITL's ground truth.
+
+use crate::bridge::{self, BridgeConfig, BridgeReport};
+use crate::output;
+use crate::record::Row;
+use crate::scenario::Scenario;
+use crate::sitl_server::{self, config::ForceStart, Counters, SitlConfig, SitlReport};
+use crate::summary::HoldFigures;
+use crate::wire::{self, dialect::*, MavMessage};
+use serde::Serialize;
+use slungload_core::Vec3;
+use std::net::SocketAddr;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::time::Duration;
+use thiserror::Error;
+use tokio::net::UdpSocket;
+
+/// How to run the demo.
+#[derive(Debug, Clone)]
+pub struct DemoOptions {
+    /// SITL speedup.
+    pub speedup: f64,
+    /// Output directory.
+    pub out: PathBuf,
+    /// Seconds of sim time the bridge flies the scenario.
+    pub fly_s: f64,
+}
+
+/// Why the demo failed.
+#[derive(Debug, Error)]
+pub enum DemoError {
+    /// The SITL failed.
+    #[error("sitl: {0}")]
+    Sitl(#[from] sitl_server::SitlError),
+    /// The bridge failed.
+    #[error("bridge: {0}")]
+    Bridge(#[from] bridge::BridgeError),
+    /// A config did not load.
+    #[error("{0}")]
+    Config(String),
+    /// The flight did not go as planned.
+    #[error("flight: {0}")]
+    Flight(String),
+    /// A log could not be read or written.
+    #[error("{0}")]
+    Output(#[from] output::OutputError),
+    /// IO.
+    #[error("{0}")]
+    Io(#[from] std::io::Error),
+}
+
+/// The demo's figures.
+#[derive(Debug, Clone, Serialize)]
+pub struct DemoSummary {
+    /// Autopilot time at which OFFBOARD engaged, s.
+    pub engaged_at_s: f64,
+    /// RMS of |p_L (truth) - p_des (bridge)| over [engaged + 5, engaged + fly] s, m.
+    pub tracking_rms_m: f64,
+    /// Per push: estimation and compliance at the end of its hold.
+    pub holds: Vec<HoldFigures>,
+    /// The bridge's report.
+    pub bridge: BridgeReport,
+    /// The SITL's report.
+    pub sitl: SitlReport,
+}
+
+/// A pilot on the GCS link.
+struct Pilot {
+    socket: UdpSocket,
+    sitl: SocketAddr,
+    sequence: u8,
+    time_ms: u32,
+    custom_mode: u32,
+    armed: bool,
+    altitude_m: f32,
+    landed: bool,
+    acks: Vec<(MavCmd, MavResult)>,
+}
+
+impl Pilot {
+    async fn send(&mut self, m: &MavMessage) -> Result<(), DemoError> {
+        self.sequence = self.sequence.wrapping_add(1);
+        self.socket
+            .send_to(
+                &wire::encode(&wire::header(255, 190, self.sequence), m),
+                self.sitl,
+            )
+            .await?;
+        Ok(())
+    }
+
+    async fn pump(&mut self) {
+        let mut buf = [0u8; 4096];
+        if let Ok(Ok((n, _))) =
+            tokio::time::timeout(Duration::from_millis(20), self.socket.recv_from(&mut buf)).await
+        {
+            for f in wire::decode(&buf[..n]).frames {
+                match f.message {
+                    MavMessage::HEARTBEAT(h) if f.header.component_id == 1 => {
+                        self.custom_mode = h.custom_mode;
+                        self.armed = h
+                            .base_mode
+                            .contains(MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED);
+                    }
+                    MavMessage::ATTITUDE(a) => self.time_ms = a.time_boot_ms,
+                    MavMessage::LOCAL_POSITION_NED(p) => self.altitude_m = -p.z,
+                    MavMessage::EXTENDED_SYS_STATE(s) => {
+                        self.landed = s.landed_state == MavLandedState::MAV_LANDED_STATE_ON_GROUND
+                    }
+                    MavMessage::COMMAND_ACK(a) => self.acks.push((a.command, a.result)),
+                    _ => {}
+                }
+            }
+        }
+    }
+
+    async fn until(
+        &mut self,
+        what: &str,
+        wall_limit: Duration,
+        done: impl Fn(&Pilot) -> bool,
+    ) -> Result<(), DemoError> {
+        let deadline = tokio::time::Instant::now() + wall_limit;
+        while !done(self) {
+            if tokio::time::Instant::now() > deadline {
+                return Err(DemoError::Flight(format!("timed out waiting for {what}")));
+            }
+            self.pump().await;
+        }
+        Ok(())
+    }
+
+    async fn command(&mut self, command: MavCmd, p: [f32; 7]) -> Result<MavResult, DemoError> {
+        for _ in 0..5 {
+            let before = self.acks.len();
+            self.send(&MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
+                param1: p[0],
+                param2: p[1],
+                param3: p[2],
+                param4: p[3],
+                param5: p[4],
+                param6: p[5],
+                param7: p[6],
+                command,
+                target_system: 1,
+                target_component: 1,
+                confirmation: 0,
+            }))
+            .await?;
+            let _ = self
+                .until("ack", Duration::from_millis(500), |s| {
+                    s.acks[before..].iter().any(|(c, _)| *c == command)
+                })
+                .await;
+            if let Some((_, r)) = self.acks[before..].iter().find(|(c, _)| *c == command) {
+                return Ok(*r);
+            }
+        }
+        Err(DemoError::Flight(format!("no ack for {command:?}")))
+    }
+
+    async fn wait_sim(&mut self, seconds: f64, wall_limit: Duration) -> Result<(), DemoError> {
+        let until = self.time_ms + (seconds * 1e3) as u32;
+        self.until("sim time", wall_limit, |s| s.time_ms >= until)
+            .await
+    }
+}
+
+/// Runs the demo flight; writes `out/sitl/state.csv`, `out/bridge/{setpoints,state}.csv`, plots and
+/// `out/summary.json`.
+pub async fn run(options: DemoOptions) -> Result<DemoSummary, DemoError> {
+    let mut sitl_config = SitlConfig::load(None).map_err(|e| DemoError::Config(e.to_string()))?;
+    sitl_config.gcs.bind = "127.0.0.1:0".parse().expect("address");
+    sitl_config.gcs.remote = None;
+    sitl_config.offboard.bind = "127.0.0.1:0".parse().expect("address");
+    sitl_config.offboard.remote = None;
+    sitl_config.speedup = options.speedup;
+    sitl_config.external_force_start = ForceStart::External;
+    sitl_config.log_dir = Some(options.out.join("sitl"));
+    let home_altitude = sitl_config.home.altitude_m;
+    let links = sitl_server::bind(&sitl_config).await?;
+    let (gcs, offboard) = links.local_addrs();
+    let (stop_sitl, sitl_stopped) = tokio::sync::oneshot::channel::<()>();
+    let sitl_task = tokio::spawn(sitl_server::run(
+        sitl_config,
+        links,
+        Arc::new(Counters::default()),
+        async {
+            let _ = sitl_stopped.await;
+        },
+    ));
+
+    let mut bridge_config =
+        BridgeConfig::load(None).map_err(|e| DemoError::Config(e.to_string()))?;
+    bridge_config.link = format!("udpout:{offboard}");
+    bridge_config.log_dir = Some(options.out.join("bridge"));
+    let (stop_bridge, bridge_stopped) = tokio::sync::oneshot::channel::<()>();
+    let bridge_task = tokio::spawn(bridge::run(bridge_config, async {
+        let _ = bridge_stopped.await;
+    }));
+
+    let mut pilot = Pilot {
+        socket: UdpSocket::bind("127.0.0.1:0").await?,
+        sitl: gcs,
+        sequence: 0,
+        time_ms: 0,
+        custom_mode: 0,
+        armed: false,
+        altitude_m: 0.0,
+        landed: true,
+        acks: Vec::new(),
+    };
+    let wall = |sim_s: f64| Duration::from_secs_f64(10.0 + 3.0 * sim_s / options.speedup);
+    let flight = async {
+        pilot
+            .send(&MavMessage::HEARTBEAT(HEARTBEAT_DATA {
+                mavtype: MavType::MAV_TYPE_GCS,
+                autopilot: MavAutopilot::MAV_AUTOPILOT_INVALID,
+                mavlink_version: 3,
+                ..Default::default()
+            }))
+            .await?;
+        pilot
+            .until("the autopilot", wall(5.0), |p| p.time_ms > 500)
+            .await?;
+        tracing::info!("pilot: arm and take off to 5 m in the stock mode");
+        expect(
+            pilot
+                .command(
+                    MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
+                    [1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+                )
+                .await?,
+            "arm",
+        )?;
+        expect(
+            pilot
+                .command(
+                    MavCmd::MAV_CMD_NAV_TAKEOFF,
+                    [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, (home_altitude + 5.0) as f32],
+                )
+                .await?,
+            "takeoff",
+        )?;
+        pilot
+            .until("5 m in AUTO.LOITER", wall(20.0), |p| {
+                p.altitude_m > 4.7 && p.custom_mode == (4 << 16 | 3 << 24)
+            })
+            .await?;
+        pilot.wait_sim(5.0, wall(5.0)).await?; // let the load's swing from takeoff die down
+        tracing::info!("pilot: OFFBOARD, the bridge flies the load");
+        expect(
+            pilot
+                .command(
+                    MavCmd::MAV_CMD_DO_SET_MODE,
+                    [1.0, 6.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+                )
+                .await?,
+            "OFFBOARD",
+        )?;
+        pilot.wait_sim(options.fly_s, wall(options.fly_s)).await?;
+        tracing::info!("pilot: hand back (AUTO.LOITER) and land");
+        expect(
+            pilot
+                .command(
+                    MavCmd::MAV_CMD_DO_SET_MODE,
+                    [1.0, 4.0, 3.0, 0.0, 0.0, 0.0, 0.0],
+                )
+                .await?,
+            "AUTO.LOITER",
+        )?;
+        pilot.wait_sim(3.0, wall(3.0)).await?;
+        expect(
+            pilot.command(MavCmd::MAV_CMD_NAV_LAND, [0.0; 7]).await?,
+            "land",
+        )?;
+        pilot
+            .until("landed and disarmed", wall(40.0), |p| p.landed && !p.armed)
+            .await?;
+        Ok::<(), DemoError>(())
+    };
+    let flown = flight.await;
+    let _ = stop_bridge.send(());
+    let bridge_report = bridge_task
+        .await
+        .map_err(|e| DemoError::Flight(e.to_string()))??;
+    let _ = stop_sitl.send(());
+    let sitl_report = sitl_task
+        .await
+        .map_err(|e| DemoError::Flight(e.to_string()))??;
+    flown?;
+    let summary = measure(&options, bridge_report, sitl_report)?;
+    Ok(summary)
+}
+
+fn expect(result: MavResult, what: &str) -> Result<(), DemoError> {
+    if result == MavResult::MAV_RESULT_ACCEPTED {
+        Ok(())
+    } else {
+        Err(DemoError::Flight(format!("{what} refused: {result:?}")))
+    }
+}
+
+/// The truth row nearest in time to `t`.
+fn truth_at(truth: &[Row], t: f64) -> Option<&Row> {
+    let i = truth.partition_point(|r| r.t < t);
+    [i.checked_sub(1), Some(i)]
+        .into_iter()
+        .flatten()
+        .filter_map(|i| truth.get(i))
+        .min_by(|a, b| (a.t - t).abs().total_cmp(&(b.t - t).abs()))
+}
+
+fn measure(
+    options: &DemoOptions,
+    bridge: BridgeReport,
+    sitl: SitlReport,
+) -> Result<DemoSummary, DemoError> {
+    let truth = output::read_state_csv(&options.out.join("sitl/state.csv"))?;
+    let mut rows = output::read_state_csv(&options.out.join("bridge/state.csv"))?;
+    let engaged_at_s = rows
+        .iter()
+        .find(|r| r.mode == "engaged")
+        .map(|r| r.t)
+        .ok_or_else(|| DemoError::Flight("the bridge never flew engaged".into()))?;
+    let scenario = Scenario::load("paper").map_err(|e| DemoError::Config(e.to_string()))?;
+    // The bridge does not know the true force: take it, and the true load position, from the SITL.
+    for r in &mut rows {
+        if let Some(t) = truth_at(&truth, r.t) {
+            (r.f_ext_x, r.f_ext_y, r.f_ext_z) = (t.f_ext_x, t.f_ext_y, t.f_ext_z);
+        }
+    }
+    let window = (engaged_at_s + 5.0, engaged_at_s + options.fly_s);
+    let errors: Vec<f64> = rows
+        .iter()
+        .filter(|r| r.mode == "engaged" && r.t >= window.0 && r.t <= window.1)
+        .filter_map(|r| Some((truth_at(&truth, r.t)?.load_position() - r.desired()?).norm()))
+        .collect();
+    let tracking_rms_m =
+        (errors.iter().map(|e| e * e).sum::<f64>() / errors.len().max(1) as f64).sqrt();
+    let stiffness = Vec3::from(scenario.controller.admittance.stiffness_npm);
+    let holds = scenario
+        .external_force
+        .pushes
+        .iter()
+        .filter(|p| p.release_s < options.fly_s)
+        .filter_map(|push| {
+            let t = engaged_at_s + push.release_s;
+            let row = rows
+                .iter()
+                .rev()
+                .find(|r| r.t <= t && r.mode == "engaged")?;
+            let f = row.force_true()?;
+            let f_hat = row.force_estimate();
+            let reference = row.reference()?;
+            let offset = row.desired()? - reference;
+            let expected = f.component_div(&stiffness);
+            Some(HoldFigures {
+                t_s: row.t,
+                f_ext_n: [f.x, f.y, f.z],
+                f_hat_n: f_hat.map(|e| [e.x, e.y, e.z]),
+                estimation_error_n: f_hat.map(|e| (e - f).norm()),
+                compliant_offset_m: [offset.x, offset.y, offset.z],
+                expected_offset_m: [expected.x, expected.y, expected.z],
+                compliance_error_ratio: (offset - expected).norm() / expected.norm().max(1e-12),
+                load_displacement_m: (truth_at(&truth, row.t)?.load_position() - reference).norm(),
+            })
+        })
+        .collect();
+    let engaged: Vec<Row> = rows
+        .into_iter()
+        .filter(|r| r.t >= engaged_at_s - 2.0 && r.t <= engaged_at_s + options.fly_s + 2.0)
+        .collect();
+    crate::plots::write_all(&options.out, &engaged)
+        .map_err(|e| DemoError::Flight(e.to_string()))?;
+    let summary = DemoSummary {
+        engaged_at_s,
+        tracking_rms_m,
+        holds,
+        bridge,
+        sitl,
+    };
+    std::fs::write(
+        options.out.join("summary.json"),
+        serde_json::to_string_pretty(&summary).unwrap_or_default(),
+    )?;
+    Ok(summary)
+}
+
+/// Where the demo's files are, for printing.
+pub fn describe(out: &Path) -> String {
+    format!("{0}/sitl/state.csv, {0}/bridge/setpoints.csv, {0}/bridge/state.csv, {0}/summary.json and plots in {0}", out.display())
+}
