@@ -170,10 +170,26 @@ impl Pilot {
     }
 }
 
-/// Runs the demo flight; writes `out/sitl/state.csv`, `out/bridge/{setpoints,state}.csv`, plots and
-/// `out/summary.json`.
+/// The configs the demo uses: the built-in SITL and PX4 bridge configs.
+pub fn default_configs() -> Result<(SitlConfig, BridgeConfig), DemoError> {
+    let sitl = SitlConfig::load(None).map_err(|e| DemoError::Config(e.to_string()))?;
+    let bridge = BridgeConfig::load(None).map_err(|e| DemoError::Config(e.to_string()))?;
+    Ok((sitl, bridge))
+}
+
+/// Runs the demo flight with the default configs.
 pub async fn run(options: DemoOptions) -> Result<DemoSummary, DemoError> {
-    let mut sitl_config = SitlConfig::load(None).map_err(|e| DemoError::Config(e.to_string()))?;
+    let (sitl, bridge) = default_configs()?;
+    run_with(options, sitl, bridge).await
+}
+
+/// Runs the demo flight; writes `out/sitl/state.csv`, `out/bridge/{setpoints,state}.csv`, plots and
+/// `out/summary.json`. The links, speedup and log folders of the configs are set here.
+pub async fn run_with(
+    options: DemoOptions,
+    mut sitl_config: SitlConfig,
+    mut bridge_config: BridgeConfig,
+) -> Result<DemoSummary, DemoError> {
     sitl_config.gcs.bind = "127.0.0.1:0".parse().expect("address");
     sitl_config.gcs.remote = None;
     sitl_config.offboard.bind = "127.0.0.1:0".parse().expect("address");
@@ -194,8 +210,6 @@ pub async fn run(options: DemoOptions) -> Result<DemoSummary, DemoError> {
         },
     ));
 
-    let mut bridge_config =
-        BridgeConfig::load(None).map_err(|e| DemoError::Config(e.to_string()))?;
     bridge_config.link = format!("udpout:{offboard}");
     bridge_config.log_dir = Some(options.out.join("bridge"));
     let (stop_bridge, bridge_stopped) = tokio::sync::oneshot::channel::<()>();

@@ -453,13 +453,31 @@ impl Bridge {
         self.autopilot.external = external;
     }
 
-    /// Runs a step when the load stream has gone quiet, so that staleness leads to a hold.
+    /// When the load stream has gone quiet, the supervisor still decides (so that staleness leads to
+    /// a hold), but the controller does not step: its estimator and filter integrate only real samples.
     fn watchdog(&mut self) {
         let Some(now) = self.tracker.now_s(self.wall_s()) else {
             return;
         };
-        if self.last_step_s.is_some_and(|last| now - last > 0.02) {
-            self.control_step();
+        if !self.last_step_s.is_some_and(|last| now - last > 0.02) {
+            return;
+        }
+        let ages = self.tracker.ages(now);
+        let health = Health {
+            vehicle_age_s: ages.vehicle_s,
+            load_age_s: ages.load_s,
+            tension_n: None,
+            step_ok: true,
+            cable_plausible: true,
+        };
+        match self.supervisor.decide(now, &health) {
+            Decision::Fly => {}
+            Decision::Hold(reason) => {
+                self.report.hold_setpoints += 1;
+                let sp = self.hold_setpoint();
+                self.send_setpoint(now, &sp, &format!("hold: {}", reason.text()));
+            }
+            Decision::Silent(reason) => tracing::debug!("silent: {}", reason.text()),
         }
     }
 
@@ -481,21 +499,16 @@ impl Bridge {
         }
     }
 
+    /// One control step, on a fresh load sample, timed by the sample's own stamp (so dt is the
+    /// tracker's period, not the link's jitter).
     fn control_step(&mut self) {
-        let Some(now) = self.tracker.now_s(self.wall_s()) else {
+        let Some(now) = self.tracker.load_time_s() else {
             return;
         };
-        // A step on a fresh load sample is timed by the sample's own stamp, so dt is the tracker's
-        // period and not the jitter of the link; a watchdog step uses the autopilot's clock.
-        let fresh_load = self
-            .tracker
-            .load_time_s()
-            .filter(|&t| self.last_step_s.is_none_or(|last| t > last));
-        let step_time = fresh_load.unwrap_or(now);
         let dt = self
             .last_step_s
-            .map_or(0.01, |last| (step_time - last).clamp(1e-4, 0.1));
-        self.last_step_s = Some(step_time);
+            .map_or(0.01, |last| (now - last).clamp(1e-4, 0.1));
+        self.last_step_s = Some(now);
         self.report.control_steps += 1;
         let ages = self.tracker.ages(now);
         if !self.engaged() {

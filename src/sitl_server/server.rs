@@ -30,7 +30,11 @@ const FORCE_MAGIC: f32 = 21196.0;
 /// MAV_CMD_USER_1 pushes the load: param1..3 force NED (N), param4 duration (s).
 pub const PUSH_COMMAND: MavCmd = MavCmd::MAV_CMD_USER_1;
 /// Largest sim time advanced between two looks at the sockets, s.
-const MAX_CHUNK_S: f64 = 0.005;
+const MAX_CHUNK_S: f64 = 0.001;
+/// The pacing tick, s of wall time.
+const TICK_S: f64 = 0.001;
+/// Smallest lag of the sim behind the wall clock (times speedup) that is caught up, s.
+const MIN_LAG_S: f64 = 0.01;
 
 /// Why the SITL stopped with an error.
 #[derive(Debug, Error)]
@@ -292,7 +296,10 @@ pub async fn run(
     let sockets = [links.gcs, links.offboard];
     let mut buffers = [vec![0u8; 65_536], vec![0u8; 65_536]];
     let started = Instant::now();
-    let mut tick = tokio::time::interval(Duration::from_millis(1));
+    let mut clock_origin = started;
+    // A tick's worth of sim time, with margin, may be caught up; more is let slip.
+    let max_lag_s = MIN_LAG_S.max(3.0 * TICK_S * sitl.config.speedup);
+    let mut tick = tokio::time::interval(Duration::from_secs_f64(TICK_S));
     tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
     let mut next_report_s = 10.0;
     tokio::pin!(shutdown);
@@ -300,7 +307,14 @@ pub async fn run(
         let [b0, b1] = &mut buffers;
         // Where the wall clock says the sim should be; behind it, the sim runs a chunk at a time, as
         // fast as it can, and the sockets are read between chunks.
-        let target = started.elapsed().as_secs_f64() * sitl.config.speedup;
+        let mut target = clock_origin.elapsed().as_secs_f64() * sitl.config.speedup;
+        let lag = target - sitl.vehicle.time_s();
+        if lag > max_lag_s {
+            // The machine could not keep up. Rather than race to catch up (a burst of sim time in
+            // which no companion could answer), let the sim clock slip by the excess.
+            clock_origin += Duration::from_secs_f64((lag - max_lag_s) / sitl.config.speedup);
+            target = sitl.vehicle.time_s() + max_lag_s;
+        }
         let behind = target > sitl.vehicle.time_s() + 0.5 * sitl.vehicle.dt_s();
         tokio::select! {
             biased;

@@ -1,0 +1,256 @@
+//! The bridge and the SITL as separate MAVLink peers over loopback UDP, with the SITL's speedup.
+
+mod common;
+
+use slungload::bridge::{self, BridgeConfig};
+use slungload::demo::{self, DemoOptions};
+use slungload::output;
+use slungload::sitl_server::config::Dropout;
+use slungload::wire::{self, dialect::*, MavMessage};
+use std::time::Duration;
+
+#[derive(Debug, serde::Deserialize)]
+struct SetpointRow {
+    autopilot_time_s: f64,
+    q_w: f64,
+    q_x: f64,
+    q_y: f64,
+    q_z: f64,
+    thrust_normalized: f64,
+    mode: String,
+}
+
+fn setpoints(path: &std::path::Path) -> Vec<SetpointRow> {
+    csv::Reader::from_path(path)
+        .unwrap()
+        .deserialize()
+        .collect::<Result<_, _>>()
+        .unwrap()
+}
+
+/// The demo flight through the wire meets the paper figures, measured on the SITL's ground truth:
+/// tracking within 1.5x of its bound (the link's latency), compliance and estimation within theirs.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn paper_flight_through_the_wire() {
+    let out = tempfile::tempdir().unwrap();
+    let summary = demo::run(DemoOptions {
+        speedup: 10.0,
+        out: out.path().to_path_buf(),
+        fly_s: 30.0,
+    })
+    .await
+    .unwrap();
+    assert!(
+        summary.tracking_rms_m <= 1.5 * 0.10,
+        "tracking RMS {} m",
+        summary.tracking_rms_m
+    );
+    assert_eq!(summary.holds.len(), 2);
+    for h in &summary.holds {
+        assert!(
+            h.compliance_error_ratio <= 0.10,
+            "compliance off by {}",
+            h.compliance_error_ratio
+        );
+        assert!(
+            h.estimation_error_n.unwrap() <= 0.3,
+            "estimation error {:?} N (disturbances on)",
+            h.estimation_error_n
+        );
+        assert!(h.load_displacement_m > 0.35, "the load yields");
+    }
+    // Every setpoint sent is logged, and every one is sane.
+    let rows = setpoints(&out.path().join("bridge/setpoints.csv"));
+    assert_eq!(rows.len() as u64, summary.bridge.setpoints_sent);
+    assert_eq!(
+        summary.sitl.accepted_setpoints, summary.bridge.setpoints_sent,
+        "the SITL accepted every one"
+    );
+    for r in &rows {
+        let norm = (r.q_w * r.q_w + r.q_x * r.q_x + r.q_y * r.q_y + r.q_z * r.q_z).sqrt();
+        assert!((norm - 1.0).abs() < 1e-6 && (0.0..=1.0).contains(&r.thrust_normalized));
+    }
+    // The pilot's switch back to AUTO.LOITER: passive within a control period of the heartbeat that
+    // told, and never engaged again.
+    let truth = output::read_state_csv(&out.path().join("sitl/state.csv")).unwrap();
+    let engaged: Vec<_> = truth.iter().filter(|r| r.mode == "external").collect();
+    let handed_back = truth
+        .iter()
+        .find(|r| r.mode == "hold" && r.t > engaged[0].t)
+        .unwrap()
+        .t;
+    let late = rows
+        .iter()
+        .filter(|r| r.autopilot_time_s > handed_back + 0.03 && r.mode == "engaged")
+        .count();
+    assert_eq!(
+        late, 0,
+        "setpoints still marked engaged 30 ms after the pilot took over"
+    );
+    assert!(
+        truth
+            .iter()
+            .filter(|r| r.t > handed_back)
+            .all(|r| r.mode != "external"),
+        "never re-engaged"
+    );
+    assert_eq!(summary.bridge.disengagements, 1);
+}
+
+/// Kill the load tracker in flight: the hold begins within 100 ms after the 200 ms timeout, lasts
+/// hold_s, then the bridge falls silent and PX4's own offboard-loss failsafe holds the vehicle.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn load_tracker_loss_holds_then_hands_to_the_autopilot() {
+    let out = tempfile::tempdir().unwrap();
+    let (mut sitl, bridge_config) = demo::default_configs().unwrap();
+    // Engagement comes ~11 s after boot; the tracker dies 10 s later, for the rest of the flight.
+    sitl.load_tracker_dropouts = vec![Dropout {
+        start_s: 21.0,
+        end_s: 1e9,
+    }];
+    let result = demo::run_with(
+        DemoOptions {
+            speedup: 10.0,
+            out: out.path().to_path_buf(),
+            fly_s: 15.0,
+        },
+        sitl,
+        bridge_config,
+    )
+    .await;
+    // The flight itself completes (the pilot lands); the figures are not the point here.
+    let _ = result;
+    let rows = setpoints(&out.path().join("bridge/setpoints.csv"));
+    let first_hold = rows
+        .iter()
+        .find(|r| r.autopilot_time_s > 21.0 && r.mode.starts_with("hold: load"))
+        .expect("a hold on load loss");
+    let last_load_sample = 21.0;
+    assert!(
+        first_hold.autopilot_time_s <= last_load_sample + 0.2 + 0.1,
+        "hold began at {}",
+        first_hold.autopilot_time_s
+    );
+    // Level at hover thrust (2 + 1 kg on a 60 N curve).
+    assert!(first_hold.q_x.abs() < 1e-9 && first_hold.q_y.abs() < 1e-9);
+    assert!((first_hold.thrust_normalized - 3.0 * 9.80665 / 60.0).abs() < 1e-6);
+    // Then silence after hold_s (2 s): nothing is sent while the state stays bad.
+    let after = rows
+        .iter()
+        .filter(|r| {
+            r.autopilot_time_s > first_hold.autopilot_time_s + 2.1 && r.autopilot_time_s < 30.0
+        })
+        .count();
+    assert_eq!(after, 0, "the bridge must stop streaming after the hold");
+    // And PX4's failsafe took over.
+    let truth = output::read_state_csv(&out.path().join("sitl/state.csv")).unwrap();
+    let failsafe = truth
+        .iter()
+        .find(|r| r.t > first_hold.autopilot_time_s && r.mode == "hold")
+        .expect("AUTO.LOITER after the loss")
+        .t;
+    assert!(
+        failsafe < first_hold.autopilot_time_s + 2.0 + 1.0 + 0.3,
+        "failsafe at {failsafe}"
+    );
+}
+
+/// A fake autopilot feeds the bridge garbage, NaN states and a stranger's messages: every
+/// SET_ATTITUDE_TARGET that comes out is finite, unit, within 0..1 and never THROTTLE_IGNORE.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn bad_frames_and_nan_states_never_make_a_bad_setpoint() {
+    let port = std::net::UdpSocket::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port();
+    let mut config = BridgeConfig::load(None).unwrap();
+    config.link = format!("udpin:127.0.0.1:{port}");
+    config.log_dir = None;
+    let (stop, stopped) = tokio::sync::oneshot::channel::<()>();
+    let task = tokio::spawn(bridge::run(config, async {
+        let _ = stopped.await;
+    }));
+    let socket = tokio::net::UdpSocket::bind("127.0.0.1:0").await.unwrap();
+    let bridge_addr: std::net::SocketAddr = format!("127.0.0.1:{port}").parse().unwrap();
+    let send = |system: u8, component: u8, m: MavMessage| {
+        wire::encode(&wire::header(system, component, 0), &m)
+    };
+    let heartbeat = MavMessage::HEARTBEAT(HEARTBEAT_DATA {
+        mavtype: MavType::MAV_TYPE_QUADROTOR,
+        autopilot: MavAutopilot::MAV_AUTOPILOT_PX4,
+        base_mode: MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+            | MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED,
+        custom_mode: 6 << 16,
+        mavlink_version: 3,
+        ..Default::default()
+    });
+    let odometry = |t_us: u64, z: f32, component: u8| {
+        MavMessage::ODOMETRY(ODOMETRY_DATA {
+            time_usec: t_us,
+            z,
+            q: [1.0, 0.0, 0.0, 0.0],
+            frame_id: MavFrame::MAV_FRAME_LOCAL_NED,
+            child_frame_id: if component == 1 {
+                MavFrame::MAV_FRAME_BODY_FRD
+            } else {
+                MavFrame::MAV_FRAME_LOCAL_NED
+            },
+            ..Default::default()
+        })
+    };
+    let mut buf = vec![0u8; 4096];
+    let mut received = 0;
+    for k in 0..300u64 {
+        let t = k * 10_000;
+        let mut datagrams = vec![
+            send(1, 1, heartbeat.clone()),
+            send(1, 1, odometry(t, -5.0, 1)),
+        ];
+        // Every third step a NaN load state; the others a good one hanging 1.2 m below.
+        let z = if k % 3 == 0 { f32::NAN } else { -3.8 };
+        datagrams.push(send(1, 25, odometry(t, z, 25)));
+        datagrams.push(send(7, 1, odometry(t, f32::INFINITY, 1))); // another system
+        datagrams.push(vec![0xFD, 0x01, 0x02, 0x03, 0xFF]); // garbage
+        for d in datagrams {
+            socket.send_to(&d, bridge_addr).await.unwrap();
+        }
+        while let Ok(Ok((n, _))) =
+            tokio::time::timeout(Duration::from_millis(2), socket.recv_from(&mut buf)).await
+        {
+            for f in wire::decode(&buf[..n]).frames {
+                if let MavMessage::SET_ATTITUDE_TARGET(sp) = f.message {
+                    received += 1;
+                    let norm = sp.q.iter().map(|x| x * x).sum::<f32>().sqrt();
+                    assert!(
+                        sp.q.iter().all(|x| x.is_finite()) && (norm - 1.0).abs() < 1e-5,
+                        "{sp:?}"
+                    );
+                    assert!(
+                        sp.thrust.is_finite() && (0.0..=1.0).contains(&sp.thrust),
+                        "{sp:?}"
+                    );
+                    assert!(!sp.type_mask.contains(
+                        AttitudeTargetTypemask::ATTITUDE_TARGET_TYPEMASK_THROTTLE_IGNORE
+                    ));
+                }
+            }
+        }
+    }
+    let _ = stop.send(());
+    let report = task.await.unwrap().unwrap();
+    assert!(
+        received > 100,
+        "the bridge flew on the good samples: {received} setpoints"
+    );
+    assert!(
+        report.rejected_states >= 99,
+        "NaN load states rejected: {}",
+        report.rejected_states
+    );
+    assert!(
+        report.foreign_messages >= 299,
+        "the stranger's messages dropped: {}",
+        report.foreign_messages
+    );
+}
