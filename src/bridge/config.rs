@@ -128,7 +128,10 @@ impl BridgeConfig {
             c.vehicle_odometry_hz,
             c.heartbeat_hz,
         ];
-        if !positive.iter().all(|x| x.is_finite() && *x > 0.0) || !(f.slack_tension_n >= 0.0) {
+        if !positive.iter().all(|x| x.is_finite() && *x > 0.0)
+            || f.slack_tension_n.is_nan()
+            || f.slack_tension_n < 0.0
+        {
             return Err(err(
                 "failsafe thresholds and stream rates must be positive".into()
             ));

@@ -92,16 +92,14 @@ enum LogLine {
     State(Box<Row>),
 }
 
+/// The log queue and its writer thread (which returns the number of setpoint rows written).
+type Logs = (
+    mpsc::UnboundedSender<LogLine>,
+    std::thread::JoinHandle<Result<u64, String>>,
+);
+
 /// Writes both CSVs on a thread of its own; nothing is dropped.
-fn spawn_logs(
-    config: &BridgeConfig,
-) -> Result<
-    Option<(
-        mpsc::UnboundedSender<LogLine>,
-        std::thread::JoinHandle<Result<u64, String>>,
-    )>,
-    BridgeError,
-> {
+fn spawn_logs(config: &BridgeConfig) -> Result<Option<Logs>, BridgeError> {
     let Some(dir) = &config.log_dir else {
         return Ok(None);
     };
