@@ -498,3 +498,109 @@ async fn two_instances_side_by_side() {
     a.stop().await;
     b.stop().await;
 }
+
+/// PX4: ATTITUDE_IGNORE means rate control; the body rates are then the command.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn px4_attitude_ignore_is_rate_control() {
+    let sitl = Sitl::start(|_| {}).await;
+    let mut c = Client::connect(sitl.offboard).await;
+    c.until("heartbeat", WAIT, |h| h.heartbeat.is_some()).await;
+    assert_eq!(
+        c.command(1, MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, arm())
+            .await,
+        MavResult::MAV_RESULT_ACCEPTED
+    );
+    let mut takeoff = NO_PARAMS;
+    takeoff[6] = f32::NAN;
+    c.command(1, MavCmd::MAV_CMD_NAV_TAKEOFF, takeoff).await;
+    c.until("in the air", WAIT, |h| {
+        h.position.as_ref().is_some_and(|p| p.z < -2.0)
+    })
+    .await;
+    let start = c.heard.time_boot_ms;
+    c.stream_until(HOVER_THRUST, 20, WAIT, |h| h.time_boot_ms > start + 1200)
+        .await;
+    assert_eq!(
+        c.command(
+            1,
+            MavCmd::MAV_CMD_DO_SET_MODE,
+            [1.0, 6.0, 0.0, 0.0, 0.0, 0.0, 0.0]
+        )
+        .await,
+        MavResult::MAV_RESULT_ACCEPTED
+    );
+    // Roll at 0.5 rad/s for 0.4 s of sim time: about 0.2 rad of roll.
+    let t0 = c.heard.time_boot_ms;
+    let mut last = 0;
+    while c.heard.time_boot_ms < t0 + 400 {
+        if c.heard.time_boot_ms >= last + 10 {
+            last = c.heard.time_boot_ms;
+            c.send(&MavMessage::SET_ATTITUDE_TARGET(SET_ATTITUDE_TARGET_DATA {
+                time_boot_ms: last,
+                q: [1.0, 0.0, 0.0, 0.0],
+                body_roll_rate: 0.5,
+                thrust: HOVER_THRUST,
+                target_system: 1,
+                target_component: 1,
+                type_mask: AttitudeTargetTypemask::ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE,
+                ..Default::default()
+            }))
+            .await;
+        }
+        c.pump(Duration::from_millis(5)).await;
+    }
+    let roll = c.heard.roll_rad;
+    assert!(
+        (0.12..0.28).contains(&roll),
+        "rate control: roll {roll} rad after 0.4 s at 0.5 rad/s"
+    );
+    sitl.stop().await;
+}
+
+/// ArduPilot without GUID_OPTIONS bit 3: thrust is a climb rate, 0.5 holds height, 0.9 climbs.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn ardupilot_thrust_is_a_climb_rate_by_default() {
+    let sitl = Sitl::start(|c| c.flavor = Flavor::Ardupilot).await;
+    let mut c = Client::connect(sitl.gcs).await;
+    c.until("heartbeat", WAIT, |h| h.heartbeat.is_some()).await;
+    assert_eq!(
+        c.command(
+            1,
+            MavCmd::MAV_CMD_DO_SET_MODE,
+            [1.0, 4.0, 0.0, 0.0, 0.0, 0.0, 0.0]
+        )
+        .await,
+        MavResult::MAV_RESULT_ACCEPTED
+    );
+    assert_eq!(
+        c.command(1, MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, arm())
+            .await,
+        MavResult::MAV_RESULT_ACCEPTED
+    );
+    let mut takeoff = NO_PARAMS;
+    takeoff[6] = 3.0;
+    c.command(1, MavCmd::MAV_CMD_NAV_TAKEOFF, takeoff).await;
+    c.until("at 3 m", WAIT, |h| {
+        h.position.as_ref().is_some_and(|p| p.z < -2.6)
+    })
+    .await;
+    let t0 = c.heard.time_boot_ms;
+    c.stream_until(0.5, 20, WAIT, |h| h.time_boot_ms > t0 + 1000)
+        .await;
+    let z_hold = c.heard.position.as_ref().unwrap().z;
+    let t1 = c.heard.time_boot_ms;
+    c.stream_until(0.5, 20, WAIT, |h| h.time_boot_ms > t1 + 1500)
+        .await;
+    let drift = (c.heard.position.as_ref().unwrap().z - z_hold).abs();
+    assert!(
+        drift < 0.3,
+        "0.5 is a climb rate of zero: drifted {drift} m"
+    );
+    let t2 = c.heard.time_boot_ms;
+    c.stream_until(0.9, 20, WAIT, |h| h.time_boot_ms > t2 + 2000)
+        .await;
+    let climbed = z_hold - c.heard.position.as_ref().unwrap().z;
+    // 0.9 is 80 % of the climb speed (1.5 m/s): about 2.4 m in 2 s, less the time to accelerate.
+    assert!((1.5..3.0).contains(&climbed), "climbed {climbed} m");
+    sitl.stop().await;
+}

@@ -71,6 +71,7 @@ pub struct Heard {
     pub home: Option<HOME_POSITION_DATA>,
     pub timesync: Option<TIMESYNC_DATA>,
     pub attitude_times: Vec<u32>,
+    pub roll_rad: f32,
 }
 
 pub struct Client {
@@ -136,6 +137,7 @@ impl Client {
                     }
                     MavMessage::ATTITUDE(a) => {
                         self.heard.time_boot_ms = a.time_boot_ms;
+                        self.heard.roll_rad = a.roll;
                         self.heard.attitude_times.push(a.time_boot_ms);
                     }
                     MavMessage::LOCAL_POSITION_NED(p) => self.heard.position = Some(p),
