@@ -12,6 +12,7 @@ use crate::summary::HoldFigures;
 use crate::wire::{self, dialect::*, MavMessage};
 use serde::Serialize;
 use slungload_core::Vec3;
+use slungload_sitl::stock::Flavor;
 use std::net::SocketAddr;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
@@ -28,6 +29,8 @@ pub struct DemoOptions {
     pub out: PathBuf,
     /// Seconds of sim time the bridge flies the scenario.
     pub fly_s: f64,
+    /// Which autopilot the SITL imitates.
+    pub flavor: Flavor,
 }
 
 /// Why the demo failed.
@@ -163,6 +166,17 @@ impl Pilot {
         Err(DemoError::Flight(format!("no ack for {command:?}")))
     }
 
+    async fn set_param(&mut self, name: &str, value: f32) -> Result<(), DemoError> {
+        self.send(&MavMessage::PARAM_SET(PARAM_SET_DATA {
+            param_value: value,
+            target_system: 1,
+            target_component: 1,
+            param_id: name.into(),
+            param_type: MavParamType::MAV_PARAM_TYPE_REAL32,
+        }))
+        .await
+    }
+
     async fn wait_sim(&mut self, seconds: f64, wall_limit: Duration) -> Result<(), DemoError> {
         let until = self.time_ms + (seconds * 1e3) as u32;
         self.until("sim time", wall_limit, |s| s.time_ms >= until)
@@ -170,16 +184,16 @@ impl Pilot {
     }
 }
 
-/// The configs the demo uses: the built-in SITL and PX4 bridge configs.
-pub fn default_configs() -> Result<(SitlConfig, BridgeConfig), DemoError> {
-    let sitl = SitlConfig::load(None).map_err(|e| DemoError::Config(e.to_string()))?;
-    let bridge = BridgeConfig::load(None).map_err(|e| DemoError::Config(e.to_string()))?;
-    Ok((sitl, bridge))
+/// The configs the demo uses: the built-in SITL config in `flavor`, and the matching bridge config.
+pub fn default_configs(flavor: Flavor) -> Result<(SitlConfig, BridgeConfig), DemoError> {
+    let mut sitl = SitlConfig::load(None).map_err(|e| DemoError::Config(e.to_string()))?;
+    sitl.flavor = flavor;
+    Ok((sitl, BridgeConfig::built_in(flavor == Flavor::Ardupilot)))
 }
 
 /// Runs the demo flight with the default configs.
 pub async fn run(options: DemoOptions) -> Result<DemoSummary, DemoError> {
-    let (sitl, bridge) = default_configs()?;
+    let (sitl, bridge) = default_configs(options.flavor)?;
     run_with(options, sitl, bridge).await
 }
 
@@ -229,6 +243,7 @@ pub async fn run_with(
         acks: Vec::new(),
     };
     let wall = |sim_s: f64| Duration::from_secs_f64(10.0 + 3.0 * sim_s / options.speedup);
+    let flavor = options.flavor;
     let flight = async {
         pilot
             .send(&MavMessage::HEARTBEAT(HEARTBEAT_DATA {
@@ -241,41 +256,83 @@ pub async fn run_with(
         pilot
             .until("the autopilot", wall(5.0), |p| p.time_ms > 500)
             .await?;
-        tracing::info!("pilot: arm and take off to 5 m in the stock mode");
-        expect(
-            pilot
-                .command(
-                    MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
-                    [1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
-                )
-                .await?,
-            "arm",
-        )?;
-        expect(
-            pilot
-                .command(
-                    MavCmd::MAV_CMD_NAV_TAKEOFF,
-                    [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, (home_altitude + 5.0) as f32],
-                )
-                .await?,
-            "takeoff",
-        )?;
-        pilot
-            .until("5 m in AUTO.LOITER", wall(20.0), |p| {
-                p.altitude_m > 4.7 && p.custom_mode == (4 << 16 | 3 << 24)
-            })
-            .await?;
-        pilot.wait_sim(5.0, wall(5.0)).await?; // let the load's swing from takeoff die down
-        tracing::info!("pilot: OFFBOARD, the bridge flies the load");
-        expect(
-            pilot
-                .command(
-                    MavCmd::MAV_CMD_DO_SET_MODE,
-                    [1.0, 6.0, 0.0, 0.0, 0.0, 0.0, 0.0],
-                )
-                .await?,
-            "OFFBOARD",
-        )?;
+        match flavor {
+            Flavor::Px4 => {
+                tracing::info!("pilot: arm and take off to 5 m in the stock mode");
+                expect(
+                    pilot
+                        .command(
+                            MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
+                            [1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+                        )
+                        .await?,
+                    "arm",
+                )?;
+                expect(
+                    pilot
+                        .command(
+                            MavCmd::MAV_CMD_NAV_TAKEOFF,
+                            [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, (home_altitude + 5.0) as f32],
+                        )
+                        .await?,
+                    "takeoff",
+                )?;
+                pilot
+                    .until("5 m in AUTO.LOITER", wall(20.0), |p| {
+                        p.altitude_m > 4.7 && p.custom_mode == (4 << 16 | 3 << 24)
+                    })
+                    .await?;
+                pilot.wait_sim(5.0, wall(5.0)).await?; // let the load's swing from takeoff die down
+                tracing::info!("pilot: OFFBOARD, the bridge flies the load");
+                expect(
+                    pilot
+                        .command(
+                            MavCmd::MAV_CMD_DO_SET_MODE,
+                            [1.0, 6.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+                        )
+                        .await?,
+                    "OFFBOARD",
+                )?;
+            }
+            Flavor::Ardupilot => {
+                tracing::info!(
+                    "pilot: GUID_OPTIONS 8, ATC_ANGLE_BOOST 0, GUIDED, arm, take off to 5 m"
+                );
+                pilot.set_param("GUID_OPTIONS", 8.0).await?;
+                pilot.set_param("ATC_ANGLE_BOOST", 0.0).await?;
+                expect(
+                    pilot
+                        .command(
+                            MavCmd::MAV_CMD_DO_SET_MODE,
+                            [1.0, 4.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+                        )
+                        .await?,
+                    "GUIDED",
+                )?;
+                expect(
+                    pilot
+                        .command(
+                            MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
+                            [1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+                        )
+                        .await?,
+                    "arm",
+                )?;
+                expect(
+                    pilot
+                        .command(
+                            MavCmd::MAV_CMD_NAV_TAKEOFF,
+                            [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 5.0],
+                        )
+                        .await?,
+                    "takeoff",
+                )?;
+                // In the air in GUIDED, the bridge's setpoints fly the vehicle.
+                pilot
+                    .until("5 m in GUIDED", wall(20.0), |p| p.altitude_m > 4.7)
+                    .await?;
+            }
+        }
         pilot.wait_sim(options.fly_s, wall(options.fly_s)).await?;
         tracing::info!("pilot: hand back (AUTO.LOITER) and land");
         expect(

@@ -67,6 +67,9 @@ struct DemoArgs {
     /// Seconds of sim time the bridge flies the paper scenario.
     #[arg(long, default_value_t = 30.0)]
     fly: f64,
+    /// Which autopilot the SITL imitates.
+    #[arg(long, value_enum, default_value = "px4")]
+    flavor: FlavorArg,
 }
 
 #[derive(clap::Args)]
@@ -242,14 +245,19 @@ fn demo_command(args: DemoArgs) -> Result<()> {
     if !(args.speedup.is_finite() && args.speedup > 0.0 && args.fly.is_finite() && args.fly > 0.0) {
         anyhow::bail!("--speedup and --fly must be positive");
     }
+    let flavor = match args.flavor {
+        FlavorArg::Px4 => slungload_sitl::stock::Flavor::Px4,
+        FlavorArg::Ardupilot => slungload_sitl::stock::Flavor::Ardupilot,
+    };
     let options = slungload::demo::DemoOptions {
         speedup: args.speedup,
         out: args.out.clone(),
         fly_s: args.fly,
+        flavor,
     };
     let summary = runtime()?.block_on(slungload::demo::run(options))?;
     println!(
-        "demo: the bridge flew the paper scenario on the SITL (PX4 flavour) from t = {:.2} s",
+        "demo: the bridge flew the paper scenario on the SITL ({flavor:?} flavour) from t = {:.2} s",
         summary.engaged_at_s
     );
     println!(

@@ -7,6 +7,7 @@ use slungload::demo::{self, DemoOptions};
 use slungload::output;
 use slungload::sitl_server::config::Dropout;
 use slungload::wire::{self, dialect::*, MavMessage};
+use slungload_sitl::stock::Flavor;
 use std::time::Duration;
 
 #[derive(Debug, serde::Deserialize)]
@@ -37,6 +38,7 @@ async fn paper_flight_through_the_wire() {
         speedup: 10.0,
         out: out.path().to_path_buf(),
         fly_s: 30.0,
+        flavor: Flavor::Px4,
     })
     .await
     .unwrap();
@@ -102,7 +104,7 @@ async fn paper_flight_through_the_wire() {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn load_tracker_loss_holds_then_hands_to_the_autopilot() {
     let out = tempfile::tempdir().unwrap();
-    let (mut sitl, bridge_config) = demo::default_configs().unwrap();
+    let (mut sitl, bridge_config) = demo::default_configs(Flavor::Px4).unwrap();
     // Engagement comes ~11 s after boot; the tracker dies 10 s later, for the rest of the flight.
     sitl.load_tracker_dropouts = vec![Dropout {
         start_s: 21.0,
@@ -113,6 +115,7 @@ async fn load_tracker_loss_holds_then_hands_to_the_autopilot() {
             speedup: 10.0,
             out: out.path().to_path_buf(),
             fly_s: 15.0,
+            flavor: Flavor::Px4,
         },
         sitl,
         bridge_config,
@@ -253,4 +256,74 @@ async fn bad_frames_and_nan_states_never_make_a_bad_setpoint() {
         "the stranger's messages dropped: {}",
         report.foreign_messages
     );
+}
+
+/// The same flight against the SITL's ArduPilot flavour, in GUIDED with GUID_OPTIONS 8.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn ardupilot_paper_flight_in_guided() {
+    let out = tempfile::tempdir().unwrap();
+    let summary = demo::run(DemoOptions {
+        speedup: 10.0,
+        out: out.path().to_path_buf(),
+        fly_s: 30.0,
+        flavor: Flavor::Ardupilot,
+    })
+    .await
+    .unwrap();
+    assert!(
+        summary.tracking_rms_m <= 1.5 * 0.10,
+        "tracking RMS {} m",
+        summary.tracking_rms_m
+    );
+    assert_eq!(summary.holds.len(), 2);
+    for h in &summary.holds {
+        assert!(
+            h.compliance_error_ratio <= 0.10,
+            "compliance off by {}",
+            h.compliance_error_ratio
+        );
+        assert!(h.load_displacement_m > 0.35, "the load yields");
+    }
+    assert_eq!(
+        summary.bridge.disengagements, 1,
+        "LOITER at the end takes control back"
+    );
+}
+
+/// ArduPilot with GUID_OPTIONS 0 would read the thrust as a climb rate: the bridge sends nothing.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn ardupilot_without_guid_options_gets_no_setpoint() {
+    let sitl = common::Sitl::start(|c| c.flavor = Flavor::Ardupilot).await;
+    let mut config = BridgeConfig::built_in(true);
+    config.link = format!("udpout:{}", sitl.offboard);
+    config.log_dir = None;
+    let (stop, stopped) = tokio::sync::oneshot::channel::<()>();
+    let task = tokio::spawn(bridge::run(config, async {
+        let _ = stopped.await;
+    }));
+    // Watch from the GCS side for 3 s of sim time while the vehicle, in GUIDED, flies its own hold.
+    let mut c = common::Client::connect(sitl.gcs).await;
+    c.until("heartbeat", Duration::from_secs(10), |h| {
+        h.heartbeat.is_some()
+    })
+    .await;
+    assert_eq!(
+        c.command(
+            1,
+            MavCmd::MAV_CMD_DO_SET_MODE,
+            [1.0, 4.0, 0.0, 0.0, 0.0, 0.0, 0.0]
+        )
+        .await,
+        MavResult::MAV_RESULT_ACCEPTED
+    );
+    let t0 = c.heard.time_boot_ms;
+    c.until("3 s", Duration::from_secs(10), |h| {
+        h.time_boot_ms > t0 + 3000
+    })
+    .await;
+    let _ = stop.send(());
+    let report = task.await.unwrap().unwrap();
+    assert_eq!(report.setpoints_sent, 0);
+    assert!(report.control_steps > 100, "it ran, and chose not to send");
+    assert_eq!(sitl.stop().await.accepted_setpoints, 0);
 }

@@ -89,6 +89,7 @@ pub struct BridgeConfigError {
 }
 
 const PX4: &str = include_str!("../../config/px4.toml");
+const ARDUPILOT: &str = include_str!("../../config/ardupilot.toml");
 
 impl BridgeConfig {
     /// Reads and validates `path` (`None`: `config/px4.toml`, else the built-in copy of it).
@@ -107,6 +108,16 @@ impl BridgeConfig {
                 .unwrap_or_else(|_| (PX4.to_string(), "built-in px4.toml".into())),
         };
         Self::parse(&text, &origin)
+    }
+
+    /// The config built into the binary for `config/px4.toml` or `config/ardupilot.toml`.
+    pub fn built_in(ardupilot: bool) -> Self {
+        let (text, name) = if ardupilot {
+            (ARDUPILOT, "built-in ardupilot.toml")
+        } else {
+            (PX4, "built-in px4.toml")
+        };
+        Self::parse(text, name).expect("the built-in configs are valid")
     }
 
     /// Parses and validates.

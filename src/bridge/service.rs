@@ -339,7 +339,7 @@ impl Bridge {
             MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL,
             [245.0, us(10.0), 0.0, 0.0, 0.0, 0.0, 0.0],
         );
-        if self.autopilot.ardupilot && self.autopilot.guid_thrust_ok.is_none() {
+        if self.autopilot.ardupilot && self.autopilot.guid_thrust_ok != Some(true) {
             self.outbox
                 .push(MavMessage::PARAM_REQUEST_READ(PARAM_REQUEST_READ_DATA {
                     param_index: -1,
@@ -470,17 +470,44 @@ impl Bridge {
         };
         match self.supervisor.decide(now, &health) {
             Decision::Fly => {}
-            Decision::Hold(reason) => {
+            Decision::Hold(reason) if self.may_send() => {
                 self.report.hold_setpoints += 1;
                 let sp = self.hold_setpoint();
                 self.send_setpoint(now, &sp, &format!("hold: {}", reason.text()));
             }
+            Decision::Hold(_) => {}
             Decision::Silent(reason) => tracing::debug!("silent: {}", reason.text()),
         }
     }
 
+    /// Whether the autopilot flies the bridge's setpoints now. ArduPilot takes off in GUIDED on its own
+    /// (NAV_TAKEOFF); its GUIDED becomes the bridge's only once the vehicle is in the air.
     fn engaged(&self) -> bool {
-        self.autopilot.external && self.autopilot.armed
+        self.autopilot.external
+            && self.autopilot.armed
+            && (!self.autopilot.ardupilot || self.autopilot.in_air)
+    }
+
+    /// PX4 wants the stream before OFFBOARD; ArduPilot acts on any attitude target in GUIDED, so it gets
+    /// none until engaged, and none at all unless GUID_OPTIONS makes thrust a thrust.
+    fn may_send(&mut self) -> bool {
+        // Nothing before the autopilot has said who it is: its flavour decides what a setpoint means.
+        if !self.autopilot.seen {
+            return false;
+        }
+        if !self.autopilot.ardupilot {
+            return true;
+        }
+        if self.autopilot.guid_thrust_ok != Some(true) {
+            if !self.refused_logged {
+                self.refused_logged = true;
+                tracing::error!(
+                    "ArduPilot: GUID_OPTIONS bit 3 not confirmed; no setpoints are sent"
+                );
+            }
+            return false;
+        }
+        self.engaged()
     }
 
     fn reference(&mut self, now: f64, load_position: Vec3) -> FlatReference {
@@ -561,13 +588,7 @@ impl Bridge {
             cable_plausible,
         };
         let decision = self.supervisor.decide(now, &health);
-        if self.autopilot.ardupilot && self.autopilot.guid_thrust_ok != Some(true) {
-            if !self.refused_logged {
-                self.refused_logged = true;
-                tracing::error!(
-                    "ArduPilot: GUID_OPTIONS bit 3 not confirmed; no setpoints are sent"
-                );
-            }
+        if !self.may_send() {
             return;
         }
         let (setpoint, mode) = match decision {

@@ -13,7 +13,8 @@ use thiserror::Error;
 pub enum ForceStart {
     /// At boot (t = 0).
     Boot,
-    /// When the vehicle first flies armed in OFFBOARD or GUIDED: the profile's t = 0 is that moment.
+    /// When the vehicle first flies, armed and in the air, in OFFBOARD or GUIDED: the profile's t = 0
+    /// is that moment.
     External,
     /// Never: only manual pushes.
     Never,

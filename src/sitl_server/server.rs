@@ -542,7 +542,7 @@ impl Sitl {
                 } else {
                     None
                 };
-                self.send_param(link, index, &id);
+                self.send_param(Some(link), index, &id);
             }
             MavMessage::PARAM_SET(p) => {
                 let id = p
@@ -552,7 +552,9 @@ impl Sitl {
                     .trim_end_matches('\0')
                     .to_string();
                 if self.set_param(&id, p.param_value) {
-                    self.send_param(link, None, &id);
+                    // A change is announced on every link, as PX4 and ArduPilot do, so that a
+                    // companion learns what the GCS set.
+                    self.send_param(None, None, &id);
                 } else {
                     self.notice(true, &format!("Unknown or invalid parameter {id}"));
                 }
@@ -873,10 +875,10 @@ impl Sitl {
         }
     }
 
-    fn send_param(&mut self, link: usize, index: Option<usize>, id: &str) {
+    fn send_param(&mut self, link: Option<usize>, index: Option<usize>, id: &str) {
         let index = index.or_else(|| self.params().iter().position(|(n, _, _)| *n == id));
         match index.and_then(|i| self.param_value(i)) {
-            Some(m) => self.send(Some(link), AUTOPILOT_COMPONENT, &m),
+            Some(m) => self.send(link, AUTOPILOT_COMPONENT, &m),
             None => self.notice(true, &format!("Unknown parameter {id}")),
         }
     }

@@ -7,7 +7,7 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, Normal};
 use slungload_sitl::plant::ExternalInputs;
-use slungload_sitl::stock::{Mode, StockAutopilot};
+use slungload_sitl::stock::{LandedState, Mode, StockAutopilot};
 use slungload_sitl::{AttitudeTarget, Disturbances, ForceProfile, Plant, PlantState, Quat, Vec3};
 
 /// What a sensor reports about one body, NED.
@@ -136,6 +136,7 @@ impl SimVehicle {
             && self.force_start == ForceStart::External
             && self.autopilot.mode() == Mode::External
             && self.autopilot.armed()
+            && self.autopilot.landed_state() == LandedState::InAir
         {
             self.profile_origin_s = Some(t);
         }
