@@ -259,15 +259,18 @@ async fn ardupilot_flight_in_guided_with_guid_options_and_timeout() {
         .await;
     let dz = (c.heard.position.as_ref().unwrap().z - z0).abs();
     assert!(dz < 1.0, "hover thrust drifted {dz} m in 2 s");
-    // Idle thrust as thrust makes it sink: proof the value is a thrust, not a climb rate of 0.
+    // Less than hover thrust makes it sink: proof the value is a thrust (0.4 as a climb rate would
+    // also sink, but 0.4 of 60 N against 29.4 N of weight accelerates it down at 1.8 m/s^2).
     let sink_start = c.heard.time_boot_ms;
     let z1 = c.heard.position.as_ref().unwrap().z;
-    c.stream_until(0.2, 20, WAIT, |h| h.time_boot_ms > sink_start + 600)
+    c.stream_until(0.4, 20, WAIT, |h| h.time_boot_ms > sink_start + 500)
         .await;
-    assert!(
-        c.heard.position.as_ref().unwrap().z > z1 + 0.2,
-        "0.2 thrust must sink"
-    );
+    let sunk = c.heard.position.as_ref().unwrap().z - z1;
+    assert!(sunk > 0.1, "0.4 thrust must sink: {sunk} m");
+    // Brake with more than hover thrust, then hover.
+    let brake = c.heard.time_boot_ms;
+    c.stream_until(0.6, 20, WAIT, |h| h.time_boot_ms > brake + 400)
+        .await;
     let recover = c.heard.time_boot_ms;
     c.stream_until(HOVER_THRUST, 20, WAIT, |h| h.time_boot_ms > recover + 1000)
         .await;
