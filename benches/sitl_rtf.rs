@@ -12,12 +12,7 @@ use tokio::net::UdpSocket;
 
 /// Flies `sim_s` of sim time at `speedup`; returns (wall time, setpoints the SITL accepted).
 async fn fly(speedup: f64, sim_s: f64) -> (Duration, u64) {
-    let mut config = SitlConfig::load(None).unwrap();
-    config.gcs.bind = "127.0.0.1:0".parse().unwrap();
-    config.gcs.remote = None;
-    config.offboard.bind = "127.0.0.1:0".parse().unwrap();
-    config.offboard.remote = None;
-    config.log_dir = None;
+    let mut config = SitlConfig::load(None).unwrap().on_loopback();
     config.speedup = speedup;
     let links = sitl_server::bind(&config).await.unwrap();
     let (_, addr) = links.local_addrs();

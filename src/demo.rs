@@ -166,6 +166,14 @@ impl Pilot {
         Err(DemoError::Flight(format!("no ack for {command:?}")))
     }
 
+    /// Sends a command that must be accepted.
+    async fn require(&mut self, command: MavCmd, p: [f32; 7], what: &str) -> Result<(), DemoError> {
+        match self.command(command, p).await? {
+            MavResult::MAV_RESULT_ACCEPTED => Ok(()),
+            result => Err(DemoError::Flight(format!("{what} refused: {result:?}"))),
+        }
+    }
+
     async fn set_param(&mut self, name: &str, value: f32) -> Result<(), DemoError> {
         self.send(&MavMessage::PARAM_SET(PARAM_SET_DATA {
             param_value: value,
@@ -201,13 +209,10 @@ pub async fn run(options: DemoOptions) -> Result<DemoSummary, DemoError> {
 /// `out/summary.json`. The links, speedup and log folders of the configs are set here.
 pub async fn run_with(
     options: DemoOptions,
-    mut sitl_config: SitlConfig,
+    sitl_config: SitlConfig,
     mut bridge_config: BridgeConfig,
 ) -> Result<DemoSummary, DemoError> {
-    sitl_config.gcs.bind = "127.0.0.1:0".parse().expect("address");
-    sitl_config.gcs.remote = None;
-    sitl_config.offboard.bind = "127.0.0.1:0".parse().expect("address");
-    sitl_config.offboard.remote = None;
+    let mut sitl_config = sitl_config.on_loopback();
     sitl_config.speedup = options.speedup;
     sitl_config.external_force_start = ForceStart::External;
     sitl_config.log_dir = Some(options.out.join("sitl"));
@@ -259,24 +264,20 @@ pub async fn run_with(
         match flavor {
             Flavor::Px4 => {
                 tracing::info!("pilot: arm and take off to 5 m in the stock mode");
-                expect(
-                    pilot
-                        .command(
-                            MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
-                            [1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
-                        )
-                        .await?,
-                    "arm",
-                )?;
-                expect(
-                    pilot
-                        .command(
-                            MavCmd::MAV_CMD_NAV_TAKEOFF,
-                            [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, (home_altitude + 5.0) as f32],
-                        )
-                        .await?,
-                    "takeoff",
-                )?;
+                pilot
+                    .require(
+                        MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
+                        [1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+                        "arm",
+                    )
+                    .await?;
+                pilot
+                    .require(
+                        MavCmd::MAV_CMD_NAV_TAKEOFF,
+                        [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, (home_altitude + 5.0) as f32],
+                        "takeoff",
+                    )
+                    .await?;
                 pilot
                     .until("5 m in AUTO.LOITER", wall(20.0), |p| {
                         p.altitude_m > 4.7 && p.custom_mode == (4 << 16 | 3 << 24)
@@ -284,15 +285,13 @@ pub async fn run_with(
                     .await?;
                 pilot.wait_sim(5.0, wall(5.0)).await?; // let the load's swing from takeoff die down
                 tracing::info!("pilot: OFFBOARD, the bridge flies the load");
-                expect(
-                    pilot
-                        .command(
-                            MavCmd::MAV_CMD_DO_SET_MODE,
-                            [1.0, 6.0, 0.0, 0.0, 0.0, 0.0, 0.0],
-                        )
-                        .await?,
-                    "OFFBOARD",
-                )?;
+                pilot
+                    .require(
+                        MavCmd::MAV_CMD_DO_SET_MODE,
+                        [1.0, 6.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+                        "OFFBOARD",
+                    )
+                    .await?;
             }
             Flavor::Ardupilot => {
                 tracing::info!(
@@ -300,33 +299,27 @@ pub async fn run_with(
                 );
                 pilot.set_param("GUID_OPTIONS", 8.0).await?;
                 pilot.set_param("ATC_ANGLE_BOOST", 0.0).await?;
-                expect(
-                    pilot
-                        .command(
-                            MavCmd::MAV_CMD_DO_SET_MODE,
-                            [1.0, 4.0, 0.0, 0.0, 0.0, 0.0, 0.0],
-                        )
-                        .await?,
-                    "GUIDED",
-                )?;
-                expect(
-                    pilot
-                        .command(
-                            MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
-                            [1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
-                        )
-                        .await?,
-                    "arm",
-                )?;
-                expect(
-                    pilot
-                        .command(
-                            MavCmd::MAV_CMD_NAV_TAKEOFF,
-                            [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 5.0],
-                        )
-                        .await?,
-                    "takeoff",
-                )?;
+                pilot
+                    .require(
+                        MavCmd::MAV_CMD_DO_SET_MODE,
+                        [1.0, 4.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+                        "GUIDED",
+                    )
+                    .await?;
+                pilot
+                    .require(
+                        MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
+                        [1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+                        "arm",
+                    )
+                    .await?;
+                pilot
+                    .require(
+                        MavCmd::MAV_CMD_NAV_TAKEOFF,
+                        [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 5.0],
+                        "takeoff",
+                    )
+                    .await?;
                 // In the air in GUIDED, the bridge's setpoints fly the vehicle.
                 pilot
                     .until("5 m in GUIDED", wall(20.0), |p| p.altitude_m > 4.7)
@@ -334,21 +327,18 @@ pub async fn run_with(
             }
         }
         pilot.wait_sim(options.fly_s, wall(options.fly_s)).await?;
-        tracing::info!("pilot: hand back (AUTO.LOITER) and land");
-        expect(
-            pilot
-                .command(
-                    MavCmd::MAV_CMD_DO_SET_MODE,
-                    [1.0, 4.0, 3.0, 0.0, 0.0, 0.0, 0.0],
-                )
-                .await?,
-            "AUTO.LOITER",
-        )?;
+        tracing::info!("pilot: hand back (AUTO.LOITER or LOITER) and land");
+        let hold = match flavor {
+            Flavor::Px4 => [1.0, 4.0, 3.0, 0.0, 0.0, 0.0, 0.0], // AUTO.LOITER
+            Flavor::Ardupilot => [1.0, 5.0, 0.0, 0.0, 0.0, 0.0, 0.0], // LOITER
+        };
+        pilot
+            .require(MavCmd::MAV_CMD_DO_SET_MODE, hold, "hand back")
+            .await?;
         pilot.wait_sim(3.0, wall(3.0)).await?;
-        expect(
-            pilot.command(MavCmd::MAV_CMD_NAV_LAND, [0.0; 7]).await?,
-            "land",
-        )?;
+        pilot
+            .require(MavCmd::MAV_CMD_NAV_LAND, [0.0; 7], "land")
+            .await?;
         pilot
             .until("landed and disarmed", wall(40.0), |p| p.landed && !p.armed)
             .await?;
@@ -366,14 +356,6 @@ pub async fn run_with(
     flown?;
     let summary = measure(&options, bridge_report, sitl_report)?;
     Ok(summary)
-}
-
-fn expect(result: MavResult, what: &str) -> Result<(), DemoError> {
-    if result == MavResult::MAV_RESULT_ACCEPTED {
-        Ok(())
-    } else {
-        Err(DemoError::Flight(format!("{what} refused: {result:?}")))
-    }
 }
 
 /// The truth row nearest in time to `t`.
@@ -425,21 +407,7 @@ fn measure(
                 .iter()
                 .rev()
                 .find(|r| r.t <= t && r.mode == "engaged")?;
-            let f = row.force_true()?;
-            let f_hat = row.force_estimate();
-            let reference = row.reference()?;
-            let offset = row.desired()? - reference;
-            let expected = f.component_div(&stiffness);
-            Some(HoldFigures {
-                t_s: row.t,
-                f_ext_n: [f.x, f.y, f.z],
-                f_hat_n: f_hat.map(|e| [e.x, e.y, e.z]),
-                estimation_error_n: f_hat.map(|e| (e - f).norm()),
-                compliant_offset_m: [offset.x, offset.y, offset.z],
-                expected_offset_m: [expected.x, expected.y, expected.z],
-                compliance_error_ratio: (offset - expected).norm() / expected.norm().max(1e-12),
-                load_displacement_m: (truth_at(&truth, row.t)?.load_position() - reference).norm(),
-            })
+            HoldFigures::at(row, &truth_at(&truth, row.t)?.load_position(), &stiffness)
         })
         .collect();
     let engaged: Vec<Row> = rows

@@ -26,6 +26,28 @@ pub struct HoldFigures {
     pub load_displacement_m: f64,
 }
 
+impl HoldFigures {
+    /// The figures of `row` (which must hold the true force, the reference and the desired position),
+    /// with the load's true position `load_position` and the admittance stiffness `K` per axis.
+    pub fn at(row: &Row, load_position: &Vec3, stiffness: &Vec3) -> Option<Self> {
+        let f = row.force_true()?;
+        let f_hat = row.force_estimate();
+        let reference = row.reference()?;
+        let offset = row.desired()? - reference;
+        let expected = f.component_div(stiffness);
+        Some(HoldFigures {
+            t_s: row.t,
+            f_ext_n: arr(&f),
+            f_hat_n: f_hat.as_ref().map(arr),
+            estimation_error_n: f_hat.map(|e| (e - f).norm()),
+            compliant_offset_m: arr(&offset),
+            expected_offset_m: arr(&expected),
+            compliance_error_ratio: (offset - expected).norm() / expected.norm().max(1e-12),
+            load_displacement_m: (load_position - reference).norm(),
+        })
+    }
+}
+
 /// The figures of a whole flight.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Summary {
@@ -85,21 +107,7 @@ impl Summary {
             .iter()
             .filter_map(|push| {
                 let row = rows.iter().rev().find(|r| r.t <= push.release_s + 1e-9)?;
-                let f = row.force_true()?;
-                let f_hat = row.force_estimate();
-                let reference = row.reference()?;
-                let offset = row.desired()? - reference;
-                let expected = f.component_div(&stiffness);
-                Some(HoldFigures {
-                    t_s: row.t,
-                    f_ext_n: arr(&f),
-                    f_hat_n: f_hat.as_ref().map(arr),
-                    estimation_error_n: f_hat.map(|e| (e - f).norm()),
-                    compliant_offset_m: arr(&offset),
-                    expected_offset_m: arr(&expected),
-                    compliance_error_ratio: (offset - expected).norm() / expected.norm().max(1e-12),
-                    load_displacement_m: (row.load_position() - reference).norm(),
-                })
+                HoldFigures::at(row, &row.load_position(), &stiffness)
             })
             .collect();
         let max_tilt_deg = rows

@@ -29,39 +29,37 @@ fn setpoints(path: &std::path::Path) -> Vec<SetpointRow> {
         .unwrap()
 }
 
-/// The demo flight through the wire meets the paper figures, measured on the SITL's ground truth:
-/// tracking within 1.5x of its bound (the link's latency), compliance and estimation within theirs.
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn paper_flight_through_the_wire() {
+/// Flies the demo in `flavor` and checks it: the paper figures on the SITL's ground truth (tracking
+/// within 1.5x of its bound for the link's latency, compliance and estimation within theirs), every
+/// setpoint logged and sane, and the pilot's hand-back obeyed at once and for good.
+async fn fly_and_check_the_paper_flight(flavor: Flavor) {
     let out = tempfile::tempdir().unwrap();
-    let summary = demo::run(DemoOptions {
+    let options = DemoOptions {
         speedup: 10.0,
         out: out.path().to_path_buf(),
         fly_s: 30.0,
-        flavor: Flavor::Px4,
-    })
-    .await
-    .unwrap();
+        flavor,
+    };
+    let summary = demo::run(options).await.unwrap();
     assert!(
         summary.tracking_rms_m <= 1.5 * 0.10,
-        "tracking RMS {} m",
+        "{flavor:?}: tracking RMS {} m",
         summary.tracking_rms_m
     );
     assert_eq!(summary.holds.len(), 2);
     for h in &summary.holds {
         assert!(
             h.compliance_error_ratio <= 0.10,
-            "compliance off by {}",
+            "{flavor:?}: compliance off by {}",
             h.compliance_error_ratio
         );
+        let e = h.estimation_error_n.unwrap();
         assert!(
-            h.estimation_error_n.unwrap() <= 0.3,
-            "estimation error {:?} N (disturbances on)",
-            h.estimation_error_n
+            e <= 0.3,
+            "{flavor:?}: estimation error {e} N (disturbances on)"
         );
-        assert!(h.load_displacement_m > 0.35, "the load yields");
+        assert!(h.load_displacement_m > 0.35, "{flavor:?}: the load yields");
     }
-    // Every setpoint sent is logged, and every one is sane.
     let rows = setpoints(&out.path().join("bridge/setpoints.csv"));
     assert_eq!(rows.len() as u64, summary.bridge.setpoints_sent);
     assert_eq!(
@@ -72,13 +70,13 @@ async fn paper_flight_through_the_wire() {
         let norm = (r.q_w * r.q_w + r.q_x * r.q_x + r.q_y * r.q_y + r.q_z * r.q_z).sqrt();
         assert!((norm - 1.0).abs() < 1e-6 && (0.0..=1.0).contains(&r.thrust_normalized));
     }
-    // The pilot's switch back to AUTO.LOITER: passive within a control period of the heartbeat that
-    // told, and never engaged again.
+    // The pilot's switch to the hold mode: passive within a control period of the heartbeat that
+    // told (100 Hz), and never engaged again.
     let truth = output::read_state_csv(&out.path().join("sitl/state.csv")).unwrap();
-    let engaged: Vec<_> = truth.iter().filter(|r| r.mode == "external").collect();
+    let engaged_at = truth.iter().find(|r| r.mode == "external").unwrap().t;
     let handed_back = truth
         .iter()
-        .find(|r| r.mode == "hold" && r.t > engaged[0].t)
+        .find(|r| r.mode == "hold" && r.t > engaged_at)
         .unwrap()
         .t;
     let late = rows
@@ -87,7 +85,7 @@ async fn paper_flight_through_the_wire() {
         .count();
     assert_eq!(
         late, 0,
-        "setpoints still marked engaged 30 ms after the pilot took over"
+        "{flavor:?}: setpoints still marked engaged 30 ms after the pilot took over"
     );
     assert!(
         truth
@@ -97,6 +95,17 @@ async fn paper_flight_through_the_wire() {
         "never re-engaged"
     );
     assert_eq!(summary.bridge.disengagements, 1);
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn paper_flight_through_the_wire_px4() {
+    fly_and_check_the_paper_flight(Flavor::Px4).await;
+}
+
+/// The same flight against the SITL's ArduPilot flavour, in GUIDED with GUID_OPTIONS 8.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn paper_flight_through_the_wire_ardupilot() {
+    fly_and_check_the_paper_flight(Flavor::Ardupilot).await;
 }
 
 /// Kill the load tracker in flight: the hold begins within 100 ms after the 200 ms timeout, lasts
@@ -255,38 +264,6 @@ async fn bad_frames_and_nan_states_never_make_a_bad_setpoint() {
         report.foreign_messages >= 299,
         "the stranger's messages dropped: {}",
         report.foreign_messages
-    );
-}
-
-/// The same flight against the SITL's ArduPilot flavour, in GUIDED with GUID_OPTIONS 8.
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn ardupilot_paper_flight_in_guided() {
-    let out = tempfile::tempdir().unwrap();
-    let summary = demo::run(DemoOptions {
-        speedup: 10.0,
-        out: out.path().to_path_buf(),
-        fly_s: 30.0,
-        flavor: Flavor::Ardupilot,
-    })
-    .await
-    .unwrap();
-    assert!(
-        summary.tracking_rms_m <= 1.5 * 0.10,
-        "tracking RMS {} m",
-        summary.tracking_rms_m
-    );
-    assert_eq!(summary.holds.len(), 2);
-    for h in &summary.holds {
-        assert!(
-            h.compliance_error_ratio <= 0.10,
-            "compliance off by {}",
-            h.compliance_error_ratio
-        );
-        assert!(h.load_displacement_m > 0.35, "the load yields");
-    }
-    assert_eq!(
-        summary.bridge.disengagements, 1,
-        "LOITER at the end takes control back"
     );
 }
 

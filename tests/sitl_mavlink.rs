@@ -136,10 +136,8 @@ async fn px4_flight_arm_takeoff_offboard_failsafe_land() {
     assert_eq!(report.rejected_setpoints, 0);
 }
 
-/// PX4 #27622: setpoints with THROTTLE_IGNORE must not keep OFFBOARD alive while the vehicle falls.
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn px4_throttle_ignore_does_not_keep_offboard_alive() {
-    let sitl = Sitl::start(|_| {}).await;
+/// A PX4-flavour SITL's vehicle armed, at takeoff altitude, and in OFFBOARD on a hover stream.
+async fn airborne_in_offboard(sitl: &Sitl) -> Client {
     let mut c = Client::connect(sitl.offboard).await;
     c.until("heartbeat", WAIT, |h| h.heartbeat.is_some()).await;
     assert_eq!(
@@ -157,15 +155,19 @@ async fn px4_throttle_ignore_does_not_keep_offboard_alive() {
     let start = c.heard.time_boot_ms;
     c.stream_until(HOVER_THRUST, 20, WAIT, |h| h.time_boot_ms > start + 1200)
         .await;
+    let offboard = [1.0, 6.0, 0.0, 0.0, 0.0, 0.0, 0.0];
     assert_eq!(
-        c.command(
-            1,
-            MavCmd::MAV_CMD_DO_SET_MODE,
-            [1.0, 6.0, 0.0, 0.0, 0.0, 0.0, 0.0]
-        )
-        .await,
+        c.command(1, MavCmd::MAV_CMD_DO_SET_MODE, offboard).await,
         MavResult::MAV_RESULT_ACCEPTED
     );
+    c
+}
+
+/// PX4 #27622: setpoints with THROTTLE_IGNORE must not keep OFFBOARD alive while the vehicle falls.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn px4_throttle_ignore_does_not_keep_offboard_alive() {
+    let sitl = Sitl::start(|_| {}).await;
+    let mut c = airborne_in_offboard(&sitl).await;
     // Now only THROTTLE_IGNORE setpoints.
     let switched = c.heard.time_boot_ms;
     let mut last = 0;
@@ -506,32 +508,7 @@ async fn two_instances_side_by_side() {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn px4_attitude_ignore_is_rate_control() {
     let sitl = Sitl::start(|_| {}).await;
-    let mut c = Client::connect(sitl.offboard).await;
-    c.until("heartbeat", WAIT, |h| h.heartbeat.is_some()).await;
-    assert_eq!(
-        c.command(1, MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, arm())
-            .await,
-        MavResult::MAV_RESULT_ACCEPTED
-    );
-    let mut takeoff = NO_PARAMS;
-    takeoff[6] = f32::NAN;
-    c.command(1, MavCmd::MAV_CMD_NAV_TAKEOFF, takeoff).await;
-    c.until("in the air", WAIT, |h| {
-        h.position.as_ref().is_some_and(|p| p.z < -2.0)
-    })
-    .await;
-    let start = c.heard.time_boot_ms;
-    c.stream_until(HOVER_THRUST, 20, WAIT, |h| h.time_boot_ms > start + 1200)
-        .await;
-    assert_eq!(
-        c.command(
-            1,
-            MavCmd::MAV_CMD_DO_SET_MODE,
-            [1.0, 6.0, 0.0, 0.0, 0.0, 0.0, 0.0]
-        )
-        .await,
-        MavResult::MAV_RESULT_ACCEPTED
-    );
+    let mut c = airborne_in_offboard(&sitl).await;
     // Roll at 0.5 rad/s for 0.4 s of sim time: about 0.2 rad of roll.
     let t0 = c.heard.time_boot_ms;
     let mut last = 0;

@@ -56,10 +56,21 @@ pub struct Gains {
 }
 
 impl Gains {
-    fn position_loop(&self, state: &ReducedState, reference: &FlatReference) -> Vec3 {
+    /// The thrust vector `T r_d` the translational loop wants (both controllers share it): eq. 22,
+    /// `F_d = m(-k_T (p~, v~) + a_d)`, then `T r_d = m g e3 - F_d + F_known`.
+    fn desired_thrust_vector(
+        &self,
+        body: &Body,
+        state: &ReducedState,
+        reference: &FlatReference,
+        known_force_ned_n: &Vec3,
+    ) -> Vec3 {
         let ep = state.position_ned_m - reference.position_ned_m;
         let ev = state.velocity_ned_mps - reference.velocity_ned_mps;
-        -Vec3::from(self.position).component_mul(&ep) - Vec3::from(self.velocity).component_mul(&ev)
+        let pd = -Vec3::from(self.position).component_mul(&ep)
+            - Vec3::from(self.velocity).component_mul(&ev);
+        let force_d = (pd + reference.acceleration_ned_mps2) * body.mass_kg;
+        E3 * (body.mass_kg * body.gravity_mps2) - force_d + known_force_ned_n
     }
 }
 
@@ -80,10 +91,10 @@ impl FlightController for SeedPd {
         known_force_ned_n: &Vec3,
     ) -> AxisCommand {
         let m = body.mass_kg;
-        // Eq. 22: F_d = m(-k_T (p~, v~) + a_d); the thrust vector is m g e3 - F_d, less the known force.
-        let force_d =
-            (self.gains.position_loop(state, reference) + reference.acceleration_ned_mps2) * m;
-        let thrust_vector = E3 * (m * body.gravity_mps2) - force_d + known_force_ned_n;
+        // Eq. 22, with T = |m g e3 - F_d| (the known force included).
+        let thrust_vector =
+            self.gains
+                .desired_thrust_vector(body, state, reference, known_force_ned_n);
         let thrust_n = thrust_vector.norm();
         let axis_d = if thrust_n > 1e-9 {
             thrust_vector / thrust_n
@@ -128,9 +139,9 @@ impl FlightController for LeeGeometric {
     ) -> AxisCommand {
         let m = body.mass_kg;
         let r = state.axis_ned;
-        let desired = E3 * (m * body.gravity_mps2)
-            - (self.gains.position_loop(state, reference) + reference.acceleration_ned_mps2) * m
-            + known_force_ned_n;
+        let desired = self
+            .gains
+            .desired_thrust_vector(body, state, reference, known_force_ned_n);
         let thrust_n = desired.dot(&r).max(0.0);
         let norm = desired.norm();
         let axis_d = if norm > 1e-9 { desired / norm } else { E3 };

@@ -207,6 +207,18 @@ impl SitlConfig {
         Ok(())
     }
 
+    /// This config on loopback only, on free ports, sending to no one until someone talks to it, with
+    /// no log: for tests, benchmarks and the demo, which run their peers in the same process.
+    pub fn on_loopback(mut self) -> Self {
+        let any = "127.0.0.1:0".parse().expect("address");
+        self.gcs.bind = any;
+        self.gcs.remote = None;
+        self.offboard.bind = any;
+        self.offboard.remote = None;
+        self.log_dir = None;
+        self
+    }
+
     /// The system id of this instance.
     pub fn system_id(&self) -> u8 {
         (u16::from(self.system_id) + self.instance) as u8

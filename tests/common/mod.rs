@@ -22,12 +22,7 @@ pub struct Sitl {
 impl Sitl {
     /// Starts the SITL with `edit` applied to the built-in config (loopback, port 0, no remotes).
     pub async fn start(edit: impl FnOnce(&mut SitlConfig)) -> Sitl {
-        let mut config = SitlConfig::load(None).unwrap();
-        config.gcs.bind = "127.0.0.1:0".parse().unwrap();
-        config.gcs.remote = None;
-        config.offboard.bind = "127.0.0.1:0".parse().unwrap();
-        config.offboard.remote = None;
-        config.log_dir = None;
+        let mut config = SitlConfig::load(None).unwrap().on_loopback();
         config.speedup = 10.0;
         edit(&mut config);
         let links = sitl_server::bind(&config).await.unwrap();
