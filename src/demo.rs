@@ -393,8 +393,7 @@ fn measure(
         .filter(|r| r.mode == "engaged" && r.t >= window.0 && r.t <= window.1)
         .filter_map(|r| Some((truth_at(&truth, r.t)?.load_position() - r.desired()?).norm()))
         .collect();
-    let tracking_rms_m =
-        (errors.iter().map(|e| e * e).sum::<f64>() / errors.len().max(1) as f64).sqrt();
+    let tracking_rms_m = crate::summary::rms(&errors);
     let stiffness = Vec3::from(scenario.controller.admittance.stiffness_npm);
     let holds = scenario
         .external_force

@@ -98,8 +98,7 @@ impl Summary {
             .filter(|r| r.t >= w0 - 1e-9 && r.t <= w1 + 1e-9)
             .filter_map(|r| Some((r.load_position() - r.desired()?).norm()))
             .collect();
-        let tracking_rms_m =
-            (errors.iter().map(|e| e * e).sum::<f64>() / errors.len().max(1) as f64).sqrt();
+        let tracking_rms_m = rms(&errors);
         let stiffness = Vec3::from(scenario.controller.admittance.stiffness_npm);
         let holds = scenario
             .external_force
@@ -151,6 +150,11 @@ impl Summary {
             realtime_factor: None,
         }
     }
+}
+
+/// The root mean square of `values` (0 for none).
+pub fn rms(values: &[f64]) -> f64 {
+    (values.iter().map(|e| e * e).sum::<f64>() / values.len().max(1) as f64).sqrt()
 }
 
 /// A config enum by the name it has in TOML (serde writes it as a bare string).
