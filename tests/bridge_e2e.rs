@@ -304,3 +304,98 @@ async fn ardupilot_without_guid_options_gets_no_setpoint() {
     assert!(report.control_steps > 100, "it ran, and chose not to send");
     assert_eq!(sitl.stop().await.accepted_setpoints, 0);
 }
+
+/// Live tuning over the parameter protocol on component 191: in-range values take, out-of-range ones
+/// are refused and the old value kept, and what was tuned is written back and read at the next start.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn parameters_tune_the_core_and_persist() {
+    let dir = tempfile::tempdir().unwrap();
+    let tuning_file = dir.path().join("tuning.toml");
+    let start = |port: u16| {
+        let mut config = BridgeConfig::built_in(false);
+        config.link = format!("udpin:127.0.0.1:{port}");
+        config.log_dir = None;
+        config.tuning_file = Some(tuning_file.clone());
+        let (stop, stopped) = tokio::sync::oneshot::channel::<()>();
+        let task = tokio::spawn(bridge::run(config, async {
+            let _ = stopped.await;
+        }));
+        (stop, task)
+    };
+    let socket = tokio::net::UdpSocket::bind("127.0.0.1:0").await.unwrap();
+    let frame = |m: MavMessage| wire::encode(&wire::header(255, 190, 0), &m);
+    let set = |value: f32| {
+        frame(MavMessage::PARAM_SET(PARAM_SET_DATA {
+            param_value: value,
+            target_system: 1,
+            target_component: 191,
+            param_id: "SL_ADM_K".into(),
+            param_type: MavParamType::MAV_PARAM_TYPE_REAL32,
+        }))
+    };
+    // The next PARAM_VALUE of `name` the bridge sends, resending `request` until it answers.
+    async fn answer(
+        socket: &tokio::net::UdpSocket,
+        to: std::net::SocketAddr,
+        request: &[u8],
+        name: &str,
+    ) -> f32 {
+        let mut buf = vec![0u8; 4096];
+        for _ in 0..50 {
+            socket.send_to(request, to).await.unwrap();
+            while let Ok(Ok((n, _))) =
+                tokio::time::timeout(Duration::from_millis(100), socket.recv_from(&mut buf)).await
+            {
+                for f in wire::decode(&buf[..n]).frames {
+                    if let MavMessage::PARAM_VALUE(p) = f.message {
+                        if p.param_id.to_str().unwrap_or("").trim_end_matches('\0') == name {
+                            return p.param_value;
+                        }
+                    }
+                }
+            }
+        }
+        panic!("no PARAM_VALUE for {name}");
+    }
+    let port = std::net::UdpSocket::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port();
+    let to: std::net::SocketAddr = format!("127.0.0.1:{port}").parse().unwrap();
+    let (stop, task) = start(port);
+    assert_eq!(answer(&socket, to, &set(8.0), "SL_ADM_K").await, 8.0);
+    assert_eq!(
+        answer(&socket, to, &set(-1.0), "SL_ADM_K").await,
+        8.0,
+        "a negative stiffness is refused"
+    );
+    let list = frame(MavMessage::PARAM_REQUEST_LIST(PARAM_REQUEST_LIST_DATA {
+        target_system: 1,
+        target_component: 191,
+    }));
+    assert!((answer(&socket, to, &list, "SL_TILT_MAX").await - 35.0).abs() < 1e-3);
+    let _ = stop.send(());
+    task.await.unwrap().unwrap();
+    assert!(std::fs::read_to_string(&tuning_file)
+        .unwrap()
+        .contains("SL_ADM_K = 8.0"));
+
+    // A new bridge reads the tuned value back.
+    let port = std::net::UdpSocket::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port();
+    let to: std::net::SocketAddr = format!("127.0.0.1:{port}").parse().unwrap();
+    let (stop, task) = start(port);
+    let read = frame(MavMessage::PARAM_REQUEST_READ(PARAM_REQUEST_READ_DATA {
+        param_index: -1,
+        target_system: 1,
+        target_component: 191,
+        param_id: "SL_ADM_K".into(),
+    }));
+    assert_eq!(answer(&socket, to, &read, "SL_ADM_K").await, 8.0);
+    let _ = stop.send(());
+    task.await.unwrap().unwrap();
+}

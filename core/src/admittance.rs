@@ -33,6 +33,11 @@ impl AdmittanceFilter {
         }
     }
 
+    /// New mass, damping and stiffness, keeping the current offset and rate (live tuning).
+    pub fn set_params(&mut self, params: Admittance) {
+        self.params = params;
+    }
+
     /// Back to rest.
     pub fn reset(&mut self) {
         self.offset_m = Vec3::zeros();

@@ -199,6 +199,36 @@ impl CompliantController {
         &self.config
     }
 
+    /// Changes the gains, admittance, estimator gain and limits in flight. The new config is validated
+    /// first and refused whole if any value is out of range; the estimate, the compliant offset and the
+    /// integrator are kept, so the change is bumpless. The masses, the mode and the choice of flight
+    /// controller and estimator cannot change in flight.
+    pub fn retune(&mut self, config: ControllerConfig) -> Result<(), CoreError> {
+        config.validate()?;
+        let c = &self.config;
+        if config.system != c.system
+            || config.mode != c.mode
+            || config.flight_controller != c.flight_controller
+            || config.estimator.momentum != c.estimator.momentum
+            || config.compensation != c.compensation
+        {
+            return Err(CoreError::InvalidParameter {
+                name: "config",
+                reason: "masses, mode and structure cannot change in flight",
+            });
+        }
+        self.transfer = Transfer::new(
+            config.flight_controller.build(config.gains),
+            config.system,
+            config.compensation,
+        );
+        self.estimator
+            .set_gain(Vec3::from(config.estimator.gain_per_s));
+        self.admittance.set_params(config.admittance);
+        self.config = config;
+        Ok(())
+    }
+
     /// Freezes (or releases) the admittance filter: a frozen filter holds the desired position's
     /// offset still, whatever the force estimate says.
     pub fn set_admittance_frozen(&mut self, frozen: bool) {
@@ -337,5 +367,128 @@ impl CompliantController {
         } else {
             force
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::admittance::Admittance;
+    use crate::flight_controller::{FlightControllerKind, Gains};
+    use crate::model::STANDARD_GRAVITY;
+
+    fn config() -> ControllerConfig {
+        ControllerConfig {
+            system: SystemParams {
+                vehicle_mass_kg: 2.0,
+                load_mass_kg: 1.0,
+                cable_length_m: 1.2,
+                gravity_mps2: STANDARD_GRAVITY,
+            },
+            mode: Mode::Transferred,
+            flight_controller: FlightControllerKind::SeedPd,
+            gains: Gains {
+                position: [4.0; 3],
+                velocity: [3.6; 3],
+                axis_angle: 36.0,
+                axis_rate: 12.0,
+            },
+            compensation: ForceCompensation::Full,
+            estimator: EstimatorConfig {
+                momentum: MomentumKind::Total,
+                gain_per_s: [10.0; 3],
+            },
+            admittance: Admittance {
+                mass_kg: [1.0; 3],
+                damping_nspm: [4.0; 3],
+                stiffness_npm: [4.0; 3],
+            },
+            baseline_integral: BaselineIntegral {
+                gain_per_s3: 3.0,
+                max_force_n: 5.0,
+            },
+            limits: Limits {
+                max_tilt_rad: 0.61,
+                min_thrust_n: 5.0,
+                max_thrust_n: 60.0,
+            },
+            rotor_time_constant_s: 0.02,
+        }
+    }
+
+    fn hanging(vz: f64) -> Measurement {
+        Measurement {
+            vehicle_position_ned_m: Vec3::new(0.0, 0.0, -4.2),
+            vehicle_velocity_ned_mps: Vec3::new(0.0, 0.0, vz),
+            vehicle_attitude: Quat::identity(),
+            load_position_ned_m: Vec3::new(0.0, 0.0, -3.0),
+            load_velocity_ned_mps: Vec3::new(0.0, 0.0, vz),
+        }
+    }
+
+    #[test]
+    fn retune_keeps_the_estimate_and_refuses_bad_or_structural_changes() {
+        let mut c = CompliantController::new(config()).unwrap();
+        let reference = FlatReference::hold(Vec3::new(0.0, 0.0, -3.0), 0.0);
+        // Both bodies gain downward speed faster than gravity explains: a downward push.
+        for k in 0..50 {
+            c.step(&hanging(0.01 * k as f64), &reference, 0.01).unwrap();
+        }
+        let before = c
+            .step(&hanging(0.5), &reference, 0.01)
+            .unwrap()
+            .force_estimate_ned_n
+            .unwrap();
+        let mut tuned = config();
+        tuned.admittance.stiffness_npm = [8.0; 3];
+        c.retune(tuned).unwrap();
+        let after = c
+            .step(&hanging(0.51), &reference, 0.01)
+            .unwrap()
+            .force_estimate_ned_n
+            .unwrap();
+        assert!(
+            before.norm() > 0.1 && (after - before).norm() < 0.2 * before.norm(),
+            "bumpless: {before} -> {after}"
+        );
+        assert_eq!(c.config().admittance.stiffness_npm, [8.0; 3]);
+
+        let mut bad = tuned;
+        bad.gains.axis_rate = -1.0;
+        assert!(c.retune(bad).is_err());
+        let mut structural = tuned;
+        structural.system.load_mass_kg = 2.0;
+        assert!(c.retune(structural).is_err());
+        assert_eq!(
+            c.config().gains.axis_rate,
+            12.0,
+            "a refused change leaves the old config"
+        );
+    }
+
+    #[test]
+    fn a_bad_sample_leaves_the_state_untouched() {
+        let reference = FlatReference::hold(Vec3::new(0.0, 0.0, -3.0), 0.0);
+        let (mut clean, mut hit) = (
+            CompliantController::new(config()).unwrap(),
+            CompliantController::new(config()).unwrap(),
+        );
+        for c in [&mut clean, &mut hit] {
+            c.step(&hanging(0.1), &reference, 0.01).unwrap();
+        }
+        let mut bad = hanging(0.1);
+        bad.load_velocity_ned_mps.x = f64::NAN;
+        assert_eq!(
+            hit.step(&bad, &reference, 0.01),
+            Err(CoreError::NonFinite("load velocity"))
+        );
+        assert!(matches!(
+            hit.step(&hanging(0.1), &reference, f64::NAN),
+            Err(CoreError::BadTimeStep(_))
+        ));
+        // The next good step is exactly what it would have been without the bad ones.
+        let a = clean.step(&hanging(0.2), &reference, 0.01).unwrap();
+        let b = hit.step(&hanging(0.2), &reference, 0.01).unwrap();
+        assert_eq!(a, b);
     }
 }

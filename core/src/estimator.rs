@@ -72,6 +72,11 @@ impl ForceEstimator {
         self.running.map_or(Vec3::zeros(), |r| r.estimate)
     }
 
+    /// A new gain `k_I`, keeping the running estimate (live tuning).
+    pub fn set_gain(&mut self, gain_per_s: Vec3) {
+        self.gain_per_s = gain_per_s;
+    }
+
     /// Forgets everything: the next step starts from zero.
     pub fn reset(&mut self) {
         self.running = None;

@@ -78,6 +78,9 @@ pub struct BridgeConfig {
     pub failsafe: Failsafe,
     /// Where setpoints.csv and state.csv go (none: no logs).
     pub log_dir: Option<PathBuf>,
+    /// Where values tuned over MAVLink are written back, and read from at start (none: not kept).
+    #[serde(default)]
+    pub tuning_file: Option<PathBuf>,
 }
 
 /// A config that cannot be used.

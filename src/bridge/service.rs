@@ -4,6 +4,7 @@
 use super::config::{BridgeConfig, Engage, ReferenceKind};
 use super::state::StateTracker;
 use super::supervisor::{Decision, Health, HoldReason, Supervisor};
+use super::tuning;
 use crate::record::{Row, RowParts};
 use crate::scenario::Scenario;
 use crate::wire::{dialect::*, MavMessage};
@@ -169,7 +170,17 @@ pub async fn run(
     shutdown: impl Future<Output = ()>,
 ) -> Result<BridgeReport, BridgeError> {
     let scenario = Scenario::load(&config.scenario)?;
-    let controller = CompliantController::new(scenario.controller)?;
+    let mut controller = CompliantController::new(scenario.controller)?;
+    if let Some(path) = &config.tuning_file {
+        if let Ok(text) = std::fs::read_to_string(path) {
+            match tuning::apply_toml(controller.config(), &text)
+                .and_then(|c| controller.retune(c).map_err(|e| e.to_string()))
+            {
+                Ok(()) => tracing::info!(file = %path.display(), "applied tuned parameters"),
+                Err(e) => tracing::warn!(file = %path.display(), "ignored the tuning file: {e}"),
+            }
+        }
+    }
     let link = |url: String| async move {
         mavlink::connect_async::<MavMessage>(&url)
             .await
@@ -351,6 +362,9 @@ impl Bridge {
     }
 
     fn receive(&mut self, header: MavHeader, message: MavMessage) {
+        if self.tune(&message) {
+            return;
+        }
         let from_system = header.system_id == u32::from(self.config.autopilot_system);
         let from_autopilot = from_system && header.component_id == self.config.autopilot_component;
         let from_tracker = from_system && header.component_id == self.config.load_tracker_component;
@@ -418,6 +432,98 @@ impl Bridge {
             _ if from_autopilot || from_tracker => {}
             _ => self.report.foreign_messages += 1,
         }
+    }
+
+    /// The parameter protocol on the bridge's own component. Returns whether the message was one.
+    fn tune(&mut self, message: &MavMessage) -> bool {
+        let ours = |system: u8, component: u8| {
+            system == self.config.autopilot_system && component == self.config.component_id
+        };
+        match message {
+            MavMessage::PARAM_REQUEST_LIST(r) if ours(r.target_system, r.target_component) => {
+                for i in 0..tuning::PARAMS.len() {
+                    self.param_value(i);
+                }
+            }
+            MavMessage::PARAM_REQUEST_READ(r) if ours(r.target_system, r.target_component) => {
+                let name = r
+                    .param_id
+                    .to_str()
+                    .unwrap_or("")
+                    .trim_end_matches('\0')
+                    .to_string();
+                let index = if r.param_index >= 0 {
+                    Some(r.param_index as usize)
+                } else {
+                    tuning::index_of(&name)
+                };
+                if let Some(i) = index.filter(|&i| i < tuning::PARAMS.len()) {
+                    self.param_value(i);
+                }
+            }
+            MavMessage::PARAM_SET(p) if ours(p.target_system, p.target_component) => {
+                let name = p
+                    .param_id
+                    .to_str()
+                    .unwrap_or("")
+                    .trim_end_matches('\0')
+                    .to_string();
+                let Some(i) = tuning::index_of(&name) else {
+                    tracing::warn!("PARAM_SET of unknown parameter {name}");
+                    return true;
+                };
+                let candidate = tuning::with(self.controller.config(), i, f64::from(p.param_value));
+                match self.controller.retune(candidate) {
+                    Ok(()) => {
+                        tracing::info!("{name} = {} (tuned)", p.param_value);
+                        self.save_tuning();
+                    }
+                    Err(e) => {
+                        tracing::warn!(
+                            "{name} = {} refused: {e}; keeping the old value",
+                            p.param_value
+                        );
+                        self.statustext(&format!("{name} refused: out of range"));
+                    }
+                }
+                // Either way, answer with the value in force.
+                self.param_value(i);
+            }
+            _ => return false,
+        }
+        true
+    }
+
+    fn param_value(&mut self, index: usize) {
+        let (name, get, _) = tuning::PARAMS[index];
+        self.outbox.push(MavMessage::PARAM_VALUE(PARAM_VALUE_DATA {
+            param_value: get(self.controller.config()) as f32,
+            param_count: tuning::PARAMS.len() as u16,
+            param_index: index as u16,
+            param_id: name.into(),
+            param_type: MavParamType::MAV_PARAM_TYPE_REAL32,
+        }));
+    }
+
+    fn save_tuning(&self) {
+        let Some(path) = &self.config.tuning_file else {
+            return;
+        };
+        if let Some(dir) = path.parent() {
+            let _ = std::fs::create_dir_all(dir);
+        }
+        if let Err(e) = std::fs::write(path, tuning::to_toml(self.controller.config())) {
+            tracing::warn!(file = %path.display(), "could not write the tuning file: {e}");
+        }
+    }
+
+    fn statustext(&mut self, text: &str) {
+        let text: String = text.chars().take(50).collect();
+        self.outbox.push(MavMessage::STATUSTEXT(STATUSTEXT_DATA {
+            severity: MavSeverity::MAV_SEVERITY_WARNING,
+            text: text.as_str().into(),
+            ..Default::default()
+        }));
     }
 
     fn heartbeat(&mut self, hb: &HEARTBEAT_DATA) {

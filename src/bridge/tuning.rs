@@ -1,0 +1,129 @@
+//! Live tuning: the control core's gains, admittance, estimator gain and limits as MAVLink
+//! parameters of the bridge (component 191), so that QGroundControl can tune them in flight.
+//! Pure: name tables and TOML text; the service does the messages and the file.
+
+use slungload_core::ControllerConfig;
+use std::collections::BTreeMap;
+
+type Get = fn(&ControllerConfig) -> f64;
+type Set = fn(&mut ControllerConfig, f64);
+
+/// Every tunable parameter: its name (at most 16 characters, MAVLink's limit), getter and setter.
+/// Per-axis values are set on all three axes; the getter reports north.
+pub const PARAMS: [(&str, Get, Set); 11] = [
+    (
+        "SL_POS_P",
+        |c| c.gains.position[0],
+        |c, v| c.gains.position = [v; 3],
+    ),
+    (
+        "SL_VEL_P",
+        |c| c.gains.velocity[0],
+        |c, v| c.gains.velocity = [v; 3],
+    ),
+    (
+        "SL_AXIS_P",
+        |c| c.gains.axis_angle,
+        |c, v| c.gains.axis_angle = v,
+    ),
+    (
+        "SL_AXIS_D",
+        |c| c.gains.axis_rate,
+        |c, v| c.gains.axis_rate = v,
+    ),
+    (
+        "SL_ADM_M",
+        |c| c.admittance.mass_kg[0],
+        |c, v| c.admittance.mass_kg = [v; 3],
+    ),
+    (
+        "SL_ADM_D",
+        |c| c.admittance.damping_nspm[0],
+        |c, v| c.admittance.damping_nspm = [v; 3],
+    ),
+    (
+        "SL_ADM_K",
+        |c| c.admittance.stiffness_npm[0],
+        |c, v| c.admittance.stiffness_npm = [v; 3],
+    ),
+    (
+        "SL_EST_KI",
+        |c| c.estimator.gain_per_s[0],
+        |c, v| c.estimator.gain_per_s = [v; 3],
+    ),
+    (
+        "SL_TILT_MAX",
+        |c| c.limits.max_tilt_rad.to_degrees(),
+        |c, v| c.limits.max_tilt_rad = v.to_radians(),
+    ),
+    (
+        "SL_THR_MIN",
+        |c| c.limits.min_thrust_n,
+        |c, v| c.limits.min_thrust_n = v,
+    ),
+    (
+        "SL_THR_MAX",
+        |c| c.limits.max_thrust_n,
+        |c, v| c.limits.max_thrust_n = v,
+    ),
+];
+
+/// The index of a parameter by name.
+pub fn index_of(name: &str) -> Option<usize> {
+    PARAMS.iter().position(|(n, _, _)| *n == name)
+}
+
+/// `config` with parameter `index` set to `value` (not yet validated).
+pub fn with(config: &ControllerConfig, index: usize, value: f64) -> ControllerConfig {
+    let mut c = *config;
+    (PARAMS[index].2)(&mut c, value);
+    c
+}
+
+/// The tuning file: one `NAME = value` line per parameter.
+pub fn to_toml(config: &ControllerConfig) -> String {
+    let table: BTreeMap<&str, f64> = PARAMS.iter().map(|(n, get, _)| (*n, get(config))).collect();
+    let mut text = String::from("# Written by slungload bridge when a parameter is tuned over MAVLink; read back at start.\n");
+    text.push_str(&toml::to_string(&table).unwrap_or_default());
+    text
+}
+
+/// `config` with the values of a tuning file applied; unknown names are an error.
+pub fn apply_toml(config: &ControllerConfig, text: &str) -> Result<ControllerConfig, String> {
+    let table: BTreeMap<String, f64> = toml::from_str(text).map_err(|e| e.to_string())?;
+    let mut c = *config;
+    for (name, value) in table {
+        let i = index_of(&name).ok_or_else(|| format!("unknown parameter {name}"))?;
+        c = with(&c, i, value);
+    }
+    c.validate().map_err(|e| e.to_string())?;
+    Ok(c)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::scenario::Scenario;
+
+    #[test]
+    fn names_fit_mavlink_and_round_trip_through_the_file() {
+        let base = Scenario::load("paper").unwrap().controller;
+        assert!(PARAMS.iter().all(|(n, _, _)| n.len() <= 16));
+        let tuned = with(&base, index_of("SL_ADM_K").unwrap(), 8.0);
+        let again = apply_toml(&base, &to_toml(&tuned)).unwrap();
+        assert_eq!(again.admittance.stiffness_npm, [8.0; 3]);
+        assert!((again.limits.max_tilt_rad - base.limits.max_tilt_rad).abs() < 1e-12);
+    }
+
+    #[test]
+    fn out_of_range_values_are_refused() {
+        let base = Scenario::load("paper").unwrap().controller;
+        assert!(with(&base, index_of("SL_ADM_K").unwrap(), -1.0)
+            .validate()
+            .is_err());
+        assert!(with(&base, index_of("SL_TILT_MAX").unwrap(), 95.0)
+            .validate()
+            .is_err());
+        assert!(apply_toml(&base, "SL_NOPE = 1.0").is_err());
+    }
+}
