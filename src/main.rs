@@ -236,7 +236,11 @@ fn bridge_command(args: BridgeArgs) -> Result<()> {
     if let Some(log) = args.log {
         config.log_dir = Some(log);
     }
-    let report = runtime()?.block_on(slungload::bridge::run(config, shutdown_signal()))?;
+    // One thread: the receive-to-send path never crosses threads, which keeps its latency low.
+    let runtime = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()?;
+    let report = runtime.block_on(slungload::bridge::run(config, shutdown_signal()))?;
     println!("{}", serde_json::to_string_pretty(&report)?);
     Ok(())
 }
