@@ -154,6 +154,7 @@ impl Pilot {
                 confirmation: 0,
             }))
             .await?;
+            // No ack within the wait is not an error yet: the command protocol resends.
             let _ = self
                 .until("ack", Duration::from_millis(500), |s| {
                     s.acks[before..].iter().any(|(c, _)| *c == command)

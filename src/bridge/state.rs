@@ -3,6 +3,10 @@
 
 use slungload_core::{Measurement, Quat, Vec3};
 
+/// A sample this much older than the last one (s) means the sender's clock was reset (a reboot):
+/// the old state is forgotten rather than the new one refused forever.
+const CLOCK_RESET_S: f64 = 1.0;
+
 /// Why a sample was not taken.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Rejected {
@@ -73,6 +77,13 @@ impl StateTracker {
         }
         let velocity = attitude * velocity_body;
         let mut acceleration = Vec3::zeros();
+        if self
+            .vehicle
+            .is_some_and(|last| t_s < last.t_s - CLOCK_RESET_S)
+        {
+            // The autopilot rebooted: everything known on its old clock is void.
+            *self = StateTracker::default();
+        }
         if let Some(last) = self.vehicle {
             if t_s <= last.t_s {
                 return Err(Rejected::OutOfOrder);
@@ -99,6 +110,9 @@ impl StateTracker {
     pub fn load(&mut self, t_s: f64, position: Vec3, velocity: Vec3) -> Result<(), Rejected> {
         if !(t_s.is_finite() && finite(&position) && finite(&velocity)) {
             return Err(Rejected::NonFinite);
+        }
+        if self.load.is_some_and(|l| t_s < l.t_s - CLOCK_RESET_S) {
+            self.load = None;
         }
         if self.load.is_some_and(|l| t_s <= l.t_s) {
             return Err(Rejected::OutOfOrder);
@@ -184,6 +198,26 @@ mod tests {
         let m = s.measurement().unwrap();
         // Heading east, forward is east.
         assert!((m.vehicle_velocity_ned_mps - Vec3::new(0.0, 1.0, 0.0)).norm() < 1e-12);
+    }
+
+    #[test]
+    fn a_clock_reset_starts_over_instead_of_refusing_forever() {
+        let mut s = StateTracker::default();
+        s.vehicle(100.0, Vec3::zeros(), Vec3::zeros(), Quat::identity(), 0.0)
+            .unwrap();
+        s.load(100.0, Vec3::new(0.0, 0.0, 1.2), Vec3::zeros())
+            .unwrap();
+        // A small step back is a reordered datagram; a large one is a reboot.
+        assert_eq!(
+            s.vehicle(99.5, Vec3::zeros(), Vec3::zeros(), Quat::identity(), 0.1),
+            Err(Rejected::OutOfOrder)
+        );
+        s.vehicle(0.5, Vec3::zeros(), Vec3::zeros(), Quat::identity(), 0.2)
+            .unwrap();
+        assert!(s.measurement().is_none(), "the old load state is void too");
+        s.load(0.5, Vec3::new(0.0, 0.0, 1.2), Vec3::zeros())
+            .unwrap();
+        assert!(s.measurement().is_some());
     }
 
     #[test]
