@@ -63,6 +63,16 @@ pub fn encode(header: &MavHeader, message: &MavMessage) -> Vec<u8> {
     bytes
 }
 
+/// The text of a MAVLink char array (a parameter id, a STATUSTEXT), without its NUL padding; invalid
+/// UTF-8 reads as empty.
+pub fn text<const N: usize>(chars: &mavlink::types::CharArray<N>) -> String {
+    chars
+        .to_str()
+        .unwrap_or("")
+        .trim_end_matches('\0')
+        .to_string()
+}
+
 /// A header from `system_id`/`component_id` with sequence `sequence`.
 pub fn header(system_id: u8, component_id: u8, sequence: u8) -> MavHeader {
     MavHeader {

@@ -348,7 +348,7 @@ async fn parameters_tune_the_core_and_persist() {
             {
                 for f in wire::decode(&buf[..n]).frames {
                     if let MavMessage::PARAM_VALUE(p) = f.message {
-                        if p.param_id.to_str().unwrap_or("").trim_end_matches('\0') == name {
+                        if slungload::wire::text(&p.param_id) == name {
                             return p.param_value;
                         }
                     }

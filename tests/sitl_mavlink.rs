@@ -222,13 +222,9 @@ async fn ardupilot_flight_in_guided_with_guid_options_and_timeout() {
     }))
     .await;
     c.until("GUID_OPTIONS = 8", WAIT, |h| {
-        h.params.iter().any(|p| {
-            p.param_id
-                .to_str()
-                .unwrap_or("")
-                .starts_with("GUID_OPTIONS")
-                && p.param_value == 8.0
-        })
+        h.params
+            .iter()
+            .any(|p| wire::text(&p.param_id) == "GUID_OPTIONS" && p.param_value == 8.0)
     })
     .await;
 
@@ -383,13 +379,9 @@ async fn telemetry_streams_intervals_params_timesync_load_tracker_and_truth_log(
     }))
     .await;
     c.until("COM_OF_LOSS_T", WAIT, |h| {
-        h.params.iter().any(|p| {
-            p.param_id
-                .to_str()
-                .unwrap_or("")
-                .starts_with("COM_OF_LOSS_T")
-                && p.param_value == 1.0
-        })
+        h.params
+            .iter()
+            .any(|p| wire::text(&p.param_id) == "COM_OF_LOSS_T" && p.param_value == 1.0)
     })
     .await;
     c.send(&MavMessage::TIMESYNC(TIMESYNC_DATA {

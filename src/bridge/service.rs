@@ -405,7 +405,7 @@ impl Bridge {
                 self.autopilot.in_air = s.landed_state == MavLandedState::MAV_LANDED_STATE_IN_AIR
             }
             MavMessage::PARAM_VALUE(p) if from_autopilot => {
-                if p.param_id.to_str().unwrap_or("").trim_end_matches('\0') == "GUID_OPTIONS" {
+                if crate::wire::text(&p.param_id) == "GUID_OPTIONS" {
                     let ok = (p.param_value as u32) & 8 != 0;
                     self.autopilot.guid_thrust_ok = Some(ok);
                     if ok {
@@ -418,10 +418,9 @@ impl Bridge {
                     }
                 }
             }
-            MavMessage::STATUSTEXT(t) if from_autopilot => tracing::info!(
-                text = t.text.to_str().unwrap_or("").trim_end_matches('\0'),
-                "autopilot says"
-            ),
+            MavMessage::STATUSTEXT(t) if from_autopilot => {
+                tracing::info!(text = crate::wire::text(&t.text), "autopilot says")
+            }
             MavMessage::COMMAND_LONG(c)
                 if c.target_component == self.config.component_id
                     && c.command == REARM_AUTO_ENGAGE =>
@@ -446,12 +445,7 @@ impl Bridge {
                 }
             }
             MavMessage::PARAM_REQUEST_READ(r) if ours(r.target_system, r.target_component) => {
-                let name = r
-                    .param_id
-                    .to_str()
-                    .unwrap_or("")
-                    .trim_end_matches('\0')
-                    .to_string();
+                let name = crate::wire::text(&r.param_id);
                 let index = if r.param_index >= 0 {
                     Some(r.param_index as usize)
                 } else {
@@ -462,12 +456,7 @@ impl Bridge {
                 }
             }
             MavMessage::PARAM_SET(p) if ours(p.target_system, p.target_component) => {
-                let name = p
-                    .param_id
-                    .to_str()
-                    .unwrap_or("")
-                    .trim_end_matches('\0')
-                    .to_string();
+                let name = crate::wire::text(&p.param_id);
                 let Some(i) = tuning::index_of(&name) else {
                     tracing::warn!("PARAM_SET of unknown parameter {name}");
                     return true;

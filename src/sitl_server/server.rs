@@ -531,12 +531,7 @@ impl Sitl {
             MavMessage::SET_ATTITUDE_TARGET(sp) => self.attitude_target(&sp),
             MavMessage::PARAM_REQUEST_LIST(_) => self.send_all_params(link),
             MavMessage::PARAM_REQUEST_READ(r) => {
-                let id = r
-                    .param_id
-                    .to_str()
-                    .unwrap_or("")
-                    .trim_end_matches('\0')
-                    .to_string();
+                let id = crate::wire::text(&r.param_id);
                 let index = if r.param_index >= 0 {
                     Some(r.param_index as usize)
                 } else {
@@ -545,12 +540,7 @@ impl Sitl {
                 self.send_param(Some(link), index, &id);
             }
             MavMessage::PARAM_SET(p) => {
-                let id = p
-                    .param_id
-                    .to_str()
-                    .unwrap_or("")
-                    .trim_end_matches('\0')
-                    .to_string();
+                let id = crate::wire::text(&p.param_id);
                 if self.set_param(&id, p.param_value) {
                     // A change is announced on every link, as PX4 and ArduPilot do, so that a
                     // companion learns what the GCS set.

@@ -122,12 +122,7 @@ impl Client {
                     MavMessage::HEARTBEAT(h) if from.1 == 1 => self.heard.heartbeat = Some(h),
                     MavMessage::COMMAND_ACK(a) => self.heard.acks.push(a),
                     MavMessage::STATUSTEXT(t) => {
-                        let text = t
-                            .text
-                            .to_str()
-                            .unwrap_or("")
-                            .trim_end_matches('\0')
-                            .to_string();
+                        let text = slungload::wire::text(&t.text);
                         self.heard.texts.push((self.heard.time_boot_ms, text));
                     }
                     MavMessage::ATTITUDE(a) => {
