@@ -158,16 +158,6 @@ impl<T: Clone> DelayLine<T> {
             None
         }
     }
-
-    /// Items waiting.
-    pub fn len(&self) -> usize {
-        self.queue.len()
-    }
-
-    /// True when nothing waits.
-    pub fn is_empty(&self) -> bool {
-        self.queue.is_empty()
-    }
 }
 
 #[cfg(test)]

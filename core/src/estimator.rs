@@ -82,11 +82,6 @@ impl ForceEstimator {
         self.running = None;
     }
 
-    /// Which momentum this estimator balances.
-    pub fn kind(&self) -> MomentumKind {
-        self.kind
-    }
-
     /// One step of `dt_s` seconds ending now; returns the new estimate (N, NED).
     pub fn update(&mut self, input: &EstimatorInput<'_>, dt_s: f64) -> Vec3 {
         let p = &self.params;

@@ -44,7 +44,7 @@
 
 use crate::error::{check_finite, CoreError};
 use crate::math::reject;
-use crate::{Vec3, E3};
+use crate::Vec3;
 use serde::{Deserialize, Serialize};
 
 /// Standard gravity, m/s^2.
@@ -228,20 +228,10 @@ impl CableMap {
     }
 }
 
-/// The load's acceleration under the controller's model (eq. 7 without `d_1`), NED, m/s^2.
-pub fn load_acceleration(
-    params: &SystemParams,
-    state: &LoadState,
-    input: &VirtualInput,
-    force_ned_n: &Vec3,
-) -> Vec3 {
-    E3 * params.gravity_mps2 - state.cable_dir_ned * input.tension_per_mass_mps2
-        + force_ned_n / params.load_mass_kg
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::E3;
     use nalgebra::{Matrix4x3, Vector4};
     use proptest::prelude::*;
 
