@@ -160,6 +160,17 @@ struct Bridge {
     logs: Option<mpsc::UnboundedSender<LogLine>>,
     outbox: Vec<MavMessage>,
     refused_logged: bool,
+    health: LinkHealth,
+}
+
+/// What the health line reports, since the last one.
+#[derive(Debug, Default)]
+struct LinkHealth {
+    vehicle_samples: u64,
+    load_samples: u64,
+    dropped: u64,
+    /// Longest time from a load sample's arrival in the bridge to its setpoint being queued, s.
+    worst_turnaround_s: f64,
 }
 
 type Connection = mavlink::AsyncConnection<MavMessage>;
@@ -237,6 +248,7 @@ pub async fn run(
         logs,
         outbox: Vec::new(),
         refused_logged: false,
+        health: LinkHealth::default(),
         config,
     };
     tracing::info!(link = %bridge.config.link, "bridge up, waiting for the autopilot's heartbeat");
@@ -272,9 +284,19 @@ pub async fn run(
                 }
                 bridge.watchdog();
                 if wall >= next_health_log {
-                    next_health_log = wall + 5.0;
+                    let period = 5.0;
+                    next_health_log = wall + period;
+                    let h = std::mem::take(&mut bridge.health);
                     let r = &bridge.report;
-                    tracing::info!(steps = r.control_steps, sent = r.setpoints_sent, holds = r.hold_setpoints, foreign = r.foreign_messages, rejected_states = r.rejected_states, "bridge health");
+                    tracing::info!(
+                        vehicle_hz = h.vehicle_samples as f64 / period,
+                        load_hz = h.load_samples as f64 / period,
+                        dropped = h.dropped,
+                        worst_turnaround_us = (h.worst_turnaround_s * 1e6).round(),
+                        sent = r.setpoints_sent,
+                        holds = r.hold_setpoints,
+                        "bridge health"
+                    );
                 }
             }
         }
@@ -391,14 +413,28 @@ impl Bridge {
                     .is_err()
                 {
                     self.report.rejected_states += 1;
+                    self.health.dropped += 1;
+                } else {
+                    self.health.vehicle_samples += 1;
                 }
             }
             MavMessage::ODOMETRY(o) if from_tracker => {
                 let p = Vec3::new(o.x.into(), o.y.into(), o.z.into());
                 let v = Vec3::new(o.vx.into(), o.vy.into(), o.vz.into());
                 match self.tracker.load(o.time_usec as f64 * 1e-6, p, v) {
-                    Ok(()) => self.control_step(),
-                    Err(_) => self.report.rejected_states += 1,
+                    Ok(()) => {
+                        self.health.load_samples += 1;
+                        let arrived = Instant::now();
+                        self.control_step();
+                        self.health.worst_turnaround_s = self
+                            .health
+                            .worst_turnaround_s
+                            .max(arrived.elapsed().as_secs_f64());
+                    }
+                    Err(_) => {
+                        self.report.rejected_states += 1;
+                        self.health.dropped += 1;
+                    }
                 }
             }
             MavMessage::EXTENDED_SYS_STATE(s) if from_autopilot => {
@@ -429,7 +465,10 @@ impl Bridge {
                 tracing::info!("automatic engagement re-armed by the operator");
             }
             _ if from_autopilot || from_tracker => {}
-            _ => self.report.foreign_messages += 1,
+            _ => {
+                self.report.foreign_messages += 1;
+                self.health.dropped += 1;
+            }
         }
     }
 
