@@ -2,7 +2,7 @@
 //! written here; this module only keeps parsing apart from sockets, and counts what it cannot parse.
 
 use mavlink::error::MessageReadError;
-use mavlink::{MavHeader, MavlinkReader, MavlinkVersion};
+use mavlink::{MAVLinkMessageRaw, MavHeader, MavlinkReader, MavlinkVersion, Message};
 
 /// The common dialect's types, by their MAVLink names.
 pub use mavlink::dialects::ardupilotmega as dialect;
@@ -33,26 +33,36 @@ pub struct Decoded {
 pub fn decode(datagram: &[u8]) -> Decoded {
     let mut out = Decoded::default();
     let mut reader = MavlinkReader::new(datagram);
+    let mut used = 0;
     loop {
-        match reader.read_any_message::<MavMessage>() {
-            Ok((header, message)) => out.frames.push(Frame { header, message }),
-            Err(MessageReadError::Parse(_)) => out.malformed += 1,
+        // A raw frame first: its CRC is checked, and its length tells how much was not garbage.
+        let raw = match reader.read_any_raw_message::<MavMessage>() {
+            Ok(raw) => raw,
+            Err(MessageReadError::Parse(_)) => {
+                // Not expected of a raw read; stop rather than risk reading the same bytes again.
+                out.malformed += 1;
+                break;
+            }
             Err(_) => break, // end of the datagram
+        };
+        used += match &raw {
+            MAVLinkMessageRaw::V1(m) => m.raw_bytes().len(),
+            MAVLinkMessageRaw::V2(m) => m.raw_bytes().len(),
+        };
+        match MavMessage::parse(raw.version(), raw.message_id(), raw.payload()) {
+            Ok(message) => out.frames.push(Frame {
+                header: MavHeader {
+                    system_id: raw.system_id(),
+                    component_id: raw.component_id(),
+                    sequence: raw.sequence(),
+                },
+                message,
+            }),
+            Err(_) => out.malformed += 1,
         }
     }
-    // Whatever was not consumed by a frame is garbage. The reader cannot tell us how much it skipped,
-    // so compare with what the frames account for.
-    let used: usize = out
-        .frames
-        .iter()
-        .map(|f| encoded_len(&f.header, &f.message))
-        .sum();
     out.garbage_bytes = datagram.len().saturating_sub(used);
     out
-}
-
-fn encoded_len(header: &MavHeader, message: &MavMessage) -> usize {
-    encode(header, message).len()
 }
 
 /// Serializes one MAVLink 2 frame.
