@@ -163,6 +163,30 @@ async fn airborne_in_offboard(sitl: &Sitl) -> Client {
     c
 }
 
+/// ArduPilot: GUIDED, arm, NAV_TAKEOFF to 3 m (relative, as ArduPilot takes it), and wait there.
+async fn guided_takeoff_to_3_m(c: &mut Client) {
+    let guided = [1.0, 4.0, 0.0, 0.0, 0.0, 0.0, 0.0];
+    assert_eq!(
+        c.command(1, MavCmd::MAV_CMD_DO_SET_MODE, guided).await,
+        MavResult::MAV_RESULT_ACCEPTED
+    );
+    assert_eq!(
+        c.command(1, MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, arm())
+            .await,
+        MavResult::MAV_RESULT_ACCEPTED
+    );
+    let mut takeoff = NO_PARAMS;
+    takeoff[6] = 3.0;
+    assert_eq!(
+        c.command(1, MavCmd::MAV_CMD_NAV_TAKEOFF, takeoff).await,
+        MavResult::MAV_RESULT_ACCEPTED
+    );
+    c.until("at 3 m", WAIT, |h| {
+        h.position.as_ref().is_some_and(|p| p.z < -2.6)
+    })
+    .await;
+}
+
 /// PX4 #27622: setpoints with THROTTLE_IGNORE must not keep OFFBOARD alive while the vehicle falls.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn px4_throttle_ignore_does_not_keep_offboard_alive() {
@@ -228,26 +252,7 @@ async fn ardupilot_flight_in_guided_with_guid_options_and_timeout() {
     })
     .await;
 
-    let guided = [1.0, 4.0, 0.0, 0.0, 0.0, 0.0, 0.0];
-    assert_eq!(
-        c.command(1, MavCmd::MAV_CMD_DO_SET_MODE, guided).await,
-        MavResult::MAV_RESULT_ACCEPTED
-    );
-    assert_eq!(
-        c.command(1, MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, arm())
-            .await,
-        MavResult::MAV_RESULT_ACCEPTED
-    );
-    let mut takeoff = NO_PARAMS;
-    takeoff[6] = 3.0; // relative altitude, as ArduPilot takes it
-    assert_eq!(
-        c.command(1, MavCmd::MAV_CMD_NAV_TAKEOFF, takeoff).await,
-        MavResult::MAV_RESULT_ACCEPTED
-    );
-    c.until("at 3 m", WAIT, |h| {
-        h.position.as_ref().is_some_and(|p| p.z < -2.6)
-    })
-    .await;
+    guided_takeoff_to_3_m(&mut c).await;
     assert_eq!(c.custom_mode(), Some(4), "GUIDED throughout");
 
     // Attitude targets with thrust as thrust (GUID_OPTIONS bit 3): hover thrust holds height.
@@ -535,27 +540,7 @@ async fn ardupilot_thrust_is_a_climb_rate_by_default() {
     let sitl = Sitl::start(|c| c.flavor = Flavor::Ardupilot).await;
     let mut c = Client::connect(sitl.gcs).await;
     c.until("heartbeat", WAIT, |h| h.heartbeat.is_some()).await;
-    assert_eq!(
-        c.command(
-            1,
-            MavCmd::MAV_CMD_DO_SET_MODE,
-            [1.0, 4.0, 0.0, 0.0, 0.0, 0.0, 0.0]
-        )
-        .await,
-        MavResult::MAV_RESULT_ACCEPTED
-    );
-    assert_eq!(
-        c.command(1, MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, arm())
-            .await,
-        MavResult::MAV_RESULT_ACCEPTED
-    );
-    let mut takeoff = NO_PARAMS;
-    takeoff[6] = 3.0;
-    c.command(1, MavCmd::MAV_CMD_NAV_TAKEOFF, takeoff).await;
-    c.until("at 3 m", WAIT, |h| {
-        h.position.as_ref().is_some_and(|p| p.z < -2.6)
-    })
-    .await;
+    guided_takeoff_to_3_m(&mut c).await;
     let t0 = c.heard.time_boot_ms;
     c.stream_until(0.5, 20, WAIT, |h| h.time_boot_ms > t0 + 1000)
         .await;

@@ -4,7 +4,7 @@
 //! angular acceleration. It knows nothing of cables: [`crate::transfer`] is what lets it fly a load.
 
 use crate::flat::{axis_feed_forward, FlatReference, ReducedState};
-use crate::math::{reject, rotation_vector_between, so3_exp};
+use crate::math::{reject, rotation_vector_between, so3_exp, thrust_axis};
 use crate::{Vec3, E3};
 use serde::{Deserialize, Serialize};
 
@@ -96,11 +96,7 @@ impl FlightController for SeedPd {
             self.gains
                 .desired_thrust_vector(body, state, reference, known_force_ned_n);
         let thrust_n = thrust_vector.norm();
-        let axis_d = if thrust_n > 1e-9 {
-            thrust_vector / thrust_n
-        } else {
-            E3
-        };
+        let axis_d = thrust_axis(&thrust_vector);
         let ff = axis_feed_forward(reference, m, body.gravity_mps2, known_force_ned_n);
 
         // Eq. 23 on the sphere: xi_e is the rotation vector taking r_d onto r, exp(xi_e) carries the
@@ -143,8 +139,7 @@ impl FlightController for LeeGeometric {
             .gains
             .desired_thrust_vector(body, state, reference, known_force_ned_n);
         let thrust_n = desired.dot(&r).max(0.0);
-        let norm = desired.norm();
-        let axis_d = if norm > 1e-9 { desired / norm } else { E3 };
+        let axis_d = thrust_axis(&desired);
         let ff = axis_feed_forward(reference, m, body.gravity_mps2, known_force_ned_n);
         let w = state.axis_rate_ned_radps;
         let e_r = axis_d.cross(&r);

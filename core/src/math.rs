@@ -45,6 +45,16 @@ pub fn rotation_vector_between(from: &Vec3, to: &Vec3) -> Vec3 {
     }
 }
 
+/// The direction of a thrust vector, or straight down (`e3`) when it is too small to have one.
+pub fn thrust_axis(v: &Vec3) -> Vec3 {
+    let n = v.norm();
+    if n > 1e-9 {
+        v / n
+    } else {
+        crate::E3
+    }
+}
+
 /// `true` when all three components are finite.
 pub fn is_finite(v: &Vec3) -> bool {
     v.iter().all(|x| x.is_finite())
