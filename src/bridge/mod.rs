@@ -5,13 +5,16 @@
 //! - `state`: vehicle and load state from the wire, on the autopilot's clock (pure).
 //! - `supervisor`: engagement and failsafes (pure).
 //! - `tuning`: the core's gains as MAVLink parameters of the bridge (pure).
-//! - `service`: the MAVLink service, `run(config, shutdown)`.
+//! - `engine`: frames in, setpoints and log rows out, with wall time as an argument (pure).
+//! - `service`: the MAVLink service around the engine, `run(config, shutdown)`.
 
 pub mod config;
+pub mod engine;
 pub mod service;
 pub mod state;
 pub mod supervisor;
 pub mod tuning;
 
 pub use config::BridgeConfig;
-pub use service::{run, BridgeError, BridgeReport};
+pub use engine::{BridgeReport, Engine, REARM_AUTO_ENGAGE};
+pub use service::{run, BridgeError};

@@ -1,27 +1,27 @@
-//! The bridge as a MAVLink service: it discovers the autopilot, builds the state, runs the control
-//! core and its supervisor on every fresh load sample, and streams SET_ATTITUDE_TARGET.
+//! The bridge as a MAVLink service: the links, the log writer and the clock around the
+//! [`Engine`], which does the rest. Like mini-redis's server, it only moves bytes and time:
+//! `run(config, shutdown)`.
 
-use super::config::{BridgeConfig, Engage, ReferenceKind};
-use super::state::StateTracker;
-use super::supervisor::{Decision, Health, HoldReason, Supervisor};
+use super::config::BridgeConfig;
+use super::engine::{BridgeReport, Engine, LogLine};
 use super::tuning;
-use crate::record::{Row, RowParts};
 use crate::scenario::Scenario;
-use crate::wire::{dialect::*, MavMessage};
+use crate::wire::MavMessage;
 use mavlink::{AsyncMavConnection, MavHeader};
-use serde::Serialize;
-use slungload_core::flat::FlatReference;
-use slungload_core::model::{CableMap, LoadState};
-use slungload_core::setpoint::AttitudeSetpoint;
-use slungload_core::{CompliantController, Quat, Vec3};
+use slungload_core::CompliantController;
 use std::future::Future;
+use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 use thiserror::Error;
 use tokio::sync::mpsc;
 
-/// MAV_CMD_USER_2 to the bridge re-arms automatic engagement after a pilot took control back.
-pub const REARM_AUTO_ENGAGE: MavCmd = MavCmd::MAV_CMD_USER_2;
+/// Frames waiting for the engine. Past this, new frames are dropped and counted rather than queued
+/// without limit: under a flood the latency stays bounded and the newest state wins soon enough.
+const INTAKE_QUEUE: usize = 256;
+
+/// The log writer flushes at least this often, so a crash or `kill -9` loses at most this much.
+const LOG_FLUSH_S: f64 = 0.5;
 
 /// Why the bridge could not run.
 #[derive(Debug, Error)]
@@ -45,61 +45,14 @@ pub enum BridgeError {
     Log(String),
 }
 
-/// What the bridge did, for its closing log and the tests.
-#[derive(Debug, Clone, Default, Serialize)]
-pub struct BridgeReport {
-    /// SET_ATTITUDE_TARGET sent.
-    pub setpoints_sent: u64,
-    /// Of which vehicle holds.
-    pub hold_setpoints: u64,
-    /// Rows written to setpoints.csv.
-    pub setpoint_rows: u64,
-    /// Control steps run.
-    pub control_steps: u64,
-    /// Messages from a source that is neither the autopilot nor the load tracker.
-    pub foreign_messages: u64,
-    /// State samples refused (NaN, out of order).
-    pub rejected_states: u64,
-    /// Control steps the core rejected.
-    pub rejected_steps: u64,
-    /// Times the bridge went passive because the autopilot left OFFBOARD/GUIDED.
-    pub disengagements: u64,
-    /// Whether the autopilot ever engaged.
-    pub engaged_once: bool,
-}
-
-/// One row of `setpoints.csv`.
-#[derive(Debug, Clone, Serialize)]
-pub struct SetpointRow {
-    /// Wall time since the bridge started, s.
-    pub wall_time_s: f64,
-    /// The autopilot's time, s.
-    pub autopilot_time_s: f64,
-    /// Attitude, body FRD to NED (MAVLink: NED to FRD), scalar first.
-    pub q_w: f64,
-    pub q_x: f64,
-    pub q_y: f64,
-    pub q_z: f64,
-    /// Thrust as sent, 0..1.
-    pub thrust_normalized: f64,
-    /// The same thrust in newtons.
-    pub thrust_n: f64,
-    /// `engaged` (the autopilot flies these), `passive` (streamed, not used), `hold: <reason>`.
-    pub mode: String,
-}
-
-enum LogLine {
-    Setpoint(SetpointRow),
-    State(Box<Row>),
-}
-
 /// The log queue and its writer thread (which returns the number of setpoint rows written).
 type Logs = (
-    mpsc::UnboundedSender<LogLine>,
+    std::sync::mpsc::Sender<LogLine>,
     std::thread::JoinHandle<Result<u64, String>>,
 );
 
-/// Writes both CSVs on a thread of its own; nothing is dropped.
+/// Writes both CSVs on a thread of its own; nothing is dropped, and the files are flushed every
+/// [`LOG_FLUSH_S`] and at the end.
 fn spawn_logs(config: &BridgeConfig) -> Result<Option<Logs>, BridgeError> {
     let Some(dir) = &config.log_dir else {
         return Ok(None);
@@ -110,16 +63,29 @@ fn spawn_logs(config: &BridgeConfig) -> Result<Option<Logs>, BridgeError> {
         csv::Writer::from_path(dir.join(name)).map_err(|e| BridgeError::Log(format!("{name}: {e}")))
     };
     let (mut setpoints, mut states) = (open("setpoints.csv")?, open("state.csv")?);
-    let (tx, mut rx) = mpsc::unbounded_channel::<LogLine>();
+    let (tx, rx) = std::sync::mpsc::channel::<LogLine>();
     let handle = std::thread::spawn(move || {
         let mut rows = 0u64;
-        while let Some(line) = rx.blocking_recv() {
+        let flush_every = Duration::from_secs_f64(LOG_FLUSH_S);
+        let mut last_flush = Instant::now();
+        loop {
+            let line = match rx.recv_timeout(flush_every) {
+                Ok(line) => Some(line),
+                Err(std::sync::mpsc::RecvTimeoutError::Timeout) => None,
+                Err(std::sync::mpsc::RecvTimeoutError::Disconnected) => break,
+            };
             match line {
-                LogLine::Setpoint(r) => {
+                Some(LogLine::Setpoint(r)) => {
                     setpoints.serialize(r).map_err(|e| e.to_string())?;
                     rows += 1;
                 }
-                LogLine::State(r) => states.serialize(*r).map_err(|e| e.to_string())?,
+                Some(LogLine::State(r)) => states.serialize(*r).map_err(|e| e.to_string())?,
+                None => {}
+            }
+            if last_flush.elapsed() >= flush_every {
+                last_flush = Instant::now();
+                setpoints.flush().map_err(|e| e.to_string())?;
+                states.flush().map_err(|e| e.to_string())?;
             }
         }
         setpoints.flush().map_err(|e| e.to_string())?;
@@ -129,58 +95,13 @@ fn spawn_logs(config: &BridgeConfig) -> Result<Option<Logs>, BridgeError> {
     Ok(Some((tx, handle)))
 }
 
-/// What the autopilot says about itself.
-#[derive(Debug, Clone, Copy, Default)]
-struct Autopilot {
-    ardupilot: bool,
-    seen: bool,
-    armed: bool,
-    external: bool,
-    in_air: bool,
-    /// ArduPilot's GUID_OPTIONS has bit 3 (thrust as thrust).
-    guid_thrust_ok: Option<bool>,
-}
-
-struct Bridge {
-    config: BridgeConfig,
-    scenario: Scenario,
-    controller: CompliantController,
-    supervisor: Supervisor,
-    tracker: StateTracker,
-    autopilot: Autopilot,
-    started: Instant,
-    sequence: u8,
-    /// Load position and autopilot time at engagement.
-    origin: Option<(Vec3, f64)>,
-    last_step_s: Option<f64>,
-    last_safe: Option<AttitudeSetpoint>,
-    auto_engage_spent: bool,
-    frozen: bool,
-    report: BridgeReport,
-    logs: Option<mpsc::UnboundedSender<LogLine>>,
-    outbox: Vec<MavMessage>,
-    refused_logged: bool,
-    health: LinkHealth,
-}
-
-/// What the health line reports, since the last one.
-#[derive(Debug, Default)]
-struct LinkHealth {
-    vehicle_samples: u64,
-    load_samples: u64,
-    dropped: u64,
-    /// Longest time from a load sample's arrival in the bridge to its setpoint being queued, s.
-    worst_turnaround_s: f64,
-}
-
 type Connection = mavlink::AsyncConnection<MavMessage>;
 
-/// Runs the bridge until `shutdown` resolves.
-pub async fn run(
-    config: BridgeConfig,
-    shutdown: impl Future<Output = ()>,
-) -> Result<BridgeReport, BridgeError> {
-    let scenario = Scenario::load(&config.scenario)?;
+/// The control core for `scenario`, with the values tuned in flight before, if the config keeps them.
+fn tuned_controller(
+    config: &BridgeConfig,
+    scenario: &Scenario,
+) -> Result<CompliantController, BridgeError> {
     let mut controller = CompliantController::new(scenario.controller)?;
     if let Some(path) = &config.tuning_file {
         if let Ok(text) = std::fs::read_to_string(path) {
@@ -192,6 +113,16 @@ pub async fn run(
             }
         }
     }
+    Ok(controller)
+}
+
+/// Runs the bridge until `shutdown` resolves.
+pub async fn run(
+    config: BridgeConfig,
+    shutdown: impl Future<Output = ()>,
+) -> Result<BridgeReport, BridgeError> {
+    let scenario = Scenario::load(&config.scenario)?;
+    let controller = tuned_controller(&config, &scenario)?;
     let link = |url: String| async move {
         mavlink::connect_async::<MavMessage>(&url)
             .await
@@ -206,18 +137,22 @@ pub async fn run(
         Some((tx, handle)) => (Some(tx), Some(handle)),
         None => (None, None),
     };
-    // Receivers forward frames to the control loop; parsing errors are the crate's, counted as drops.
-    let (tx, mut rx) = mpsc::channel::<(MavHeader, MavMessage)>(1024);
+    // Receivers forward frames to the engine; frames the crate cannot parse are its drops, and frames
+    // that find the queue full are counted here.
+    let (tx, mut rx) = mpsc::channel::<(MavHeader, MavMessage)>(INTAKE_QUEUE);
+    let overflow = Arc::new(AtomicU64::new(0));
     for conn in std::iter::once(main.clone()).chain(load_link.iter().cloned()) {
-        let tx = tx.clone();
+        let (tx, overflow) = (tx.clone(), overflow.clone());
         tokio::spawn(async move {
             loop {
                 match conn.recv().await {
-                    Ok(frame) => {
-                        if tx.send(frame).await.is_err() {
-                            break;
+                    Ok(frame) => match tx.try_send(frame) {
+                        Ok(()) => {}
+                        Err(mpsc::error::TrySendError::Full(_)) => {
+                            overflow.fetch_add(1, Ordering::Relaxed);
                         }
-                    }
+                        Err(mpsc::error::TrySendError::Closed(_)) => break,
+                    },
                     Err(mavlink::error::MessageReadError::Io(e))
                         if e.kind() != std::io::ErrorKind::WouldBlock
                             && e.kind() != std::io::ErrorKind::TimedOut =>
@@ -231,84 +166,67 @@ pub async fn run(
         });
     }
     drop(tx);
-    let mut bridge = Bridge {
-        supervisor: Supervisor::new(config.failsafe),
-        scenario,
-        controller,
-        tracker: StateTracker::default(),
-        autopilot: Autopilot::default(),
-        started: Instant::now(),
-        sequence: 0,
-        origin: None,
-        last_step_s: None,
-        last_safe: None,
-        auto_engage_spent: false,
-        frozen: false,
-        report: BridgeReport::default(),
-        logs,
-        outbox: Vec::new(),
-        refused_logged: false,
-        health: LinkHealth::default(),
-        config,
-    };
-    tracing::info!(link = %bridge.config.link, "bridge up, waiting for the autopilot's heartbeat");
+    let started = Instant::now();
+    let wall_s = || started.elapsed().as_secs_f64();
+    let mut engine = Engine::new(config, scenario, controller);
+    tracing::info!(link = %engine.config().link, "bridge up, waiting for the autopilot's heartbeat");
     let mut tick = tokio::time::interval(Duration::from_millis(2));
     tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
-    let mut next_heartbeat = 0.0;
-    let mut next_request = 0.0;
-    let mut next_health_log = 5.0;
+    let health_period_s = 5.0;
+    let mut next_health_log = health_period_s;
+    let mut worst_turnaround_s: f64 = 0.0;
+    let mut log_failed = false;
     tokio::pin!(shutdown);
     loop {
         tokio::select! {
             biased;
             _ = &mut shutdown => break,
             frame = rx.recv() => match frame {
-                Some((header, message)) => bridge.receive(header, message),
+                Some((header, message)) => {
+                    let arrived = Instant::now();
+                    engine.receive(header, message, wall_s());
+                    worst_turnaround_s = worst_turnaround_s.max(arrived.elapsed().as_secs_f64());
+                }
                 None => break,
             },
             _ = tick.tick() => {
-                let wall = bridge.wall_s();
-                if wall >= next_heartbeat {
-                    next_heartbeat = wall + 1.0;
-                    bridge.outbox.push(MavMessage::HEARTBEAT(HEARTBEAT_DATA {
-                        mavtype: MavType::MAV_TYPE_ONBOARD_CONTROLLER,
-                        autopilot: MavAutopilot::MAV_AUTOPILOT_INVALID,
-                        system_status: MavState::MAV_STATE_ACTIVE,
-                        mavlink_version: 3,
-                        ..Default::default()
-                    }));
-                }
-                if bridge.autopilot.seen && wall >= next_request {
-                    next_request = wall + 2.0;
-                    bridge.request_streams();
-                }
-                bridge.watchdog();
+                let wall = wall_s();
+                engine.tick(wall);
                 if wall >= next_health_log {
-                    let period = 5.0;
-                    next_health_log = wall + period;
-                    let h = std::mem::take(&mut bridge.health);
-                    let r = &bridge.report;
+                    next_health_log = wall + health_period_s;
+                    let h = engine.take_health();
+                    let r = engine.report();
                     tracing::info!(
-                        vehicle_hz = h.vehicle_samples as f64 / period,
-                        load_hz = h.load_samples as f64 / period,
+                        vehicle_hz = h.vehicle_samples as f64 / health_period_s,
+                        load_hz = h.load_samples as f64 / health_period_s,
                         dropped = h.dropped,
-                        worst_turnaround_us = (h.worst_turnaround_s * 1e6).round(),
+                        queue_overflow = overflow.load(Ordering::Relaxed),
+                        worst_turnaround_us = (worst_turnaround_s * 1e6).round(),
                         sent = r.setpoints_sent,
                         holds = r.hold_setpoints,
                         "bridge health"
                     );
+                    worst_turnaround_s = 0.0;
                 }
             }
         }
-        for message in std::mem::take(&mut bridge.outbox) {
-            let header = bridge.header();
+        for (header, message) in engine.take_outbox() {
             if let Err(e) = main.send(&header, &message).await {
                 tracing::warn!("send failed: {e}");
             }
         }
+        for line in engine.take_logs() {
+            if let Some(tx) = &logs {
+                if tx.send(line).is_err() && !log_failed {
+                    log_failed = true;
+                    tracing::error!("the log writer stopped; rows are being lost");
+                }
+            }
+        }
     }
-    let mut report = bridge.report.clone();
-    drop(bridge.logs.take());
+    let mut report = engine.report().clone();
+    report.queue_overflow = overflow.load(Ordering::Relaxed);
+    drop(logs);
     if let Some(handle) = writer {
         report.setpoint_rows = handle
             .join()
@@ -317,541 +235,4 @@ pub async fn run(
     }
     tracing::info!(?report, "bridge stopped");
     Ok(report)
-}
-
-impl Bridge {
-    fn wall_s(&self) -> f64 {
-        self.started.elapsed().as_secs_f64()
-    }
-
-    fn header(&mut self) -> MavHeader {
-        self.sequence = self.sequence.wrapping_add(1);
-        crate::wire::header(
-            self.config.autopilot_system,
-            self.config.component_id,
-            self.sequence,
-        )
-    }
-
-    fn command(&mut self, command: MavCmd, params: [f32; 7]) {
-        self.outbox
-            .push(MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
-                param1: params[0],
-                param2: params[1],
-                param3: params[2],
-                param4: params[3],
-                param5: params[4],
-                param6: params[5],
-                param7: params[6],
-                command,
-                target_system: self.config.autopilot_system,
-                target_component: self.config.autopilot_component,
-                confirmation: 0,
-            }));
-    }
-
-    fn request_streams(&mut self) {
-        let us = |hz: f64| (1e6 / hz) as f32;
-        self.command(
-            MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL,
-            [
-                331.0,
-                us(self.config.vehicle_odometry_hz),
-                0.0,
-                0.0,
-                0.0,
-                0.0,
-                0.0,
-            ],
-        );
-        self.command(
-            MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL,
-            [0.0, us(self.config.heartbeat_hz), 0.0, 0.0, 0.0, 0.0, 0.0],
-        );
-        self.command(
-            MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL,
-            [245.0, us(10.0), 0.0, 0.0, 0.0, 0.0, 0.0],
-        );
-        if self.autopilot.ardupilot && self.autopilot.guid_thrust_ok != Some(true) {
-            self.outbox
-                .push(MavMessage::PARAM_REQUEST_READ(PARAM_REQUEST_READ_DATA {
-                    param_index: -1,
-                    target_system: self.config.autopilot_system,
-                    target_component: self.config.autopilot_component,
-                    param_id: "GUID_OPTIONS".into(),
-                }));
-        }
-    }
-
-    fn receive(&mut self, header: MavHeader, message: MavMessage) {
-        if self.tune(&message) {
-            return;
-        }
-        let from_system = header.system_id == u32::from(self.config.autopilot_system);
-        let from_autopilot = from_system && header.component_id == self.config.autopilot_component;
-        let from_tracker = from_system && header.component_id == self.config.load_tracker_component;
-        let wall = self.wall_s();
-        match message {
-            MavMessage::HEARTBEAT(hb) if from_autopilot => self.heartbeat(&hb),
-            MavMessage::ODOMETRY(o) if from_autopilot => {
-                let q = Quat::from_quaternion(nalgebra::Quaternion::new(
-                    o.q[0].into(),
-                    o.q[1].into(),
-                    o.q[2].into(),
-                    o.q[3].into(),
-                ));
-                let v = Vec3::new(o.vx.into(), o.vy.into(), o.vz.into());
-                let velocity_body = if o.child_frame_id == MavFrame::MAV_FRAME_BODY_FRD {
-                    v
-                } else {
-                    q.inverse() * v
-                };
-                let p = Vec3::new(o.x.into(), o.y.into(), o.z.into());
-                if self
-                    .tracker
-                    .vehicle(o.time_usec as f64 * 1e-6, p, velocity_body, q, wall)
-                    .is_err()
-                {
-                    self.report.rejected_states += 1;
-                    self.health.dropped += 1;
-                } else {
-                    self.health.vehicle_samples += 1;
-                }
-            }
-            MavMessage::ODOMETRY(o) if from_tracker => {
-                let p = Vec3::new(o.x.into(), o.y.into(), o.z.into());
-                let v = Vec3::new(o.vx.into(), o.vy.into(), o.vz.into());
-                match self.tracker.load(o.time_usec as f64 * 1e-6, p, v) {
-                    Ok(()) => {
-                        self.health.load_samples += 1;
-                        let arrived = Instant::now();
-                        self.control_step();
-                        self.health.worst_turnaround_s = self
-                            .health
-                            .worst_turnaround_s
-                            .max(arrived.elapsed().as_secs_f64());
-                    }
-                    Err(_) => {
-                        self.report.rejected_states += 1;
-                        self.health.dropped += 1;
-                    }
-                }
-            }
-            MavMessage::EXTENDED_SYS_STATE(s) if from_autopilot => {
-                self.autopilot.in_air = s.landed_state == MavLandedState::MAV_LANDED_STATE_IN_AIR
-            }
-            MavMessage::PARAM_VALUE(p) if from_autopilot => {
-                if crate::wire::text(&p.param_id) == "GUID_OPTIONS" {
-                    let ok = (p.param_value as u32) & 8 != 0;
-                    self.autopilot.guid_thrust_ok = Some(ok);
-                    if ok {
-                        tracing::info!(
-                            "ArduPilot GUID_OPTIONS = {}: thrust as thrust",
-                            p.param_value
-                        );
-                    } else {
-                        tracing::error!("ArduPilot GUID_OPTIONS = {} lacks bit 3 (8): SET_ATTITUDE_TARGET thrust would be a climb rate. Refusing to fly; set GUID_OPTIONS 8.", p.param_value);
-                    }
-                }
-            }
-            MavMessage::STATUSTEXT(t) if from_autopilot => {
-                tracing::info!(text = crate::wire::text(&t.text), "autopilot says")
-            }
-            MavMessage::COMMAND_LONG(c)
-                if c.target_component == self.config.component_id
-                    && c.command == REARM_AUTO_ENGAGE =>
-            {
-                self.auto_engage_spent = false;
-                tracing::info!("automatic engagement re-armed by the operator");
-            }
-            _ if from_autopilot || from_tracker => {}
-            _ => {
-                self.report.foreign_messages += 1;
-                self.health.dropped += 1;
-            }
-        }
-    }
-
-    /// The parameter protocol on the bridge's own component. Returns whether the message was one.
-    fn tune(&mut self, message: &MavMessage) -> bool {
-        let ours = |system: u8, component: u8| {
-            system == self.config.autopilot_system && component == self.config.component_id
-        };
-        match message {
-            MavMessage::PARAM_REQUEST_LIST(r) if ours(r.target_system, r.target_component) => {
-                for i in 0..tuning::PARAMS.len() {
-                    self.param_value(i);
-                }
-            }
-            MavMessage::PARAM_REQUEST_READ(r) if ours(r.target_system, r.target_component) => {
-                let name = crate::wire::text(&r.param_id);
-                let index = if r.param_index >= 0 {
-                    Some(r.param_index as usize)
-                } else {
-                    tuning::index_of(&name)
-                };
-                if let Some(i) = index.filter(|&i| i < tuning::PARAMS.len()) {
-                    self.param_value(i);
-                }
-            }
-            MavMessage::PARAM_SET(p) if ours(p.target_system, p.target_component) => {
-                let name = crate::wire::text(&p.param_id);
-                let Some(i) = tuning::index_of(&name) else {
-                    tracing::warn!("PARAM_SET of unknown parameter {name}");
-                    return true;
-                };
-                let candidate = tuning::with(self.controller.config(), i, f64::from(p.param_value));
-                match self.controller.retune(candidate) {
-                    Ok(()) => {
-                        tracing::info!("{name} = {} (tuned)", p.param_value);
-                        self.save_tuning();
-                    }
-                    Err(e) => {
-                        tracing::warn!(
-                            "{name} = {} refused: {e}; keeping the old value",
-                            p.param_value
-                        );
-                        self.statustext(&format!("{name} refused: out of range"));
-                    }
-                }
-                // Either way, answer with the value in force.
-                self.param_value(i);
-            }
-            _ => return false,
-        }
-        true
-    }
-
-    fn param_value(&mut self, index: usize) {
-        let (name, get, _) = tuning::PARAMS[index];
-        self.outbox.push(MavMessage::PARAM_VALUE(PARAM_VALUE_DATA {
-            param_value: get(self.controller.config()) as f32,
-            param_count: tuning::PARAMS.len() as u16,
-            param_index: index as u16,
-            param_id: name.into(),
-            param_type: MavParamType::MAV_PARAM_TYPE_REAL32,
-        }));
-    }
-
-    fn save_tuning(&self) {
-        let Some(path) = &self.config.tuning_file else {
-            return;
-        };
-        if let Some(dir) = path.parent() {
-            let _ = std::fs::create_dir_all(dir);
-        }
-        if let Err(e) = std::fs::write(path, tuning::to_toml(self.controller.config())) {
-            tracing::warn!(file = %path.display(), "could not write the tuning file: {e}");
-        }
-    }
-
-    fn statustext(&mut self, text: &str) {
-        let text: String = text.chars().take(50).collect();
-        self.outbox.push(MavMessage::STATUSTEXT(STATUSTEXT_DATA {
-            severity: MavSeverity::MAV_SEVERITY_WARNING,
-            text: text.as_str().into(),
-            ..Default::default()
-        }));
-    }
-
-    fn heartbeat(&mut self, hb: &HEARTBEAT_DATA) {
-        let first = !self.autopilot.seen;
-        self.autopilot.seen = true;
-        self.autopilot.ardupilot = hb.autopilot == MavAutopilot::MAV_AUTOPILOT_ARDUPILOTMEGA;
-        self.autopilot.armed = hb
-            .base_mode
-            .contains(MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED);
-        let external = if self.autopilot.ardupilot {
-            hb.custom_mode == 4
-        } else {
-            (hb.custom_mode >> 16) & 0xFF == 6
-        };
-        if first {
-            tracing::info!(ardupilot = self.autopilot.ardupilot, "autopilot found");
-            self.request_streams();
-        }
-        if self.autopilot.external && !external {
-            // The pilot or the autopilot took control back: passive at once, never re-request.
-            self.report.disengagements += 1;
-            self.auto_engage_spent = true;
-            self.origin = None;
-            self.controller.reset();
-            tracing::warn!("autopilot left OFFBOARD/GUIDED: bridge passive");
-        }
-        if !self.autopilot.external && external {
-            self.report.engaged_once = true;
-            tracing::info!("autopilot engaged the bridge");
-        }
-        self.autopilot.external = external;
-    }
-
-    /// When the load stream has gone quiet, the supervisor still decides (so that staleness leads to
-    /// a hold), but the controller does not step: its estimator and filter integrate only real samples.
-    fn watchdog(&mut self) {
-        let Some(now) = self.tracker.now_s(self.wall_s()) else {
-            return;
-        };
-        if !self.last_step_s.is_some_and(|last| now - last > 0.02) {
-            return;
-        }
-        let ages = self.tracker.ages(now);
-        let health = Health {
-            vehicle_age_s: ages.vehicle_s,
-            load_age_s: ages.load_s,
-            tension_n: None,
-            step_ok: true,
-            cable_plausible: true,
-        };
-        match self.supervisor.decide(now, &health) {
-            Decision::Fly => {}
-            Decision::Hold(reason) if self.may_send() => {
-                self.report.hold_setpoints += 1;
-                let sp = self.hold_setpoint();
-                self.send_setpoint(now, &sp, &format!("hold: {}", reason.text()));
-            }
-            Decision::Hold(_) => {}
-            Decision::Silent(reason) => tracing::debug!("silent: {}", reason.text()),
-        }
-    }
-
-    /// Whether the autopilot flies the bridge's setpoints now. ArduPilot takes off in GUIDED on its own
-    /// (NAV_TAKEOFF); its GUIDED becomes the bridge's only once the vehicle is in the air.
-    fn engaged(&self) -> bool {
-        self.autopilot.external
-            && self.autopilot.armed
-            && (!self.autopilot.ardupilot || self.autopilot.in_air)
-    }
-
-    /// PX4 wants the stream before OFFBOARD; ArduPilot acts on any attitude target in GUIDED, so it gets
-    /// none until engaged, and none at all unless GUID_OPTIONS makes thrust a thrust.
-    fn may_send(&mut self) -> bool {
-        // Nothing before the autopilot has said who it is: its flavour decides what a setpoint means.
-        if !self.autopilot.seen {
-            return false;
-        }
-        if !self.autopilot.ardupilot {
-            return true;
-        }
-        if self.autopilot.guid_thrust_ok != Some(true) {
-            if !self.refused_logged {
-                self.refused_logged = true;
-                tracing::error!(
-                    "ArduPilot: GUID_OPTIONS bit 3 not confirmed; no setpoints are sent"
-                );
-            }
-            return false;
-        }
-        self.engaged()
-    }
-
-    fn reference(&mut self, now: f64, load_position: Vec3) -> FlatReference {
-        let yaw = self.tracker.yaw_rad();
-        let (origin, t0) = *self.origin.get_or_insert((load_position, now));
-        match self.config.reference {
-            ReferenceKind::Hold => FlatReference::hold(origin, yaw),
-            ReferenceKind::Scenario => {
-                let r = self.scenario.reference;
-                let mut sample = r.sample(now - t0);
-                sample.position_ned_m += origin - Vec3::from(r.center_ned_m);
-                sample
-            }
-        }
-    }
-
-    /// One control step, on a fresh load sample, timed by the sample's own stamp (so dt is the
-    /// tracker's period, not the link's jitter).
-    fn control_step(&mut self) {
-        let Some(now) = self.tracker.load_time_s() else {
-            return;
-        };
-        let dt = self
-            .last_step_s
-            .map_or(0.01, |last| (now - last).clamp(1e-4, 0.1));
-        self.last_step_s = Some(now);
-        self.report.control_steps += 1;
-        let ages = self.tracker.ages(now);
-        if !self.engaged() {
-            // Passive: start from scratch every step, so that engagement is bumpless and holds the load.
-            self.controller.reset();
-            self.origin = None;
-        }
-        let measurement = self.tracker.measurement();
-        let params = self.scenario.controller.system;
-        let mut step = None;
-        let mut cable_plausible = true;
-        let mut tension = None;
-        let mut reference_position = None;
-        if let Some(m) = &measurement {
-            let distance = (m.load_position_ned_m - m.vehicle_position_ned_m).norm();
-            cable_plausible = (distance - params.cable_length_m).abs()
-                <= self.config.failsafe.cable_length_tolerance_m;
-            let reference = self.reference(now, m.load_position_ned_m);
-            reference_position = Some(reference.position_ned_m);
-            match self.controller.step(m, &reference, dt) {
-                Ok(out) => {
-                    let body_z = m.vehicle_attitude * Vec3::z();
-                    let force = out.force_estimate_ned_n;
-                    tension = Some(
-                        CableMap::new(&params, &out.load, force.as_ref())
-                            .tension_n(&(body_z * out.thrust_believed_n)),
-                    );
-                    let too_big =
-                        force.is_some_and(|f| f.norm() > self.config.failsafe.max_force_estimate_n);
-                    if too_big != self.frozen {
-                        self.frozen = too_big;
-                        self.controller.set_admittance_frozen(too_big);
-                        tracing::warn!(
-                            frozen = too_big,
-                            "force estimate bound: admittance filter {}",
-                            if too_big { "frozen" } else { "released" }
-                        );
-                    }
-                    step = Some(out);
-                }
-                Err(e) => {
-                    self.report.rejected_steps += 1;
-                    tracing::warn!("control step rejected: {e}");
-                }
-            }
-        }
-        let health = Health {
-            vehicle_age_s: ages.vehicle_s,
-            load_age_s: ages.load_s,
-            tension_n: tension,
-            step_ok: step.is_some(),
-            cable_plausible,
-        };
-        let decision = self.supervisor.decide(now, &health);
-        if !self.may_send() {
-            return;
-        }
-        let (setpoint, mode) = match decision {
-            Decision::Fly => match step.as_ref() {
-                Some(out) => (
-                    out.setpoint,
-                    if self.engaged() { "engaged" } else { "passive" }.to_string(),
-                ),
-                None => return,
-            },
-            Decision::Hold(reason) => {
-                self.report.hold_setpoints += 1;
-                if reason == HoldReason::BadStep {
-                    match self.last_safe {
-                        Some(sp) => (sp, format!("hold: {}", reason.text())),
-                        None => (self.hold_setpoint(), format!("hold: {}", reason.text())),
-                    }
-                } else {
-                    (self.hold_setpoint(), format!("hold: {}", reason.text()))
-                }
-            }
-            Decision::Silent(reason) => {
-                tracing::debug!("silent: {}", reason.text());
-                return;
-            }
-        };
-        if decision == Decision::Fly {
-            self.last_safe = Some(setpoint);
-        }
-        self.send_setpoint(now, &setpoint, &mode);
-        if let (Some(m), Some(out), Some(reference)) = (&measurement, &step, &reference_position) {
-            self.log_state(now, m, out, reference, tension.unwrap_or(0.0), &mode);
-        }
-        if self.config.engage == Engage::Auto
-            && !self.auto_engage_spent
-            && !self.autopilot.external
-            && self.autopilot.armed
-            && self.autopilot.in_air
-            && decision == Decision::Fly
-        {
-            self.auto_engage_spent = true;
-            // ArduPilot's GUIDED is mode 4; PX4's OFFBOARD is main mode 6.
-            let number = if self.autopilot.ardupilot { 4.0 } else { 6.0 };
-            tracing::info!("requesting OFFBOARD/GUIDED (engage = auto)");
-            self.command(
-                MavCmd::MAV_CMD_DO_SET_MODE,
-                [1.0, number, 0.0, 0.0, 0.0, 0.0, 0.0],
-            );
-        }
-    }
-
-    /// Level at the current heading, hover thrust for vehicle and load.
-    fn hold_setpoint(&self) -> AttitudeSetpoint {
-        let p = self.scenario.controller.system;
-        AttitudeSetpoint::level(self.tracker.yaw_rad(), p.total_mass_kg() * p.gravity_mps2)
-    }
-
-    fn send_setpoint(&mut self, now: f64, sp: &AttitudeSetpoint, mode: &str) {
-        let q = sp.attitude.quaternion();
-        let thrust = self.config.thrust_curve.normalized(sp.thrust_n);
-        // The last guard: nothing non-finite, non-unit or out of range ever leaves.
-        let values = [q.w, q.i, q.j, q.k, thrust];
-        if !values.iter().all(|x| x.is_finite())
-            || (q.norm() - 1.0).abs() > 1e-6
-            || !(0.0..=1.0).contains(&thrust)
-        {
-            self.report.rejected_steps += 1;
-            return;
-        }
-        let message = MavMessage::SET_ATTITUDE_TARGET(SET_ATTITUDE_TARGET_DATA {
-            time_boot_ms: (now * 1e3) as u32,
-            q: [q.w as f32, q.i as f32, q.j as f32, q.k as f32],
-            thrust: thrust as f32,
-            target_system: self.config.autopilot_system,
-            target_component: self.config.autopilot_component,
-            type_mask: AttitudeTargetTypemask::ATTITUDE_TARGET_TYPEMASK_BODY_ROLL_RATE_IGNORE
-                | AttitudeTargetTypemask::ATTITUDE_TARGET_TYPEMASK_BODY_PITCH_RATE_IGNORE
-                | AttitudeTargetTypemask::ATTITUDE_TARGET_TYPEMASK_BODY_YAW_RATE_IGNORE,
-            ..Default::default()
-        });
-        self.outbox.push(message);
-        self.report.setpoints_sent += 1;
-        if let Some(tx) = &self.logs {
-            let _ = tx.send(LogLine::Setpoint(SetpointRow {
-                wall_time_s: self.started.elapsed().as_secs_f64(),
-                autopilot_time_s: now,
-                q_w: q.w,
-                q_x: q.i,
-                q_y: q.j,
-                q_z: q.k,
-                thrust_normalized: thrust,
-                thrust_n: sp.thrust_n,
-                mode: mode.to_string(),
-            }));
-        }
-    }
-
-    fn log_state(
-        &mut self,
-        now: f64,
-        m: &slungload_core::Measurement,
-        out: &slungload_core::StepOutput,
-        reference: &Vec3,
-        tension_n: f64,
-        mode: &str,
-    ) {
-        let Some(tx) = &self.logs else { return };
-        let load: &LoadState = &out.load;
-        let row = Row::from(RowParts {
-            t: now,
-            load_position: &m.load_position_ned_m,
-            load_velocity: &m.load_velocity_ned_mps,
-            vehicle_position: &m.vehicle_position_ned_m,
-            vehicle_velocity: &m.vehicle_velocity_ned_mps,
-            cable_dir: &load.cable_dir_ned,
-            cable_rate: &load.cable_rate_ned_radps,
-            attitude: &m.vehicle_attitude,
-            reference: Some(reference),
-            desired: Some(&out.desired.position_ned_m),
-            force_true: None,
-            force_estimate: out.force_estimate_ned_n.as_ref(),
-            thrust_n: out.thrust_believed_n,
-            setpoint_attitude: &out.setpoint.attitude,
-            setpoint_thrust_n: out.setpoint.thrust_n,
-            tension_n,
-            mode,
-            cable_dir_desired: Some(&out.cable_dir_desired_ned),
-            saturated: out.setpoint.saturated,
-        });
-        let _ = tx.send(LogLine::State(Box::new(row)));
-    }
 }
