@@ -15,7 +15,42 @@ pub struct Frame {
     pub header: MavHeader,
     /// The message.
     pub message: MavMessage,
+    /// Whether it carried a MAVLink 2 signature. A connection set up with a key has checked it; a
+    /// frame whose signature did not verify never gets this far.
+    pub signed: bool,
 }
+
+impl Frame {
+    /// An unsigned frame.
+    pub fn unsigned(header: MavHeader, message: MavMessage) -> Self {
+        Self {
+            header,
+            message,
+            signed: false,
+        }
+    }
+
+    /// Parses a raw frame whose CRC (and signature, if any) the reader has checked.
+    pub fn from_raw(raw: &MAVLinkMessageRaw) -> Result<Self, mavlink::error::ParserError> {
+        let message = MavMessage::parse(raw.version(), raw.message_id(), raw.payload())?;
+        let signed = match raw {
+            MAVLinkMessageRaw::V1(_) => false,
+            MAVLinkMessageRaw::V2(m) => m.incompatibility_flags() & MAVLINK_IFLAG_SIGNED != 0,
+        };
+        Ok(Self {
+            header: MavHeader {
+                system_id: raw.system_id(),
+                component_id: raw.component_id(),
+                sequence: raw.sequence(),
+            },
+            message,
+            signed,
+        })
+    }
+}
+
+/// MAVLink 2's incompatibility flag of a signed frame.
+const MAVLINK_IFLAG_SIGNED: u8 = 0x01;
 
 /// What a datagram held.
 #[derive(Debug, Default)]
@@ -49,15 +84,8 @@ pub fn decode(datagram: &[u8]) -> Decoded {
             MAVLinkMessageRaw::V1(m) => m.raw_bytes().len(),
             MAVLinkMessageRaw::V2(m) => m.raw_bytes().len(),
         };
-        match MavMessage::parse(raw.version(), raw.message_id(), raw.payload()) {
-            Ok(message) => out.frames.push(Frame {
-                header: MavHeader {
-                    system_id: raw.system_id(),
-                    component_id: raw.component_id(),
-                    sequence: raw.sequence(),
-                },
-                message,
-            }),
+        match Frame::from_raw(&raw) {
+            Ok(frame) => out.frames.push(frame),
             Err(_) => out.malformed += 1,
         }
     }
@@ -70,6 +98,23 @@ pub fn encode(header: &MavHeader, message: &MavMessage) -> Vec<u8> {
     let mut bytes = Vec::with_capacity(64);
     // Writing into a Vec cannot fail for a message of the dialect.
     let _ = mavlink::write_versioned_msg(&mut bytes, MavlinkVersion::V2, *header, message);
+    bytes
+}
+
+/// Serializes one MAVLink 2 frame, signed with `signing`'s key (as a GCS that shares the key would).
+pub fn encode_signed(
+    header: &MavHeader,
+    message: &MavMessage,
+    signing: &mavlink::SigningData,
+) -> Vec<u8> {
+    let mut bytes = Vec::with_capacity(80);
+    let _ = mavlink::write_versioned_msg_signed(
+        &mut bytes,
+        MavlinkVersion::V2,
+        *header,
+        message,
+        Some(signing),
+    );
     bytes
 }
 

@@ -305,6 +305,136 @@ async fn ardupilot_without_guid_options_gets_no_setpoint() {
     assert_eq!(sitl.stop().await.accepted_setpoints, 0);
 }
 
+/// A UDP port that was free a moment ago, and its loopback address.
+fn free_port() -> (u16, std::net::SocketAddr) {
+    let port = std::net::UdpSocket::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port();
+    (port, format!("127.0.0.1:{port}").parse().unwrap())
+}
+
+/// The next PARAM_VALUE of `name` the bridge sends, and whether it came signed, resending `request`
+/// until it answers.
+async fn answer(
+    socket: &tokio::net::UdpSocket,
+    to: std::net::SocketAddr,
+    request: &[u8],
+    name: &str,
+) -> (f32, bool) {
+    let mut buf = vec![0u8; 4096];
+    for _ in 0..50 {
+        socket.send_to(request, to).await.unwrap();
+        while let Ok(Ok((n, _))) =
+            tokio::time::timeout(Duration::from_millis(100), socket.recv_from(&mut buf)).await
+        {
+            for f in wire::decode(&buf[..n]).frames {
+                if let MavMessage::PARAM_VALUE(p) = f.message {
+                    if slungload::wire::text(&p.param_id) == name {
+                        return (p.param_value, f.signed);
+                    }
+                }
+            }
+        }
+    }
+    panic!("no PARAM_VALUE for {name}");
+}
+
+fn param_set(name: &str, value: f32) -> MavMessage {
+    MavMessage::PARAM_SET(PARAM_SET_DATA {
+        param_value: value,
+        target_system: 1,
+        target_component: 191,
+        param_id: name.into(),
+        param_type: MavParamType::MAV_PARAM_TYPE_REAL32,
+    })
+}
+
+/// With a signing key in the config, unsigned PARAM_SET and commands addressed to the bridge are
+/// refused, signed ones with the same key are taken, a replayed signed frame is refused, and what the
+/// bridge sends is signed.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn signing_refuses_unsigned_changes() {
+    let signing = bridge::config::Signing {
+        key_hex: None,
+        passphrase: Some("slungload e2e".into()),
+        link_id: 3,
+    };
+    let key = signing.key().unwrap();
+    let mut config = BridgeConfig::built_in(false);
+    let (port, to) = free_port();
+    config.link = format!("udpin:127.0.0.1:{port}");
+    config.log_dir = None;
+    config.tuning_file = None;
+    config.signing = Some(signing);
+    let (stop, stopped) = tokio::sync::oneshot::channel::<()>();
+    let task = tokio::spawn(bridge::run(config, async {
+        let _ = stopped.await;
+    }));
+    let socket = tokio::net::UdpSocket::bind("127.0.0.1:0").await.unwrap();
+    let gcs = mavlink::SigningData::from_config(mavlink::SigningConfig::new(key, 7, true, false));
+    let header = wire::header(255, 190, 0);
+    let read = wire::encode(
+        &header,
+        &MavMessage::PARAM_REQUEST_READ(PARAM_REQUEST_READ_DATA {
+            param_index: -1,
+            target_system: 1,
+            target_component: 191,
+            param_id: "SL_ADM_K".into(),
+        }),
+    );
+    let (before, signed) = answer(&socket, to, &read, "SL_ADM_K").await;
+    assert!(signed, "the bridge signs what it sends");
+
+    // Unsigned: refused, whatever is asked.
+    for _ in 0..5 {
+        let unsigned = wire::encode(&header, &param_set("SL_ADM_K", before + 4.0));
+        socket.send_to(&unsigned, to).await.unwrap();
+        let command = wire::encode(
+            &header,
+            &MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
+                command: bridge::REARM_AUTO_ENGAGE,
+                target_system: 1,
+                target_component: 191,
+                ..Default::default()
+            }),
+        );
+        socket.send_to(&command, to).await.unwrap();
+    }
+    assert_eq!(answer(&socket, to, &read, "SL_ADM_K").await.0, before);
+
+    // Signed with the shared key: taken. Replayed: refused.
+    let first = wire::encode_signed(&header, &param_set("SL_ADM_K", before + 4.0), &gcs);
+    assert!(wire::decode(&first).frames[0].signed);
+    assert_eq!(
+        answer(&socket, to, &first, "SL_ADM_K").await.0,
+        before + 4.0
+    );
+    let second = wire::encode_signed(&header, &param_set("SL_ADM_K", before + 5.0), &gcs);
+    assert_eq!(
+        answer(&socket, to, &second, "SL_ADM_K").await.0,
+        before + 5.0
+    );
+    socket.send_to(&first, to).await.unwrap();
+    assert_eq!(
+        answer(&socket, to, &read, "SL_ADM_K").await.0,
+        before + 5.0,
+        "a replayed signed frame is refused"
+    );
+
+    // Signed with another key: refused.
+    let other =
+        mavlink::SigningData::from_config(mavlink::SigningConfig::new([9u8; 32], 7, true, false));
+    let forged = wire::encode_signed(&header, &param_set("SL_ADM_K", 1.0), &other);
+    socket.send_to(&forged, to).await.unwrap();
+    assert_eq!(answer(&socket, to, &read, "SL_ADM_K").await.0, before + 5.0);
+
+    let _ = stop.send(());
+    let report = task.await.unwrap().unwrap();
+    assert!(report.unsigned_refused >= 10, "{report:?}");
+}
+
 /// Live tuning over the parameter protocol on component 191: in-range values take, out-of-range ones
 /// are refused and the old value kept, and what was tuned is written back and read at the next start.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -324,49 +454,12 @@ async fn parameters_tune_the_core_and_persist() {
     };
     let socket = tokio::net::UdpSocket::bind("127.0.0.1:0").await.unwrap();
     let frame = |m: MavMessage| wire::encode(&wire::header(255, 190, 0), &m);
-    let set = |value: f32| {
-        frame(MavMessage::PARAM_SET(PARAM_SET_DATA {
-            param_value: value,
-            target_system: 1,
-            target_component: 191,
-            param_id: "SL_ADM_K".into(),
-            param_type: MavParamType::MAV_PARAM_TYPE_REAL32,
-        }))
-    };
-    // The next PARAM_VALUE of `name` the bridge sends, resending `request` until it answers.
-    async fn answer(
-        socket: &tokio::net::UdpSocket,
-        to: std::net::SocketAddr,
-        request: &[u8],
-        name: &str,
-    ) -> f32 {
-        let mut buf = vec![0u8; 4096];
-        for _ in 0..50 {
-            socket.send_to(request, to).await.unwrap();
-            while let Ok(Ok((n, _))) =
-                tokio::time::timeout(Duration::from_millis(100), socket.recv_from(&mut buf)).await
-            {
-                for f in wire::decode(&buf[..n]).frames {
-                    if let MavMessage::PARAM_VALUE(p) = f.message {
-                        if slungload::wire::text(&p.param_id) == name {
-                            return p.param_value;
-                        }
-                    }
-                }
-            }
-        }
-        panic!("no PARAM_VALUE for {name}");
-    }
-    let port = std::net::UdpSocket::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port();
-    let to: std::net::SocketAddr = format!("127.0.0.1:{port}").parse().unwrap();
+    let set = |value: f32| frame(param_set("SL_ADM_K", value));
+    let (port, to) = free_port();
     let (stop, task) = start(port);
-    assert_eq!(answer(&socket, to, &set(8.0), "SL_ADM_K").await, 8.0);
+    assert_eq!(answer(&socket, to, &set(8.0), "SL_ADM_K").await.0, 8.0);
     assert_eq!(
-        answer(&socket, to, &set(-1.0), "SL_ADM_K").await,
+        answer(&socket, to, &set(-1.0), "SL_ADM_K").await.0,
         8.0,
         "a negative stiffness is refused"
     );
@@ -374,7 +467,7 @@ async fn parameters_tune_the_core_and_persist() {
         target_system: 1,
         target_component: 191,
     }));
-    assert!((answer(&socket, to, &list, "SL_TILT_MAX").await - 35.0).abs() < 1e-3);
+    assert!((answer(&socket, to, &list, "SL_TILT_MAX").await.0 - 35.0).abs() < 1e-3);
     let _ = stop.send(());
     task.await.unwrap().unwrap();
     assert!(std::fs::read_to_string(&tuning_file)
@@ -382,12 +475,7 @@ async fn parameters_tune_the_core_and_persist() {
         .contains("SL_ADM_K = 8.0"));
 
     // A new bridge reads the tuned value back.
-    let port = std::net::UdpSocket::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port();
-    let to: std::net::SocketAddr = format!("127.0.0.1:{port}").parse().unwrap();
+    let (port, to) = free_port();
     let (stop, task) = start(port);
     let read = frame(MavMessage::PARAM_REQUEST_READ(PARAM_REQUEST_READ_DATA {
         param_index: -1,
@@ -395,7 +483,7 @@ async fn parameters_tune_the_core_and_persist() {
         target_component: 191,
         param_id: "SL_ADM_K".into(),
     }));
-    assert_eq!(answer(&socket, to, &read, "SL_ADM_K").await, 8.0);
+    assert_eq!(answer(&socket, to, &read, "SL_ADM_K").await.0, 8.0);
     let _ = stop.send(());
     task.await.unwrap().unwrap();
 }

@@ -45,6 +45,59 @@ pub struct Failsafe {
     pub cable_length_tolerance_m: f64,
 }
 
+/// MAVLink 2 signing (https://mavlink.io/en/guide/message_signing.html): the bridge signs what it
+/// sends, checks the signatures of what it receives, and refuses unsigned PARAM_SET and COMMAND_LONG /
+/// COMMAND_INT addressed to it. Telemetry may come unsigned (an autopilot without a key still flies).
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Signing {
+    /// The 32-byte secret key as 64 hex digits; or else:
+    #[serde(default)]
+    pub key_hex: Option<String>,
+    /// A passphrase whose SHA-256 is the key, as MAVProxy's `signing setup` and QGroundControl make it.
+    #[serde(default)]
+    pub passphrase: Option<String>,
+    /// The link id this bridge signs with (0..255).
+    #[serde(default)]
+    pub link_id: u8,
+}
+
+impl Signing {
+    /// The secret key.
+    pub fn key(&self) -> Result<[u8; 32], String> {
+        match (&self.key_hex, &self.passphrase) {
+            (Some(hex), None) => {
+                let hex = hex.trim();
+                if hex.len() != 64 || !hex.is_ascii() {
+                    return Err("signing.key_hex must be 64 hex digits (32 bytes)".into());
+                }
+                let mut key = [0u8; 32];
+                for (i, byte) in key.iter_mut().enumerate() {
+                    *byte = u8::from_str_radix(&hex[2 * i..2 * i + 2], 16)
+                        .map_err(|_| "signing.key_hex must be 64 hex digits (32 bytes)")?;
+                }
+                Ok(key)
+            }
+            (None, Some(phrase)) if !phrase.is_empty() => {
+                use sha2::Digest;
+                Ok(sha2::Sha256::digest(phrase.as_bytes()).into())
+            }
+            _ => Err("signing needs exactly one of key_hex and passphrase".into()),
+        }
+    }
+
+    /// The crate's signing setup for one link: sign outgoing, accept unsigned frames (the engine
+    /// decides which of those it refuses), drop frames whose signature fails.
+    pub fn link_config(&self) -> Result<mavlink::SigningConfig, String> {
+        Ok(mavlink::SigningConfig::new(
+            self.key()?,
+            self.link_id,
+            true,
+            true,
+        ))
+    }
+}
+
 /// The bridge's config.
 #[derive(Debug, Clone, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -81,6 +134,9 @@ pub struct BridgeConfig {
     /// Where values tuned over MAVLink are written back, and read from at start (none: not kept).
     #[serde(default)]
     pub tuning_file: Option<PathBuf>,
+    /// MAVLink 2 signing (none: no key, nothing signed, unsigned commands taken).
+    #[serde(default)]
+    pub signing: Option<Signing>,
 }
 
 /// A config that cannot be used.
@@ -149,6 +205,9 @@ impl BridgeConfig {
             return Err(err(
                 "failsafe thresholds and stream rates must be positive".into()
             ));
+        }
+        if let Some(signing) = &c.signing {
+            signing.key().map_err(err)?;
         }
         Ok(c)
     }

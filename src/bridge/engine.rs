@@ -8,8 +8,8 @@ use super::supervisor::{Decision, Health, HoldReason, Supervisor};
 use super::tuning;
 use crate::record::{Row, RowParts};
 use crate::scenario::Scenario;
-use crate::wire::{dialect::*, MavMessage};
-use mavlink::MavHeader;
+use crate::wire::{dialect::*, Frame, MavMessage};
+use mavlink::{MavHeader, Message};
 use serde::Serialize;
 use slungload_core::flat::FlatReference;
 use slungload_core::model::{CableMap, LoadState};
@@ -42,6 +42,10 @@ pub struct BridgeReport {
     pub engaged_once: bool,
     /// Frames dropped because the intake queue was full (a flood).
     pub queue_overflow: u64,
+    /// Unsigned PARAM_SET and commands to the bridge refused because signing is on.
+    pub unsigned_refused: u64,
+    /// Frames with a good CRC whose payload did not parse.
+    pub malformed_frames: u64,
 }
 
 /// One row of `setpoints.csv`.
@@ -258,8 +262,24 @@ impl Engine {
     }
 
     /// One frame from a link, received at `wall_s`.
-    pub fn receive(&mut self, header: MavHeader, message: MavMessage, wall_s: f64) {
+    pub fn receive(&mut self, frame: Frame, wall_s: f64) {
         self.wall_s = wall_s;
+        let Frame {
+            header,
+            message,
+            signed,
+        } = frame;
+        if !signed && self.config.signing.is_some() && self.needs_signature(&message) {
+            self.report.unsigned_refused += 1;
+            self.health.dropped += 1;
+            if self.report.unsigned_refused == 1 {
+                tracing::warn!(
+                    "refused an unsigned {} addressed to the bridge (signing is on); further ones are counted",
+                    message.message_name()
+                );
+            }
+            return;
+        }
         if self.tune(&message) {
             return;
         }
@@ -340,6 +360,21 @@ impl Engine {
                 self.report.foreign_messages += 1;
                 self.health.dropped += 1;
             }
+        }
+    }
+
+    /// With a key set, what changes the bridge must be signed: PARAM_SET and commands addressed to it.
+    /// Reading parameters stays open, as it is on a signed ArduPilot.
+    fn needs_signature(&self, message: &MavMessage) -> bool {
+        let ours = |system: u8, component: u8| {
+            (system == self.config.autopilot_system || system == 0)
+                && component == self.config.component_id
+        };
+        match message {
+            MavMessage::PARAM_SET(p) => ours(p.target_system, p.target_component),
+            MavMessage::COMMAND_LONG(c) => ours(c.target_system, c.target_component),
+            MavMessage::COMMAND_INT(c) => ours(c.target_system, c.target_component),
+            _ => false,
         }
     }
 

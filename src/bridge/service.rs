@@ -6,8 +6,8 @@ use super::config::BridgeConfig;
 use super::engine::{BridgeReport, Engine, LogLine};
 use super::tuning;
 use crate::scenario::Scenario;
-use crate::wire::MavMessage;
-use mavlink::{AsyncMavConnection, MavHeader};
+use crate::wire::{Frame, MavMessage};
+use mavlink::AsyncMavConnection;
 use slungload_core::CompliantController;
 use std::future::Future;
 use std::sync::atomic::{AtomicU64, Ordering};
@@ -43,6 +43,9 @@ pub enum BridgeError {
     /// A log could not be written.
     #[error("log: {0}")]
     Log(String),
+    /// The signing key in the config is not usable.
+    #[error("signing: {0}")]
+    Signing(String),
 }
 
 /// The log queue and its writer thread (which returns the number of setpoint rows written).
@@ -128,9 +131,21 @@ pub async fn run(
             .await
             .map_err(|source| BridgeError::Link { url, source })
     };
-    let main: Arc<Connection> = Arc::new(link(config.link.clone()).await?);
+    let signing = match &config.signing {
+        Some(s) => Some(s.link_config().map_err(BridgeError::Signing)?),
+        None => None,
+    };
+    let link = |url: String| {
+        let signing = signing.clone();
+        async move {
+            let mut conn = link(url).await?;
+            conn.setup_signing(signing);
+            Ok::<_, BridgeError>(Arc::new(conn))
+        }
+    };
+    let main: Arc<Connection> = link(config.link.clone()).await?;
     let load_link: Option<Arc<Connection>> = match &config.load_link {
-        Some(url) => Some(Arc::new(link(url.clone()).await?)),
+        Some(url) => Some(link(url.clone()).await?),
         None => None,
     };
     let (logs, writer) = match spawn_logs(&config)? {
@@ -139,19 +154,26 @@ pub async fn run(
     };
     // Receivers forward frames to the engine; frames the crate cannot parse are its drops, and frames
     // that find the queue full are counted here.
-    let (tx, mut rx) = mpsc::channel::<(MavHeader, MavMessage)>(INTAKE_QUEUE);
+    let (tx, mut rx) = mpsc::channel::<Frame>(INTAKE_QUEUE);
     let overflow = Arc::new(AtomicU64::new(0));
+    let malformed = Arc::new(AtomicU64::new(0));
     for conn in std::iter::once(main.clone()).chain(load_link.iter().cloned()) {
-        let (tx, overflow) = (tx.clone(), overflow.clone());
+        let (tx, overflow, malformed) = (tx.clone(), overflow.clone(), malformed.clone());
         tokio::spawn(async move {
             loop {
-                match conn.recv().await {
-                    Ok(frame) => match tx.try_send(frame) {
-                        Ok(()) => {}
-                        Err(mpsc::error::TrySendError::Full(_)) => {
-                            overflow.fetch_add(1, Ordering::Relaxed);
+                // Raw first: the crate has checked CRC and signature; whether it was signed is kept.
+                match conn.recv_raw().await {
+                    Ok(raw) => match Frame::from_raw(&raw) {
+                        Ok(frame) => match tx.try_send(frame) {
+                            Ok(()) => {}
+                            Err(mpsc::error::TrySendError::Full(_)) => {
+                                overflow.fetch_add(1, Ordering::Relaxed);
+                            }
+                            Err(mpsc::error::TrySendError::Closed(_)) => break,
+                        },
+                        Err(_) => {
+                            malformed.fetch_add(1, Ordering::Relaxed);
                         }
-                        Err(mpsc::error::TrySendError::Closed(_)) => break,
                     },
                     Err(mavlink::error::MessageReadError::Io(e))
                         if e.kind() != std::io::ErrorKind::WouldBlock
@@ -182,9 +204,9 @@ pub async fn run(
             biased;
             _ = &mut shutdown => break,
             frame = rx.recv() => match frame {
-                Some((header, message)) => {
+                Some(frame) => {
                     let arrived = Instant::now();
-                    engine.receive(header, message, wall_s());
+                    engine.receive(frame, wall_s());
                     worst_turnaround_s = worst_turnaround_s.max(arrived.elapsed().as_secs_f64());
                 }
                 None => break,
@@ -201,6 +223,7 @@ pub async fn run(
                         load_hz = h.load_samples as f64 / health_period_s,
                         dropped = h.dropped,
                         queue_overflow = overflow.load(Ordering::Relaxed),
+                        malformed = malformed.load(Ordering::Relaxed),
                         worst_turnaround_us = (worst_turnaround_s * 1e6).round(),
                         sent = r.setpoints_sent,
                         holds = r.hold_setpoints,
@@ -226,6 +249,7 @@ pub async fn run(
     }
     let mut report = engine.report().clone();
     report.queue_overflow = overflow.load(Ordering::Relaxed);
+    report.malformed_frames = malformed.load(Ordering::Relaxed);
     drop(logs);
     if let Some(handle) = writer {
         report.setpoint_rows = handle
