@@ -2,6 +2,7 @@
 
 mod common;
 
+use slungload::bridge::config::LoadClock;
 use slungload::bridge::{self, BridgeConfig};
 use slungload::demo::{self, DemoOptions};
 use slungload::output;
@@ -32,7 +33,7 @@ fn setpoints(path: &std::path::Path) -> Vec<SetpointRow> {
 /// Flies the demo in `flavor` and checks it: the paper figures on the SITL's ground truth (tracking
 /// within 1.5x of its bound for the link's latency, compliance and estimation within theirs), every
 /// setpoint logged and sane, and the pilot's hand-back obeyed at once and for good.
-async fn fly_and_check_the_paper_flight(flavor: Flavor) {
+async fn fly_and_check_the_paper_flight(flavor: Flavor, load_clock: LoadClock) {
     let out = tempfile::tempdir().unwrap();
     let options = DemoOptions {
         speedup: 10.0,
@@ -40,7 +41,13 @@ async fn fly_and_check_the_paper_flight(flavor: Flavor) {
         fly_s: 30.0,
         flavor,
     };
-    let summary = demo::run(options).await.unwrap();
+    let (mut sitl, mut bridge) = demo::default_configs(flavor).unwrap();
+    if load_clock == LoadClock::Own {
+        // A motion-capture PC whose clock has run 1000 s longer than the autopilot's.
+        sitl.load_tracker_clock_offset_s = 1000.0;
+    }
+    bridge.load_clock = load_clock;
+    let summary = demo::run_with(options, sitl, bridge).await.unwrap();
     assert!(
         summary.tracking_rms_m <= 1.5 * 0.10,
         "{flavor:?}: tracking RMS {} m",
@@ -99,13 +106,14 @@ async fn fly_and_check_the_paper_flight(flavor: Flavor) {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn paper_flight_through_the_wire_px4() {
-    fly_and_check_the_paper_flight(Flavor::Px4).await;
+    fly_and_check_the_paper_flight(Flavor::Px4, LoadClock::Autopilot).await;
 }
 
-/// The same flight against the SITL's ArduPilot flavour, in GUIDED with GUID_OPTIONS 8.
+/// The same flight against the SITL's ArduPilot flavour, in GUIDED with GUID_OPTIONS 8; the load
+/// tracker stamps with a clock of its own, which the bridge maps onto the autopilot's by TIMESYNC.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn paper_flight_through_the_wire_ardupilot() {
-    fly_and_check_the_paper_flight(Flavor::Ardupilot).await;
+    fly_and_check_the_paper_flight(Flavor::Ardupilot, LoadClock::Own).await;
 }
 
 /// Kill the load tracker in flight: the hold begins within 100 ms after the 200 ms timeout, lasts

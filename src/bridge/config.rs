@@ -25,6 +25,18 @@ pub enum ReferenceKind {
     Scenario,
 }
 
+/// Whose clock stamps the load tracker's ODOMETRY.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum LoadClock {
+    /// The autopilot's (the tracker runs on the vehicle, or relays through it) (default).
+    #[default]
+    Autopilot,
+    /// Its own (a motion-capture computer): the bridge synchronizes with it by TIMESYNC, and maps
+    /// its stamps onto the autopilot's clock; samples are refused until both clocks are measured.
+    Own,
+}
+
 /// The failsafe thresholds.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -112,6 +124,9 @@ pub struct BridgeConfig {
     pub autopilot_component: u8,
     /// The load tracker's component id (same system).
     pub load_tracker_component: u8,
+    /// Whose clock stamps the load tracker's samples.
+    #[serde(default)]
+    pub load_clock: LoadClock,
     /// This bridge's component id (MAV_COMP_ID_ONBOARD_COMPUTER).
     pub component_id: u8,
     /// Scenario with the control core's config and the reference.

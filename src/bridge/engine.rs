@@ -16,6 +16,9 @@ use slungload_core::model::{CableMap, LoadState};
 use slungload_core::setpoint::AttitudeSetpoint;
 use slungload_core::{CompliantController, Quat, Vec3};
 
+/// How often the bridge measures the autopilot's (and an own-clock tracker's) clock, wall s.
+const TIMESYNC_PERIOD_S: f64 = 0.2;
+
 /// MAV_CMD_USER_2 to the bridge re-arms automatic engagement after a pilot took control back.
 pub const REARM_AUTO_ENGAGE: MavCmd = MavCmd::MAV_CMD_USER_2;
 
@@ -111,6 +114,7 @@ pub struct Engine {
     outbox: Vec<MavMessage>,
     next_heartbeat_s: f64,
     next_request_s: f64,
+    next_timesync_s: f64,
     refused_logged: bool,
     health: LinkHealth,
 }
@@ -133,7 +137,7 @@ impl Engine {
             supervisor: Supervisor::new(config.failsafe),
             scenario,
             controller,
-            tracker: StateTracker::default(),
+            tracker: StateTracker::new(config.load_clock),
             autopilot: Autopilot::default(),
             wall_s: 0.0,
             sequence: 0,
@@ -147,6 +151,7 @@ impl Engine {
             outbox: Vec::new(),
             next_heartbeat_s: 0.0,
             next_request_s: 0.0,
+            next_timesync_s: 0.0,
             refused_logged: false,
             health: LinkHealth::default(),
             config,
@@ -199,6 +204,15 @@ impl Engine {
             self.next_request_s = wall_s + 2.0;
             self.request_streams();
         }
+        if self.autopilot.seen && wall_s >= self.next_timesync_s {
+            self.next_timesync_s = wall_s + TIMESYNC_PERIOD_S;
+            let ts1 = self.tracker.autopilot_clock.request(wall_s);
+            self.timesync(ts1, self.config.autopilot_component);
+            if let Some(clock) = &mut self.tracker.load_tracker_clock {
+                let ts1 = clock.request(wall_s);
+                self.timesync(ts1, self.config.load_tracker_component);
+            }
+        }
         self.watchdog();
     }
 
@@ -226,6 +240,55 @@ impl Engine {
                 target_component: self.config.autopilot_component,
                 confirmation: 0,
             }));
+    }
+
+    /// A TIMESYNC request (`tc1 = 0`) to a component of the autopilot's system.
+    fn timesync(&mut self, ts1: i64, component: u8) {
+        self.outbox.push(MavMessage::TIMESYNC(TIMESYNC_DATA {
+            tc1: 0,
+            ts1,
+            target_system: self.config.autopilot_system,
+            target_component: component,
+        }));
+    }
+
+    /// TIMESYNC: a request from anyone is answered with the bridge's clock, as every MAVLink
+    /// component with a clock should; a reply to the bridge's own request measures that peer's clock.
+    fn timesync_received(&mut self, t: &TIMESYNC_DATA, from_autopilot: bool, from_tracker: bool) {
+        let to_us = (t.target_system == 0 || t.target_system == self.config.autopilot_system)
+            && (t.target_component == 0 || t.target_component == self.config.component_id);
+        if !to_us {
+            return;
+        }
+        if t.tc1 == 0 {
+            self.outbox.push(MavMessage::TIMESYNC(TIMESYNC_DATA {
+                tc1: (self.wall_s * 1e9) as i64,
+                ts1: t.ts1,
+                target_system: 0,
+                target_component: 0,
+            }));
+            return;
+        }
+        let clock = if from_autopilot {
+            &mut self.tracker.autopilot_clock
+        } else if let (true, Some(c)) = (from_tracker, &mut self.tracker.load_tracker_clock) {
+            c
+        } else {
+            return;
+        };
+        let was_synced = clock.is_synced();
+        if clock.reply(t.tc1, t.ts1, self.wall_s).is_ok() && !was_synced && clock.is_synced() {
+            tracing::info!(
+                peer = if from_autopilot {
+                    "autopilot"
+                } else {
+                    "load tracker"
+                },
+                rate = clock.rate(),
+                rtt_us = clock.last_rtt_s().map(|r| (r * 1e6).round()),
+                "clock synchronized (TIMESYNC)"
+            );
+        }
     }
 
     fn request_streams(&mut self) {
@@ -289,6 +352,7 @@ impl Engine {
         let wall = wall_s;
         match message {
             MavMessage::HEARTBEAT(hb) if from_autopilot => self.heartbeat(&hb),
+            MavMessage::TIMESYNC(t) => self.timesync_received(&t, from_autopilot, from_tracker),
             MavMessage::ODOMETRY(o) if from_autopilot => {
                 let q = Quat::from_quaternion(nalgebra::Quaternion::new(
                     o.q[0].into(),

@@ -2,12 +2,14 @@
 //! transferred controller.
 //!
 //! - `config`: the TOML config.
+//! - `clock`: TIMESYNC, a peer's clock against the bridge's (pure).
 //! - `state`: vehicle and load state from the wire, on the autopilot's clock (pure).
 //! - `supervisor`: engagement and failsafes (pure).
 //! - `tuning`: the core's gains as MAVLink parameters of the bridge (pure).
 //! - `engine`: frames in, setpoints and log rows out, with wall time as an argument (pure).
 //! - `service`: the MAVLink service around the engine, `run(config, shutdown)`.
 
+pub mod clock;
 pub mod config;
 pub mod engine;
 pub mod service;

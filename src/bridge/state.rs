@@ -1,6 +1,8 @@
 //! The bridge's picture of the two bodies, from the autopilot's and the load tracker's messages,
 //! on the autopilot's clock. Pure: wall time comes in as an argument.
 
+use super::clock::ClockSync;
+use super::config::LoadClock;
 use slungload_core::{Measurement, Quat, Vec3};
 
 /// A sample this much older than the last one (s) means the sender's clock was reset (a reboot):
@@ -14,6 +16,8 @@ pub enum Rejected {
     NonFinite,
     /// Older than (or as old as) one already taken: a duplicate or a reordered datagram.
     OutOfOrder,
+    /// Stamped on a clock not yet synchronized (TIMESYNC) with the autopilot's.
+    Unsynced,
 }
 
 #[derive(Debug, Clone, Copy)]
@@ -48,9 +52,14 @@ pub struct StateTracker {
     vehicle: Option<VehicleSample>,
     load: Option<LoadSample>,
     /// Wall time of the last vehicle sample, and the autopilot clock's rate against the wall
-    /// (1 on a real vehicle, the speedup in SITL).
+    /// (1 on a real vehicle, the speedup in SITL), from the samples' stamps: the fallback until
+    /// TIMESYNC has measured the clock.
     wall_at_vehicle_s: f64,
     clock_rate: Option<f64>,
+    /// The autopilot's clock, by TIMESYNC.
+    pub autopilot_clock: ClockSync,
+    /// The load tracker's clock, by TIMESYNC, when it stamps with a clock of its own.
+    pub load_tracker_clock: Option<ClockSync>,
 }
 
 fn finite(v: &Vec3) -> bool {
@@ -58,6 +67,14 @@ fn finite(v: &Vec3) -> bool {
 }
 
 impl StateTracker {
+    /// A tracker whose load samples are stamped on `load_clock`.
+    pub fn new(load_clock: LoadClock) -> Self {
+        Self {
+            load_tracker_clock: (load_clock == LoadClock::Own).then(ClockSync::default),
+            ..Self::default()
+        }
+    }
+
     /// A vehicle ODOMETRY (position NED, velocity in body FRD, attitude) stamped `t_s` on the
     /// autopilot's clock, received at `wall_s`.
     pub fn vehicle(
@@ -82,7 +99,11 @@ impl StateTracker {
             .is_some_and(|last| t_s < last.t_s - CLOCK_RESET_S)
         {
             // The autopilot rebooted: everything known on its old clock is void.
-            *self = StateTracker::default();
+            *self = StateTracker {
+                autopilot_clock: std::mem::take(&mut self.autopilot_clock),
+                load_tracker_clock: self.load_tracker_clock.take(),
+                ..StateTracker::default()
+            };
         }
         if let Some(last) = self.vehicle {
             if t_s <= last.t_s {
@@ -106,11 +127,22 @@ impl StateTracker {
         Ok(())
     }
 
-    /// A load ODOMETRY (position and velocity NED) stamped `t_s` on the same clock.
-    pub fn load(&mut self, t_s: f64, position: Vec3, velocity: Vec3) -> Result<(), Rejected> {
-        if !(t_s.is_finite() && finite(&position) && finite(&velocity)) {
+    /// A load ODOMETRY (position and velocity NED) stamped `stamp_s` on the load tracker's clock: the
+    /// autopilot's, or its own, mapped to the autopilot's through both TIMESYNCs.
+    pub fn load(&mut self, stamp_s: f64, position: Vec3, velocity: Vec3) -> Result<(), Rejected> {
+        if !(stamp_s.is_finite() && finite(&position) && finite(&velocity)) {
             return Err(Rejected::NonFinite);
         }
+        let t_s = match &self.load_tracker_clock {
+            None => stamp_s,
+            Some(clock) => {
+                if !clock.is_synced() {
+                    return Err(Rejected::Unsynced);
+                }
+                let wall = clock.wall_s(stamp_s).ok_or(Rejected::Unsynced)?;
+                self.autopilot_time_at(wall).ok_or(Rejected::Unsynced)?
+            }
+        };
         if self.load.is_some_and(|l| t_s < l.t_s - CLOCK_RESET_S) {
             self.load = None;
         }
@@ -125,10 +157,21 @@ impl StateTracker {
         Ok(())
     }
 
-    /// The autopilot's time now, extrapolated from its last sample by the measured clock rate.
-    pub fn now_s(&self, wall_s: f64) -> Option<f64> {
+    /// The autopilot's time at wall time `wall_s`: by TIMESYNC once it has measured the clock, else
+    /// extrapolated from the last vehicle sample by the rate its stamps show (which leaves out the
+    /// link's latency).
+    pub fn autopilot_time_at(&self, wall_s: f64) -> Option<f64> {
+        if self.autopilot_clock.is_synced() {
+            return self.autopilot_clock.remote_s(wall_s);
+        }
         let v = self.vehicle?;
-        Some(v.t_s + (wall_s - self.wall_at_vehicle_s).max(0.0) * self.clock_rate.unwrap_or(1.0))
+        Some(v.t_s + (wall_s - self.wall_at_vehicle_s) * self.clock_rate.unwrap_or(1.0))
+    }
+
+    /// The autopilot's time now; never before its newest sample.
+    pub fn now_s(&self, wall_s: f64) -> Option<f64> {
+        let newest = self.vehicle?.t_s;
+        Some(self.autopilot_time_at(wall_s)?.max(newest))
     }
 
     /// Ages of both states at autopilot time `now_s`.
@@ -237,5 +280,34 @@ mod tests {
         let now = s.now_s(0.19 + 0.005).unwrap();
         assert!((now - 1.95).abs() < 1e-6, "{now}");
         assert_eq!(s.ages(now).load_s, None);
+    }
+
+    #[test]
+    fn an_own_clock_tracker_is_mapped_through_both_timesyncs() {
+        let mut s = StateTracker::new(LoadClock::Own);
+        assert_eq!(
+            s.load(5.0, Vec3::zeros(), Vec3::zeros()),
+            Err(Rejected::Unsynced)
+        );
+        // Autopilot clock = 10 x wall + 3; the tracker's = wall + 1000.
+        for k in 0..10 {
+            let wall = 0.1 * k as f64;
+            let ts1 = s.autopilot_clock.request(wall);
+            s.autopilot_clock
+                .reply(((3.0 + 10.0 * wall) * 1e9) as i64, ts1, wall)
+                .unwrap();
+            let clock = s.load_tracker_clock.as_mut().unwrap();
+            let ts1 = clock.request(wall);
+            clock
+                .reply(((1000.0 + wall) * 1e9) as i64, ts1, wall)
+                .unwrap();
+        }
+        s.vehicle(12.0, Vec3::zeros(), Vec3::zeros(), Quat::identity(), 0.9)
+            .unwrap();
+        // Stamped 1000.9 on the tracker: wall 0.9, autopilot 12.0.
+        s.load(1000.9, Vec3::new(0.0, 0.0, 1.2), Vec3::zeros())
+            .unwrap();
+        assert!((s.load_time_s().unwrap() - 12.0).abs() < 1e-6);
+        assert!((s.now_s(1.0).unwrap() - 13.0).abs() < 1e-6);
     }
 }

@@ -99,6 +99,10 @@ pub struct SitlConfig {
     pub load_tracker_component: u8,
     /// Load tracker ODOMETRY rate, Hz.
     pub load_tracker_rate_hz: f64,
+    /// The load tracker stamps its samples with a clock this far ahead of the autopilot's, s (0: it
+    /// shares the autopilot's; else it answers TIMESYNC for its own, as a motion-capture PC would).
+    #[serde(default)]
+    pub load_tracker_clock_offset_s: f64,
     /// Where the load lies at boot, relative to the vehicle (north, east; down is the ground), m.
     pub load_start_offset_ned_m: [f64; 3],
     /// When the scenario's pushes start.
@@ -187,6 +191,11 @@ impl SitlConfig {
         }
         if !(self.load_tracker_rate_hz > 0.0 && self.truth_rate_hz > 0.0) {
             return Err("load_tracker_rate_hz and truth_rate_hz must be positive".into());
+        }
+        if !(self.load_tracker_clock_offset_s.is_finite()
+            && self.load_tracker_clock_offset_s >= 0.0)
+        {
+            return Err("load_tracker_clock_offset_s must be finite and not negative".into());
         }
         if !(self.thrust_curve.max_thrust_n > 0.0
             && (0.0..=1.0).contains(&self.thrust_curve.model_factor))

@@ -550,18 +550,20 @@ impl Sitl {
                 }
             }
             MavMessage::TIMESYNC(t) if t.tc1 == 0 => {
-                let now_ns = (self.vehicle.time_s() * 1e9) as i64;
+                // The load tracker answers for its own clock, the autopilot for the sim's.
+                let tracker = component == self.config.load_tracker_component;
+                let (from, now_s) = if tracker {
+                    (component, self.tracker_time_s(self.vehicle.time_s()))
+                } else {
+                    (AUTOPILOT_COMPONENT, self.vehicle.time_s())
+                };
                 let reply = TIMESYNC_DATA {
-                    tc1: now_ns,
+                    tc1: (now_s * 1e9) as i64,
                     ts1: t.ts1,
                     target_system: sender.0,
                     target_component: sender.1,
                 };
-                self.send(
-                    Some(link),
-                    AUTOPILOT_COMPONENT,
-                    &MavMessage::TIMESYNC(reply),
-                );
+                self.send(Some(link), from, &MavMessage::TIMESYNC(reply));
             }
             _ => {} // HEARTBEAT and other traffic: nothing to do.
         }
@@ -915,6 +917,11 @@ impl Sitl {
         }
     }
 
+    /// The load tracker's clock at sim time `now`: the sim's, or one of its own ahead of it.
+    fn tracker_time_s(&self, now: f64) -> f64 {
+        now + self.config.load_tracker_clock_offset_s
+    }
+
     fn load_tracker(&mut self, now: f64) {
         let component = self.config.load_tracker_component;
         if now + 1e-9 >= self.tracker_heartbeat_next_s {
@@ -956,7 +963,7 @@ impl Sitl {
             velocity_covariance[i] = v;
         }
         let odometry = ODOMETRY_DATA {
-            time_usec: (now * 1e6) as u64,
+            time_usec: (self.tracker_time_s(now) * 1e6) as u64,
             x: load.position_ned_m.x as f32,
             y: load.position_ned_m.y as f32,
             z: load.position_ned_m.z as f32,
