@@ -6,7 +6,7 @@ use slungload::bridge::config::LoadClock;
 use slungload::bridge::{self, BridgeConfig};
 use slungload::demo::{self, DemoOptions};
 use slungload::output;
-use slungload::sitl_server::config::Dropout;
+use slungload::sitl_server::config::{Dropout, SitlConfig};
 use slungload::wire::{self, dialect::*, MavMessage};
 use slungload_sitl::stock::Flavor;
 use std::time::Duration;
@@ -33,20 +33,20 @@ fn setpoints(path: &std::path::Path) -> Vec<SetpointRow> {
 /// Flies the demo in `flavor` and checks it: the paper figures on the SITL's ground truth (tracking
 /// within 1.5x of its bound for the link's latency, compliance and estimation within theirs), every
 /// setpoint logged and sane, and the pilot's hand-back obeyed at once and for good.
-async fn fly_and_check_the_paper_flight(flavor: Flavor, load_clock: LoadClock) {
+async fn fly_and_check_the_paper_flight(
+    flavor: Flavor,
+    speedup: f64,
+    edit: impl FnOnce(&mut SitlConfig, &mut BridgeConfig),
+) {
     let out = tempfile::tempdir().unwrap();
     let options = DemoOptions {
-        speedup: 10.0,
+        speedup,
         out: out.path().to_path_buf(),
         fly_s: 30.0,
         flavor,
     };
     let (mut sitl, mut bridge) = demo::default_configs(flavor).unwrap();
-    if load_clock == LoadClock::Own {
-        // A motion-capture PC whose clock has run 1000 s longer than the autopilot's.
-        sitl.load_tracker_clock_offset_s = 1000.0;
-    }
-    bridge.load_clock = load_clock;
+    edit(&mut sitl, &mut bridge);
     let summary = demo::run_with(options, sitl, bridge).await.unwrap();
     assert!(
         summary.tracking_rms_m <= 1.5 * 0.10,
@@ -106,14 +106,33 @@ async fn fly_and_check_the_paper_flight(flavor: Flavor, load_clock: LoadClock) {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn paper_flight_through_the_wire_px4() {
-    fly_and_check_the_paper_flight(Flavor::Px4, LoadClock::Autopilot).await;
+    fly_and_check_the_paper_flight(Flavor::Px4, 10.0, |_, _| {}).await;
+}
+
+/// The same flight with the control loop at a fixed 100 Hz of the autopilot's clock instead of on
+/// each load sample (at speedup 5, a 2 ms wall period).
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn paper_flight_at_a_fixed_control_rate() {
+    fly_and_check_the_paper_flight(Flavor::Px4, 5.0, |_, bridge| {
+        bridge.control_rate_hz = Some(100.0);
+        // Each tick asks how old the state is by the wall clock, and at speedup 5 a 20 ms stall of
+        // this shared machine would be 100 ms of the SITL's time: the thresholds are scaled for it.
+        bridge.failsafe.vehicle_stale_s = 0.3;
+        bridge.failsafe.load_stale_s = 0.4;
+    })
+    .await;
 }
 
 /// The same flight against the SITL's ArduPilot flavour, in GUIDED with GUID_OPTIONS 8; the load
 /// tracker stamps with a clock of its own, which the bridge maps onto the autopilot's by TIMESYNC.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn paper_flight_through_the_wire_ardupilot() {
-    fly_and_check_the_paper_flight(Flavor::Ardupilot, LoadClock::Own).await;
+    fly_and_check_the_paper_flight(Flavor::Ardupilot, 10.0, |sitl, bridge| {
+        // A motion-capture PC whose clock has run 1000 s longer than the autopilot's.
+        sitl.load_tracker_clock_offset_s = 1000.0;
+        bridge.load_clock = LoadClock::Own;
+    })
+    .await;
 }
 
 /// Kill the load tracker in flight: the hold begins within 100 ms after the 200 ms timeout, lasts

@@ -255,8 +255,25 @@ impl CompliantController {
         reference: &FlatReference,
         dt_s: f64,
     ) -> Result<StepOutput, CoreError> {
-        if !(dt_s.is_finite() && dt_s > 0.0) {
-            return Err(CoreError::BadTimeStep(dt_s));
+        self.step_at_rate(measurement, reference, dt_s, Some(dt_s))
+    }
+
+    /// A step at a control rate of its own, faster or slower than the load's samples: the estimator
+    /// integrates only over real samples, `fresh_load_dt_s` being the time since the sample it last
+    /// took (`None`: no new sample since; the estimate is held). Its momentum balance would be wrong
+    /// over a step whose load state was extrapolated. The rest (thrust belief, admittance filter,
+    /// transfer) advances by `dt_s`.
+    pub fn step_at_rate(
+        &mut self,
+        measurement: &Measurement,
+        reference: &FlatReference,
+        dt_s: f64,
+        fresh_load_dt_s: Option<f64>,
+    ) -> Result<StepOutput, CoreError> {
+        for dt in core::iter::once(dt_s).chain(fresh_load_dt_s) {
+            if !(dt.is_finite() && dt > 0.0) {
+                return Err(CoreError::BadTimeStep(dt));
+            }
         }
         check_finite(
             "vehicle attitude",
@@ -273,7 +290,7 @@ impl CompliantController {
         )?;
         // Work on a copy and commit only if the whole step succeeds.
         let mut next = self.clone();
-        let output = next.step_inner(measurement, &load, reference, dt_s)?;
+        let output = next.step_inner(measurement, &load, reference, dt_s, fresh_load_dt_s)?;
         *self = next;
         Ok(output)
     }
@@ -284,21 +301,23 @@ impl CompliantController {
         load: &LoadState,
         reference: &FlatReference,
         dt_s: f64,
+        fresh_load_dt_s: Option<f64>,
     ) -> Result<StepOutput, CoreError> {
         let cfg = self.config;
         let thrust_believed_n = self.advance_thrust_belief(dt_s);
         let body_z = m.vehicle_attitude * E3;
 
-        let force_estimate = match cfg.mode {
-            Mode::Transferred => Some(self.estimator.update(
+        let force_estimate = match (cfg.mode, fresh_load_dt_s) {
+            (Mode::Transferred, Some(sample_dt_s)) => Some(self.estimator.update(
                 &EstimatorInput {
                     load,
                     vehicle_velocity_ned_mps: &m.vehicle_velocity_ned_mps,
                     thrust_vector_ned_n: &(body_z * thrust_believed_n),
                 },
-                dt_s,
+                sample_dt_s,
             )),
-            Mode::Baseline => None,
+            (Mode::Transferred, None) => Some(self.estimator.estimate()),
+            (Mode::Baseline, _) => None,
         };
         let desired = match force_estimate {
             Some(_) if self.admittance_frozen => reference.shifted(&self.admittance.freeze()),
@@ -490,5 +509,51 @@ mod tests {
         let a = clean.step(&hanging(0.2), &reference, 0.01).unwrap();
         let b = hit.step(&hanging(0.2), &reference, 0.01).unwrap();
         assert_eq!(a, b);
+    }
+
+    /// At a control rate above the load's, the estimator takes each sample once: held steps keep its
+    /// estimate, and the sample after them is integrated over its whole interval, so the estimate
+    /// matches the one of a controller stepping on the samples alone.
+    #[test]
+    fn held_steps_do_not_integrate_the_estimator() {
+        let reference = FlatReference::hold(Vec3::new(0.0, 0.0, -3.0), 0.0);
+        // A tilted thrust on still bodies: the momentum balance sees a horizontal force.
+        let m = Measurement {
+            vehicle_attitude: Quat::from_euler_angles(0.1, 0.0, 0.0),
+            ..hanging(0.0)
+        };
+        let mut on_samples = CompliantController::new(config()).unwrap();
+        let mut at_rate = CompliantController::new(config()).unwrap();
+        let mut estimates = (Vec3::zeros(), Vec3::zeros());
+        for _ in 0..20 {
+            estimates.0 = on_samples
+                .step(&m, &reference, 0.01)
+                .unwrap()
+                .force_estimate_ned_n
+                .unwrap();
+            // Two 4 ms steps with no new sample, then the sample, 10 ms after the last one.
+            for _ in 0..2 {
+                let held = at_rate
+                    .step_at_rate(&m, &reference, 0.004, None)
+                    .unwrap()
+                    .force_estimate_ned_n
+                    .unwrap();
+                assert_eq!(held, estimates.1, "a held step keeps the estimate");
+            }
+            estimates.1 = at_rate
+                .step_at_rate(&m, &reference, 0.002, Some(0.01))
+                .unwrap()
+                .force_estimate_ned_n
+                .unwrap();
+        }
+        assert!(estimates.0.norm() > 0.1, "the estimator saw something");
+        // Only the thrust belief's time steps differ between the two.
+        assert!(
+            (estimates.0 - estimates.1).norm() < 0.05 * estimates.0.norm(),
+            "{estimates:?}"
+        );
+        assert!(at_rate
+            .step_at_rate(&m, &reference, 0.004, Some(f64::NAN))
+            .is_err());
     }
 }

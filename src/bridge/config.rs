@@ -137,6 +137,9 @@ pub struct BridgeConfig {
     pub engage: Engage,
     /// The airframe's thrust curve, to send thrust normalized.
     pub thrust_curve: ThrustCurve,
+    /// The control loop's rate, Hz, 50..250 (none: a step on every fresh load sample).
+    #[serde(default)]
+    pub control_rate_hz: Option<f64>,
     /// Rate requested of the autopilot's ODOMETRY, Hz.
     pub vehicle_odometry_hz: f64,
     /// Rate requested of the autopilot's HEARTBEAT, Hz (fast, to see a pilot's mode switch within a
@@ -220,6 +223,13 @@ impl BridgeConfig {
             return Err(err(
                 "failsafe thresholds and stream rates must be positive".into()
             ));
+        }
+        if let Some(rate) = c.control_rate_hz {
+            if !(50.0..=250.0).contains(&rate) {
+                return Err(err(format!(
+                    "control_rate_hz must be within 50..250, got {rate}"
+                )));
+            }
         }
         if let Some(signing) = &c.signing {
             signing.key().map_err(err)?;

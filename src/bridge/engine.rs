@@ -3,7 +3,7 @@
 //! so the same engine runs under the service, in tests and under the fuzzer.
 
 use super::config::{BridgeConfig, Engage, ReferenceKind};
-use super::state::StateTracker;
+use super::state::{Peer, StateTracker};
 use super::supervisor::{Decision, Health, HoldReason, Supervisor};
 use super::tuning;
 use crate::record::{Row, RowParts};
@@ -49,6 +49,8 @@ pub struct BridgeReport {
     pub unsigned_refused: u64,
     /// Frames with a good CRC whose payload did not parse.
     pub malformed_frames: u64,
+    /// Fixed-rate control ticks that came more than one period late.
+    pub missed_deadlines: u64,
 }
 
 /// One row of `setpoints.csv`.
@@ -106,6 +108,8 @@ pub struct Engine {
     /// Load position and autopilot time at engagement.
     origin: Option<(Vec3, f64)>,
     last_step_s: Option<f64>,
+    /// Stamp of the last load sample the estimator took.
+    last_load_taken_s: Option<f64>,
     last_safe: Option<AttitudeSetpoint>,
     auto_engage_spent: bool,
     frozen: bool,
@@ -143,6 +147,7 @@ impl Engine {
             sequence: 0,
             origin: None,
             last_step_s: None,
+            last_load_taken_s: None,
             last_safe: None,
             auto_engage_spent: false,
             frozen: false,
@@ -166,6 +171,16 @@ impl Engine {
     /// What it has done so far.
     pub fn report(&self) -> &BridgeReport {
         &self.report
+    }
+
+    /// The autopilot's seconds per wall second (1 on a real vehicle, the speedup in SITL).
+    pub fn clock_rate(&self) -> f64 {
+        self.tracker.clock_rate()
+    }
+
+    /// How old the latest vehicle state was when it arrived, s, by TIMESYNC (`None` until synced).
+    pub fn downlink_latency_s(&self) -> Option<f64> {
+        self.tracker.vehicle_latency_s()
     }
 
     /// The health counters since the last call, which resets them.
@@ -206,11 +221,13 @@ impl Engine {
         }
         if self.autopilot.seen && wall_s >= self.next_timesync_s {
             self.next_timesync_s = wall_s + TIMESYNC_PERIOD_S;
-            let ts1 = self.tracker.autopilot_clock.request(wall_s);
-            self.timesync(ts1, self.config.autopilot_component);
-            if let Some(clock) = &mut self.tracker.load_tracker_clock {
-                let ts1 = clock.request(wall_s);
-                self.timesync(ts1, self.config.load_tracker_component);
+            for (peer, component) in [
+                (Peer::Autopilot, self.config.autopilot_component),
+                (Peer::LoadTracker, self.config.load_tracker_component),
+            ] {
+                if let Some(ts1) = self.tracker.timesync_request(peer, wall_s) {
+                    self.timesync(ts1, component);
+                }
             }
         }
         self.watchdog();
@@ -269,22 +286,16 @@ impl Engine {
             }));
             return;
         }
-        let clock = if from_autopilot {
-            &mut self.tracker.autopilot_clock
-        } else if let (true, Some(c)) = (from_tracker, &mut self.tracker.load_tracker_clock) {
-            c
-        } else {
-            return;
+        let peer = match (from_autopilot, from_tracker) {
+            (true, _) => Peer::Autopilot,
+            (_, true) => Peer::LoadTracker,
+            _ => return,
         };
-        let was_synced = clock.is_synced();
-        if clock.reply(t.tc1, t.ts1, self.wall_s).is_ok() && !was_synced && clock.is_synced() {
+        if self.tracker.timesync_reply(peer, t.tc1, t.ts1, self.wall_s) {
+            let clock = self.tracker.autopilot_clock();
             tracing::info!(
-                peer = if from_autopilot {
-                    "autopilot"
-                } else {
-                    "load tracker"
-                },
-                rate = clock.rate(),
+                ?peer,
+                autopilot_rate = clock.rate(),
                 rtt_us = clock.last_rtt_s().map(|r| (r * 1e6).round()),
                 "clock synchronized (TIMESYNC)"
             );
@@ -384,7 +395,10 @@ impl Engine {
                 match self.tracker.load(o.time_usec as f64 * 1e-6, p, v) {
                     Ok(()) => {
                         self.health.load_samples += 1;
-                        self.control_step();
+                        if self.config.control_rate_hz.is_none() {
+                            let stamp = self.tracker.load_time_s().unwrap_or_default();
+                            self.control_step(stamp);
+                        }
                     }
                     Err(_) => {
                         self.report.rejected_states += 1;
@@ -558,6 +572,9 @@ impl Engine {
     /// When the load stream has gone quiet, the supervisor still decides (so that staleness leads to
     /// a hold), but the controller does not step: its estimator and filter integrate only real samples.
     fn watchdog(&mut self) {
+        if self.config.control_rate_hz.is_some() {
+            return; // the fixed-rate loop decides on every tick anyway
+        }
         let Some(now) = self.tracker.now_s(self.wall_s) else {
             return;
         };
@@ -628,16 +645,37 @@ impl Engine {
         }
     }
 
-    /// One control step, on a fresh load sample, timed by the sample's own stamp (so dt is the
-    /// tracker's period, not the link's jitter).
-    fn control_step(&mut self) {
-        let Some(now) = self.tracker.load_time_s() else {
+    /// A step of the fixed-rate control loop (`control_rate_hz`), at wall time `wall_s`: the state is
+    /// brought to the autopilot's time now, and the estimator takes the load sample if it is new.
+    pub fn control_tick(&mut self, wall_s: f64) {
+        self.wall_s = wall_s;
+        if self.config.control_rate_hz.is_none() {
+            return;
+        }
+        if let Some(now) = self.tracker.now_s(wall_s) {
+            if self.last_step_s.is_none_or(|last| now > last) {
+                self.control_step(now);
+            }
+        }
+    }
+
+    /// One control step at autopilot time `now`: on a fresh load sample, at its stamp (event-driven,
+    /// so dt is the tracker's period, not the link's jitter), or at the fixed rate's tick.
+    fn control_step(&mut self, now: f64) {
+        let Some(load_s) = self.tracker.load_time_s() else {
             return;
         };
         let dt = self
             .last_step_s
             .map_or(0.01, |last| (now - last).clamp(1e-4, 0.1));
         self.last_step_s = Some(now);
+        // The estimator integrates each load sample once, over the time since the one before.
+        let fresh_load_dt = match self.last_load_taken_s {
+            Some(last) if load_s <= last => None,
+            Some(last) => Some((load_s - last).clamp(1e-4, 0.1)),
+            None => Some(dt),
+        };
+        self.last_load_taken_s = Some(load_s);
         self.report.control_steps += 1;
         let ages = self.tracker.ages(now);
         if !self.engaged() {
@@ -645,7 +683,7 @@ impl Engine {
             self.controller.reset();
             self.origin = None;
         }
-        let measurement = self.tracker.measurement();
+        let measurement = self.tracker.measurement_at(now);
         let params = self.scenario.controller.system;
         let mut step = None;
         let mut cable_plausible = true;
@@ -657,7 +695,10 @@ impl Engine {
                 <= self.config.failsafe.cable_length_tolerance_m;
             let reference = self.reference(now, m.load_position_ned_m);
             reference_position = Some(reference.position_ned_m);
-            match self.controller.step(m, &reference, dt) {
+            match self
+                .controller
+                .step_at_rate(m, &reference, dt, fresh_load_dt)
+            {
                 Ok(out) => {
                     let body_z = m.vehicle_attitude * Vec3::z();
                     let force = out.force_estimate_ned_n;

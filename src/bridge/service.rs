@@ -194,6 +194,11 @@ pub async fn run(
     tracing::info!(link = %engine.config().link, "bridge up, waiting for the autopilot's heartbeat");
     let mut tick = tokio::time::interval(Duration::from_millis(2));
     tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
+    // The fixed-rate control loop, if configured, on the autopilot's clock (whose rate against the
+    // wall is the speedup in SITL). A tick more than one period late is a missed deadline.
+    let control_hz = engine.config().control_rate_hz;
+    let mut next_control = tokio::time::Instant::now();
+    let mut missed_deadlines = 0u64;
     let health_period_s = 5.0;
     let mut next_health_log = health_period_s;
     let mut worst_turnaround_s: f64 = 0.0;
@@ -211,6 +216,18 @@ pub async fn run(
                 }
                 None => break,
             },
+            _ = tokio::time::sleep_until(next_control), if control_hz.is_some() => {
+                let hz = control_hz.unwrap_or(100.0) * engine.clock_rate();
+                let period = Duration::from_secs_f64(1.0 / hz.clamp(1.0, 1e5));
+                let late = next_control.elapsed();
+                next_control += period;
+                if late > period {
+                    // Skip what was missed rather than burst to catch up.
+                    missed_deadlines += (late.as_secs_f64() / period.as_secs_f64()) as u64;
+                    next_control = tokio::time::Instant::now() + period;
+                }
+                engine.control_tick(wall_s());
+            }
             _ = tick.tick() => {
                 let wall = wall_s();
                 engine.tick(wall);
@@ -225,6 +242,10 @@ pub async fn run(
                         queue_overflow = overflow.load(Ordering::Relaxed),
                         malformed = malformed.load(Ordering::Relaxed),
                         worst_turnaround_us = (worst_turnaround_s * 1e6).round(),
+                        downlink_latency_ms = engine
+                            .downlink_latency_s()
+                            .map(|s| (s * 1e4).round() / 10.0),
+                        missed_deadlines,
                         sent = r.setpoints_sent,
                         holds = r.hold_setpoints,
                         "bridge health"
@@ -250,6 +271,7 @@ pub async fn run(
     let mut report = engine.report().clone();
     report.queue_overflow = overflow.load(Ordering::Relaxed);
     report.malformed_frames = malformed.load(Ordering::Relaxed);
+    report.missed_deadlines = missed_deadlines;
     drop(logs);
     if let Some(handle) = writer {
         report.setpoint_rows = handle

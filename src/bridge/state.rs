@@ -9,6 +9,9 @@ use slungload_core::{Measurement, Quat, Vec3};
 /// the old state is forgotten rather than the new one refused forever.
 const CLOCK_RESET_S: f64 = 1.0;
 
+/// The longest a body's state is extrapolated to bring both to one instant, s.
+const MAX_EXTRAPOLATION_S: f64 = 0.05;
+
 /// Why a sample was not taken.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Rejected {
@@ -57,10 +60,26 @@ pub struct StateTracker {
     wall_at_vehicle_s: f64,
     clock_rate: Option<f64>,
     /// The autopilot's clock, by TIMESYNC.
-    pub autopilot_clock: ClockSync,
-    /// The load tracker's clock, by TIMESYNC, when it stamps with a clock of its own.
-    pub load_tracker_clock: Option<ClockSync>,
+    autopilot_clock: ClockSync,
+    /// The load tracker's clock, by TIMESYNC, when it stamps with a clock of its own ...
+    load_tracker_clock: Option<ClockSync>,
+    /// ... and the autopilot's time minus the tracker's, smoothed, s.
+    load_clock_offset_s: Option<f64>,
+    /// How old the last vehicle sample was when it arrived, by TIMESYNC, s (the downlink's latency).
+    vehicle_latency_s: Option<f64>,
 }
+
+/// Which peer a TIMESYNC reply came from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Peer {
+    /// The autopilot.
+    Autopilot,
+    /// The load tracker.
+    LoadTracker,
+}
+
+/// The weight of a new measurement of the tracker-to-autopilot clock offset.
+const LOAD_OFFSET_GAIN: f64 = 0.1;
 
 fn finite(v: &Vec3) -> bool {
     v.iter().all(|x| x.is_finite())
@@ -100,8 +119,7 @@ impl StateTracker {
         {
             // The autopilot rebooted: everything known on its old clock is void.
             *self = StateTracker {
-                autopilot_clock: std::mem::take(&mut self.autopilot_clock),
-                load_tracker_clock: self.load_tracker_clock.take(),
+                load_tracker_clock: self.load_tracker_clock.take().map(|_| ClockSync::default()),
                 ..StateTracker::default()
             };
         }
@@ -115,6 +133,9 @@ impl StateTracker {
                 let rate = ((t_s - last.t_s) / wall).clamp(0.1, 10_000.0);
                 self.clock_rate = Some(self.clock_rate.map_or(rate, |r| 0.9 * r + 0.1 * rate));
             }
+        }
+        if let Some(now) = self.autopilot_clock.remote_s(wall_s) {
+            self.vehicle_latency_s = Some(now - t_s);
         }
         self.wall_at_vehicle_s = wall_s;
         self.vehicle = Some(VehicleSample {
@@ -133,15 +154,10 @@ impl StateTracker {
         if !(stamp_s.is_finite() && finite(&position) && finite(&velocity)) {
             return Err(Rejected::NonFinite);
         }
-        let t_s = match &self.load_tracker_clock {
-            None => stamp_s,
-            Some(clock) => {
-                if !clock.is_synced() {
-                    return Err(Rejected::Unsynced);
-                }
-                let wall = clock.wall_s(stamp_s).ok_or(Rejected::Unsynced)?;
-                self.autopilot_time_at(wall).ok_or(Rejected::Unsynced)?
-            }
+        let t_s = match (&self.load_tracker_clock, self.load_clock_offset_s) {
+            (None, _) => stamp_s,
+            (Some(_), Some(offset)) => stamp_s + offset,
+            (Some(_), None) => return Err(Rejected::Unsynced),
         };
         if self.load.is_some_and(|l| t_s < l.t_s - CLOCK_RESET_S) {
             self.load = None;
@@ -157,21 +173,73 @@ impl StateTracker {
         Ok(())
     }
 
-    /// The autopilot's time at wall time `wall_s`: by TIMESYNC once it has measured the clock, else
-    /// extrapolated from the last vehicle sample by the rate its stamps show (which leaves out the
-    /// link's latency).
-    pub fn autopilot_time_at(&self, wall_s: f64) -> Option<f64> {
-        if self.autopilot_clock.is_synced() {
-            return self.autopilot_clock.remote_s(wall_s);
+    /// A TIMESYNC request to send to `peer` now: its `ts1` (`None`: that peer's clock is not needed).
+    pub fn timesync_request(&mut self, peer: Peer, wall_s: f64) -> Option<i64> {
+        match peer {
+            Peer::Autopilot => Some(self.autopilot_clock.request(wall_s)),
+            Peer::LoadTracker => self.load_tracker_clock.as_mut().map(|c| c.request(wall_s)),
         }
-        let v = self.vehicle?;
-        Some(v.t_s + (wall_s - self.wall_at_vehicle_s) * self.clock_rate.unwrap_or(1.0))
     }
 
-    /// The autopilot's time now; never before its newest sample.
+    /// A TIMESYNC reply `(tc1, ts1)` from `peer` at `wall_s`. Returns whether that peer's clock has
+    /// just become known.
+    pub fn timesync_reply(&mut self, peer: Peer, tc1_ns: i64, ts1_ns: i64, wall_s: f64) -> bool {
+        let clock = match peer {
+            Peer::Autopilot => &mut self.autopilot_clock,
+            Peer::LoadTracker => match &mut self.load_tracker_clock {
+                Some(c) => c,
+                None => return false,
+            },
+        };
+        let was_synced = clock.is_synced();
+        let taken = clock.reply(tc1_ns, ts1_ns, wall_s).is_ok();
+        let became_synced = !was_synced && clock.is_synced();
+        if let (true, Some(tracker)) = (taken, &self.load_tracker_clock) {
+            // Both clocks read at the same wall instant: what the two estimates share (a SITL's
+            // stalls, the link's jitter) cancels in their difference.
+            if let (Some(a), Some(t), true, true) = (
+                self.autopilot_clock.remote_s(wall_s),
+                tracker.remote_s(wall_s),
+                self.autopilot_clock.is_synced(),
+                tracker.is_synced(),
+            ) {
+                let sample = a - t;
+                self.load_clock_offset_s = Some(match self.load_clock_offset_s {
+                    Some(o) if (sample - o).abs() < CLOCK_RESET_S => {
+                        o + LOAD_OFFSET_GAIN * (sample - o)
+                    }
+                    _ => sample,
+                });
+            }
+        }
+        became_synced
+    }
+
+    /// The autopilot's clock by TIMESYNC, for the log.
+    pub fn autopilot_clock(&self) -> &ClockSync {
+        &self.autopilot_clock
+    }
+
+    /// How old the last vehicle sample was when it arrived, s (once TIMESYNC knows the clock).
+    pub fn vehicle_latency_s(&self) -> Option<f64> {
+        self.vehicle_latency_s
+    }
+
+    /// The autopilot clock's rate against the wall: from the samples' stamps, else by TIMESYNC, else 1.
+    pub fn clock_rate(&self) -> f64 {
+        self.clock_rate
+            .or(self.autopilot_clock.rate())
+            .unwrap_or(1.0)
+    }
+
+    /// The autopilot's time now, extrapolated from its last sample at the rate its stamps show.
+    ///
+    /// Not by TIMESYNC: a SITL that stalls stops its clock, which no wall-clock model foresees, and
+    /// the staleness failsafes must not fire on the model's error. The latency this leaves out is
+    /// measured by TIMESYNC and reported apart ([`Self::vehicle_latency_s`]).
     pub fn now_s(&self, wall_s: f64) -> Option<f64> {
-        let newest = self.vehicle?.t_s;
-        Some(self.autopilot_time_at(wall_s)?.max(newest))
+        let v = self.vehicle?;
+        Some(v.t_s + (wall_s - self.wall_at_vehicle_s).max(0.0) * self.clock_rate.unwrap_or(1.0))
     }
 
     /// Ages of both states at autopilot time `now_s`.
@@ -188,20 +256,25 @@ impl StateTracker {
     }
 
     /// Both bodies as the control core takes them, at the time of the load sample.
+    pub fn measurement(&self) -> Option<Measurement> {
+        self.measurement_at(self.load?.t_s)
+    }
+
+    /// Both bodies at autopilot time `t_s`.
     ///
     /// The two streams are not synchronized, and the momentum estimator needs both velocities at one
-    /// instant (10 ms of skew at 1 m/s^2 is 0.2 N of estimate): the vehicle is brought to the load's
-    /// time with its last finite-difference acceleration, over at most 50 ms.
-    pub fn measurement(&self) -> Option<Measurement> {
+    /// instant (10 ms of skew at 1 m/s^2 is 0.2 N of estimate): each body is brought to `t_s` from its
+    /// last sample, the vehicle with its finite-difference acceleration, the load at constant
+    /// velocity, over at most [`MAX_EXTRAPOLATION_S`] (beyond that, the staleness failsafes act).
+    pub fn measurement_at(&self, t_s: f64) -> Option<Measurement> {
         let (v, l) = (self.vehicle?, self.load?);
-        let skew = (l.t_s - v.t_s).clamp(-0.05, 0.05);
+        let span = |from: f64| (t_s - from).clamp(-MAX_EXTRAPOLATION_S, MAX_EXTRAPOLATION_S);
+        let (dv, dl) = (span(v.t_s), span(l.t_s));
         Some(Measurement {
-            vehicle_position_ned_m: v.position
-                + v.velocity * skew
-                + v.acceleration * (0.5 * skew * skew),
-            vehicle_velocity_ned_mps: v.velocity + v.acceleration * skew,
+            vehicle_position_ned_m: v.position + v.velocity * dv + v.acceleration * (0.5 * dv * dv),
+            vehicle_velocity_ned_mps: v.velocity + v.acceleration * dv,
             vehicle_attitude: v.attitude,
-            load_position_ned_m: l.position,
+            load_position_ned_m: l.position + l.velocity * dl,
             load_velocity_ned_mps: l.velocity,
         })
     }
@@ -285,29 +358,35 @@ mod tests {
     #[test]
     fn an_own_clock_tracker_is_mapped_through_both_timesyncs() {
         let mut s = StateTracker::new(LoadClock::Own);
+        assert_eq!(s.timesync_request(Peer::LoadTracker, 0.0).is_some(), true);
         assert_eq!(
             s.load(5.0, Vec3::zeros(), Vec3::zeros()),
             Err(Rejected::Unsynced)
         );
         // Autopilot clock = 10 x wall + 3; the tracker's = wall + 1000.
+        // Both run 10x the wall (a SITL at speedup 10); the tracker's clock is 1000 s ahead.
         for k in 0..10 {
             let wall = 0.1 * k as f64;
-            let ts1 = s.autopilot_clock.request(wall);
-            s.autopilot_clock
-                .reply(((3.0 + 10.0 * wall) * 1e9) as i64, ts1, wall)
-                .unwrap();
-            let clock = s.load_tracker_clock.as_mut().unwrap();
-            let ts1 = clock.request(wall);
-            clock
-                .reply(((1000.0 + wall) * 1e9) as i64, ts1, wall)
-                .unwrap();
+            let ts1 = s.timesync_request(Peer::Autopilot, wall).unwrap();
+            s.timesync_reply(
+                Peer::Autopilot,
+                ((3.0 + 10.0 * wall) * 1e9) as i64,
+                ts1,
+                wall,
+            );
+            let ts1 = s.timesync_request(Peer::LoadTracker, wall).unwrap();
+            s.timesync_reply(
+                Peer::LoadTracker,
+                ((1003.0 + 10.0 * wall) * 1e9) as i64,
+                ts1,
+                wall,
+            );
         }
         s.vehicle(12.0, Vec3::zeros(), Vec3::zeros(), Quat::identity(), 0.9)
             .unwrap();
-        // Stamped 1000.9 on the tracker: wall 0.9, autopilot 12.0.
-        s.load(1000.9, Vec3::new(0.0, 0.0, 1.2), Vec3::zeros())
+        assert!(s.vehicle_latency_s().unwrap().abs() < 1e-6);
+        s.load(1012.0, Vec3::new(0.0, 0.0, 1.2), Vec3::zeros())
             .unwrap();
         assert!((s.load_time_s().unwrap() - 12.0).abs() < 1e-6);
-        assert!((s.now_s(1.0).unwrap() - 13.0).abs() < 1e-6);
     }
 }
