@@ -358,7 +358,7 @@ mod tests {
     #[test]
     fn an_own_clock_tracker_is_mapped_through_both_timesyncs() {
         let mut s = StateTracker::new(LoadClock::Own);
-        assert_eq!(s.timesync_request(Peer::LoadTracker, 0.0).is_some(), true);
+        assert!(s.timesync_request(Peer::LoadTracker, 0.0).is_some());
         assert_eq!(
             s.load(5.0, Vec3::zeros(), Vec3::zeros()),
             Err(Rejected::Unsynced)
