@@ -35,6 +35,7 @@ pub mod jet;
 pub mod math;
 pub mod model;
 pub mod setpoint;
+pub mod smooth_move;
 pub mod thrust;
 pub mod trajectory;
 pub mod transfer;
