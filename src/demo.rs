@@ -3,6 +3,7 @@
 //! OFFBOARD, lets the bridge fly the paper scenario (the SITL applies its pushes), hands back and
 //! lands. The figures are measured on the SITL's ground truth.
 
+use crate::bridge::config::ReferenceKind;
 use crate::bridge::{self, BridgeConfig, BridgeReport};
 use crate::output;
 use crate::record::Row;
@@ -197,7 +198,10 @@ impl Pilot {
 pub fn default_configs(flavor: Flavor) -> Result<(SitlConfig, BridgeConfig), DemoError> {
     let mut sitl = SitlConfig::load(None).map_err(|e| DemoError::Config(e.to_string()))?;
     sitl.flavor = flavor;
-    Ok((sitl, BridgeConfig::built_in(flavor == Flavor::Ardupilot)))
+    let mut bridge = BridgeConfig::built_in(flavor == Flavor::Ardupilot);
+    // The demo flies the paper's reference; a deployed bridge holds the load where it was engaged.
+    bridge.reference = ReferenceKind::Scenario;
+    Ok((sitl, bridge))
 }
 
 /// Runs the demo flight with the default configs.

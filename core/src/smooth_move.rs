@@ -255,7 +255,8 @@ mod tests {
         let d = f.go_to(0.0, Vec3::new(2.0, -1.0, -4.0)).unwrap();
         let h = 1e-5;
         for t in [0.1 * d, 0.5 * d, 0.9 * d] {
-            let fd_v = (f.sample(t + h).position_ned_m - f.sample(t - h).position_ned_m) / (2.0 * h);
+            let fd_v =
+                (f.sample(t + h).position_ned_m - f.sample(t - h).position_ned_m) / (2.0 * h);
             let fd_s = (f.sample(t + h).jerk_ned_mps3 - f.sample(t - h).jerk_ned_mps3) / (2.0 * h);
             assert!((fd_v - f.sample(t).velocity_ned_mps).norm() < 1e-8);
             assert!((fd_s - f.sample(t).snap_ned_mps4).norm() < 1e-5);
@@ -273,7 +274,9 @@ mod tests {
         );
         let mut refused = 0;
         for k in 0..100 {
-            if f.go_to(0.01 * k as f64, Vec3::new(0.1 * k as f64, 0.0, 0.0)).is_err() {
+            if f.go_to(0.01 * k as f64, Vec3::new(0.1 * k as f64, 0.0, 0.0))
+                .is_err()
+            {
                 refused += 1;
             }
         }

@@ -19,10 +19,75 @@ pub enum Engage {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum ReferenceKind {
-    /// Hold the load where it was at engagement.
+    /// Hold the load where it was at engagement, and go to the targets of
+    /// SET_POSITION_TARGET_LOCAL_NED addressed to the bridge.
     Hold,
-    /// The scenario's reference (the paper's hover-then-circle), about the load's position at engagement.
+    /// The scenario's reference (the paper's hover-then-circle), about the load's position at
+    /// engagement. Position targets are refused: they would fight it.
     Scenario,
+    /// The waypoints of `trajectory_file`, then targets as in `hold` (a target ends the file's
+    /// waypoints).
+    File,
+}
+
+/// How the load's reference moves to a target (a SET_POSITION_TARGET_LOCAL_NED, a waypoint).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Targets {
+    /// Largest speed of the reference, m/s.
+    pub max_speed_mps: f64,
+    /// Largest acceleration of the reference, m/s^2.
+    pub max_acceleration_mps2: f64,
+    /// A target farther than this from the load is refused, m.
+    pub max_distance_m: f64,
+}
+
+impl Default for Targets {
+    fn default() -> Self {
+        Self {
+            max_speed_mps: 1.0,
+            max_acceleration_mps2: 1.0,
+            max_distance_m: 10.0,
+        }
+    }
+}
+
+/// One row of a trajectory file: `t,x,y,z`.
+#[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
+pub struct Waypoint {
+    /// When the load sets off for it, s since engagement.
+    pub t: f64,
+    /// North of the load's position at engagement, m.
+    pub x: f64,
+    /// East of it, m.
+    pub y: f64,
+    /// Down from it, m.
+    pub z: f64,
+}
+
+/// Reads a trajectory file: CSV with the header `t,x,y,z`, times increasing, every value finite.
+pub fn read_trajectory(path: &Path) -> Result<Vec<Waypoint>, String> {
+    let mut reader =
+        csv::Reader::from_path(path).map_err(|e| format!("{}: {e}", path.display()))?;
+    let mut waypoints: Vec<Waypoint> = Vec::new();
+    for (i, row) in reader.deserialize::<Waypoint>().enumerate() {
+        let w = row.map_err(|e| format!("{}: row {}: {e}", path.display(), i + 1))?;
+        if ![w.t, w.x, w.y, w.z].iter().all(|v| v.is_finite()) {
+            return Err(format!("{}: row {}: not finite", path.display(), i + 1));
+        }
+        if waypoints.last().is_some_and(|last| w.t <= last.t) || w.t < 0.0 {
+            return Err(format!(
+                "{}: row {}: times must be non-negative and increasing",
+                path.display(),
+                i + 1
+            ));
+        }
+        waypoints.push(w);
+    }
+    if waypoints.is_empty() {
+        return Err(format!("{}: no waypoints", path.display()));
+    }
+    Ok(waypoints)
 }
 
 /// Whose clock stamps the load tracker's ODOMETRY.
@@ -133,6 +198,16 @@ pub struct BridgeConfig {
     pub scenario: String,
     /// What the load follows once engaged.
     pub reference: ReferenceKind,
+    /// The waypoints for `reference = "file"` (CSV `t,x,y,z`: s since engagement; m NED from the
+    /// load's position then).
+    #[serde(default)]
+    pub trajectory_file: Option<PathBuf>,
+    /// How the reference moves to targets and waypoints.
+    #[serde(default)]
+    pub targets: Targets,
+    /// The waypoints read from `trajectory_file` when the config was parsed.
+    #[serde(skip)]
+    pub waypoints: Vec<Waypoint>,
     /// Manual or automatic engagement.
     pub engage: Engage,
     /// The airframe's thrust curve, to send thrust normalized.
@@ -203,7 +278,7 @@ impl BridgeConfig {
             origin: origin.to_string(),
             message,
         };
-        let c: BridgeConfig = toml::from_str(text).map_err(|e| err(e.to_string()))?;
+        let mut c: BridgeConfig = toml::from_str(text).map_err(|e| err(e.to_string()))?;
         c.thrust_curve.validate().map_err(|e| err(e.to_string()))?;
         let f = &c.failsafe;
         let positive = [
@@ -224,6 +299,22 @@ impl BridgeConfig {
                 "failsafe thresholds and stream rates must be positive".into()
             ));
         }
+        let t = &c.targets;
+        if ![t.max_speed_mps, t.max_acceleration_mps2, t.max_distance_m]
+            .iter()
+            .all(|x| x.is_finite() && *x > 0.0)
+        {
+            return Err(err("targets: limits must be positive".into()));
+        }
+        match (&c.reference, &c.trajectory_file) {
+            (ReferenceKind::File, None) => {
+                return Err(err("reference = \"file\" needs trajectory_file".into()))
+            }
+            (ReferenceKind::File, Some(path)) => {
+                c.waypoints = read_trajectory(path).map_err(err)?
+            }
+            _ => {}
+        }
         if let Some(rate) = c.control_rate_hz {
             if !(50.0..=250.0).contains(&rate) {
                 return Err(err(format!(
@@ -235,5 +326,46 @@ impl BridgeConfig {
             signing.key().map_err(err)?;
         }
         Ok(c)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_shipped_configs_and_trajectory_parse_and_bad_values_are_refused() {
+        for path in ["config/px4.toml", "config/ardupilot.toml"] {
+            BridgeConfig::load(Some(Path::new(path))).unwrap();
+        }
+        let square = read_trajectory(Path::new("config/trajectory_square.csv")).unwrap();
+        assert_eq!(square.len(), 4);
+        let text = std::fs::read_to_string("config/px4.toml").unwrap();
+        let with = |line: &str| format!("{line}\n{text}");
+        assert!(BridgeConfig::parse(&with("control_rate_hz = 100.0"), "test").is_ok());
+        let error = |edited: String| {
+            BridgeConfig::parse(&edited, "test")
+                .unwrap_err()
+                .to_string()
+        };
+        assert!(error(with("control_rate_hz = 400.0")).contains("control_rate_hz"));
+        let file = |line: &str| with(line).replace("reference = \"hold\"", "reference = \"file\"");
+        assert!(error(file("")).contains("trajectory_file"));
+        assert!(error(file("trajectory_file = \"config/nowhere.csv\"")).contains("nowhere"));
+        assert!(BridgeConfig::parse(
+            &file("trajectory_file = \"config/trajectory_square.csv\""),
+            "test"
+        )
+        .is_ok());
+        let dir = tempfile::tempdir().unwrap();
+        let backwards = dir.path().join("back.csv");
+        std::fs::write(&backwards, "t,x,y,z\n2,0,0,0\n1,1,0,0\n").unwrap();
+        assert!(read_trajectory(&backwards)
+            .unwrap_err()
+            .contains("increasing"));
+        let signed = |table: &str| format!("{text}\n[signing]\n{table}\n");
+        assert!(error(signed("passphrase = \"\"")).contains("signing"));
+        assert!(error(signed("key_hex = \"abc\"")).contains("64 hex"));
+        assert!(BridgeConfig::parse(&signed("passphrase = \"x\""), "test").is_ok());
     }
 }

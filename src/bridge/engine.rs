@@ -14,6 +14,7 @@ use serde::Serialize;
 use slungload_core::flat::FlatReference;
 use slungload_core::model::{CableMap, LoadState};
 use slungload_core::setpoint::AttitudeSetpoint;
+use slungload_core::smooth_move::{MotionLimits, TargetFollower};
 use slungload_core::{CompliantController, Quat, Vec3};
 
 /// How often the bridge measures the autopilot's (and an own-clock tracker's) clock, wall s.
@@ -51,6 +52,10 @@ pub struct BridgeReport {
     pub malformed_frames: u64,
     /// Fixed-rate control ticks that came more than one period late.
     pub missed_deadlines: u64,
+    /// Position targets taken.
+    pub targets_taken: u64,
+    /// Position targets refused (frame, mask, distance, not engaged, NaN).
+    pub targets_refused: u64,
 }
 
 /// One row of `setpoints.csv`.
@@ -107,6 +112,10 @@ pub struct Engine {
     sequence: u8,
     /// Load position and autopilot time at engagement.
     origin: Option<(Vec3, f64)>,
+    /// The reference while it is made of targets and waypoints (`hold`, `file`).
+    follower: Option<TargetFollower>,
+    /// The next waypoint of the trajectory file (its length once a target has ended the file).
+    next_waypoint: usize,
     last_step_s: Option<f64>,
     /// Stamp of the last load sample the estimator took.
     last_load_taken_s: Option<f64>,
@@ -146,6 +155,8 @@ impl Engine {
             wall_s: 0.0,
             sequence: 0,
             origin: None,
+            follower: None,
+            next_waypoint: 0,
             last_step_s: None,
             last_load_taken_s: None,
             last_safe: None,
@@ -364,6 +375,12 @@ impl Engine {
         match message {
             MavMessage::HEARTBEAT(hb) if from_autopilot => self.heartbeat(&hb),
             MavMessage::TIMESYNC(t) => self.timesync_received(&t, from_autopilot, from_tracker),
+            MavMessage::SET_POSITION_TARGET_LOCAL_NED(t)
+                if t.target_system == self.config.autopilot_system
+                    && t.target_component == self.config.component_id =>
+            {
+                self.position_target(&t)
+            }
             MavMessage::ODOMETRY(o) if from_autopilot => {
                 let q = Quat::from_quaternion(nalgebra::Quaternion::new(
                     o.q[0].into(),
@@ -441,7 +458,8 @@ impl Engine {
         }
     }
 
-    /// With a key set, what changes the bridge must be signed: PARAM_SET and commands addressed to it.
+    /// With a key set, what changes the bridge must be signed: PARAM_SET, commands and position
+    /// targets addressed to it.
     /// Reading parameters stays open, as it is on a signed ArduPilot.
     fn needs_signature(&self, message: &MavMessage) -> bool {
         let ours = |system: u8, component: u8| {
@@ -452,6 +470,9 @@ impl Engine {
             MavMessage::PARAM_SET(p) => ours(p.target_system, p.target_component),
             MavMessage::COMMAND_LONG(c) => ours(c.target_system, c.target_component),
             MavMessage::COMMAND_INT(c) => ours(c.target_system, c.target_component),
+            MavMessage::SET_POSITION_TARGET_LOCAL_NED(t) => {
+                ours(t.target_system, t.target_component)
+            }
             _ => false,
         }
     }
@@ -559,6 +580,8 @@ impl Engine {
             self.report.disengagements += 1;
             self.auto_engage_spent = true;
             self.origin = None;
+            self.follower = None;
+            self.next_waypoint = 0;
             self.controller.reset();
             tracing::warn!("autopilot left OFFBOARD/GUIDED: bridge passive");
         }
@@ -631,17 +654,89 @@ impl Engine {
         self.engaged()
     }
 
+    /// The load's reference at `now`; the first call after engagement fixes its origin there.
     fn reference(&mut self, now: f64, load_position: Vec3) -> FlatReference {
         let yaw = self.tracker.yaw_rad();
         let (origin, t0) = *self.origin.get_or_insert((load_position, now));
-        match self.config.reference {
-            ReferenceKind::Hold => FlatReference::hold(origin, yaw),
-            ReferenceKind::Scenario => {
-                let r = self.scenario.reference;
-                let mut sample = r.sample(now - t0);
-                sample.position_ned_m += origin - Vec3::from(r.center_ned_m);
-                sample
+        let limits = MotionLimits {
+            max_speed_mps: self.config.targets.max_speed_mps,
+            max_acceleration_mps2: self.config.targets.max_acceleration_mps2,
+        };
+        if self.config.reference == ReferenceKind::Scenario {
+            let r = self.scenario.reference;
+            let mut sample = r.sample(now - t0);
+            sample.position_ned_m += origin - Vec3::from(r.center_ned_m);
+            return sample;
+        }
+        let follower = self
+            .follower
+            .get_or_insert_with(|| TargetFollower::at_rest(origin, yaw, limits));
+        // Each waypoint sets off at its own time, whatever the control loop's phase.
+        while let Some(w) = self.config.waypoints.get(self.next_waypoint) {
+            if t0 + w.t > now {
+                break;
             }
+            let target = origin + Vec3::new(w.x, w.y, w.z);
+            if follower.go_to(t0 + w.t, target).is_err() {
+                tracing::warn!(
+                    waypoint = self.next_waypoint,
+                    "waypoint refused: too many moves"
+                );
+            }
+            self.next_waypoint += 1;
+        }
+        follower.sample(now)
+    }
+
+    /// SET_POSITION_TARGET_LOCAL_NED to the bridge: a new target for the load, in the local NED frame
+    /// (`MAV_FRAME_LOCAL_NED`) or as an offset from the current target (`MAV_FRAME_LOCAL_OFFSET_NED`).
+    /// Only the position is used: the smooth move makes velocity, acceleration and their derivatives.
+    fn position_target(&mut self, t: &SET_POSITION_TARGET_LOCAL_NED_DATA) {
+        let refuse = |engine: &mut Self, why: &str| {
+            engine.report.targets_refused += 1;
+            tracing::warn!("position target refused: {why}");
+            engine.statustext(&format!("SL target refused: {why}"));
+        };
+        let ignored = PositionTargetTypemask::POSITION_TARGET_TYPEMASK_X_IGNORE
+            | PositionTargetTypemask::POSITION_TARGET_TYPEMASK_Y_IGNORE
+            | PositionTargetTypemask::POSITION_TARGET_TYPEMASK_Z_IGNORE;
+        if t.type_mask.intersects(ignored) {
+            return refuse(self, "position must be set");
+        }
+        let position = Vec3::new(t.x.into(), t.y.into(), t.z.into());
+        if !position.iter().all(|x| x.is_finite()) {
+            return refuse(self, "not finite");
+        }
+        if self.config.reference == ReferenceKind::Scenario {
+            return refuse(self, "reference is the scenario");
+        }
+        if !self.engaged() {
+            return refuse(self, "not engaged");
+        }
+        let (Some(follower), Some(now)) = (self.follower.as_mut(), self.last_step_s) else {
+            return refuse(self, "not engaged");
+        };
+        let target = match t.coordinate_frame {
+            MavFrame::MAV_FRAME_LOCAL_NED => position,
+            MavFrame::MAV_FRAME_LOCAL_OFFSET_NED => follower.target_ned_m() + position,
+            _ => return refuse(self, "frame must be LOCAL_NED or LOCAL_OFFSET_NED"),
+        };
+        let load = self.tracker.measurement().map(|m| m.load_position_ned_m);
+        if load.is_none_or(|p| (target - p).norm() > self.config.targets.max_distance_m) {
+            return refuse(self, "too far from the load");
+        }
+        match follower.go_to(now, target) {
+            Ok(arrival_s) => {
+                // A target ends the trajectory file's waypoints.
+                self.next_waypoint = self.config.waypoints.len();
+                self.report.targets_taken += 1;
+                tracing::info!(
+                    target = ?target.as_slice(),
+                    arrive_in_s = arrival_s - now,
+                    "new load target"
+                );
+            }
+            Err(_) => refuse(self, "too many moves under way"),
         }
     }
 
@@ -682,6 +777,8 @@ impl Engine {
             // Passive: start from scratch every step, so that engagement is bumpless and holds the load.
             self.controller.reset();
             self.origin = None;
+            self.follower = None;
+            self.next_waypoint = 0;
         }
         let measurement = self.tracker.measurement_at(now);
         let params = self.scenario.controller.system;
@@ -866,5 +963,188 @@ impl Engine {
             saturated: out.setpoint.saturated,
         });
         self.logs.push(LogLine::State(Box::new(row)));
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    //! The engine driven by hand-made frames and a hand-made clock: no sockets, no time.
+    use super::*;
+
+    /// An engine next to a PX4 in OFFBOARD, armed, with the load hanging still under the vehicle.
+    struct Rig {
+        engine: Engine,
+        t_s: f64,
+    }
+
+    impl Rig {
+        fn new(edit: impl FnOnce(&mut BridgeConfig)) -> Self {
+            let mut config = BridgeConfig::built_in(false);
+            config.log_dir = Some("unused: the engine only makes rows".into());
+            config.tuning_file = None;
+            edit(&mut config);
+            let scenario = Scenario::load(&config.scenario).unwrap();
+            let controller = CompliantController::new(scenario.controller).unwrap();
+            Rig {
+                engine: Engine::new(config, scenario, controller),
+                t_s: 0.0,
+            }
+        }
+
+        fn frame(&mut self, component: u8, message: MavMessage) {
+            let header = crate::wire::header(1, component, 0);
+            let wall = self.t_s;
+            self.engine.receive(Frame::unsigned(header, message), wall);
+        }
+
+        /// `seconds` of 100 Hz vehicle and load samples, with the PX4 heartbeat at 10 Hz.
+        fn fly(&mut self, seconds: f64) {
+            let steps = (seconds * 100.0).round() as usize;
+            for k in 0..steps {
+                self.t_s += 0.01;
+                if k % 10 == 0 {
+                    self.frame(
+                        1,
+                        MavMessage::HEARTBEAT(HEARTBEAT_DATA {
+                            mavtype: MavType::MAV_TYPE_QUADROTOR,
+                            autopilot: MavAutopilot::MAV_AUTOPILOT_PX4,
+                            base_mode: MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+                                | MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED,
+                            custom_mode: 6 << 16,
+                            mavlink_version: 3,
+                            ..Default::default()
+                        }),
+                    );
+                }
+                let odometry = |z: f32, child| {
+                    MavMessage::ODOMETRY(ODOMETRY_DATA {
+                        time_usec: (self.t_s * 1e6) as u64,
+                        z,
+                        q: [1.0, 0.0, 0.0, 0.0],
+                        frame_id: MavFrame::MAV_FRAME_LOCAL_NED,
+                        child_frame_id: child,
+                        ..Default::default()
+                    })
+                };
+                let (vehicle, load) = (
+                    odometry(-4.2, MavFrame::MAV_FRAME_BODY_FRD),
+                    odometry(-3.0, MavFrame::MAV_FRAME_LOCAL_NED),
+                );
+                self.frame(1, vehicle);
+                self.frame(25, load);
+                self.engine.tick(self.t_s);
+            }
+        }
+
+        fn target(&mut self, frame: MavFrame, x: f32, y: f32, z: f32) {
+            self.frame(
+                190,
+                MavMessage::SET_POSITION_TARGET_LOCAL_NED(SET_POSITION_TARGET_LOCAL_NED_DATA {
+                    x,
+                    y,
+                    z,
+                    target_system: 1,
+                    target_component: 191,
+                    coordinate_frame: frame,
+                    type_mask: PositionTargetTypemask::POSITION_TARGET_TYPEMASK_VX_IGNORE,
+                    ..Default::default()
+                }),
+            );
+        }
+
+        /// The references logged so far: (t, p_ref).
+        fn references(&mut self) -> Vec<(f64, Vec3)> {
+            self.engine
+                .take_logs()
+                .into_iter()
+                .filter_map(|line| match line {
+                    LogLine::State(r) => Some((r.t, Vec3::new(r.p_ref_x?, r.p_ref_y?, r.p_ref_z?))),
+                    LogLine::Setpoint(_) => None,
+                })
+                .collect()
+        }
+    }
+
+    #[test]
+    fn a_position_target_moves_the_reference_smoothly_within_the_limits() {
+        let mut rig = Rig::new(|_| {});
+        rig.fly(1.0);
+        let start = rig.references();
+        let held = start.last().unwrap().1;
+        assert!(
+            (held - Vec3::new(0.0, 0.0, -3.0)).norm() < 1e-6,
+            "holds at engagement"
+        );
+
+        rig.target(MavFrame::MAV_FRAME_LOCAL_NED, 2.0, 0.0, -3.5);
+        rig.fly(8.0);
+        assert_eq!(rig.engine.report().targets_taken, 1);
+        let path = rig.references();
+        let limits = rig.engine.config().targets;
+        for pair in path.windows(2) {
+            let speed = (pair[1].1 - pair[0].1).norm() / (pair[1].0 - pair[0].0);
+            assert!(speed <= limits.max_speed_mps * 1.01, "speed {speed}");
+        }
+        let end = path.last().unwrap().1;
+        assert!((end - Vec3::new(2.0, 0.0, -3.5)).norm() < 1e-6, "{end:?}");
+
+        // An offset from the current target.
+        rig.target(MavFrame::MAV_FRAME_LOCAL_OFFSET_NED, -1.0, 1.0, 0.0);
+        rig.fly(6.0);
+        let end = rig.references().last().unwrap().1;
+        assert!((end - Vec3::new(1.0, 1.0, -3.5)).norm() < 1e-6, "{end:?}");
+    }
+
+    #[test]
+    fn bad_targets_are_refused_and_change_nothing() {
+        let mut rig = Rig::new(|_| {});
+        rig.fly(1.0);
+        rig.target(MavFrame::MAV_FRAME_BODY_NED, 1.0, 0.0, -3.0);
+        rig.target(MavFrame::MAV_FRAME_LOCAL_NED, 50.0, 0.0, -3.0);
+        rig.target(MavFrame::MAV_FRAME_LOCAL_NED, f32::NAN, 0.0, -3.0);
+        rig.fly(1.0);
+        assert_eq!(rig.engine.report().targets_refused, 3);
+        assert_eq!(rig.engine.report().targets_taken, 0);
+        let end = rig.references().last().unwrap().1;
+        assert!((end - Vec3::new(0.0, 0.0, -3.0)).norm() < 1e-6);
+
+        // The scenario's reference takes no targets.
+        let mut rig = Rig::new(|c| c.reference = ReferenceKind::Scenario);
+        rig.fly(1.0);
+        rig.target(MavFrame::MAV_FRAME_LOCAL_NED, 1.0, 0.0, -3.0);
+        assert_eq!(rig.engine.report().targets_refused, 1);
+    }
+
+    #[test]
+    fn a_trajectory_file_is_flown_waypoint_by_waypoint_from_the_engagement_point() {
+        let mut rig = Rig::new(|c| {
+            c.reference = ReferenceKind::File;
+            c.waypoints = vec![
+                super::super::config::Waypoint {
+                    t: 1.0,
+                    x: 1.0,
+                    y: 0.0,
+                    z: 0.0,
+                },
+                super::super::config::Waypoint {
+                    t: 6.0,
+                    x: 1.0,
+                    y: -1.0,
+                    z: -0.5,
+                },
+            ];
+        });
+        rig.fly(5.5);
+        let at_first = rig.references().last().unwrap().1;
+        assert!(
+            (at_first - Vec3::new(1.0, 0.0, -3.0)).norm() < 1e-6,
+            "{at_first:?}"
+        );
+        rig.fly(6.0);
+        let at_second = rig.references().last().unwrap().1;
+        assert!(
+            (at_second - Vec3::new(1.0, -1.0, -3.5)).norm() < 1e-6,
+            "{at_second:?}"
+        );
     }
 }
