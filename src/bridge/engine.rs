@@ -1099,7 +1099,7 @@ mod tests {
     fn bad_targets_are_refused_and_change_nothing() {
         let mut rig = Rig::new(|_| {});
         rig.fly(1.0);
-        rig.target(MavFrame::MAV_FRAME_BODY_NED, 1.0, 0.0, -3.0);
+        rig.target(MavFrame::MAV_FRAME_BODY_FRD, 1.0, 0.0, -3.0);
         rig.target(MavFrame::MAV_FRAME_LOCAL_NED, 50.0, 0.0, -3.0);
         rig.target(MavFrame::MAV_FRAME_LOCAL_NED, f32::NAN, 0.0, -3.0);
         rig.fly(1.0);
