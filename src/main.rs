@@ -41,6 +41,9 @@ enum Command {
     /// The main job on the bundled SITL: SITL and bridge as MAVLink peers over loopback; arm, take
     /// off, OFFBOARD, the paper scenario with its pushes, hand back, land. Prints the figures.
     Demo(DemoArgs),
+    /// Many in-process flights in parallel: Monte Carlo over seeds (shardable, with merge), and the
+    /// model-mismatch table.
+    Sweep(slungload::sweep::SweepArgs),
 }
 
 #[derive(clap::Args)]
@@ -218,6 +221,7 @@ fn run(cli: Cli) -> Result<()> {
         Command::Push(args) => push_command(args),
         Command::Bridge(args) => bridge_command(args),
         Command::Demo(args) => demo_command(args),
+        Command::Sweep(args) => Ok(slungload::sweep::run(args)?),
     }
 }
 

@@ -324,3 +324,77 @@ fn draw_path_3d(path: &Path, rows: &[Row]) -> Result<(), PlotError> {
         .map_err(|e| err(&e))?;
     root.present().map_err(|e| err(&e))
 }
+
+/// One panel of a histogram figure: the values of one figure over many runs.
+pub struct HistogramPanel<'a> {
+    /// What the values are, with units.
+    pub x_label: &'a str,
+    /// The values.
+    pub values: Vec<f64>,
+    /// A bound to mark, if the figure has one.
+    pub bound: Option<f64>,
+}
+
+/// Histograms, two panels a row, 30 bins each; a bound is a dashed red line.
+pub fn write_histograms(
+    path: &Path,
+    title: &str,
+    panels: &[HistogramPanel<'_>],
+) -> Result<(), PlotError> {
+    const BINS: usize = 30;
+    let err = |e: &dyn std::fmt::Display| PlotError {
+        file: path.display().to_string(),
+        message: e.to_string(),
+    };
+    let rows = panels.len().div_ceil(2).max(1);
+    let root = BitMapBackend::new(path, (1000, 280 * rows as u32 + 40)).into_drawing_area();
+    root.fill(&WHITE).map_err(|e| err(&e))?;
+    let root = root
+        .titled(title, ("sans-serif", 22))
+        .map_err(|e| err(&e))?;
+    let areas = root.split_evenly((rows, 2));
+    for (panel, area) in panels.iter().zip(areas.iter()) {
+        let (lo, hi) = panel
+            .values
+            .iter()
+            .chain(panel.bound.iter())
+            .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &v| {
+                (a.min(v), b.max(v))
+            });
+        if !lo.is_finite() {
+            continue;
+        }
+        let width = ((hi - lo) / BINS as f64).max(1e-12);
+        let mut counts = [0usize; BINS];
+        for v in &panel.values {
+            counts[(((v - lo) / width) as usize).min(BINS - 1)] += 1;
+        }
+        let top = counts.iter().copied().max().unwrap_or(0).max(1) as f64 * 1.1;
+        let mut chart = ChartBuilder::on(area)
+            .margin(10)
+            .x_label_area_size(35)
+            .y_label_area_size(50)
+            .build_cartesian_2d(lo..(lo + width * BINS as f64), 0.0..top)
+            .map_err(|e| err(&e))?;
+        chart
+            .configure_mesh()
+            .x_desc(panel.x_label)
+            .y_desc("runs")
+            .x_labels(6)
+            .draw()
+            .map_err(|e| err(&e))?;
+        chart
+            .draw_series(counts.iter().enumerate().map(|(i, &n)| {
+                let x0 = lo + i as f64 * width;
+                Rectangle::new([(x0, 0.0), (x0 + width, n as f64)], SOLID.filled())
+            }))
+            .map_err(|e| err(&e))?;
+        if let Some(b) = panel.bound {
+            let style = ShapeStyle::from(&DESIRED).stroke_width(2);
+            chart
+                .draw_series(DashedLineSeries::new([(b, 0.0), (b, top)], 6, 4, style))
+                .map_err(|e| err(&e))?;
+        }
+    }
+    root.present().map_err(|e| err(&e))
+}

@@ -4,6 +4,7 @@
 //! cell, which pandas reads as NaN and PlotJuggler skips.
 
 use serde::{Deserialize, Serialize};
+use slungload_core::load_identification::LoadIdentificationStatus;
 use slungload_core::{Quat, Vec3};
 
 /// A row of `state.csv`. Columns only a controller knows (`p_ref`, `p_des`, `f_hat`, `q_d`) are
@@ -69,6 +70,15 @@ pub struct Row {
     pub q_d_z: Option<f64>,
     /// 1 when the tilt or thrust limit cut the request.
     pub sp_saturated: u8,
+    /// Load mass the controller uses, identified online, kg (empty without an estimator).
+    #[serde(default)]
+    pub m_l_hat_kg: Option<f64>,
+    /// 1 when the load mass adapted at this step, 0 when frozen.
+    #[serde(default)]
+    pub m_l_adapting: Option<u8>,
+    /// Cable length measured from the positions, low-passed, m.
+    #[serde(default)]
+    pub cable_length_meas_m: Option<f64>,
 }
 
 /// The parts of a row, named for what they are.
@@ -146,11 +156,20 @@ impl From<RowParts<'_>> for Row {
             q_d_y: p.cable_dir_desired.map(|v| v.y),
             q_d_z: p.cable_dir_desired.map(|v| v.z),
             sp_saturated: p.saturated as u8,
+            m_l_hat_kg: None,
+            m_l_adapting: None,
+            cable_length_meas_m: None,
         }
     }
 }
 
 impl Row {
+    /// Fills the load identification's columns from the controller's output.
+    pub fn set_load_identification(&mut self, status: Option<&LoadIdentificationStatus>) {
+        self.m_l_hat_kg = status.map(|s| s.load_mass_kg);
+        self.m_l_adapting = status.map(|s| s.adapting as u8);
+        self.cable_length_meas_m = status.map(|s| s.cable_length_measured_m);
+    }
     /// Load position.
     pub fn load_position(&self) -> Vec3 {
         Vec3::new(self.p_l_x, self.p_l_y, self.p_l_z)

@@ -1,5 +1,6 @@
 //! Scenario files: everything one simulated flight needs, read from TOML under `config/`.
 
+use crate::sim::Actuation;
 use serde::{Deserialize, Serialize};
 use slungload_core::trajectory::HoverThenCircle;
 use slungload_core::ControllerConfig;
@@ -33,6 +34,9 @@ pub struct Scenario {
     pub disturbance: Option<DisturbanceConfig>,
     /// The physical plant.
     pub plant: PlantParams,
+    /// How the airframe carries out setpoints beyond the plant's loops (thrust scale, attitude delay).
+    #[serde(default)]
+    pub actuation: Actuation,
     /// The control core.
     pub controller: ControllerConfig,
     /// Windows over which the figures are computed.
@@ -167,6 +171,7 @@ impl Scenario {
         self.plant
             .validate()
             .map_err(|name| format!("plant.{name} is out of range"))?;
+        self.actuation.validate()?;
         self.controller
             .validate()
             .map_err(|e| format!("controller: {e}"))?;

@@ -4,9 +4,52 @@
 
 use crate::record::{Row, RowParts};
 use crate::scenario::Scenario;
+use serde::{Deserialize, Serialize};
 use slungload_core::{CompliantController, CoreError, Measurement};
 use slungload_sitl::plant::ExternalInputs;
-use slungload_sitl::{AttitudeTarget, Disturbances, Plant, PlantState, Vec3};
+use slungload_sitl::{AttitudeTarget, Disturbances, Plant, PlantState, Quat, Vec3};
+use std::collections::VecDeque;
+
+/// How the vehicle carries out a setpoint beyond what the plant's own loops model: truths about the
+/// airframe that the controller's config does not know (`[actuation]` in a scenario; default: none).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Actuation {
+    /// Thrust the rotors make per newton the controller commands (1: the controller's thrust model
+    /// is right; 0.85: the airframe makes 15 % less than it is asked for).
+    pub thrust_scale: f64,
+    /// Delay before the autopilot's attitude loop sees a new attitude target, s (the thrust goes
+    /// through at once). Rounded to whole physics steps.
+    pub attitude_delay_s: f64,
+}
+
+impl Default for Actuation {
+    fn default() -> Self {
+        Self {
+            thrust_scale: 1.0,
+            attitude_delay_s: 0.0,
+        }
+    }
+}
+
+impl Actuation {
+    /// Checks the ranges; returns what is wrong.
+    pub fn validate(&self) -> Result<(), String> {
+        if !(self.thrust_scale.is_finite() && self.thrust_scale > 0.0) {
+            return Err(format!(
+                "actuation.thrust_scale must be positive, got {}",
+                self.thrust_scale
+            ));
+        }
+        if !(self.attitude_delay_s.is_finite() && self.attitude_delay_s >= 0.0) {
+            return Err(format!(
+                "actuation.attitude_delay_s must be non-negative, got {}",
+                self.attitude_delay_s
+            ));
+        }
+        Ok(())
+    }
+}
 
 /// How to run a scenario.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -65,6 +108,11 @@ pub fn run_observed(
         .flatten()
         .map(|cfg| Disturbances::new(cfg, options.seed));
 
+    let actuation = scenario.actuation;
+    let delay_steps = (actuation.attitude_delay_s / dt_physics).round() as usize;
+    // The attitude targets of the last `delay_steps` physics steps, oldest first.
+    let mut attitude_queue: VecDeque<Quat> = VecDeque::with_capacity(delay_steps + 1);
+
     let mut rows = Vec::with_capacity(steps + 1);
     for k in 0..=steps {
         let t = k as f64 * dt_control;
@@ -79,7 +127,7 @@ pub fn run_observed(
         let reference = scenario.reference.sample(t);
         let out = controller.step(&measurement, &reference, dt_control)?;
         let force_true = scenario.external_force.force_at(t);
-        rows.push(Row::from(RowParts {
+        let mut row = Row::from(RowParts {
             t,
             load_position: &s.load_position_ned_m,
             load_velocity: &s.load_velocity_ned_mps,
@@ -99,16 +147,22 @@ pub fn run_observed(
             mode,
             cable_dir_desired: Some(&out.cable_dir_desired_ned),
             saturated: out.setpoint.saturated,
-        }));
+        });
+        row.set_load_identification(out.load_identification.as_ref());
+        rows.push(row);
         if k == steps {
             break;
         }
-        let target = AttitudeTarget {
-            attitude: out.setpoint.attitude,
-            thrust_n: out.setpoint.thrust_n,
-            body_rate_ff_radps: None,
-        };
         for i in 0..substeps {
+            attitude_queue.push_back(out.setpoint.attitude);
+            if attitude_queue.len() > delay_steps + 1 {
+                attitude_queue.pop_front();
+            }
+            let target = AttitudeTarget {
+                attitude: attitude_queue[0],
+                thrust_n: out.setpoint.thrust_n * actuation.thrust_scale,
+                body_rate_ff_radps: None,
+            };
             let tp = t + i as f64 * dt_physics;
             let (d1, d2) = disturbances
                 .as_mut()

@@ -6,6 +6,9 @@ use crate::error::{check_finite, CoreError};
 use crate::estimator::{EstimatorInput, ForceEstimator, MomentumKind};
 use crate::flat::FlatReference;
 use crate::flight_controller::{AnyFlightController, FlightControllerKind, Gains};
+use crate::load_identification::{
+    LoadIdentification, LoadIdentificationConfig, LoadIdentificationStatus,
+};
 use crate::model::{LoadState, SystemParams};
 use crate::setpoint::{limit, AttitudeSetpoint, Limits};
 use crate::transfer::{ForceCompensation, Transfer};
@@ -79,6 +82,9 @@ pub struct ControllerConfig {
     /// Time constant of the rotors' thrust response, s, used to tell the estimator what thrust acts
     /// now from what was commanded (0: the command acts at once).
     pub rotor_time_constant_s: f64,
+    /// Online identification of the load mass and the cable check (on by default).
+    #[serde(default)]
+    pub load_identification: LoadIdentificationConfig,
 }
 
 impl ControllerConfig {
@@ -86,6 +92,7 @@ impl ControllerConfig {
     pub fn validate(&self) -> Result<(), CoreError> {
         self.system.validate()?;
         self.limits.validate()?;
+        self.load_identification.validate()?;
         let positive = |name, values: &[f64]| {
             if values.iter().all(|x| x.is_finite() && *x > 0.0) {
                 Ok(())
@@ -144,7 +151,8 @@ pub struct StepOutput {
     pub setpoint: AttitudeSetpoint,
     /// The compliant desired trajectory `p_des` (the admittance filter's output), with derivatives.
     pub desired: FlatReference,
-    /// The external force estimate on the load, N, NED (`None` when no estimator runs).
+    /// The estimated interaction force on the load, N, NED: what the admittance filter responds to,
+    /// without the weight the load identification is still learning (`None` when no estimator runs).
     pub force_estimate_ned_n: Option<Vec3>,
     /// The load state the step used.
     pub load: LoadState,
@@ -152,6 +160,9 @@ pub struct StepOutput {
     pub cable_dir_desired_ned: Vec3,
     /// The thrust the controller believes acts now, N (the estimator's input).
     pub thrust_believed_n: f64,
+    /// The identified load mass and the cable check (`None` in the baseline, which runs no
+    /// estimator).
+    pub load_identification: Option<LoadIdentificationStatus>,
 }
 
 /// The control core: owns the estimator, the admittance filter and the transferred controller.
@@ -161,6 +172,8 @@ pub struct CompliantController {
     transfer: Transfer<AnyFlightController>,
     estimator: ForceEstimator,
     admittance: AdmittanceFilter,
+    /// The load mass in use, identified online; the masses of `config.system` are where it starts.
+    identification: LoadIdentification,
     /// Baseline: the integral of the load position error, m s.
     position_error_integral: Vec3,
     /// The thrust commanded at the last step, N (`None` before the first).
@@ -186,6 +199,7 @@ impl CompliantController {
                 config.system,
             ),
             admittance: AdmittanceFilter::new(config.admittance),
+            identification: LoadIdentification::new(config.load_identification, config.system),
             position_error_integral: Vec3::zeros(),
             last_thrust_command_n: None,
             thrust_believed_n: None,
@@ -211,6 +225,7 @@ impl CompliantController {
             || config.flight_controller != c.flight_controller
             || config.estimator.momentum != c.estimator.momentum
             || config.compensation != c.compensation
+            || config.load_identification != c.load_identification
         {
             return Err(CoreError::InvalidParameter {
                 name: "config",
@@ -219,7 +234,7 @@ impl CompliantController {
         }
         self.transfer = Transfer::new(
             config.flight_controller.build(config.gains),
-            config.system,
+            self.identification.params(),
             config.compensation,
         );
         self.estimator
@@ -236,8 +251,10 @@ impl CompliantController {
     }
 
     /// Forgets all internal state (estimate, compliant offset, integrator, thrust history), so that a
-    /// re-engagement starts bumpless from the state at that moment.
+    /// re-engagement starts bumpless from the state at that moment. The identified load mass is
+    /// kept (it is the same load), and its settling phase starts again.
     pub fn reset(&mut self) {
+        self.identification.restart();
         self.estimator.reset();
         self.admittance.reset();
         self.position_error_integral = Vec3::zeros();
@@ -289,6 +306,7 @@ impl CompliantController {
         let thrust_believed_n = self.advance_thrust_belief(dt_s);
         let body_z = m.vehicle_attitude * E3;
 
+        // The estimate of every force the model misses, made with the identified mass...
         let force_estimate = match cfg.mode {
             Mode::Transferred => Some(self.estimator.update(
                 &EstimatorInput {
@@ -300,10 +318,24 @@ impl CompliantController {
             )),
             Mode::Baseline => None,
         };
-        let desired = match force_estimate {
+        // ...of which the admittance filter sees only the interaction, not weight still being learnt.
+        let interaction = force_estimate.map(|f| self.identification.interaction_force(&f));
+        let desired = match interaction {
             Some(_) if self.admittance_frozen => reference.shifted(&self.admittance.freeze()),
             Some(f) => reference.shifted(&self.admittance.step(&f, dt_s)),
             None => *reference,
+        };
+        let load_identification = match force_estimate {
+            Some(f) => {
+                self.identify_load(
+                    m,
+                    &f,
+                    &(desired.position_ned_m - reference.position_ned_m),
+                    dt_s,
+                );
+                Some(self.identification.status())
+            }
+            None => None,
         };
         let integral_force = match cfg.mode {
             Mode::Baseline => {
@@ -319,17 +351,30 @@ impl CompliantController {
         Ok(StepOutput {
             setpoint,
             desired,
-            force_estimate_ned_n: force_estimate,
+            force_estimate_ned_n: interaction,
             load: *load,
             cable_dir_desired_ned: out.cable_dir_desired_ned,
             thrust_believed_n,
+            load_identification,
         })
+    }
+
+    /// Advances the load identification and hands the mass it settles on to the estimator and the
+    /// transfer. The transfer still cancels the whole estimate as a known force, so the load holds
+    /// its height while the weight is learnt.
+    fn identify_load(&mut self, m: &Measurement, force: &Vec3, offset: &Vec3, dt_s: f64) {
+        let cable_m = (m.load_position_ned_m - m.vehicle_position_ned_m).norm();
+        self.identification
+            .update(force, offset, self.admittance_frozen, cable_m, dt_s);
+        let params = self.identification.params();
+        self.estimator.set_params(params);
+        self.transfer.set_params(params);
     }
 
     /// The thrust acting now, from the commands: a first-order lag of the last command. Before the
     /// first command the vehicle is taken to hover with its load (engagement happens in hover).
     fn advance_thrust_belief(&mut self, dt_s: f64) -> f64 {
-        let p = &self.config.system;
+        let p = self.identification.params();
         let hover = p.total_mass_kg() * p.gravity_mps2;
         let believed = self.thrust_believed_n.unwrap_or(hover);
         let command = self.last_thrust_command_n.unwrap_or(believed);
@@ -413,6 +458,7 @@ mod tests {
                 max_thrust_n: 60.0,
             },
             rotor_time_constant_s: 0.02,
+            load_identification: LoadIdentificationConfig::default(),
         }
     }
 
@@ -428,7 +474,10 @@ mod tests {
 
     #[test]
     fn retune_keeps_the_estimate_and_refuses_bad_or_structural_changes() {
-        let mut c = CompliantController::new(config()).unwrap();
+        // Without load identification, which would take this vertical push for weight at first.
+        let mut untuned = config();
+        untuned.load_identification.enabled = false;
+        let mut c = CompliantController::new(untuned).unwrap();
         let reference = FlatReference::hold(Vec3::new(0.0, 0.0, -3.0), 0.0);
         // Both bodies gain downward speed faster than gravity explains: a downward push.
         for k in 0..50 {
@@ -439,7 +488,7 @@ mod tests {
             .unwrap()
             .force_estimate_ned_n
             .unwrap();
-        let mut tuned = config();
+        let mut tuned = untuned;
         tuned.admittance.stiffness_npm = [8.0; 3];
         c.retune(tuned).unwrap();
         let after = c

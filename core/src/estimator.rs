@@ -77,6 +77,13 @@ impl ForceEstimator {
         self.gain_per_s = gain_per_s;
     }
 
+    /// New masses (an identified load mass), keeping the running estimate. The momentum is then
+    /// reckoned with the new mass; a change of `dm` at load speed `v_L` reads as a step of
+    /// `k_I dm v_L` in the estimate, nothing in hover and negligible at the identification's rates.
+    pub fn set_params(&mut self, params: SystemParams) {
+        self.params = params;
+    }
+
     /// Forgets everything: the next step starts from zero.
     pub fn reset(&mut self) {
         self.running = None;

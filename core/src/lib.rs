@@ -32,6 +32,7 @@ pub mod estimator;
 pub mod flat;
 pub mod flight_controller;
 pub mod jet;
+pub mod load_identification;
 pub mod math;
 pub mod model;
 pub mod setpoint;

@@ -58,6 +58,11 @@ impl<C: FlightController> Transfer<C> {
         }
     }
 
+    /// New masses and length (an identified load mass).
+    pub fn set_params(&mut self, params: SystemParams) {
+        self.params = params;
+    }
+
     /// Eq. 27. `force_estimate_ned_n` is the estimated external force on the load (`None`: no
     /// estimator); `extra_known_force_ned_n` is any other force to cancel in the translational loop
     /// (the baseline's integrator).
