@@ -79,6 +79,9 @@ pub struct Row {
     /// Cable length measured from the positions, low-passed, m.
     #[serde(default)]
     pub cable_length_meas_m: Option<f64>,
+    /// Thrust the rotors make per newton commanded, as identified online.
+    #[serde(default)]
+    pub thrust_scale_hat: Option<f64>,
 }
 
 /// The parts of a row, named for what they are.
@@ -159,6 +162,7 @@ impl From<RowParts<'_>> for Row {
             m_l_hat_kg: None,
             m_l_adapting: None,
             cable_length_meas_m: None,
+            thrust_scale_hat: None,
         }
     }
 }
@@ -169,6 +173,7 @@ impl Row {
         self.m_l_hat_kg = status.map(|s| s.load_mass_kg);
         self.m_l_adapting = status.map(|s| s.adapting as u8);
         self.cable_length_meas_m = status.map(|s| s.cable_length_measured_m);
+        self.thrust_scale_hat = status.map(|s| s.thrust_scale);
     }
     /// Load position.
     pub fn load_position(&self) -> Vec3 {

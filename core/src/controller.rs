@@ -7,7 +7,7 @@ use crate::estimator::{EstimatorInput, ForceEstimator, MomentumKind};
 use crate::flat::FlatReference;
 use crate::flight_controller::{AnyFlightController, FlightControllerKind, Gains};
 use crate::load_identification::{
-    LoadIdentification, LoadIdentificationConfig, LoadIdentificationStatus,
+    IdentificationInput, LoadIdentification, LoadIdentificationConfig, LoadIdentificationStatus,
 };
 use crate::model::{LoadState, SystemParams};
 use crate::setpoint::{limit, AttitudeSetpoint, Limits};
@@ -178,7 +178,8 @@ pub struct CompliantController {
     position_error_integral: Vec3,
     /// The thrust commanded at the last step, N (`None` before the first).
     last_thrust_command_n: Option<f64>,
-    thrust_believed_n: Option<f64>,
+    /// The command as the rotors' lag has let it through so far, in commanded newtons.
+    thrust_lagged_command_n: Option<f64>,
     /// While set, the admittance filter holds its offset (the force estimate is not trusted).
     admittance_frozen: bool,
 }
@@ -202,7 +203,7 @@ impl CompliantController {
             identification: LoadIdentification::new(config.load_identification, config.system),
             position_error_integral: Vec3::zeros(),
             last_thrust_command_n: None,
-            thrust_believed_n: None,
+            thrust_lagged_command_n: None,
             admittance_frozen: false,
             config,
         })
@@ -259,7 +260,7 @@ impl CompliantController {
         self.admittance.reset();
         self.position_error_integral = Vec3::zeros();
         self.last_thrust_command_n = None;
-        self.thrust_believed_n = None;
+        self.thrust_lagged_command_n = None;
     }
 
     /// One control step of `dt_s` seconds: `reference` is the load's reference `p_ref` at this instant.
@@ -303,8 +304,10 @@ impl CompliantController {
         dt_s: f64,
     ) -> Result<StepOutput, CoreError> {
         let cfg = self.config;
-        let thrust_believed_n = self.advance_thrust_belief(dt_s);
         let body_z = m.vehicle_attitude * E3;
+        let thrust_command_vector = body_z * self.advance_thrust_belief(dt_s);
+        // What the rotors make of the command: its identified scale (1 until identified).
+        let thrust_believed_n = thrust_command_vector.norm() * self.identification.thrust_scale();
 
         // The estimate of every force the model misses, made with the identified mass...
         let force_estimate = match cfg.mode {
@@ -328,9 +331,14 @@ impl CompliantController {
         let load_identification = match force_estimate {
             Some(f) => {
                 self.identify_load(
-                    m,
-                    &f,
-                    &(desired.position_ned_m - reference.position_ned_m),
+                    &IdentificationInput {
+                        force_estimate_ned_n: &f,
+                        admittance_offset_m: &(desired.position_ned_m - reference.position_ned_m),
+                        admittance_frozen: self.admittance_frozen,
+                        cable_ned_m: &(m.load_position_ned_m - m.vehicle_position_ned_m),
+                        vehicle_velocity_ned_mps: &m.vehicle_velocity_ned_mps,
+                        thrust_command_vector_ned_n: &thrust_command_vector,
+                    },
                     dt_s,
                 );
                 Some(self.identification.status())
@@ -346,7 +354,12 @@ impl CompliantController {
         let out = self
             .transfer
             .step(load, &desired, force_estimate.as_ref(), &integral_force);
-        let setpoint = limit(&out.thrust_vector_ned_n, desired.yaw_rad, &cfg.limits)?;
+        // Commanded newtons are what the rotors make divided by their identified scale.
+        let setpoint = limit(
+            &(out.thrust_vector_ned_n / self.identification.thrust_scale()),
+            desired.yaw_rad,
+            &cfg.limits,
+        )?;
         self.last_thrust_command_n = Some(setpoint.thrust_n);
         Ok(StepOutput {
             setpoint,
@@ -362,21 +375,19 @@ impl CompliantController {
     /// Advances the load identification and hands the mass it settles on to the estimator and the
     /// transfer. The transfer still cancels the whole estimate as a known force, so the load holds
     /// its height while the weight is learnt.
-    fn identify_load(&mut self, m: &Measurement, force: &Vec3, offset: &Vec3, dt_s: f64) {
-        let cable_m = (m.load_position_ned_m - m.vehicle_position_ned_m).norm();
-        self.identification
-            .update(force, offset, self.admittance_frozen, cable_m, dt_s);
+    fn identify_load(&mut self, input: &IdentificationInput<'_>, dt_s: f64) {
+        self.identification.update(input, dt_s);
         let params = self.identification.params();
         self.estimator.set_params(params);
         self.transfer.set_params(params);
     }
 
-    /// The thrust acting now, from the commands: a first-order lag of the last command. Before the
-    /// first command the vehicle is taken to hover with its load (engagement happens in hover).
+    /// The thrust acting now, in commanded newtons: a first-order lag of the last command. Before
+    /// the first command the vehicle is taken to hover with its load (engagement happens in hover).
     fn advance_thrust_belief(&mut self, dt_s: f64) -> f64 {
         let p = self.identification.params();
-        let hover = p.total_mass_kg() * p.gravity_mps2;
-        let believed = self.thrust_believed_n.unwrap_or(hover);
+        let hover = p.total_mass_kg() * p.gravity_mps2 / self.identification.thrust_scale();
+        let believed = self.thrust_lagged_command_n.unwrap_or(hover);
         let command = self.last_thrust_command_n.unwrap_or(believed);
         let tau = self.config.rotor_time_constant_s;
         let alpha = if tau > 0.0 {
@@ -385,7 +396,7 @@ impl CompliantController {
             1.0
         };
         let next = believed + alpha * (command - believed);
-        self.thrust_believed_n = Some(next);
+        self.thrust_lagged_command_n = Some(next);
         next
     }
 

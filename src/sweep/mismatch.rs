@@ -46,7 +46,7 @@ pub enum Mismatch {
 }
 
 /// The cases of the table: load mass +-30 %, cable length +-20 %, thrust +-15 %, attitude delay.
-pub const CASES: [Mismatch; 10] = [
+pub const CASES: [Mismatch; 11] = [
     Mismatch::None,
     Mismatch::LoadMass(0.7),
     Mismatch::LoadMass(1.3),
@@ -55,6 +55,7 @@ pub const CASES: [Mismatch; 10] = [
     Mismatch::ThrustScale(0.85),
     Mismatch::ThrustScale(1.15),
     Mismatch::AttitudeDelay(0.01),
+    Mismatch::AttitudeDelay(0.015),
     Mismatch::AttitudeDelay(0.02),
     Mismatch::AttitudeDelay(0.04),
 ];
@@ -68,7 +69,7 @@ impl Mismatch {
             Mismatch::LoadMass(x) => format!("load mass {}", percent(x)),
             Mismatch::CableLength(x) => format!("cable length {}", percent(x)),
             Mismatch::ThrustScale(x) => format!("thrust {}", percent(x)),
-            Mismatch::AttitudeDelay(s) => format!("attitude delay {:.0} ms", 1e3 * s),
+            Mismatch::AttitudeDelay(s) => format!("attitude delay {} ms", 1e3 * s),
         }
     }
 
@@ -168,13 +169,13 @@ pub fn run(args: MismatchArgs) -> Result<(), SweepError> {
 fn csv(results: &[CaseResult]) -> String {
     let mut out = String::from(
         "mismatch,identification,tracking_rms_calm_m,tracking_rms_disturbed_m,\
-         estimation_error_max_calm_n,compliance_error_max,load_mass_hat_kg,cable_length_meas_m,\
-         meets_bounds\n",
+         estimation_error_max_calm_n,compliance_error_max,load_mass_hat_kg,thrust_scale_hat,\
+         cable_length_meas_m,meets_bounds\n",
     );
     for r in results {
         let _ = writeln!(
             out,
-            "{},{},{},{},{},{},{},{},{}",
+            "{},{},{},{},{},{},{},{},{},{}",
             r.mismatch.describe(),
             if r.identification { "on" } else { "off" },
             r.calm.tracking_rms_m,
@@ -182,6 +183,7 @@ fn csv(results: &[CaseResult]) -> String {
             cell(r.calm.estimation_error_max_n),
             r.compliance_error_max(),
             cell(r.calm.load_mass_hat_kg),
+            cell(r.calm.thrust_scale_hat),
             cell(r.calm.cable_length_meas_m),
             r.meets_bounds()
         );
@@ -193,8 +195,8 @@ fn csv(results: &[CaseResult]) -> String {
 fn markdown(results: &[CaseResult]) -> String {
     let mut out = String::from(
         "| truth vs config | identification | tracking RMS calm / dist (m) | max \\|f̂−f\\| calm (N) \
-         | max compliance error | m̂_L (kg) | measured l (m) | meets #2 |\n\
-         |---|---|---|---|---|---|---|---|\n",
+         | max compliance error | m̂_L (kg) | ŝ thrust | measured l (m) | meets #2 |\n\
+         |---|---|---|---|---|---|---|---|---|\n",
     );
     for r in results {
         let est = r
@@ -203,7 +205,7 @@ fn markdown(results: &[CaseResult]) -> String {
             .map_or("-".into(), |e| format!("{e:.3}"));
         let _ = writeln!(
             out,
-            "| {} | {} | {:.4} / {:.4} | {est} | {:.1} % | {} | {} | {} |",
+            "| {} | {} | {:.4} / {:.4} | {est} | {:.1} % | {} | {} | {} | {} |",
             r.mismatch.describe(),
             if r.identification { "on" } else { "off" },
             r.calm.tracking_rms_m,
@@ -212,6 +214,9 @@ fn markdown(results: &[CaseResult]) -> String {
             r.calm
                 .load_mass_hat_kg
                 .map_or("-".into(), |m| format!("{m:.3}")),
+            r.calm
+                .thrust_scale_hat
+                .map_or("-".into(), |s| format!("{s:.3}")),
             r.calm
                 .cable_length_meas_m
                 .map_or("-".into(), |l| format!("{l:.3}")),

@@ -128,13 +128,15 @@ pub struct Figures {
     pub load_mass_hat_kg: Option<f64>,
     /// The cable length measured at the end, m (`None` without an estimator).
     pub cable_length_meas_m: Option<f64>,
+    /// The thrust scale identified at the end (`None` without an estimator).
+    pub thrust_scale_hat: Option<f64>,
 }
 
 /// A named column of [`Figures`].
 pub type FigureColumn = (&'static str, fn(&Figures) -> Option<f64>);
 
 /// The columns of [`Figures`], in the order of the CSV files.
-pub const FIGURE_COLUMNS: [FigureColumn; 10] = [
+pub const FIGURE_COLUMNS: [FigureColumn; 11] = [
     ("tracking_rms_m", |f| Some(f.tracking_rms_m)),
     ("tracking_max_m", |f| Some(f.tracking_max_m)),
     ("estimation_error_max_n", |f| f.estimation_error_max_n),
@@ -145,6 +147,7 @@ pub const FIGURE_COLUMNS: [FigureColumn; 10] = [
     ("saturated_fraction", |f| Some(f.saturated_fraction)),
     ("load_mass_hat_kg", |f| f.load_mass_hat_kg),
     ("cable_length_meas_m", |f| f.cable_length_meas_m),
+    ("thrust_scale_hat", |f| f.thrust_scale_hat),
 ];
 
 impl Figures {
@@ -170,6 +173,7 @@ impl Figures {
             saturated_fraction: summary.saturated_fraction,
             load_mass_hat_kg: last.and_then(|r| r.m_l_hat_kg),
             cable_length_meas_m: last.and_then(|r| r.cable_length_meas_m),
+            thrust_scale_hat: last.and_then(|r| r.thrust_scale_hat),
         }
     }
 
