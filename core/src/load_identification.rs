@@ -100,9 +100,10 @@ impl Default for LoadIdentificationConfig {
     /// -2.8 and -7.2/s with k_I = 10). Afterwards a 20-s time constant follows a slowly changing
     /// load. Load mass within 0.5-2x the configured one, hover mass changing at most 0.5x of it per
     /// second. Quiet means under 0.3 N and 5 cm, above the force noise of the paper's disturbances
-    /// (~0.1 N). Thrust scale within 0.7-1.3, at most 0.5/s, fitted over 1 s through a 20-ms
+    /// (~0.1 N). Thrust scale within 0.7-1.3, at most 0.5/s, fitted over 3 s through a 20-ms
     /// low-pass once 0.5 N of thrust acts across the cable (a 1-degree tilt against the cable
-    /// carries 0.5 N at 30 N). Cable length adopted within 0.5-2x.
+    /// carries 0.5 N at 30 N); over 1 s the paper's random disturbances moved it by up to 2 %, over
+    /// 3 s by under 1 %. Cable length adopted within 0.5-2x.
     fn default() -> Self {
         Self {
             enabled: true,
@@ -117,7 +118,7 @@ impl Default for LoadIdentificationConfig {
             thrust_scale_bounds: [0.7, 1.3],
             thrust_scale_rate_per_s: 0.5,
             thrust_filter_per_s: 50.0,
-            thrust_window_s: 1.0,
+            thrust_window_s: 3.0,
             thrust_min_excitation_n: 0.5,
             cable_filter_s: 1.0,
             cable_tolerance_m: 0.05,

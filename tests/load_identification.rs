@@ -1,0 +1,88 @@
+//! Load identification end to end: the plant is the truth, the controller's config is wrong, and
+//! with identification on the control core's figures (issue #2) must still hold.
+
+use slungload::scenario::Scenario;
+use slungload::sweep::mismatch::{fly_case, CaseResult, Mismatch};
+
+fn case(mismatch: Mismatch, identification: bool) -> CaseResult {
+    let scenario = Scenario::load("paper").expect("paper scenario");
+    fly_case(&scenario, mismatch, identification, 1).expect("flight")
+}
+
+fn assert_estimation_and_compliance(r: &CaseResult) {
+    let e = r.calm.estimation_error_max_n.expect("an estimator runs");
+    assert!(e <= 0.2, "{:?}: |f_hat - f_ext| = {e} N", r.mismatch);
+    assert!(
+        r.compliance_error_max() <= 0.10,
+        "{:?}: compliance error {}",
+        r.mismatch,
+        r.compliance_error_max()
+    );
+}
+
+#[test]
+fn a_heavier_load_than_configured_meets_every_figure_with_identification() {
+    let before = case(Mismatch::LoadMass(1.3), false);
+    assert!(
+        !before.meets_bounds(),
+        "without identification 30 % more load must show (the admittance moves it by dm g / K)"
+    );
+    let after = case(Mismatch::LoadMass(1.3), true);
+    assert!(after.meets_bounds(), "{after:?}");
+    let m = after.calm.load_mass_hat_kg.unwrap();
+    assert!((m - 1.3).abs() < 0.01, "identified {m} kg of 1.3");
+}
+
+/// A 30 % lighter load is identified as well, and then flies as a correctly configured 0.7-kg load
+/// does: estimation and compliance hold; the tracking RMS (about 0.063 m, over the 0.05 m of #2)
+/// is the default gains' with a lighter load, not the mismatch's, so it is compared with that.
+#[test]
+fn a_lighter_load_than_configured_flies_as_if_configured_right() {
+    let after = case(Mismatch::LoadMass(0.7), true);
+    assert_estimation_and_compliance(&after);
+    let m = after.calm.load_mass_hat_kg.unwrap();
+    assert!((m - 0.7).abs() < 0.01, "identified {m} kg of 0.7");
+
+    let mut configured = Scenario::load("paper").unwrap();
+    configured.plant.load_mass_kg = 0.7;
+    configured.controller.system.load_mass_kg = 0.7;
+    let right =
+        slungload::sweep::mismatch::fly_case(&configured, Mismatch::None, false, 1).unwrap();
+    for (a, b) in [
+        (after.calm.tracking_rms_m, right.calm.tracking_rms_m),
+        (
+            after.disturbed.tracking_rms_m,
+            right.disturbed.tracking_rms_m,
+        ),
+    ] {
+        assert!(
+            (a - b).abs() < 0.05 * b,
+            "identified {a} m vs configured right {b} m"
+        );
+    }
+    assert!(after.disturbed.tracking_rms_m <= 0.10);
+}
+
+#[test]
+fn thrust_model_errors_are_identified_and_meet_every_figure() {
+    for s in [0.85, 1.15] {
+        assert!(!case(Mismatch::ThrustScale(s), false).meets_bounds());
+        let after = case(Mismatch::ThrustScale(s), true);
+        assert!(after.meets_bounds(), "{after:?}");
+        let found = after.calm.thrust_scale_hat.unwrap();
+        assert!(
+            (found - s).abs() < 0.02,
+            "identified thrust scale {found} of {s}"
+        );
+    }
+}
+
+#[test]
+fn a_wrong_cable_length_is_measured_and_meets_every_figure() {
+    for x in [0.8, 1.2] {
+        let after = case(Mismatch::CableLength(x), true);
+        assert!(after.meets_bounds(), "{after:?}");
+        let l = after.calm.cable_length_meas_m.unwrap();
+        assert!((l - 1.2 * x).abs() < 0.01, "measured {l} m of {}", 1.2 * x);
+    }
+}
