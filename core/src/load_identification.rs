@@ -670,16 +670,24 @@ mod tests {
 
     #[test]
     fn bad_settings_are_refused() {
-        let mut c = LoadIdentificationConfig::default();
-        c.mass_bounds_ratio = [1.2, 2.0];
-        assert!(c.validate().is_err());
-        let mut c = LoadIdentificationConfig::default();
-        c.max_rate_ratio_per_s = f64::NAN;
-        assert!(c.validate().is_err());
-        let mut c = LoadIdentificationConfig::default();
-        c.thrust_scale_bounds = [0.9, 0.95];
-        assert!(c.validate().is_err());
-        assert!(LoadIdentificationConfig::default().validate().is_ok());
+        let d = LoadIdentificationConfig::default();
+        for bad in [
+            LoadIdentificationConfig {
+                mass_bounds_ratio: [1.2, 2.0],
+                ..d
+            },
+            LoadIdentificationConfig {
+                max_rate_ratio_per_s: f64::NAN,
+                ..d
+            },
+            LoadIdentificationConfig {
+                thrust_scale_bounds: [0.9, 0.95],
+                ..d
+            },
+        ] {
+            assert!(bad.validate().is_err(), "{bad:?}");
+        }
+        assert!(d.validate().is_ok());
     }
 
     proptest! {
