@@ -483,6 +483,16 @@ fn sim_command(args: SimArgs) -> Result<()> {
             h.load_displacement_m
         );
     }
+    if let Some(i) = &summary.identified {
+        println!(
+            "  identified: load mass {:.3} kg (config {} kg), thrust scale {:.3}, cable {:.3} m (config {} m)",
+            i.load_mass_kg,
+            i.configured_load_mass_kg,
+            i.thrust_scale,
+            i.cable_length_m,
+            i.configured_cable_length_m
+        );
+    }
     println!(
         "  max tilt {:.1} deg, max cable angle {:.1} deg, tension {:.2}..{:.2} N",
         summary.max_tilt_deg,

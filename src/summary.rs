@@ -83,6 +83,23 @@ pub struct Summary {
     pub saturated_fraction: f64,
     /// Simulated seconds per wall-clock second (filled in by the command that timed the run).
     pub realtime_factor: Option<f64>,
+    /// What the load identification ended with (absent in the baseline).
+    pub identified: Option<Identified>,
+}
+
+/// What the load identification ended the flight with, against what the config said.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Identified {
+    /// Identified load mass, kg.
+    pub load_mass_kg: f64,
+    /// Configured load mass, kg.
+    pub configured_load_mass_kg: f64,
+    /// Identified thrust made per newton commanded.
+    pub thrust_scale: f64,
+    /// Measured cable length, m.
+    pub cable_length_m: f64,
+    /// Configured cable length, m.
+    pub configured_cable_length_m: f64,
 }
 
 fn arr(v: &Vec3) -> [f64; 3] {
@@ -148,6 +165,15 @@ impl Summary {
             saturated_fraction: rows.iter().filter(|r| r.sp_saturated != 0).count() as f64
                 / rows.len().max(1) as f64,
             realtime_factor: None,
+            identified: rows.last().and_then(|r| {
+                Some(Identified {
+                    load_mass_kg: r.m_l_hat_kg?,
+                    configured_load_mass_kg: c.system.load_mass_kg,
+                    thrust_scale: r.thrust_scale_hat?,
+                    cable_length_m: r.cable_length_meas_m?,
+                    configured_cable_length_m: c.system.cable_length_m,
+                })
+            }),
         }
     }
 }

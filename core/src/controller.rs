@@ -82,7 +82,8 @@ pub struct ControllerConfig {
     /// Time constant of the rotors' thrust response, s, used to tell the estimator what thrust acts
     /// now from what was commanded (0: the command acts at once).
     pub rotor_time_constant_s: f64,
-    /// Online identification of the load mass and the cable check (on by default).
+    /// Online identification of the load mass, the thrust scale and the cable length (on by
+    /// default; `core/src/load_identification.rs`).
     #[serde(default)]
     pub load_identification: LoadIdentificationConfig,
 }
@@ -160,8 +161,7 @@ pub struct StepOutput {
     pub cable_dir_desired_ned: Vec3,
     /// The thrust the controller believes acts now, N (the estimator's input).
     pub thrust_believed_n: f64,
-    /// The identified load mass and the cable check (`None` in the baseline, which runs no
-    /// estimator).
+    /// What the load identification knows now (`None` in the baseline, which runs no estimator).
     pub load_identification: Option<LoadIdentificationStatus>,
 }
 
@@ -172,7 +172,8 @@ pub struct CompliantController {
     transfer: Transfer<AnyFlightController>,
     estimator: ForceEstimator,
     admittance: AdmittanceFilter,
-    /// The load mass in use, identified online; the masses of `config.system` are where it starts.
+    /// The load mass, thrust scale and cable length in use, identified online; `config.system` is
+    /// where it starts.
     identification: LoadIdentification,
     /// Baseline: the integral of the load position error, m s.
     position_error_integral: Vec3,
@@ -252,8 +253,8 @@ impl CompliantController {
     }
 
     /// Forgets all internal state (estimate, compliant offset, integrator, thrust history), so that a
-    /// re-engagement starts bumpless from the state at that moment. The identified load mass is
-    /// kept (it is the same load), and its settling phase starts again.
+    /// re-engagement starts bumpless from the state at that moment. What the load identification
+    /// learnt is kept (the same load, the same airframe), and its settling phase starts again.
     pub fn reset(&mut self) {
         self.identification.restart();
         self.estimator.reset();

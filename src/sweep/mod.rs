@@ -13,7 +13,6 @@ pub mod seeds;
 
 use crate::output::OutputError;
 use crate::plots::PlotError;
-use crate::record::Row;
 use crate::scenario::{Scenario, ScenarioError};
 use crate::sim::{self, RunOptions};
 use crate::summary::Summary;
@@ -152,8 +151,8 @@ pub const FIGURE_COLUMNS: [FigureColumn; 11] = [
 
 impl Figures {
     /// The figures of `rows`, a flight whose summary is `summary`.
-    pub fn of(summary: &Summary, rows: &[Row]) -> Self {
-        let last = rows.last();
+    pub fn of(summary: &Summary) -> Self {
+        let identified = summary.identified.as_ref();
         Figures {
             tracking_rms_m: summary.tracking_rms_m,
             tracking_max_m: summary.tracking_max_m,
@@ -171,9 +170,9 @@ impl Figures {
             max_cable_angle_deg: summary.max_cable_angle_deg,
             min_tension_n: summary.tension_range_n[0],
             saturated_fraction: summary.saturated_fraction,
-            load_mass_hat_kg: last.and_then(|r| r.m_l_hat_kg),
-            cable_length_meas_m: last.and_then(|r| r.cable_length_meas_m),
-            thrust_scale_hat: last.and_then(|r| r.thrust_scale_hat),
+            load_mass_hat_kg: identified.map(|i| i.load_mass_kg),
+            cable_length_meas_m: identified.map(|i| i.cable_length_m),
+            thrust_scale_hat: identified.map(|i| i.thrust_scale),
         }
     }
 
@@ -190,7 +189,7 @@ pub fn fly(scenario: &Scenario, options: RunOptions) -> Result<Figures, SweepErr
         source,
     })?;
     let summary = Summary::of(scenario, &rows, options.seed, options.disturbances);
-    Ok(Figures::of(&summary, &rows))
+    Ok(Figures::of(&summary))
 }
 
 /// Counts finished runs and logs a progress line at every 5 % (and at the end).
