@@ -186,3 +186,83 @@ pub fn run_observed(
     }
     Ok(rows)
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn fly(actuation: Actuation, seconds: f64) -> Vec<Row> {
+        let mut scenario = Scenario::load("paper").unwrap();
+        scenario.duration_s = seconds;
+        scenario.actuation = actuation;
+        scenario.validate().unwrap();
+        run(
+            &scenario,
+            RunOptions {
+                seed: 1,
+                disturbances: false,
+            },
+        )
+        .unwrap()
+    }
+
+    #[test]
+    fn the_rotors_make_the_scaled_thrust() {
+        let rows = fly(
+            Actuation {
+                thrust_scale: 0.85,
+                ..Actuation::default()
+            },
+            2.0,
+        );
+        // In the hover at the end, the rotor lag (20 ms) has long settled.
+        let r = rows.last().unwrap();
+        assert!(
+            (r.thrust_n - 0.85 * r.sp_thrust_n).abs() < 0.01 * r.thrust_n,
+            "{} vs 0.85 x {}",
+            r.thrust_n,
+            r.sp_thrust_n
+        );
+    }
+
+    #[test]
+    fn no_delay_is_the_default_and_a_delay_changes_the_flight() {
+        let default = fly(Actuation::default(), 5.0);
+        let zero = fly(
+            Actuation {
+                attitude_delay_s: 0.0,
+                thrust_scale: 1.0,
+            },
+            5.0,
+        );
+        assert_eq!(default, zero);
+        let delayed = fly(
+            Actuation {
+                attitude_delay_s: 0.04,
+                ..Actuation::default()
+            },
+            5.0,
+        );
+        assert_ne!(default.last(), delayed.last());
+    }
+
+    #[test]
+    fn bad_actuation_is_refused() {
+        for bad in [
+            Actuation {
+                thrust_scale: 0.0,
+                ..Actuation::default()
+            },
+            Actuation {
+                attitude_delay_s: -0.01,
+                ..Actuation::default()
+            },
+            Actuation {
+                attitude_delay_s: f64::NAN,
+                ..Actuation::default()
+            },
+        ] {
+            assert!(bad.validate().is_err(), "{bad:?}");
+        }
+    }
+}
