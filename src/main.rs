@@ -41,6 +41,9 @@ enum Command {
     /// The main job on the bundled SITL: SITL and bridge as MAVLink peers over loopback; arm, take
     /// off, OFFBOARD, the paper scenario with its pushes, hand back, land. Prints the figures.
     Demo(DemoArgs),
+    /// Many in-process flights in parallel: Monte Carlo over seeds (shardable, with merge), and the
+    /// model-mismatch table.
+    Sweep(slungload::sweep::SweepArgs),
 }
 
 #[derive(clap::Args)]
@@ -218,6 +221,7 @@ fn run(cli: Cli) -> Result<()> {
         Command::Push(args) => push_command(args),
         Command::Bridge(args) => bridge_command(args),
         Command::Demo(args) => demo_command(args),
+        Command::Sweep(args) => Ok(slungload::sweep::run(args)?),
     }
 }
 
@@ -477,6 +481,16 @@ fn sim_command(args: SimArgs) -> Result<()> {
             h.t_s,
             100.0 * h.compliance_error_ratio,
             h.load_displacement_m
+        );
+    }
+    if let Some(i) = &summary.identified {
+        println!(
+            "  identified: load mass {:.3} kg (config {} kg), thrust scale {:.3}, cable {:.3} m (config {} m)",
+            i.load_mass_kg,
+            i.configured_load_mass_kg,
+            i.thrust_scale,
+            i.cable_length_m,
+            i.configured_cable_length_m
         );
     }
     println!(

@@ -39,6 +39,31 @@ impl ThrustCurve {
 }
 
 impl ThrustCurve {
+    /// The curve of shape `model_factor` on which normalized thrust `hover` holds up `weight_n`:
+    /// a hover-thrust calibration, from PX4's MPC_THR_HOVER or ArduPilot's MOT_THST_HOVER measured
+    /// with a known weight.
+    pub fn from_hover(
+        hover: f64,
+        weight_n: f64,
+        model_factor: f64,
+    ) -> Result<Self, crate::CoreError> {
+        if !(hover > 0.0 && hover < 1.0 && weight_n.is_finite() && weight_n > 0.0) {
+            return Err(crate::CoreError::InvalidParameter {
+                name: "hover_calibration",
+                reason: "hover thrust in (0, 1) and a positive weight",
+            });
+        }
+        let unit = ThrustCurve {
+            max_thrust_n: 1.0,
+            model_factor,
+        };
+        unit.validate()?;
+        Ok(ThrustCurve {
+            max_thrust_n: weight_n / unit.newtons(hover),
+            model_factor,
+        })
+    }
+
     /// Checks the curve's parameters.
     pub fn validate(&self) -> Result<(), crate::CoreError> {
         if !(self.max_thrust_n.is_finite()
@@ -68,6 +93,13 @@ mod tests {
         }
 
         /// More command is more thrust.
+        #[test]
+        fn hover_calibration_hovers_its_weight(hover in 0.1f64..0.9, weight in 5.0f64..100.0, k in 0.0f64..1.0) {
+            let c = ThrustCurve::from_hover(hover, weight, k).unwrap();
+            prop_assert!((c.normalized(weight) - hover).abs() < 1e-9);
+            prop_assert!((c.newtons(hover) - weight).abs() < 1e-9 * weight);
+        }
+
         #[test]
         fn thrust_curve_is_monotonic(u in 0.0f64..0.99, k in 0.0f64..1.0) {
             let c = ThrustCurve { max_thrust_n: 60.0, model_factor: k };

@@ -52,6 +52,18 @@ impl Default for Targets {
     }
 }
 
+/// A hover-thrust calibration: the normalized thrust that held a known mass in hover (PX4's
+/// MPC_THR_HOVER, ArduPilot's MOT_THST_HOVER, after hover learning). It sets the thrust curve's
+/// `max_thrust_n`, which is then not needed.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct HoverCalibration {
+    /// Normalized thrust in hover, 0..1.
+    pub hover_thrust: f64,
+    /// What hovered: vehicle and load, kg.
+    pub mass_kg: f64,
+}
+
 /// One row of a trajectory file: `t,x,y,z`.
 #[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
 pub struct Waypoint {
@@ -212,6 +224,9 @@ pub struct BridgeConfig {
     pub engage: Engage,
     /// The airframe's thrust curve, to send thrust normalized.
     pub thrust_curve: ThrustCurve,
+    /// A hover calibration that sets `thrust_curve.max_thrust_n` (none: the curve as given).
+    #[serde(default)]
+    pub hover_calibration: Option<HoverCalibration>,
     /// The control loop's rate, Hz, 50..250 (none: a step on every fresh load sample).
     #[serde(default)]
     pub control_rate_hz: Option<f64>,
@@ -279,6 +294,14 @@ impl BridgeConfig {
             message,
         };
         let mut c: BridgeConfig = toml::from_str(text).map_err(|e| err(e.to_string()))?;
+        if let Some(h) = c.hover_calibration {
+            c.thrust_curve = ThrustCurve::from_hover(
+                h.hover_thrust,
+                h.mass_kg * slungload_core::model::STANDARD_GRAVITY,
+                c.thrust_curve.model_factor,
+            )
+            .map_err(|e| err(e.to_string()))?;
+        }
         c.thrust_curve.validate().map_err(|e| err(e.to_string()))?;
         let f = &c.failsafe;
         let positive = [
@@ -363,6 +386,9 @@ mod tests {
         assert!(read_trajectory(&backwards)
             .unwrap_err()
             .contains("increasing"));
+        let hover = format!("{text}\n[hover_calibration]\nhover_thrust = 0.5\nmass_kg = 3.0\n");
+        let calibrated = BridgeConfig::parse(&hover, "test").unwrap().thrust_curve;
+        assert!((calibrated.normalized(3.0 * 9.80665) - 0.5).abs() < 1e-9);
         let signed = |table: &str| format!("{text}\n[signing]\n{table}\n");
         assert!(error(signed("passphrase = \"\"")).contains("signing"));
         assert!(error(signed("key_hex = \"abc\"")).contains("64 hex"));

@@ -941,7 +941,7 @@ impl Engine {
             return;
         }
         let load: &LoadState = &out.load;
-        let row = Row::from(RowParts {
+        let mut row = Row::from(RowParts {
             t: now,
             load_position: &m.load_position_ned_m,
             load_velocity: &m.load_velocity_ned_mps,
@@ -962,6 +962,7 @@ impl Engine {
             cable_dir_desired: Some(&out.cable_dir_desired_ned),
             saturated: out.setpoint.saturated,
         });
+        row.set_load_identification(out.load_identification.as_ref());
         self.logs.push(LogLine::State(Box::new(row)));
     }
 }
