@@ -128,9 +128,24 @@ pub struct Engine {
     next_heartbeat_s: f64,
     next_request_s: f64,
     next_timesync_s: f64,
+    streams: StreamWatch,
     refused_logged: bool,
     health: LinkHealth,
 }
+
+/// Whether the requested streams come: when each last arrived (wall s), and whether the lack of
+/// it has been said.
+#[derive(Debug, Default, Clone, Copy)]
+struct StreamWatch {
+    autopilot_seen_s: Option<f64>,
+    vehicle_s: Option<f64>,
+    load_s: Option<f64>,
+    vehicle_missing_said: bool,
+    load_missing_said: bool,
+}
+
+/// A requested stream silent for this long (wall s, after the autopilot was found) is reported.
+const STREAM_MISSING_S: f64 = 3.0;
 
 /// What the health line reports, since the last one.
 #[derive(Debug, Default, Clone, Copy)]
@@ -168,6 +183,7 @@ impl Engine {
             next_heartbeat_s: 0.0,
             next_request_s: 0.0,
             next_timesync_s: 0.0,
+            streams: StreamWatch::default(),
             refused_logged: false,
             health: LinkHealth::default(),
             config,
@@ -241,7 +257,33 @@ impl Engine {
                 }
             }
         }
+        self.check_streams(wall_s);
         self.watchdog();
+    }
+
+    /// Says clearly, once per silence, when the vehicle's or the load's ODOMETRY does not come.
+    fn check_streams(&mut self, wall_s: f64) {
+        let Some(found) = self.streams.autopilot_seen_s else {
+            return;
+        };
+        let silent = |last: Option<f64>| wall_s - last.unwrap_or(found) > STREAM_MISSING_S;
+        let w = self.streams;
+        if silent(w.vehicle_s) && !w.vehicle_missing_said {
+            self.streams.vehicle_missing_said = true;
+            self.statustext("SL: no vehicle ODOMETRY");
+            tracing::error!(
+                "no ODOMETRY from the autopilot ({}, {}) for {STREAM_MISSING_S} s, though requested at {} Hz: check its MAVLink link (PX4 MAV_x_MODE Onboard, ArduPilot SRx rates, EKF origin)",
+                self.config.autopilot_system, self.config.autopilot_component, self.config.vehicle_odometry_hz
+            );
+        }
+        if silent(w.load_s) && !w.load_missing_said {
+            self.streams.load_missing_said = true;
+            self.statustext("SL: no load ODOMETRY");
+            tracing::error!(
+                "no load ODOMETRY from component {} for {STREAM_MISSING_S} s: is the load tracker running, on this link or on load_link?",
+                self.config.load_tracker_component
+            );
+        }
     }
 
     fn header(&mut self) -> MavHeader {
@@ -373,7 +415,10 @@ impl Engine {
         let from_tracker = from_system && header.component_id == self.config.load_tracker_component;
         let wall = wall_s;
         match message {
-            MavMessage::HEARTBEAT(hb) if from_autopilot => self.heartbeat(&hb),
+            MavMessage::HEARTBEAT(hb) if from_autopilot => {
+                self.streams.autopilot_seen_s.get_or_insert(wall);
+                self.heartbeat(&hb)
+            }
             MavMessage::TIMESYNC(t) => self.timesync_received(&t, from_autopilot, from_tracker),
             MavMessage::SET_POSITION_TARGET_LOCAL_NED(t)
                 if t.target_system == self.config.autopilot_system
@@ -404,6 +449,10 @@ impl Engine {
                     self.health.dropped += 1;
                 } else {
                     self.health.vehicle_samples += 1;
+                    self.streams.vehicle_s = Some(wall);
+                    if std::mem::take(&mut self.streams.vehicle_missing_said) {
+                        tracing::info!("the autopilot's ODOMETRY is coming");
+                    }
                 }
             }
             MavMessage::ODOMETRY(o) if from_tracker => {
@@ -412,6 +461,10 @@ impl Engine {
                 match self.tracker.load(o.time_usec as f64 * 1e-6, p, v) {
                     Ok(()) => {
                         self.health.load_samples += 1;
+                        self.streams.load_s = Some(wall);
+                        if std::mem::take(&mut self.streams.load_missing_said) {
+                            tracing::info!("the load tracker's ODOMETRY is coming");
+                        }
                         if self.config.control_rate_hz.is_none() {
                             let stamp = self.tracker.load_time_s().unwrap_or_default();
                             self.control_step(stamp);
@@ -1094,6 +1147,36 @@ mod tests {
         rig.fly(6.0);
         let end = rig.references().last().unwrap().1;
         assert!((end - Vec3::new(1.0, 1.0, -3.5)).norm() < 1e-6, "{end:?}");
+    }
+
+    #[test]
+    fn missing_streams_are_reported_once() {
+        let mut rig = Rig::new(|_| {});
+        rig.fly(0.5);
+        let texts = |rig: &mut Rig| -> Vec<String> {
+            rig.engine
+                .take_outbox()
+                .into_iter()
+                .filter_map(|(_, m)| match m {
+                    MavMessage::STATUSTEXT(t) => Some(crate::wire::text(&t.text)),
+                    _ => None,
+                })
+                .collect()
+        };
+        assert!(texts(&mut rig).iter().all(|t| !t.contains("ODOMETRY")));
+        // Only heartbeats from now on.
+        for k in 0..100 {
+            rig.t_s += 0.1;
+            if k % 5 == 0 {
+                rig.frame(1, MavMessage::HEARTBEAT(HEARTBEAT_DATA::default()));
+            }
+            rig.engine.tick(rig.t_s);
+        }
+        let said = texts(&mut rig);
+        for stream in ["vehicle", "load"] {
+            let n = said.iter().filter(|t| t.contains(stream)).count();
+            assert_eq!(n, 1, "{stream}: {said:?}");
+        }
     }
 
     #[test]
