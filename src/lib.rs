@@ -12,6 +12,7 @@
 
 #![forbid(unsafe_code)]
 
+pub mod ardupilot_json;
 pub mod bridge;
 pub mod demo;
 pub mod faults;

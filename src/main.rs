@@ -119,6 +119,22 @@ struct SitlArgs {
     /// Where to write the ground truth state.csv.
     #[arg(long)]
     log_dir: Option<PathBuf>,
+    /// Which autopilot flies the plant: our model of one (`own`), or the real ArduCopter SITL
+    /// firmware with our plant as its JSON physics (`ardupilot-json`).
+    #[arg(long, value_enum, default_value = "own")]
+    backend: BackendArg,
+    /// The ArduCopter SITL executable for `--backend ardupilot-json` (default:
+    /// ../shared/ardupilot/arducopter, see README).
+    #[arg(long)]
+    firmware: Option<PathBuf>,
+}
+
+#[derive(Clone, Copy, PartialEq, Eq, ValueEnum)]
+enum BackendArg {
+    /// The bundled SITL: our plant and our model of a PX4 or ArduPilot autopilot, on MAVLink over UDP.
+    Own,
+    /// The real ArduCopter SITL firmware, started here, on our plant through its JSON interface.
+    ArdupilotJson,
 }
 
 #[derive(Clone, Copy, ValueEnum)]
@@ -369,6 +385,24 @@ fn sitl_command(args: SitlArgs) -> Result<()> {
     config
         .validate()
         .map_err(|e| anyhow::anyhow!("sitl config: {e}"))?;
+    if args.backend == BackendArg::ArdupilotJson {
+        let firmware = slungload::ardupilot_json::firmware::resolve(args.firmware.as_deref())?;
+        let options = slungload::ardupilot_json::PhysicsOptions::new(config);
+        let runtime = tokio::runtime::Builder::new_current_thread()
+            .enable_all()
+            .build()?;
+        let report = runtime.block_on(slungload::ardupilot_json::run_standalone(
+            options,
+            &firmware,
+            shutdown_signal(),
+        ))?;
+        println!("{}", serde_json::to_string_pretty(&report)?);
+        println!(
+            "real-time factor {:.1} ({:.1} s of sim time in {:.1} s)",
+            report.real_time_factor, report.sim_time_s, report.wall_time_s
+        );
+        return Ok(());
+    }
     let runtime = tokio::runtime::Builder::new_multi_thread()
         .worker_threads(1)
         .enable_all()

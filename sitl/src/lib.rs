@@ -18,11 +18,13 @@
 pub mod autopilot;
 pub mod disturbance;
 pub mod plant;
+pub mod quad;
 pub mod stock;
 
 pub use autopilot::{AttitudeGains, AttitudeTarget};
 pub use disturbance::{DisturbanceConfig, Disturbances, ForceProfile, Push};
 pub use plant::{Plant, PlantParams, PlantState};
+pub use quad::{QuadParams, QuadRotors};
 
 /// 3-vector, in the frame its name says.
 pub type Vec3 = nalgebra::Vector3<f64>;

@@ -2,11 +2,11 @@
 //! simulated time at `speedup`, and streams telemetry. Parsing lives in [`crate::wire`]; this module
 //! routes frames to the vehicle and builds the replies.
 
-use super::config::SitlConfig;
+use super::config::{SensorNoise, SitlConfig};
 use super::modes;
-use super::vehicle::SimVehicle;
+use super::vehicle::{BodyEstimate, SimVehicle};
 use crate::faults::{DelayLine, FaultCounts};
-use crate::record::{Row, RowParts};
+use crate::record::Row;
 use crate::scenario::Scenario;
 use crate::wire::{self, dialect::*, MavMessage};
 use mavlink::Message;
@@ -368,14 +368,48 @@ pub async fn run(
     Ok(report)
 }
 
+/// The load tracker's ODOMETRY of `load` at sim time `now_s`: local NED position and velocity, with
+/// the variances of `noise`; the attitude of a point mass is not measured.
+pub(crate) fn load_odometry(now_s: f64, load: &BodyEstimate, noise: &SensorNoise) -> ODOMETRY_DATA {
+    let mut pose_covariance = [0.0f32; 21];
+    // Upper triangle of the 6x6 pose covariance, row-major: x, y, z variances; the attitude of a
+    // point mass is not measured (a very large variance).
+    let pv = (noise.load_position_m * noise.load_position_m) as f32;
+    let vv = (noise.load_velocity_mps * noise.load_velocity_mps) as f32;
+    for (i, v) in [(0, pv), (6, pv), (11, pv), (15, 1e6), (18, 1e6), (20, 1e6)] {
+        pose_covariance[i] = v;
+    }
+    let mut velocity_covariance = [0.0f32; 21];
+    for (i, v) in [(0, vv), (6, vv), (11, vv), (15, 1e6), (18, 1e6), (20, 1e6)] {
+        velocity_covariance[i] = v;
+    }
+    ODOMETRY_DATA {
+        time_usec: (now_s * 1e6) as u64,
+        x: load.position_ned_m.x as f32,
+        y: load.position_ned_m.y as f32,
+        z: load.position_ned_m.z as f32,
+        q: [1.0, 0.0, 0.0, 0.0],
+        vx: load.velocity_ned_mps.x as f32,
+        vy: load.velocity_ned_mps.y as f32,
+        vz: load.velocity_ned_mps.z as f32,
+        pose_covariance,
+        velocity_covariance,
+        frame_id: MavFrame::MAV_FRAME_LOCAL_NED,
+        child_frame_id: MavFrame::MAV_FRAME_LOCAL_NED,
+        estimator_type: MavEstimatorType::MAV_ESTIMATOR_TYPE_MOCAP,
+        quality: 100,
+        ..Default::default()
+    }
+}
+
 /// The truth log's queue and its writer thread.
-type TruthLog = (
+pub(crate) type TruthLog = (
     std::sync::mpsc::SyncSender<Row>,
     std::thread::JoinHandle<Result<(), String>>,
 );
 
 /// A thread that writes the truth rows, so the sim never waits on the disk.
-fn spawn_truth_log(dir: PathBuf) -> Result<TruthLog, SitlError> {
+pub(crate) fn spawn_truth_log(dir: PathBuf) -> Result<TruthLog, SitlError> {
     std::fs::create_dir_all(&dir).map_err(|e| SitlError::Log {
         path: dir.display().to_string(),
         message: e.to_string(),
@@ -942,75 +976,15 @@ impl Sitl {
             return;
         }
         let load = self.vehicle.measured_load();
-        let n = self.config.noise;
-        let mut pose_covariance = [0.0f32; 21];
-        // Upper triangle of the 6x6 pose covariance, row-major: x, y, z variances; the attitude of a
-        // point mass is not measured (a very large variance).
-        let pv = (n.load_position_m * n.load_position_m) as f32;
-        let vv = (n.load_velocity_mps * n.load_velocity_mps) as f32;
-        for (i, v) in [(0, pv), (6, pv), (11, pv), (15, 1e6), (18, 1e6), (20, 1e6)] {
-            pose_covariance[i] = v;
-        }
-        let mut velocity_covariance = [0.0f32; 21];
-        for (i, v) in [(0, vv), (6, vv), (11, vv), (15, 1e6), (18, 1e6), (20, 1e6)] {
-            velocity_covariance[i] = v;
-        }
-        let odometry = ODOMETRY_DATA {
-            time_usec: (now * 1e6) as u64,
-            x: load.position_ned_m.x as f32,
-            y: load.position_ned_m.y as f32,
-            z: load.position_ned_m.z as f32,
-            q: [1.0, 0.0, 0.0, 0.0],
-            vx: load.velocity_ned_mps.x as f32,
-            vy: load.velocity_ned_mps.y as f32,
-            vz: load.velocity_ned_mps.z as f32,
-            pose_covariance,
-            velocity_covariance,
-            frame_id: MavFrame::MAV_FRAME_LOCAL_NED,
-            child_frame_id: MavFrame::MAV_FRAME_LOCAL_NED,
-            estimator_type: MavEstimatorType::MAV_ESTIMATOR_TYPE_MOCAP,
-            quality: 100,
-            ..Default::default()
-        };
+        let odometry = load_odometry(now, &load, &self.config.noise);
         self.send(None, component, &MavMessage::ODOMETRY(odometry));
     }
 
     fn log_truth(&mut self) {
         let Some(tx) = &self.log else { return };
-        let s = *self.vehicle.plant.state();
-        let target = *self.vehicle.last_target();
-        let offset = s.load_position_ned_m - s.vehicle_position_ned_m;
-        let distance = offset.norm().max(1e-9);
-        let q = offset / distance;
-        let q_dot = {
-            let dv = s.load_velocity_ned_mps - s.vehicle_velocity_ned_mps;
-            (dv - q * q.dot(&dv)) / distance
-        };
-        let cable_rate = q.cross(&q_dot);
         let mode = format!("{:?}", self.vehicle.autopilot.mode()).to_lowercase();
-        let row = Row::from(RowParts {
-            t: self.vehicle.time_s(),
-            load_position: &s.load_position_ned_m,
-            load_velocity: &s.load_velocity_ned_mps,
-            vehicle_position: &s.vehicle_position_ned_m,
-            vehicle_velocity: &s.vehicle_velocity_ned_mps,
-            cable_dir: &q,
-            cable_rate: &cable_rate,
-            attitude: &s.vehicle_attitude,
-            reference: None,
-            desired: None,
-            force_true: Some(&self.vehicle.external_force_ned_n()),
-            force_estimate: None,
-            thrust_n: self.vehicle.plant.thrust_n(),
-            setpoint_attitude: &target.attitude,
-            setpoint_thrust_n: target.thrust_n,
-            tension_n: self.vehicle.plant.tension_n(),
-            mode: &mode,
-            cable_dir_desired: None,
-            saturated: false,
-        });
         // A full queue means the disk cannot keep up; the row is dropped rather than stall the sim.
-        let _ = tx.try_send(row);
+        let _ = tx.try_send(self.vehicle.truth_row(&mode));
     }
 
     /// A telemetry message by id, from the vehicle's (noisy) estimate.

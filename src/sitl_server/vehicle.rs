@@ -2,6 +2,7 @@
 //! disturbances, a person's pushes, and noisy sensors. No IO.
 
 use super::config::{ForceStart, SensorNoise, SitlConfig};
+use crate::record::{Row, RowParts};
 use crate::scenario::Scenario;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
@@ -129,29 +130,90 @@ impl SimVehicle {
         scheduled + manual
     }
 
-    /// One physics step.
+    /// One physics step, the stock autopilot model flying the vehicle.
     pub fn step(&mut self) {
         let t = self.time_s;
-        if self.profile_origin_s.is_none()
-            && self.force_start == ForceStart::External
+        if self.force_start == ForceStart::External
             && self.autopilot.mode() == Mode::External
             && self.autopilot.armed()
             && self.autopilot.landed_state() == LandedState::InAir
         {
-            self.profile_origin_s = Some(t);
+            self.start_force_profile();
         }
         let target = self.autopilot.update(t, self.dt_s, &self.plant);
-        let (d1, d2) = match (&mut self.disturbances, self.plant.vehicle_on_ground()) {
-            (Some(d), false) => d.at(t),
-            _ => (Vec3::zeros(), Vec3::zeros()),
-        };
-        let external = ExternalInputs {
-            load_force_ned_n: self.external_force_ned_n() + d1,
-            cable_accel_disturbance_radps2: d2,
-        };
+        let external = self.external_inputs();
         self.plant.step(&target, &external, self.dt_s);
         self.last_target = target;
         self.time_s += self.dt_s;
+    }
+
+    /// One physics step of `dt_s` with the rotors driven from outside (a real autopilot's motor
+    /// outputs): the collective thrust (N) and body torque (FRD, N m) they make now.
+    pub fn step_driven(&mut self, thrust_n: f64, torque_frd_nm: Vec3, dt_s: f64) {
+        let external = self.external_inputs();
+        self.plant
+            .step_mechanics(thrust_n, torque_frd_nm, &external, dt_s);
+        self.last_target.thrust_n = thrust_n;
+        self.time_s += dt_s;
+    }
+
+    /// Starts the scenario's scheduled pushes now (their t = 0), unless they have started already.
+    pub fn start_force_profile(&mut self) {
+        if self.profile_origin_s.is_none() && self.force_start != ForceStart::Never {
+            self.profile_origin_s = Some(self.time_s);
+        }
+    }
+
+    /// When the scheduled pushes started, s of sim time.
+    pub fn force_profile_origin_s(&self) -> Option<f64> {
+        self.profile_origin_s
+    }
+
+    /// The forces on the load this step: profile, manual push and `d1`, and `d2` (none on the ground).
+    fn external_inputs(&mut self) -> ExternalInputs {
+        let (d1, d2) = match (&mut self.disturbances, self.plant.vehicle_on_ground()) {
+            (Some(d), false) => d.at(self.time_s),
+            _ => (Vec3::zeros(), Vec3::zeros()),
+        };
+        ExternalInputs {
+            load_force_ned_n: self.external_force_ned_n() + d1,
+            cable_accel_disturbance_radps2: d2,
+        }
+    }
+
+    /// The ground truth now, as a row of `state.csv` (controller-only columns empty), with `mode`.
+    pub fn truth_row(&self, mode: &str) -> Row {
+        let s = *self.plant.state();
+        let target = self.last_target;
+        let offset = s.load_position_ned_m - s.vehicle_position_ned_m;
+        let distance = offset.norm().max(1e-9);
+        let q = offset / distance;
+        let q_dot = {
+            let dv = s.load_velocity_ned_mps - s.vehicle_velocity_ned_mps;
+            (dv - q * q.dot(&dv)) / distance
+        };
+        let cable_rate = q.cross(&q_dot);
+        Row::from(RowParts {
+            t: self.time_s,
+            load_position: &s.load_position_ned_m,
+            load_velocity: &s.load_velocity_ned_mps,
+            vehicle_position: &s.vehicle_position_ned_m,
+            vehicle_velocity: &s.vehicle_velocity_ned_mps,
+            cable_dir: &q,
+            cable_rate: &cable_rate,
+            attitude: &s.vehicle_attitude,
+            reference: None,
+            desired: None,
+            force_true: Some(&self.external_force_ned_n()),
+            force_estimate: None,
+            thrust_n: self.plant.thrust_n(),
+            setpoint_attitude: &target.attitude,
+            setpoint_thrust_n: target.thrust_n,
+            tension_n: self.plant.tension_n(),
+            mode,
+            cable_dir_desired: None,
+            saturated: false,
+        })
     }
 
     fn gaussian(&mut self, sigma: f64) -> Vec3 {
