@@ -10,6 +10,7 @@ use crate::scenario::Scenario;
 use crate::sitl_server::{self, config::ForceStart, Counters, SitlConfig, SitlReport};
 use crate::summary::HoldFigures;
 use crate::wire::{self, dialect::*, MavMessage};
+use mavlink::AsyncMavConnection;
 use serde::Serialize;
 use slungload_core::Vec3;
 use slungload_sitl::stock::Flavor;
@@ -45,6 +46,9 @@ pub enum DemoError {
     /// A config did not load.
     #[error("{0}")]
     Config(String),
+    /// The firmware or its physics failed.
+    #[error("firmware: {0}")]
+    Firmware(#[from] crate::ardupilot_json::JsonError),
     /// The flight did not go as planned.
     #[error("flight: {0}")]
     Flight(String),
@@ -71,57 +75,158 @@ pub struct DemoSummary {
     pub sitl: SitlReport,
 }
 
+/// How the pilot reaches the autopilot.
+pub(crate) enum PilotLink {
+    /// Datagrams to the SITL's GCS link.
+    Udp(UdpSocket, SocketAddr),
+    /// A `mavlink` crate connection (the firmware's TCP port), read by a task of its own.
+    Connection(
+        Arc<mavlink::AsyncConnection<MavMessage>>,
+        tokio::sync::mpsc::Receiver<(mavlink::MavHeader, MavMessage)>,
+    ),
+}
+
+impl PilotLink {
+    /// A connection to `url` (`tcpout:...`), with a task that forwards what arrives.
+    pub(crate) async fn connect(url: &str) -> Result<Self, DemoError> {
+        let connection = Arc::new(mavlink::connect_async::<MavMessage>(url).await?);
+        let (tx, rx) = tokio::sync::mpsc::channel(4096);
+        let reader = connection.clone();
+        tokio::spawn(async move {
+            while let Ok(frame) = reader.recv().await {
+                if tx.send(frame).await.is_err() {
+                    break;
+                }
+            }
+        });
+        Ok(Self::Connection(connection, rx))
+    }
+}
+
 /// A pilot on the GCS link.
-struct Pilot {
-    socket: UdpSocket,
-    sitl: SocketAddr,
-    sequence: u8,
-    time_ms: u32,
-    custom_mode: u32,
-    armed: bool,
-    altitude_m: f32,
-    landed: bool,
-    acks: Vec<(MavCmd, MavResult)>,
+pub(crate) struct Pilot {
+    pub(crate) link: PilotLink,
+    pub(crate) sequence: u8,
+    pub(crate) time_ms: u32,
+    pub(crate) custom_mode: u32,
+    pub(crate) armed: bool,
+    pub(crate) altitude_m: f32,
+    pub(crate) landed: bool,
+    pub(crate) in_air: bool,
+    pub(crate) acks: Vec<(MavCmd, MavResult)>,
+    pub(crate) heartbeats: u64,
+    /// TIMESYNC answers: (our stamp, the autopilot's), ns.
+    pub(crate) timesync: Vec<(i64, i64)>,
+    /// ATTITUDE_TARGET's thrust: what the autopilot's attitude controller asks of the motors, 0..1.
+    pub(crate) thrust_samples: Vec<f32>,
+    pub(crate) params: std::collections::HashMap<String, f32>,
 }
 
 impl Pilot {
-    async fn send(&mut self, m: &MavMessage) -> Result<(), DemoError> {
+    pub(crate) fn new(link: PilotLink) -> Self {
+        Self {
+            link,
+            sequence: 0,
+            time_ms: 0,
+            custom_mode: 0,
+            armed: false,
+            altitude_m: 0.0,
+            landed: true,
+            in_air: false,
+            acks: Vec::new(),
+            heartbeats: 0,
+            timesync: Vec::new(),
+            thrust_samples: Vec::new(),
+            params: Default::default(),
+        }
+    }
+
+    pub(crate) async fn send(&mut self, m: &MavMessage) -> Result<(), DemoError> {
         self.sequence = self.sequence.wrapping_add(1);
-        self.socket
-            .send_to(
-                &wire::encode(&wire::header(255, 190, self.sequence), m),
-                self.sitl,
-            )
-            .await?;
+        let header = wire::header(255, 190, self.sequence);
+        match &self.link {
+            PilotLink::Udp(socket, to) => {
+                socket.send_to(&wire::encode(&header, m), to).await?;
+            }
+            PilotLink::Connection(c, _) => {
+                c.send(&header, m)
+                    .await
+                    .map_err(|e| DemoError::Flight(e.to_string()))?;
+            }
+        }
         Ok(())
     }
 
     async fn pump(&mut self) {
-        let mut buf = [0u8; 4096];
-        if let Ok(Ok((n, _))) =
-            tokio::time::timeout(Duration::from_millis(20), self.socket.recv_from(&mut buf)).await
-        {
-            for f in wire::decode(&buf[..n]).frames {
-                match f.message {
-                    MavMessage::HEARTBEAT(h) if f.header.component_id == 1 => {
-                        self.custom_mode = h.custom_mode;
-                        self.armed = h
-                            .base_mode
-                            .contains(MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED);
+        let wait = Duration::from_millis(20);
+        let mut frames = Vec::new();
+        match &mut self.link {
+            PilotLink::Udp(socket, _) => {
+                let mut buf = [0u8; 4096];
+                if let Ok(Ok((n, _))) = tokio::time::timeout(wait, socket.recv_from(&mut buf)).await
+                {
+                    frames.extend(
+                        wire::decode(&buf[..n])
+                            .frames
+                            .into_iter()
+                            .map(|f| (f.header, f.message)),
+                    );
+                }
+            }
+            PilotLink::Connection(_, rx) => {
+                if let Ok(Some(frame)) = tokio::time::timeout(wait, rx.recv()).await {
+                    frames.push(frame);
+                    while let Ok(frame) = rx.try_recv() {
+                        frames.push(frame);
                     }
-                    MavMessage::ATTITUDE(a) => self.time_ms = a.time_boot_ms,
-                    MavMessage::LOCAL_POSITION_NED(p) => self.altitude_m = -p.z,
-                    MavMessage::EXTENDED_SYS_STATE(s) => {
-                        self.landed = s.landed_state == MavLandedState::MAV_LANDED_STATE_ON_GROUND
-                    }
-                    MavMessage::COMMAND_ACK(a) => self.acks.push((a.command, a.result)),
-                    _ => {}
                 }
             }
         }
+        for (header, message) in frames {
+            self.handle(&header, message);
+        }
     }
 
-    async fn until(
+    fn handle(&mut self, header: &mavlink::MavHeader, message: MavMessage) {
+        tracing::trace!(
+            ?header,
+            id = mavlink::Message::message_id(&message),
+            "pilot received"
+        );
+        if header.component_id != 1 {
+            return;
+        }
+        match message {
+            MavMessage::HEARTBEAT(h) => {
+                self.heartbeats += 1;
+                self.custom_mode = h.custom_mode;
+                self.armed = h
+                    .base_mode
+                    .contains(MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED);
+            }
+            MavMessage::ATTITUDE(a) => self.time_ms = a.time_boot_ms,
+            MavMessage::LOCAL_POSITION_NED(p) => {
+                self.altitude_m = -p.z;
+                self.time_ms = self.time_ms.max(p.time_boot_ms);
+            }
+            MavMessage::EXTENDED_SYS_STATE(s) => {
+                self.landed = s.landed_state == MavLandedState::MAV_LANDED_STATE_ON_GROUND;
+                self.in_air = s.landed_state == MavLandedState::MAV_LANDED_STATE_IN_AIR;
+            }
+            MavMessage::COMMAND_ACK(a) => self.acks.push((a.command, a.result)),
+            MavMessage::ATTITUDE_TARGET(a) => self.thrust_samples.push(a.thrust),
+            MavMessage::TIMESYNC(t) if t.tc1 != 0 => self.timesync.push((t.ts1, t.tc1)),
+            MavMessage::PARAM_VALUE(p) => {
+                self.params.insert(wire::text(&p.param_id), p.param_value);
+            }
+            MavMessage::STATUSTEXT(t) => {
+                tracing::info!(text = wire::text(&t.text), "autopilot says")
+            }
+            _ => {}
+        }
+    }
+
+    pub(crate) async fn until(
         &mut self,
         what: &str,
         wall_limit: Duration,
@@ -137,7 +242,11 @@ impl Pilot {
         Ok(())
     }
 
-    async fn command(&mut self, command: MavCmd, p: [f32; 7]) -> Result<MavResult, DemoError> {
+    pub(crate) async fn command(
+        &mut self,
+        command: MavCmd,
+        p: [f32; 7],
+    ) -> Result<MavResult, DemoError> {
         for _ in 0..5 {
             let before = self.acks.len();
             self.send(&MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
@@ -168,14 +277,19 @@ impl Pilot {
     }
 
     /// Sends a command that must be accepted.
-    async fn require(&mut self, command: MavCmd, p: [f32; 7], what: &str) -> Result<(), DemoError> {
+    pub(crate) async fn require(
+        &mut self,
+        command: MavCmd,
+        p: [f32; 7],
+        what: &str,
+    ) -> Result<(), DemoError> {
         match self.command(command, p).await? {
             MavResult::MAV_RESULT_ACCEPTED => Ok(()),
             result => Err(DemoError::Flight(format!("{what} refused: {result:?}"))),
         }
     }
 
-    async fn set_param(&mut self, name: &str, value: f32) -> Result<(), DemoError> {
+    pub(crate) async fn set_param(&mut self, name: &str, value: f32) -> Result<(), DemoError> {
         self.send(&MavMessage::PARAM_SET(PARAM_SET_DATA {
             param_value: value,
             target_system: 1,
@@ -186,7 +300,11 @@ impl Pilot {
         .await
     }
 
-    async fn wait_sim(&mut self, seconds: f64, wall_limit: Duration) -> Result<(), DemoError> {
+    pub(crate) async fn wait_sim(
+        &mut self,
+        seconds: f64,
+        wall_limit: Duration,
+    ) -> Result<(), DemoError> {
         let until = self.time_ms + (seconds * 1e3) as u32;
         self.until("sim time", wall_limit, |s| s.time_ms >= until)
             .await
@@ -237,17 +355,7 @@ pub async fn run_with(
         let _ = bridge_stopped.await;
     }));
 
-    let mut pilot = Pilot {
-        socket: UdpSocket::bind("127.0.0.1:0").await?,
-        sitl: gcs,
-        sequence: 0,
-        time_ms: 0,
-        custom_mode: 0,
-        armed: false,
-        altitude_m: 0.0,
-        landed: true,
-        acks: Vec::new(),
-    };
+    let mut pilot = Pilot::new(PilotLink::Udp(UdpSocket::bind("127.0.0.1:0").await?, gcs));
     let wall = |sim_s: f64| Duration::from_secs_f64(10.0 + 3.0 * sim_s / options.speedup);
     let flavor = options.flavor;
     let flight = async {
@@ -374,13 +482,46 @@ fn measure(
     bridge: BridgeReport,
     sitl: SitlReport,
 ) -> Result<DemoSummary, DemoError> {
-    let truth = output::read_state_csv(&options.out.join("sitl/state.csv"))?;
-    let mut rows = output::read_state_csv(&options.out.join("bridge/state.csv"))?;
+    let flight = measure_flight(&options.out, options.fly_s, None)?;
+    let summary = DemoSummary {
+        engaged_at_s: flight.engaged_at_s,
+        tracking_rms_m: flight.tracking_rms_m,
+        holds: flight.holds,
+        bridge,
+        sitl,
+    };
+    std::fs::write(
+        options.out.join("summary.json"),
+        serde_json::to_string_pretty(&summary).unwrap_or_default(),
+    )?;
+    Ok(summary)
+}
+
+/// The figures of a flight, from `out/sitl/state.csv` (truth) and `out/bridge/state.csv`.
+pub(crate) struct FlightFigures {
+    /// When the bridge first flew engaged, s (autopilot clock).
+    pub engaged_at_s: f64,
+    /// RMS of |p_L (truth) - p_des (bridge)| over [origin + 5, origin + fly] s, m.
+    pub tracking_rms_m: f64,
+    /// Per push: estimation and compliance at the end of its hold.
+    pub holds: Vec<HoldFigures>,
+}
+
+/// Measures the flight and writes the plots. The scenario's times count from `origin_s`, the start of
+/// its pushes (`None`: the bridge's engagement, where the SITL starts them).
+pub(crate) fn measure_flight(
+    out: &Path,
+    fly_s: f64,
+    origin_s: Option<f64>,
+) -> Result<FlightFigures, DemoError> {
+    let truth = output::read_state_csv(&out.join("sitl/state.csv"))?;
+    let mut rows = output::read_state_csv(&out.join("bridge/state.csv"))?;
     let engaged_at_s = rows
         .iter()
         .find(|r| r.mode == "engaged")
         .map(|r| r.t)
         .ok_or_else(|| DemoError::Flight("the bridge never flew engaged".into()))?;
+    let origin = origin_s.unwrap_or(engaged_at_s);
     let scenario = Scenario::load("paper").map_err(|e| DemoError::Config(e.to_string()))?;
     // The bridge does not know the true force: take it, and the true load position, from the SITL.
     for r in &mut rows {
@@ -388,7 +529,7 @@ fn measure(
             (r.f_ext_x, r.f_ext_y, r.f_ext_z) = (t.f_ext_x, t.f_ext_y, t.f_ext_z);
         }
     }
-    let window = (engaged_at_s + 5.0, engaged_at_s + options.fly_s);
+    let window = (origin + 5.0, origin + fly_s);
     let errors: Vec<f64> = rows
         .iter()
         .filter(|r| r.mode == "engaged" && r.t >= window.0 && r.t <= window.1)
@@ -400,9 +541,9 @@ fn measure(
         .external_force
         .pushes
         .iter()
-        .filter(|p| p.release_s < options.fly_s)
+        .filter(|p| p.release_s < fly_s)
         .filter_map(|push| {
-            let t = engaged_at_s + push.release_s;
+            let t = origin + push.release_s;
             let row = rows
                 .iter()
                 .rev()
@@ -412,22 +553,14 @@ fn measure(
         .collect();
     let engaged: Vec<Row> = rows
         .into_iter()
-        .filter(|r| r.t >= engaged_at_s - 2.0 && r.t <= engaged_at_s + options.fly_s + 2.0)
+        .filter(|r| r.t >= engaged_at_s - 2.0 && r.t <= origin + fly_s + 2.0)
         .collect();
-    crate::plots::write_all(&options.out, &engaged)
-        .map_err(|e| DemoError::Flight(e.to_string()))?;
-    let summary = DemoSummary {
+    crate::plots::write_all(out, &engaged).map_err(|e| DemoError::Flight(e.to_string()))?;
+    Ok(FlightFigures {
         engaged_at_s,
         tracking_rms_m,
         holds,
-        bridge,
-        sitl,
-    };
-    std::fs::write(
-        options.out.join("summary.json"),
-        serde_json::to_string_pretty(&summary).unwrap_or_default(),
-    )?;
-    Ok(summary)
+    })
 }
 
 /// Where the demo's files are, for printing.

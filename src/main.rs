@@ -58,9 +58,9 @@ struct BridgeArgs {
 
 #[derive(clap::Args)]
 struct DemoArgs {
-    /// SITL speedup.
-    #[arg(long, default_value_t = 5.0)]
-    speedup: f64,
+    /// SITL speedup (the bundled SITL: 5; the firmware: the cap of its lockstep, 20).
+    #[arg(long)]
+    speedup: Option<f64>,
     /// Output directory.
     #[arg(long, default_value = "out/demo")]
     out: PathBuf,
@@ -70,6 +70,22 @@ struct DemoArgs {
     /// Which autopilot the SITL imitates.
     #[arg(long, value_enum, default_value = "px4")]
     flavor: FlavorArg,
+    /// Which autopilot flies: the bundled SITL's model (`own`, in `--flavor`), or the real ArduCopter
+    /// SITL firmware on our plant (`ardupilot-sitl`).
+    #[arg(long, value_enum, default_value = "own")]
+    autopilot: AutopilotArg,
+    /// The ArduCopter SITL executable for `--autopilot ardupilot-sitl` (default:
+    /// ../shared/ardupilot/arducopter).
+    #[arg(long)]
+    firmware: Option<PathBuf>,
+}
+
+#[derive(Clone, Copy, PartialEq, Eq, ValueEnum)]
+enum AutopilotArg {
+    /// The bundled SITL (our plant and our model of the autopilot).
+    Own,
+    /// The ArduCopter SITL firmware, with our plant as its JSON physics.
+    ArdupilotSitl,
 }
 
 #[derive(clap::Args)]
@@ -262,15 +278,23 @@ fn bridge_command(args: BridgeArgs) -> Result<()> {
 }
 
 fn demo_command(args: DemoArgs) -> Result<()> {
-    if !(args.speedup.is_finite() && args.speedup > 0.0 && args.fly.is_finite() && args.fly > 0.0) {
+    let default_speedup = match args.autopilot {
+        AutopilotArg::Own => 5.0,
+        AutopilotArg::ArdupilotSitl => 20.0,
+    };
+    let speedup = args.speedup.unwrap_or(default_speedup);
+    if !(speedup.is_finite() && speedup > 0.0 && args.fly.is_finite() && args.fly > 0.0) {
         anyhow::bail!("--speedup and --fly must be positive");
+    }
+    if args.autopilot == AutopilotArg::ArdupilotSitl {
+        return firmware_demo_command(&args, speedup);
     }
     let flavor = match args.flavor {
         FlavorArg::Px4 => slungload_sitl::stock::Flavor::Px4,
         FlavorArg::Ardupilot => slungload_sitl::stock::Flavor::Ardupilot,
     };
     let options = slungload::demo::DemoOptions {
-        speedup: args.speedup,
+        speedup,
         out: args.out.clone(),
         fly_s: args.fly,
         flavor,
@@ -301,6 +325,56 @@ fn demo_command(args: DemoArgs) -> Result<()> {
         summary.bridge.rejected_states
     );
     println!("  wrote {}", slungload::demo::describe(&args.out));
+    Ok(())
+}
+
+fn firmware_demo_command(args: &DemoArgs, speedup: f64) -> Result<()> {
+    use slungload::ardupilot_json::{demo, firmware};
+    let options = demo::FirmwareDemoOptions {
+        firmware: firmware::resolve(args.firmware.as_deref())?,
+        speedup,
+        out: args.out.clone(),
+        fly_s: args.fly,
+    };
+    let s = runtime()?.block_on(demo::run(options))?;
+    println!(
+        "demo: the bridge flew the paper scenario on the ArduCopter SITL firmware from t = {:.2} s (pushes from {:.2} s)",
+        s.engaged_at_s, s.force_origin_s
+    );
+    println!(
+        "  hover thrust commanded by the firmware {:.4} (its MOT_THST_HOVER {:.3}) -> bridge thrust curve {:.2} N at full thrust",
+        s.hover_thrust, s.mot_thst_hover, s.calibrated_max_thrust_n
+    );
+    println!(
+        "  tracking RMS |p_L (truth) - p_des| over [+5, +{}] s: {:.4} m",
+        args.fly, s.tracking_rms_m
+    );
+    for (i, h) in s.holds.iter().enumerate() {
+        println!(
+            "  push {}: |f_hat - f_ext| = {}, p_des - p_ref off K^-1 f by {:.1} %, load displaced {:.3} m",
+            i + 1,
+            h.estimation_error_n.map_or("-".into(), |e| format!("{e:.3} N")),
+            100.0 * h.compliance_error_ratio,
+            h.load_displacement_m
+        );
+    }
+    println!(
+        "  lockstep: {} steps, {:.1} s of sim time, real-time factor {:.1}; run {:.1} s wall",
+        s.physics.steps, s.physics.sim_time_s, s.physics.real_time_factor, s.wall_time_s
+    );
+    println!(
+        "  setpoints sent {} (logged {}), holds {}, rejected states {}, disengagements {}",
+        s.bridge.setpoints_sent,
+        s.bridge.setpoint_rows,
+        s.bridge.hold_setpoints,
+        s.bridge.rejected_states,
+        s.bridge.disengagements
+    );
+    println!(
+        "  wrote {} and {}/firmware.log",
+        slungload::demo::describe(&args.out),
+        args.out.display()
+    );
     Ok(())
 }
 

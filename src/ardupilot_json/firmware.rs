@@ -61,6 +61,9 @@ pub fn resolve(given: Option<&Path>) -> Result<PathBuf, FirmwareError> {
         .ok_or_else(|| FirmwareError::NotFound(DEFAULT_FIRMWARE.into()))
 }
 
+/// J_y / J_x of the paper's airframe (config/paper.toml).
+const PITCH_OVER_ROLL_INERTIA: f64 = 0.0636 / 0.025;
+
 /// The parameters the firmware needs to fly our plant with the bridge, as a parameter file.
 ///
 /// - FRAME_CLASS 1, FRAME_TYPE 1: the quad-X of [`slungload_sitl::quad`].
@@ -83,6 +86,12 @@ pub fn parameters(quad: &QuadParams) -> String {
         ("MOT_PWM_MIN", quad.pwm_min_us),
         ("MOT_PWM_MAX", quad.pwm_max_us),
         ("MOT_BAT_VOLT_MAX", 0.0),
+        // The paper's airframe pitches 2.5 times harder than it rolls (J_y / J_x = 0.0636 / 0.025):
+        // ArduCopter's default rate gains (P = I = 0.135, D = 0.0036, per unit of motor output)
+        // scaled by that ratio give pitch the bandwidth roll has, as a tune of this airframe would.
+        ("ATC_RAT_PIT_P", 0.135 * PITCH_OVER_ROLL_INERTIA),
+        ("ATC_RAT_PIT_I", 0.135 * PITCH_OVER_ROLL_INERTIA),
+        ("ATC_RAT_PIT_D", 0.0036 * PITCH_OVER_ROLL_INERTIA),
         ("SERIAL1_PROTOCOL", 2.0),
         ("SERIAL2_PROTOCOL", 2.0),
     ];

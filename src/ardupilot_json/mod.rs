@@ -13,6 +13,7 @@
 //! difference, so the load tracker stamps its samples with the physics time and the bridge sees one
 //! clock.
 
+pub mod demo;
 pub mod firmware;
 pub mod protocol;
 
@@ -25,7 +26,7 @@ use protocol::{SensorFrame, ServoPacket};
 use serde::Serialize;
 use slungload_sitl::{QuadParams, QuadRotors, Vec3};
 use std::net::{SocketAddr, UdpSocket};
-use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicI64, AtomicU64, Ordering};
 use std::sync::Arc;
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
@@ -94,6 +95,8 @@ struct Shared {
     stop: AtomicBool,
     start_forces: AtomicBool,
     sim_time_us: AtomicU64,
+    /// The firmware's clock minus the physics time, µs: the load tracker stamps on the firmware's clock.
+    clock_offset_us: AtomicI64,
 }
 
 /// The physics in a thread of its own.
@@ -174,6 +177,15 @@ impl Physics {
     /// Starts the scenario's scheduled pushes at the next step.
     pub fn start_force_profile(&self) {
         self.shared.start_forces.store(true, Ordering::Relaxed);
+    }
+
+    /// The firmware's clock minus the physics time, s, as measured over MAVLink (TIMESYNC): from now
+    /// on the load tracker stamps its samples on the firmware's clock, as a motion-capture system
+    /// synchronised to the autopilot does.
+    pub fn set_clock_offset_s(&self, offset_s: f64) {
+        self.shared
+            .clock_offset_us
+            .store((offset_s * 1e6).round() as i64, Ordering::Relaxed);
     }
 
     /// Stops the physics and returns its report.
@@ -262,7 +274,8 @@ impl Tracker {
         let _ = self.socket.send_to(&bytes, to);
     }
 
-    fn step(&mut self, vehicle: &mut SimVehicle, config: &SitlConfig) {
+    /// `clock_offset_s`: the firmware's clock minus the physics time, added to the stamps.
+    fn step(&mut self, vehicle: &mut SimVehicle, config: &SitlConfig, clock_offset_s: f64) {
         let now = vehicle.time_s();
         if now + 1e-9 >= self.heartbeat_next_s {
             self.heartbeat_next_s += 1.0;
@@ -283,7 +296,7 @@ impl Tracker {
                 .any(|d| now >= d.start_s && now < d.end_s);
             if !dropped {
                 let load = vehicle.measured_load();
-                let odometry = load_odometry(now, &load, &config.noise);
+                let odometry = load_odometry(now + clock_offset_s, &load, &config.noise);
                 self.send(self.to, &MavMessage::ODOMETRY(odometry));
                 self.sent += 1;
             }
@@ -440,7 +453,8 @@ fn lockstep(
         shared
             .sim_time_us
             .store((vehicle.time_s() * 1e6) as u64, Ordering::Relaxed);
-        tracker.step(&mut vehicle, &config);
+        let clock_offset_s = shared.clock_offset_us.load(Ordering::Relaxed) as f64 * 1e-6;
+        tracker.step(&mut vehicle, &config, clock_offset_s);
         if vehicle.time_s() + 1e-9 >= truth_next_s {
             truth_next_s += 1.0 / config.truth_rate_hz;
             if let Some(tx) = &log {

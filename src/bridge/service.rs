@@ -154,6 +154,8 @@ struct Bridge {
     origin: Option<(Vec3, f64)>,
     last_step_s: Option<f64>,
     last_safe: Option<AttitudeSetpoint>,
+    /// ArduPilot's latest ATTITUDE_QUATERNION (it has no ODOMETRY): joined to LOCAL_POSITION_NED.
+    attitude: Option<Quat>,
     auto_engage_spent: bool,
     frozen: bool,
     report: BridgeReport,
@@ -242,6 +244,7 @@ pub async fn run(
         origin: None,
         last_step_s: None,
         last_safe: None,
+        attitude: None,
         auto_engage_spent: false,
         frozen: false,
         report: BridgeReport::default(),
@@ -352,18 +355,26 @@ impl Bridge {
 
     fn request_streams(&mut self) {
         let us = |hz: f64| (1e6 / hz) as f32;
-        self.command(
-            MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL,
-            [
-                331.0,
-                us(self.config.vehicle_odometry_hz),
-                0.0,
-                0.0,
-                0.0,
-                0.0,
-                0.0,
-            ],
-        );
+        // ArduPilot has no ODOMETRY stream: ATTITUDE_QUATERNION (31) and LOCAL_POSITION_NED (32).
+        let vehicle_streams: &[f32] = if self.autopilot.ardupilot {
+            &[31.0, 32.0]
+        } else {
+            &[331.0]
+        };
+        for &id in vehicle_streams {
+            self.command(
+                MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL,
+                [
+                    id,
+                    us(self.config.vehicle_odometry_hz),
+                    0.0,
+                    0.0,
+                    0.0,
+                    0.0,
+                    0.0,
+                ],
+            );
+        }
         self.command(
             MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL,
             [0.0, us(self.config.heartbeat_hz), 0.0, 0.0, 0.0, 0.0, 0.0],
@@ -393,7 +404,7 @@ impl Bridge {
         let wall = self.wall_s();
         match message {
             MavMessage::HEARTBEAT(hb) if from_autopilot => self.heartbeat(&hb),
-            MavMessage::ODOMETRY(o) if from_autopilot => {
+            MavMessage::ODOMETRY(o) if from_autopilot && !self.autopilot.ardupilot => {
                 let q = Quat::from_quaternion(nalgebra::Quaternion::new(
                     o.q[0].into(),
                     o.q[1].into(),
@@ -407,15 +418,23 @@ impl Bridge {
                     q.inverse() * v
                 };
                 let p = Vec3::new(o.x.into(), o.y.into(), o.z.into());
-                if self
-                    .tracker
-                    .vehicle(o.time_usec as f64 * 1e-6, p, velocity_body, q, wall)
-                    .is_err()
-                {
-                    self.report.rejected_states += 1;
-                    self.health.dropped += 1;
-                } else {
-                    self.health.vehicle_samples += 1;
+                self.vehicle_sample(o.time_usec as f64 * 1e-6, p, velocity_body, q, wall);
+            }
+            // ArduPilot sends no ODOMETRY: its EKF's attitude and local position make the sample.
+            MavMessage::ATTITUDE_QUATERNION(a) if from_autopilot && self.autopilot.ardupilot => {
+                self.attitude = Some(Quat::from_quaternion(nalgebra::Quaternion::new(
+                    a.q1.into(),
+                    a.q2.into(),
+                    a.q3.into(),
+                    a.q4.into(),
+                )));
+            }
+            MavMessage::LOCAL_POSITION_NED(l) if from_autopilot && self.autopilot.ardupilot => {
+                if let Some(q) = self.attitude {
+                    let p = Vec3::new(l.x.into(), l.y.into(), l.z.into());
+                    let v = Vec3::new(l.vx.into(), l.vy.into(), l.vz.into());
+                    let t = f64::from(l.time_boot_ms) * 1e-3;
+                    self.vehicle_sample(t, p, q.inverse() * v, q, wall);
                 }
             }
             MavMessage::ODOMETRY(o) if from_tracker => {
@@ -469,6 +488,20 @@ impl Bridge {
                 self.report.foreign_messages += 1;
                 self.health.dropped += 1;
             }
+        }
+    }
+
+    /// A vehicle state sample (position NED, velocity body FRD, attitude) on the autopilot's clock.
+    fn vehicle_sample(&mut self, t_s: f64, p: Vec3, velocity_body: Vec3, q: Quat, wall: f64) {
+        if self
+            .tracker
+            .vehicle(t_s, p, velocity_body, q, wall)
+            .is_err()
+        {
+            self.report.rejected_states += 1;
+            self.health.dropped += 1;
+        } else {
+            self.health.vehicle_samples += 1;
         }
     }
 

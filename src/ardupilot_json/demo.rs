@@ -1,0 +1,349 @@
+//! `slungload demo --autopilot ardupilot-sitl`: the bridge flies the real ArduCopter SITL firmware,
+//! which flies our plant through its JSON interface.
+//!
+//! Links, as on a real vehicle: the pilot (a GCS) on SERIAL0 (TCP 5760, which the firmware waits for
+//! before it boots), the bridge on SERIAL2 (TCP 5763, TELEM2 where a companion sits), and the load
+//! tracker on a UDP link of its own to the bridge's `load_link`. Each port moves by 10 per instance;
+//! the demo takes the first instance whose ports are free.
+//!
+//! The flight: wait for the EKF (arming is refused until it uses GPS), GUIDED, arm, take off to 5 m,
+//! hover while the hover thrust is measured from the firmware's own command (ATTITUDE_TARGET
+//! thrust), start the bridge with its thrust curve calibrated from that, let it engage, start the pushes, fly the paper scenario, LAND.
+
+use super::firmware::{self, Firmware, FirmwareOptions};
+use super::{Physics, PhysicsOptions, PhysicsReport, JSON_PORT, MAVLINK_TCP_PORT};
+use crate::bridge::{self, BridgeReport};
+use crate::demo::{default_configs, measure_flight, DemoError, Pilot, PilotLink};
+use crate::sitl_server::config::ForceStart;
+use crate::summary::HoldFigures;
+use crate::wire::{dialect::*, MavMessage};
+use serde::Serialize;
+use slungload_core::thrust::ThrustCurve;
+use slungload_sitl::stock::Flavor;
+use std::net::{SocketAddr, TcpListener, UdpSocket};
+use std::path::PathBuf;
+use std::time::{Duration, Instant};
+
+/// ArduCopter's custom modes used here.
+const GUIDED: f32 = 4.0;
+const LAND: f32 = 9.0;
+
+/// How to run the firmware demo.
+#[derive(Debug, Clone)]
+pub struct FirmwareDemoOptions {
+    /// The firmware executable.
+    pub firmware: PathBuf,
+    /// The firmware's `--speedup` cap; lockstep runs as fast as both sides go below it.
+    pub speedup: f64,
+    /// Output directory.
+    pub out: PathBuf,
+    /// Seconds of sim time the bridge flies the scenario after the pushes start.
+    pub fly_s: f64,
+}
+
+/// The figures of the flight on the firmware.
+#[derive(Debug, Clone, Serialize)]
+pub struct FirmwareDemoSummary {
+    /// When the bridge first flew engaged (firmware clock), s.
+    pub engaged_at_s: f64,
+    /// When the scenario's pushes started (physics time), s; the scenario's times count from here.
+    pub force_origin_s: f64,
+    /// RMS of |p_L (truth) - p_des (bridge)| over [origin + 5, origin + fly] s, m.
+    pub tracking_rms_m: f64,
+    /// Per push: estimation and compliance at the end of its hold.
+    pub holds: Vec<HoldFigures>,
+    /// The hover thrust the firmware commanded, with the load, before the bridge started: the mean
+    /// of its ATTITUDE_TARGET thrust over 10 s of steady hover.
+    pub hover_thrust: f64,
+    /// The firmware's MOT_THST_HOVER then (it does not learn in GUIDED here: see README).
+    pub mot_thst_hover: f64,
+    /// The bridge's thrust curve from it: (m_V + m_L) g / MOT_THST_HOVER, N at full thrust.
+    pub calibrated_max_thrust_n: f64,
+    /// The firmware's clock minus the physics time, s (zero: one clock).
+    pub clock_offset_s: f64,
+    /// Wall time of the whole run, s.
+    pub wall_time_s: f64,
+    /// The bridge's report.
+    pub bridge: BridgeReport,
+    /// The physics' report (steps, real-time factor).
+    pub physics: PhysicsReport,
+}
+
+/// The first instance whose firmware ports (TCP 5760/5762/5763, UDP 9002, + 10 i) are free.
+fn free_instance() -> Result<u16, DemoError> {
+    (0..30u16)
+        .find(|i| {
+            let tcp = MAVLINK_TCP_PORT + 10 * i;
+            [tcp, tcp + 2, tcp + 3]
+                .iter()
+                .all(|p| TcpListener::bind(("127.0.0.1", *p)).is_ok())
+                && UdpSocket::bind(("127.0.0.1", JSON_PORT + 10 * i)).is_ok()
+        })
+        .ok_or_else(|| DemoError::Flight("no free firmware instance (ports 5760+10i)".into()))
+}
+
+fn free_udp_port() -> Result<u16, DemoError> {
+    Ok(UdpSocket::bind("127.0.0.1:0")?.local_addr()?.port())
+}
+
+/// Runs the demo flight on the firmware; writes `out/sitl/state.csv` (truth), `out/bridge/*.csv`,
+/// `out/firmware.log`, the plots and `out/summary.json`.
+pub async fn run(options: FirmwareDemoOptions) -> Result<FirmwareDemoSummary, DemoError> {
+    let started = Instant::now();
+    let (mut sitl, mut bridge_config) = default_configs(Flavor::Ardupilot)?;
+    sitl.instance = free_instance()?;
+    sitl.external_force_start = ForceStart::External;
+    sitl.log_dir = Some(options.out.join("sitl"));
+    sitl.speedup = options.speedup;
+    let scenario_system = crate::scenario::Scenario::load(&sitl.scenario)
+        .map_err(|e| DemoError::Config(e.to_string()))?
+        .controller
+        .system;
+    let tracker_port = free_udp_port()?;
+    let mut physics_options = PhysicsOptions::new(sitl.clone());
+    physics_options.tracker_to = SocketAddr::from(([127, 0, 0, 1], tracker_port));
+    physics_options.tracker_bind = SocketAddr::from(([127, 0, 0, 1], 0));
+    let firmware_options = FirmwareOptions {
+        path: options.firmware.clone(),
+        instance: sitl.instance,
+        speedup: options.speedup,
+        home: sitl.home,
+        parameters: firmware::parameters(&physics_options.quad),
+        log: Some(options.out.join("firmware.log")),
+    };
+    let physics = Physics::start(physics_options)?;
+    let fw = Firmware::start(&firmware_options).map_err(super::JsonError::from)?;
+    let base = MAVLINK_TCP_PORT + 10 * sitl.instance;
+    let wall = |sim_s: f64| Duration::from_secs_f64(20.0 + 2.0 * sim_s);
+
+    let flight = async {
+        // The firmware listens once it has started: try for a while.
+        let deadline = Instant::now() + Duration::from_secs(20);
+        let link = loop {
+            match PilotLink::connect(&format!("tcpout:127.0.0.1:{base}")).await {
+                Ok(link) => break link,
+                Err(e) if Instant::now() > deadline => return Err(e),
+                Err(_) => tokio::time::sleep(Duration::from_millis(100)).await,
+            }
+        };
+        let mut pilot = Pilot::new(link);
+        pilot
+            .send(&MavMessage::HEARTBEAT(HEARTBEAT_DATA {
+                mavtype: MavType::MAV_TYPE_GCS,
+                autopilot: MavAutopilot::MAV_AUTOPILOT_INVALID,
+                mavlink_version: 3,
+                ..Default::default()
+            }))
+            .await?;
+        // The firmware answers commands only once it has booted: after its first heartbeat.
+        pilot
+            .until("the firmware's heartbeat", wall(5.0), |p| p.heartbeats > 0)
+            .await?;
+        for (id, hz) in [(32.0, 20.0), (245.0, 5.0), (83.0, 20.0)] {
+            let interval = [id, 1e6 / hz, 0.0, 0.0, 0.0, 0.0, 0.0];
+            pilot
+                .require(MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL, interval, "a stream")
+                .await?;
+        }
+        pilot
+            .until("the firmware's clock", wall(5.0), |p| p.time_ms > 1000)
+            .await?;
+        let clock_offset_s = measure_clock_offset(&mut pilot, &physics, wall(1.0)).await?;
+        physics.set_clock_offset_s(clock_offset_s);
+        tracing::info!(clock_offset_s, "pilot: the firmware's clock minus the physics time (TIMESYNC); the load tracker stamps on the firmware's clock");
+        tracing::info!("pilot: GUIDED; arm once the EKF has a position (it refuses until then)");
+        pilot
+            .require(
+                MavCmd::MAV_CMD_DO_SET_MODE,
+                [1.0, GUIDED, 0.0, 0.0, 0.0, 0.0, 0.0],
+                "GUIDED",
+            )
+            .await?;
+        let arm_deadline = Instant::now() + wall(120.0);
+        loop {
+            let arm = [1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0];
+            if pilot.command(MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, arm).await?
+                == MavResult::MAV_RESULT_ACCEPTED
+            {
+                break;
+            }
+            if Instant::now() > arm_deadline {
+                return Err(DemoError::Flight(
+                    "the firmware never accepted arming".into(),
+                ));
+            }
+            pilot.wait_sim(1.0, wall(1.0)).await?;
+        }
+        tracing::info!(t = pilot.time_ms as f64 * 1e-3, "pilot: armed; take off to 5 m");
+        pilot
+            .require(
+                MavCmd::MAV_CMD_NAV_TAKEOFF,
+                [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 5.0],
+                "takeoff",
+            )
+            .await?;
+        pilot
+            .until("the takeoff to 5 m", wall(30.0), |p| {
+                p.in_air && p.altitude_m > 4.7
+            })
+            .await?;
+        tracing::info!(
+            t = pilot.time_ms as f64 * 1e-3,
+            "pilot: hovering in GUIDED to measure the hover thrust"
+        );
+        let (hover_thrust, mot_thst_hover) = measure_hover(&mut pilot, wall(15.0)).await?;
+        let max_thrust_n = scenario_system.total_mass_kg() * scenario_system.gravity_mps2 / hover_thrust;
+        tracing::info!(
+            hover_thrust,
+            mot_thst_hover,
+            max_thrust_n,
+            "pilot: the bridge's thrust curve from the firmware's hover thrust"
+        );
+
+        bridge_config.link = format!("tcpout:127.0.0.1:{}", base + 3);
+        bridge_config.load_link = Some(format!("udpin:127.0.0.1:{tracker_port}"));
+        bridge_config.log_dir = Some(options.out.join("bridge"));
+        bridge_config.tuning_file = None;
+        bridge_config.thrust_curve = ThrustCurve {
+            max_thrust_n,
+            model_factor: 0.0,
+        };
+        let (stop_bridge, bridge_stopped) = tokio::sync::oneshot::channel::<()>();
+        let bridge_task = tokio::spawn(bridge::run(bridge_config, async {
+            let _ = bridge_stopped.await;
+        }));
+        // The bridge finds the firmware, reads GUID_OPTIONS, sees GUIDED in the air and engages.
+        pilot.wait_sim(3.0, wall(3.0)).await?;
+        physics.start_force_profile();
+        tracing::info!(t = pilot.time_ms as f64 * 1e-3, "pilot: the pushes start");
+        let flown = async {
+            pilot.wait_sim(options.fly_s, wall(options.fly_s)).await?;
+            tracing::info!("pilot: LAND (the bridge goes passive)");
+            pilot
+                .require(
+                    MavCmd::MAV_CMD_DO_SET_MODE,
+                    [1.0, LAND, 0.0, 0.0, 0.0, 0.0, 0.0],
+                    "LAND",
+                )
+                .await?;
+            pilot
+                .until("landed and disarmed", wall(60.0), |p| p.landed && !p.armed)
+                .await
+        }
+        .await;
+        let _ = stop_bridge.send(());
+        let bridge_report = bridge_task
+            .await
+            .map_err(|e| DemoError::Flight(e.to_string()))??;
+        flown?;
+        Ok::<_, DemoError>((hover_thrust, mot_thst_hover, max_thrust_n, clock_offset_s, bridge_report))
+    }
+    .await;
+    // The firmware acts on SIGTERM in its main loop, which waits on the physics: stop it first.
+    tokio::task::block_in_place(|| fw.stop(Duration::from_secs(3)));
+    let physics_report = physics.stop()?;
+    let (hover_thrust, mot_thst_hover, calibrated_max_thrust_n, clock_offset_s, bridge) = flight?;
+    let force_origin_s = physics_report
+        .force_profile_origin_s
+        .ok_or_else(|| DemoError::Flight("the pushes never started".into()))?;
+    let figures = measure_flight(&options.out, options.fly_s, Some(force_origin_s))?;
+    if figures.engaged_at_s > force_origin_s {
+        return Err(DemoError::Flight(format!(
+            "the bridge engaged at {:.2} s, after the pushes started at {force_origin_s:.2} s",
+            figures.engaged_at_s
+        )));
+    }
+    let summary = FirmwareDemoSummary {
+        engaged_at_s: figures.engaged_at_s,
+        force_origin_s,
+        tracking_rms_m: figures.tracking_rms_m,
+        holds: figures.holds,
+        hover_thrust,
+        mot_thst_hover,
+        calibrated_max_thrust_n,
+        clock_offset_s,
+        wall_time_s: started.elapsed().as_secs_f64(),
+        bridge,
+        physics: physics_report,
+    };
+    std::fs::write(
+        options.out.join("summary.json"),
+        serde_json::to_string_pretty(&summary).unwrap_or_default(),
+    )?;
+    Ok(summary)
+}
+
+/// The firmware's clock minus the physics time, s: TIMESYNC stamped with the physics time, answered
+/// with the firmware's; of five exchanges, the one with the shortest round trip (in sim time), halved.
+async fn measure_clock_offset(
+    pilot: &mut Pilot,
+    physics: &Physics,
+    wall: Duration,
+) -> Result<f64, DemoError> {
+    let mut best: Option<(f64, f64)> = None;
+    for _ in 0..5 {
+        pilot.timesync.clear();
+        let sent_ns = (physics.sim_time_s() * 1e9) as i64;
+        pilot
+            .send(&MavMessage::TIMESYNC(TIMESYNC_DATA {
+                tc1: 0,
+                ts1: sent_ns,
+                ..Default::default()
+            }))
+            .await?;
+        pilot
+            .until("TIMESYNC", wall, |p| {
+                p.timesync.iter().any(|(ts, _)| *ts == sent_ns)
+            })
+            .await?;
+        let received_s = physics.sim_time_s();
+        let (_, firmware_ns) = pilot
+            .timesync
+            .iter()
+            .find(|(ts, _)| *ts == sent_ns)
+            .copied()
+            .unwrap_or_default();
+        let sent_s = sent_ns as f64 * 1e-9;
+        let round_trip = received_s - sent_s;
+        let offset = firmware_ns as f64 * 1e-9 - (sent_s + 0.5 * round_trip);
+        if best.is_none_or(|(rt, _)| round_trip < rt) {
+            best = Some((round_trip, offset));
+        }
+    }
+    let (round_trip, offset) = best.expect("five exchanges");
+    tracing::debug!(round_trip, offset, "TIMESYNC");
+    Ok(offset)
+}
+
+/// The hover thrust, measured from the firmware's own command: the mean of ATTITUDE_TARGET's
+/// `thrust` (its attitude controller's throttle, with angle boost off the motors' thrust fraction)
+/// over 10 s of sim time, after 15 s for the load's swing from the takeoff to die down. Also returns
+/// the firmware's MOT_THST_HOVER, for the record.
+async fn measure_hover(pilot: &mut Pilot, wall: Duration) -> Result<(f64, f64), DemoError> {
+    pilot.wait_sim(15.0, wall).await?;
+    pilot.thrust_samples.clear();
+    pilot.wait_sim(10.0, wall).await?;
+    let samples = std::mem::take(&mut pilot.thrust_samples);
+    if samples.len() < 20 {
+        return Err(DemoError::Flight(format!(
+            "only {} ATTITUDE_TARGET samples in 10 s of hover",
+            samples.len()
+        )));
+    }
+    let mean = samples.iter().map(|&x| f64::from(x)).sum::<f64>() / samples.len() as f64;
+    pilot.params.remove("MOT_THST_HOVER");
+    pilot
+        .send(&MavMessage::PARAM_REQUEST_READ(PARAM_REQUEST_READ_DATA {
+            param_index: -1,
+            target_system: 1,
+            target_component: 1,
+            param_id: "MOT_THST_HOVER".into(),
+        }))
+        .await?;
+    pilot
+        .until("MOT_THST_HOVER", wall, |p| {
+            p.params.contains_key("MOT_THST_HOVER")
+        })
+        .await?;
+    Ok((mean, f64::from(pilot.params["MOT_THST_HOVER"])))
+}
