@@ -1,0 +1,100 @@
+//! The bridge flies the real ArduCopter SITL firmware, which flies our plant through its JSON physics
+//! interface in lockstep: the whole demo flight (EKF, GUIDED, arm, takeoff, hover-thrust measurement,
+//! hand-over, the paper scenario with its pushes, LAND), measured on the plant's ground truth.
+//!
+//! It needs the firmware at ../shared/ardupilot/arducopter (README, "ArduPilot firmware", says how
+//! to build it); without it the test says so and passes.
+
+use slungload::ardupilot_json::demo::{self, FirmwareDemoOptions};
+use slungload::ardupilot_json::firmware;
+use std::time::Instant;
+
+#[derive(Debug, serde::Deserialize)]
+struct SetpointRow {
+    q_w: f64,
+    q_x: f64,
+    q_y: f64,
+    q_z: f64,
+    thrust_normalized: f64,
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_bridge_flies_the_paper_scenario_on_the_ardupilot_firmware() {
+    let firmware = match firmware::resolve(None) {
+        Ok(path) => path,
+        Err(e) => {
+            eprintln!("SKIPPED the_bridge_flies_the_paper_scenario_on_the_ardupilot_firmware: {e}");
+            return;
+        }
+    };
+    let out = tempfile::tempdir().unwrap();
+    let started = Instant::now();
+    let s = demo::run(FirmwareDemoOptions {
+        firmware,
+        speedup: 20.0,
+        out: out.path().to_path_buf(),
+        fly_s: 30.0,
+    })
+    .await
+    .unwrap();
+    eprintln!(
+        "firmware flight: tracking {:.4} m, holds {:?}, hover thrust {:.4}, RTF {:.1}, {:.1} s wall",
+        s.tracking_rms_m,
+        s.holds
+            .iter()
+            .map(|h| (h.estimation_error_n, h.compliance_error_ratio))
+            .collect::<Vec<_>>(),
+        s.hover_thrust,
+        s.physics.real_time_factor,
+        started.elapsed().as_secs_f64()
+    );
+    // The paper's figures on the firmware: tracking within 2x of its bound, compliance and
+    // estimation within 1.5x of theirs.
+    assert!(
+        s.tracking_rms_m <= 2.0 * 0.10,
+        "tracking RMS {} m",
+        s.tracking_rms_m
+    );
+    assert_eq!(s.holds.len(), 2);
+    for h in &s.holds {
+        assert!(
+            h.compliance_error_ratio <= 1.5 * 0.10,
+            "compliance off by {}",
+            h.compliance_error_ratio
+        );
+        let e = h.estimation_error_n.unwrap();
+        assert!(e <= 1.5 * 0.2, "estimation error {e} N");
+        assert!(h.load_displacement_m > 0.35, "the load yields");
+    }
+    // The thrust calibration from the firmware's own hover: the plant's rotors make 60 N in all, and
+    // the firmware scales its command by its air-density compensation (a few per cent at 488 m).
+    assert!(
+        (s.calibrated_max_thrust_n / 60.0 - 1.0).abs() < 0.1,
+        "calibrated {} N for 60 N of rotors",
+        s.calibrated_max_thrust_n
+    );
+    // Lockstep: every packet answered once, none lost, and faster than real time.
+    assert_eq!(s.physics.bad_packets, 0);
+    assert_eq!(s.physics.missed_frames, 0);
+    assert!(s.physics.real_time_factor > 1.0);
+    // The load tracker's clock is the firmware's.
+    assert!(
+        s.clock_offset_s.abs() < 0.2,
+        "clock offset {}",
+        s.clock_offset_s
+    );
+    // Every setpoint logged and sane; the bridge went passive on the pilot's LAND and stayed so.
+    let rows: Vec<SetpointRow> = csv::Reader::from_path(out.path().join("bridge/setpoints.csv"))
+        .unwrap()
+        .deserialize()
+        .collect::<Result<_, _>>()
+        .unwrap();
+    assert_eq!(rows.len() as u64, s.bridge.setpoints_sent);
+    for r in &rows {
+        let norm = (r.q_w * r.q_w + r.q_x * r.q_x + r.q_y * r.q_y + r.q_z * r.q_z).sqrt();
+        assert!((norm - 1.0).abs() < 1e-6 && (0.0..=1.0).contains(&r.thrust_normalized));
+    }
+    assert!(s.bridge.engaged_once);
+    assert_eq!(s.bridge.disengagements, 1);
+    assert_eq!(s.bridge.rejected_steps, 0);
+}
