@@ -336,7 +336,13 @@ fn firmware_demo_command(args: &DemoArgs, speedup: f64) -> Result<()> {
         out: args.out.clone(),
         fly_s: args.fly,
     };
-    let s = runtime()?.block_on(demo::run(options))?;
+    // Ctrl-C or SIGTERM: the demo's future is dropped, which stops the firmware and its physics.
+    let s = runtime()?.block_on(async {
+        tokio::select! {
+            r = demo::run(options) => Ok(r?),
+            _ = shutdown_signal() => Err(anyhow::anyhow!("interrupted; the firmware was stopped")),
+        }
+    })?;
     println!(
         "demo: the bridge flew the paper scenario on the ArduCopter SITL firmware from t = {:.2} s (pushes from {:.2} s)",
         s.engaged_at_s, s.force_origin_s
@@ -356,6 +362,15 @@ fn firmware_demo_command(args: &DemoArgs, speedup: f64) -> Result<()> {
             h.estimation_error_n.map_or("-".into(), |e| format!("{e:.3} N")),
             100.0 * h.compliance_error_ratio,
             h.load_displacement_m
+        );
+    }
+    if let Some(a) = &s.attitude {
+        println!(
+            "  attitude tracking, same setpoints: firmware tilt error {:.2} deg RMS, lag {:.0} ms; our model {:.2} deg, {:.0} ms",
+            a.firmware.tilt_error_rms_rad.to_degrees(),
+            a.firmware.lag_s * 1e3,
+            a.model.tilt_error_rms_rad.to_degrees(),
+            a.model.lag_s * 1e3
         );
     }
     println!(

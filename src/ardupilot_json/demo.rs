@@ -63,6 +63,8 @@ pub struct FirmwareDemoSummary {
     pub clock_offset_s: f64,
     /// Wall time of the whole run, s.
     pub wall_time_s: f64,
+    /// Attitude tracking of the firmware against our SITL's autopilot model, same setpoints.
+    pub attitude: Option<super::attitude::AttitudeComparison>,
     /// The bridge's report.
     pub bridge: BridgeReport,
     /// The physics' report (steps, real-time factor).
@@ -253,7 +255,15 @@ pub async fn run(options: FirmwareDemoOptions) -> Result<FirmwareDemoSummary, De
             figures.engaged_at_s
         )));
     }
+    let attitude = match super::attitude::compare(&options.out, clock_offset_s, None) {
+        Ok(c) => Some(c),
+        Err(e) => {
+            tracing::warn!("attitude comparison: {e}");
+            None
+        }
+    };
     let summary = FirmwareDemoSummary {
+        attitude,
         engaged_at_s: figures.engaged_at_s,
         force_origin_s,
         tracking_rms_m: figures.tracking_rms_m,

@@ -13,6 +13,7 @@
 //! difference, so the load tracker stamps its samples with the physics time and the bridge sees one
 //! clock.
 
+pub mod attitude;
 pub mod demo;
 pub mod firmware;
 pub mod protocol;
