@@ -113,7 +113,7 @@ impl QuadParams {
         if !(0.0 <= self.spin_min && self.spin_min < self.spin_max && self.spin_max <= 1.0) {
             return Err("spin_min/spin_max");
         }
-        if !(self.pwm_min_us < self.pwm_max_us) {
+        if !(self.pwm_min_us.is_finite() && self.pwm_max_us - self.pwm_min_us > 0.0) {
             return Err("pwm_min_us/pwm_max_us");
         }
         Ok(())

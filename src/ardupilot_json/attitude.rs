@@ -84,8 +84,8 @@ fn tracking(setpoints: &[Quat], actual: &[Quat], dt_s: f64) -> Tracking {
     }
 }
 
-/// Resamples the rows' (time, value) at `times` by the nearest row at or before.
-fn at<'a>(rows: &'a [Row], t: f64) -> Option<&'a Row> {
+/// The row in force at `t`: the last one at or before it (a setpoint holds until the next).
+fn at(rows: &[Row], t: f64) -> Option<&Row> {
     let i = rows.partition_point(|r| r.t <= t);
     i.checked_sub(1).and_then(|i| rows.get(i))
 }
