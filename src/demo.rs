@@ -157,6 +157,23 @@ impl Pilot {
         Ok(())
     }
 
+    /// A GCS heartbeat, so that the autopilot knows the pilot is there.
+    pub(crate) async fn hello(&mut self) -> Result<(), DemoError> {
+        self.send(&MavMessage::HEARTBEAT(HEARTBEAT_DATA {
+            mavtype: MavType::MAV_TYPE_GCS,
+            autopilot: MavAutopilot::MAV_AUTOPILOT_INVALID,
+            mavlink_version: 3,
+            ..Default::default()
+        }))
+        .await
+    }
+
+    /// Switches to the autopilot's custom mode `number` (MAV_CMD_DO_SET_MODE), which must be accepted.
+    pub(crate) async fn set_mode(&mut self, number: f32, what: &str) -> Result<(), DemoError> {
+        let p = [1.0, number, 0.0, 0.0, 0.0, 0.0, 0.0];
+        self.require(MavCmd::MAV_CMD_DO_SET_MODE, p, what).await
+    }
+
     async fn pump(&mut self) {
         let wait = Duration::from_millis(20);
         let mut frames = Vec::new();
@@ -359,14 +376,7 @@ pub async fn run_with(
     let wall = |sim_s: f64| Duration::from_secs_f64(10.0 + 3.0 * sim_s / options.speedup);
     let flavor = options.flavor;
     let flight = async {
-        pilot
-            .send(&MavMessage::HEARTBEAT(HEARTBEAT_DATA {
-                mavtype: MavType::MAV_TYPE_GCS,
-                autopilot: MavAutopilot::MAV_AUTOPILOT_INVALID,
-                mavlink_version: 3,
-                ..Default::default()
-            }))
-            .await?;
+        pilot.hello().await?;
         pilot
             .until("the autopilot", wall(5.0), |p| p.time_ms > 500)
             .await?;

@@ -304,19 +304,7 @@ fn demo_command(args: DemoArgs) -> Result<()> {
         "demo: the bridge flew the paper scenario on the SITL ({flavor:?} flavour) from t = {:.2} s",
         summary.engaged_at_s
     );
-    println!(
-        "  tracking RMS |p_L (truth) - p_des| over [+5, +{}] s: {:.4} m",
-        args.fly, summary.tracking_rms_m
-    );
-    for (i, h) in summary.holds.iter().enumerate() {
-        println!(
-            "  push {}: |f_hat - f_ext| = {}, p_des - p_ref off K^-1 f by {:.1} %, load displaced {:.3} m",
-            i + 1,
-            h.estimation_error_n.map_or("-".into(), |e| format!("{e:.3} N")),
-            100.0 * h.compliance_error_ratio,
-            h.load_displacement_m
-        );
-    }
+    print_flight_figures(args.fly, summary.tracking_rms_m, &summary.holds);
     println!(
         "  setpoints sent {} (logged {}), holds {}, rejected states {}",
         summary.bridge.setpoints_sent,
@@ -326,6 +314,24 @@ fn demo_command(args: DemoArgs) -> Result<()> {
     );
     println!("  wrote {}", slungload::demo::describe(&args.out));
     Ok(())
+}
+
+/// The demo's figures: tracking, and per push estimation, compliance and displacement.
+fn print_flight_figures(
+    fly_s: f64,
+    tracking_rms_m: f64,
+    holds: &[slungload::summary::HoldFigures],
+) {
+    println!("  tracking RMS |p_L (truth) - p_des| over [+5, +{fly_s}] s: {tracking_rms_m:.4} m");
+    for (i, h) in holds.iter().enumerate() {
+        println!(
+            "  push {}: |f_hat - f_ext| = {}, p_des - p_ref off K^-1 f by {:.1} %, load displaced {:.3} m",
+            i + 1,
+            h.estimation_error_n.map_or("-".into(), |e| format!("{e:.3} N")),
+            100.0 * h.compliance_error_ratio,
+            h.load_displacement_m
+        );
+    }
 }
 
 fn firmware_demo_command(args: &DemoArgs, speedup: f64) -> Result<()> {
@@ -351,19 +357,7 @@ fn firmware_demo_command(args: &DemoArgs, speedup: f64) -> Result<()> {
         "  hover thrust commanded by the firmware {:.4} (its MOT_THST_HOVER {:.3}) -> bridge thrust curve {:.2} N at full thrust",
         s.hover_thrust, s.mot_thst_hover, s.calibrated_max_thrust_n
     );
-    println!(
-        "  tracking RMS |p_L (truth) - p_des| over [+5, +{}] s: {:.4} m",
-        args.fly, s.tracking_rms_m
-    );
-    for (i, h) in s.holds.iter().enumerate() {
-        println!(
-            "  push {}: |f_hat - f_ext| = {}, p_des - p_ref off K^-1 f by {:.1} %, load displaced {:.3} m",
-            i + 1,
-            h.estimation_error_n.map_or("-".into(), |e| format!("{e:.3} N")),
-            100.0 * h.compliance_error_ratio,
-            h.load_displacement_m
-        );
-    }
+    print_flight_figures(args.fly, s.tracking_rms_m, &s.holds);
     if let Some(a) = &s.attitude {
         println!(
             "  attitude tracking, same setpoints: firmware tilt error {:.2} deg RMS, lag {:.0} ms; our model {:.2} deg, {:.0} ms",

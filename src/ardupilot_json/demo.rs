@@ -129,14 +129,7 @@ pub async fn run(options: FirmwareDemoOptions) -> Result<FirmwareDemoSummary, De
             }
         };
         let mut pilot = Pilot::new(link);
-        pilot
-            .send(&MavMessage::HEARTBEAT(HEARTBEAT_DATA {
-                mavtype: MavType::MAV_TYPE_GCS,
-                autopilot: MavAutopilot::MAV_AUTOPILOT_INVALID,
-                mavlink_version: 3,
-                ..Default::default()
-            }))
-            .await?;
+        pilot.hello().await?;
         // The firmware answers commands only once it has booted: after its first heartbeat.
         pilot
             .until("the firmware's heartbeat", wall(5.0), |p| p.heartbeats > 0)
@@ -154,13 +147,7 @@ pub async fn run(options: FirmwareDemoOptions) -> Result<FirmwareDemoSummary, De
         physics.set_clock_offset_s(clock_offset_s);
         tracing::info!(clock_offset_s, "pilot: the firmware's clock minus the physics time (TIMESYNC); the load tracker stamps on the firmware's clock");
         tracing::info!("pilot: GUIDED; arm once the EKF has a position (it refuses until then)");
-        pilot
-            .require(
-                MavCmd::MAV_CMD_DO_SET_MODE,
-                [1.0, GUIDED, 0.0, 0.0, 0.0, 0.0, 0.0],
-                "GUIDED",
-            )
-            .await?;
+        pilot.set_mode(GUIDED, "GUIDED").await?;
         let arm_deadline = Instant::now() + wall(120.0);
         loop {
             let arm = [1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0];
@@ -221,13 +208,7 @@ pub async fn run(options: FirmwareDemoOptions) -> Result<FirmwareDemoSummary, De
         let flown = async {
             pilot.wait_sim(options.fly_s, wall(options.fly_s)).await?;
             tracing::info!("pilot: LAND (the bridge goes passive)");
-            pilot
-                .require(
-                    MavCmd::MAV_CMD_DO_SET_MODE,
-                    [1.0, LAND, 0.0, 0.0, 0.0, 0.0, 0.0],
-                    "LAND",
-                )
-                .await?;
+            pilot.set_mode(LAND, "LAND").await?;
             pilot
                 .until("landed and disarmed", wall(60.0), |p| p.landed && !p.armed)
                 .await
