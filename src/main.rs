@@ -341,6 +341,7 @@ fn firmware_demo_command(args: &DemoArgs, speedup: f64) -> Result<()> {
         speedup,
         out: args.out.clone(),
         fly_s: args.fly,
+        ending: demo::Ending::Land,
     };
     // Ctrl-C or SIGTERM: the demo's future is dropped, which stops the firmware and its physics.
     let s = runtime()?.block_on(async {

@@ -5,9 +5,13 @@
 //! It needs the firmware at ../shared/ardupilot/arducopter (README, "ArduPilot firmware", says how
 //! to build it); without it the test says so and passes.
 
-use slungload::ardupilot_json::demo::{self, FirmwareDemoOptions};
+use slungload::ardupilot_json::demo::{self, Ending, FirmwareDemoOptions};
 use slungload::ardupilot_json::firmware;
+use std::sync::Mutex;
 use std::time::Instant;
+
+/// One firmware at a time: each takes a core, and the flights are timed in sim time.
+static FIRMWARE: Mutex<()> = Mutex::new(());
 
 #[derive(Debug, serde::Deserialize)]
 struct SetpointRow {
@@ -27,13 +31,15 @@ async fn the_bridge_flies_the_paper_scenario_on_the_ardupilot_firmware() {
             return;
         }
     };
+    let _one = FIRMWARE.lock().unwrap_or_else(|e| e.into_inner());
     let out = tempfile::tempdir().unwrap();
     let started = Instant::now();
     let s = demo::run(FirmwareDemoOptions {
         firmware,
-        speedup: 20.0,
+        speedup: 10.0,
         out: out.path().to_path_buf(),
         fly_s: 30.0,
+        ending: Ending::Land,
     })
     .await
     .unwrap();
@@ -97,4 +103,35 @@ async fn the_bridge_flies_the_paper_scenario_on_the_ardupilot_firmware() {
     assert!(s.bridge.engaged_once);
     assert_eq!(s.bridge.disengagements, 1);
     assert_eq!(s.bridge.rejected_steps, 0);
+}
+
+/// The companion is lost in GUIDED: after GUID_TIMEOUT (3 s) the firmware levels the vehicle and
+/// holds its height, in GUIDED, until the pilot lands.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn when_the_bridge_stops_the_firmware_levels_and_holds_height() {
+    let firmware = match firmware::resolve(None) {
+        Ok(path) => path,
+        Err(e) => {
+            eprintln!("SKIPPED when_the_bridge_stops_the_firmware_levels_and_holds_height: {e}");
+            return;
+        }
+    };
+    let _one = FIRMWARE.lock().unwrap_or_else(|e| e.into_inner());
+    let out = tempfile::tempdir().unwrap();
+    let s = demo::run(FirmwareDemoOptions {
+        firmware,
+        speedup: 10.0,
+        out: out.path().to_path_buf(),
+        fly_s: 6.0,
+        ending: Ending::CompanionLost,
+    })
+    .await
+    .unwrap();
+    let lost = s.companion_lost.unwrap();
+    eprintln!("companion lost: {lost:?}");
+    assert!(lost.stayed_in_guided, "{lost:?}");
+    assert!(lost.height_change_m < 1.0, "{lost:?}");
+    assert!(lost.tilt_after_deg < 5.0, "{lost:?}");
+    // The bridge stopped streaming, so it never saw the LAND: no disengagement.
+    assert_eq!(s.bridge.disengagements, 0);
 }

@@ -39,6 +39,31 @@ pub struct FirmwareDemoOptions {
     pub out: PathBuf,
     /// Seconds of sim time the bridge flies the scenario after the pushes start.
     pub fly_s: f64,
+    /// How the bridge's flight ends.
+    pub ending: Ending,
+}
+
+/// How the bridge's flight ends.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Ending {
+    /// The pilot switches to LAND; the bridge goes passive at once.
+    Land,
+    /// The bridge stops (the companion is lost) in GUIDED: the firmware's GUID_TIMEOUT must level
+    /// the vehicle and hold its height. The pilot watches for 8 s, then lands.
+    CompanionLost,
+}
+
+/// What the firmware did after the companion was lost in GUIDED.
+#[derive(Debug, Clone, Copy, Serialize)]
+pub struct CompanionLost {
+    /// When the bridge stopped (firmware clock), s.
+    pub stopped_at_s: f64,
+    /// Largest height change over the 8 s after, m.
+    pub height_change_m: f64,
+    /// Whether it stayed armed in GUIDED throughout.
+    pub stayed_in_guided: bool,
+    /// The vehicle's tilt 8 s after, from the ground truth, deg.
+    pub tilt_after_deg: f64,
 }
 
 /// The figures of the flight on the firmware.
@@ -69,6 +94,8 @@ pub struct FirmwareDemoSummary {
     pub bridge: BridgeReport,
     /// The physics' report (steps, real-time factor).
     pub physics: PhysicsReport,
+    /// With [`Ending::CompanionLost`]: what the firmware did then.
+    pub companion_lost: Option<CompanionLost>,
 }
 
 /// The first instance whose firmware ports (TCP 5760/5762/5763, UDP 9002, + 10 i) are free.
@@ -198,6 +225,7 @@ pub async fn run(options: FirmwareDemoOptions) -> Result<FirmwareDemoSummary, De
             model_factor: 0.0,
         };
         let (stop_bridge, bridge_stopped) = tokio::sync::oneshot::channel::<()>();
+        let mut stop_bridge = Some(stop_bridge);
         let bridge_task = tokio::spawn(bridge::run(bridge_config, async {
             let _ = bridge_stopped.await;
         }));
@@ -207,25 +235,53 @@ pub async fn run(options: FirmwareDemoOptions) -> Result<FirmwareDemoSummary, De
         tracing::info!(t = pilot.time_ms as f64 * 1e-3, "pilot: the pushes start");
         let flown = async {
             pilot.wait_sim(options.fly_s, wall(options.fly_s)).await?;
+            let lost = match options.ending {
+                Ending::Land => None,
+                Ending::CompanionLost => {
+                    tracing::info!("the companion stops in GUIDED: GUID_TIMEOUT's turn");
+                    if let Some(stop) = stop_bridge.take() {
+                        let _ = stop.send(());
+                    }
+                    let (stopped_at_s, height) = (pilot.time_ms as f64 * 1e-3, pilot.altitude_m);
+                    let (mut change, mut guided) = (0.0f32, true);
+                    for _ in 0..16 {
+                        pilot.wait_sim(0.5, wall(0.5)).await?;
+                        change = change.max((pilot.altitude_m - height).abs());
+                        guided &= pilot.armed && pilot.custom_mode == GUIDED as u32;
+                    }
+                    Some((stopped_at_s, f64::from(change), guided))
+                }
+            };
             tracing::info!("pilot: LAND (the bridge goes passive)");
             pilot.set_mode(LAND, "LAND").await?;
             pilot
                 .until("landed and disarmed", wall(60.0), |p| p.landed && !p.armed)
-                .await
+                .await?;
+            Ok::<_, DemoError>(lost)
         }
         .await;
-        let _ = stop_bridge.send(());
+        if let Some(stop) = stop_bridge.take() {
+            let _ = stop.send(());
+        }
         let bridge_report = bridge_task
             .await
             .map_err(|e| DemoError::Flight(e.to_string()))??;
-        flown?;
-        Ok::<_, DemoError>((hover_thrust, mot_thst_hover, max_thrust_n, clock_offset_s, bridge_report))
+        let lost = flown?;
+        Ok::<_, DemoError>((
+            hover_thrust,
+            mot_thst_hover,
+            max_thrust_n,
+            clock_offset_s,
+            bridge_report,
+            lost,
+        ))
     }
     .await;
     // The firmware acts on SIGTERM in its main loop, which waits on the physics: stop it first.
     tokio::task::block_in_place(|| fw.stop(Duration::from_secs(3)));
     let physics_report = physics.stop()?;
-    let (hover_thrust, mot_thst_hover, calibrated_max_thrust_n, clock_offset_s, bridge) = flight?;
+    let (hover_thrust, mot_thst_hover, calibrated_max_thrust_n, clock_offset_s, bridge, lost) =
+        flight?;
     let force_origin_s = physics_report
         .force_profile_origin_s
         .ok_or_else(|| DemoError::Flight("the pushes never started".into()))?;
@@ -243,7 +299,27 @@ pub async fn run(options: FirmwareDemoOptions) -> Result<FirmwareDemoSummary, De
             None
         }
     };
+    let companion_lost = match lost {
+        Some((stopped_at_s, height_change_m, stayed_in_guided)) => {
+            let truth = crate::output::read_state_csv(&options.out.join("sitl/state.csv"))?;
+            let after = stopped_at_s - clock_offset_s + 8.0;
+            let row = truth
+                .iter()
+                .find(|r| r.t >= after)
+                .ok_or_else(|| DemoError::Flight("no truth after the companion was lost".into()))?;
+            let tilt =
+                (row.attitude() * slungload_sitl::Vec3::z()).angle(&slungload_sitl::Vec3::z());
+            Some(CompanionLost {
+                stopped_at_s,
+                height_change_m,
+                stayed_in_guided,
+                tilt_after_deg: tilt.to_degrees(),
+            })
+        }
+        None => None,
+    };
     let summary = FirmwareDemoSummary {
+        companion_lost,
         attitude,
         engaged_at_s: figures.engaged_at_s,
         force_origin_s,
