@@ -7,11 +7,11 @@
 
 use slungload::ardupilot_json::demo::{self, Ending, FirmwareDemoOptions};
 use slungload::ardupilot_json::firmware;
-use std::sync::Mutex;
 use std::time::Instant;
+use tokio::sync::Mutex;
 
 /// One firmware at a time: each takes a core, and the flights are timed in sim time.
-static FIRMWARE: Mutex<()> = Mutex::new(());
+static FIRMWARE: Mutex<()> = Mutex::const_new(());
 
 #[derive(Debug, serde::Deserialize)]
 struct SetpointRow {
@@ -31,7 +31,7 @@ async fn the_bridge_flies_the_paper_scenario_on_the_ardupilot_firmware() {
             return;
         }
     };
-    let _one = FIRMWARE.lock().unwrap_or_else(|e| e.into_inner());
+    let _one = FIRMWARE.lock().await;
     let out = tempfile::tempdir().unwrap();
     let started = Instant::now();
     let s = demo::run(FirmwareDemoOptions {
@@ -116,7 +116,7 @@ async fn when_the_bridge_stops_the_firmware_levels_and_holds_height() {
             return;
         }
     };
-    let _one = FIRMWARE.lock().unwrap_or_else(|e| e.into_inner());
+    let _one = FIRMWARE.lock().await;
     let out = tempfile::tempdir().unwrap();
     let s = demo::run(FirmwareDemoOptions {
         firmware,
