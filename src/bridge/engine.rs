@@ -120,6 +120,8 @@ pub struct Engine {
     /// Stamp of the last load sample the estimator took.
     last_load_taken_s: Option<f64>,
     last_safe: Option<AttitudeSetpoint>,
+    /// ArduPilot's latest ATTITUDE_QUATERNION (it has no ODOMETRY): joined to LOCAL_POSITION_NED.
+    attitude: Option<Quat>,
     auto_engage_spent: bool,
     frozen: bool,
     report: BridgeReport,
@@ -175,6 +177,7 @@ impl Engine {
             last_step_s: None,
             last_load_taken_s: None,
             last_safe: None,
+            attitude: None,
             auto_engage_spent: false,
             frozen: false,
             report: BridgeReport::default(),
@@ -270,9 +273,9 @@ impl Engine {
         let w = self.streams;
         if silent(w.vehicle_s) && !w.vehicle_missing_said {
             self.streams.vehicle_missing_said = true;
-            self.statustext("SL: no vehicle ODOMETRY");
+            self.statustext("SL: no vehicle state");
             tracing::error!(
-                "no ODOMETRY from the autopilot ({}, {}) for {STREAM_MISSING_S} s, though requested at {} Hz: check its MAVLink link (PX4 MAV_x_MODE Onboard, ArduPilot SRx rates, EKF origin)",
+                "no vehicle state from the autopilot ({}, {}) for {STREAM_MISSING_S} s, though requested at {} Hz (ODOMETRY; ArduPilot: LOCAL_POSITION_NED and ATTITUDE_QUATERNION): check its MAVLink link (PX4 MAV_x_MODE Onboard, ArduPilot SRx rates, EKF origin)",
                 self.config.autopilot_system, self.config.autopilot_component, self.config.vehicle_odometry_hz
             );
         }
@@ -357,18 +360,26 @@ impl Engine {
 
     fn request_streams(&mut self) {
         let us = |hz: f64| (1e6 / hz) as f32;
-        self.command(
-            MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL,
-            [
-                331.0,
-                us(self.config.vehicle_odometry_hz),
-                0.0,
-                0.0,
-                0.0,
-                0.0,
-                0.0,
-            ],
-        );
+        // ArduPilot has no ODOMETRY stream: ATTITUDE_QUATERNION (31) and LOCAL_POSITION_NED (32).
+        let vehicle_streams: &[f32] = if self.autopilot.ardupilot {
+            &[31.0, 32.0]
+        } else {
+            &[331.0]
+        };
+        for &id in vehicle_streams {
+            self.command(
+                MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL,
+                [
+                    id,
+                    us(self.config.vehicle_odometry_hz),
+                    0.0,
+                    0.0,
+                    0.0,
+                    0.0,
+                    0.0,
+                ],
+            );
+        }
         self.command(
             MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL,
             [0.0, us(self.config.heartbeat_hz), 0.0, 0.0, 0.0, 0.0, 0.0],
@@ -426,7 +437,7 @@ impl Engine {
             {
                 self.position_target(&t)
             }
-            MavMessage::ODOMETRY(o) if from_autopilot => {
+            MavMessage::ODOMETRY(o) if from_autopilot && !self.autopilot.ardupilot => {
                 let q = Quat::from_quaternion(nalgebra::Quaternion::new(
                     o.q[0].into(),
                     o.q[1].into(),
@@ -440,19 +451,23 @@ impl Engine {
                     q.inverse() * v
                 };
                 let p = Vec3::new(o.x.into(), o.y.into(), o.z.into());
-                if self
-                    .tracker
-                    .vehicle(o.time_usec as f64 * 1e-6, p, velocity_body, q, wall)
-                    .is_err()
-                {
-                    self.report.rejected_states += 1;
-                    self.health.dropped += 1;
-                } else {
-                    self.health.vehicle_samples += 1;
-                    self.streams.vehicle_s = Some(wall);
-                    if std::mem::take(&mut self.streams.vehicle_missing_said) {
-                        tracing::info!("the autopilot's ODOMETRY is coming");
-                    }
+                self.vehicle_sample(o.time_usec as f64 * 1e-6, p, velocity_body, q, wall);
+            }
+            // ArduPilot sends no ODOMETRY: its EKF's attitude and local position make the sample.
+            MavMessage::ATTITUDE_QUATERNION(a) if from_autopilot && self.autopilot.ardupilot => {
+                self.attitude = Some(Quat::from_quaternion(nalgebra::Quaternion::new(
+                    a.q1.into(),
+                    a.q2.into(),
+                    a.q3.into(),
+                    a.q4.into(),
+                )));
+            }
+            MavMessage::LOCAL_POSITION_NED(l) if from_autopilot && self.autopilot.ardupilot => {
+                if let Some(q) = self.attitude {
+                    let p = Vec3::new(l.x.into(), l.y.into(), l.z.into());
+                    let v = Vec3::new(l.vx.into(), l.vy.into(), l.vz.into());
+                    let t = f64::from(l.time_boot_ms) * 1e-3;
+                    self.vehicle_sample(t, p, q.inverse() * v, q, wall);
                 }
             }
             MavMessage::ODOMETRY(o) if from_tracker => {
@@ -507,6 +522,24 @@ impl Engine {
             _ => {
                 self.report.foreign_messages += 1;
                 self.health.dropped += 1;
+            }
+        }
+    }
+
+    /// A vehicle state sample (position NED, velocity body FRD, attitude) on the autopilot's clock.
+    fn vehicle_sample(&mut self, t_s: f64, p: Vec3, velocity_body: Vec3, q: Quat, wall: f64) {
+        if self
+            .tracker
+            .vehicle(t_s, p, velocity_body, q, wall)
+            .is_err()
+        {
+            self.report.rejected_states += 1;
+            self.health.dropped += 1;
+        } else {
+            self.health.vehicle_samples += 1;
+            self.streams.vehicle_s = Some(wall);
+            if std::mem::take(&mut self.streams.vehicle_missing_said) {
+                tracing::info!("the autopilot's vehicle state is coming");
             }
         }
     }
@@ -1173,7 +1206,7 @@ mod tests {
             rig.engine.tick(rig.t_s);
         }
         let said = texts(&mut rig);
-        for stream in ["vehicle", "load"] {
+        for stream in ["vehicle state", "load ODOMETRY"] {
             let n = said.iter().filter(|t| t.contains(stream)).count();
             assert_eq!(n, 1, "{stream}: {said:?}");
         }
