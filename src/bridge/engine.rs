@@ -729,11 +729,10 @@ impl Engine {
             return true;
         }
         if self.autopilot.guid_thrust_ok != Some(true) {
+            // A GUID_OPTIONS without bit 3 is an error, said when its value comes; until then, wait.
             if !self.refused_logged {
                 self.refused_logged = true;
-                tracing::error!(
-                    "ArduPilot: GUID_OPTIONS bit 3 not confirmed; no setpoints are sent"
-                );
+                tracing::info!("ArduPilot: no setpoints until GUID_OPTIONS bit 3 is confirmed");
             }
             return false;
         }
