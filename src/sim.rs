@@ -4,9 +4,11 @@
 
 use crate::record::{Row, RowParts};
 use crate::scenario::Scenario;
+use slungload_core::prediction::{DelayCompensation, PredictionConfig};
 use slungload_core::{CompliantController, CoreError, Measurement};
 use slungload_sitl::plant::ExternalInputs;
 use slungload_sitl::{AttitudeTarget, Disturbances, Plant, PlantState, Vec3};
+use std::collections::VecDeque;
 
 /// How to run a scenario.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -15,6 +17,19 @@ pub struct RunOptions {
     pub seed: u64,
     /// Whether `d1`, `d2` act.
     pub disturbances: bool,
+}
+
+/// A delay in the loop, to find the latency margin fast in-process (the margin the docs report is
+/// measured through the SITL and the bridge, `slungload sweep faults`).
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct LoopDelay {
+    /// Age of the state when the controller gets it, s (the downlink).
+    pub state_s: f64,
+    /// From a control step to its setpoint acting on the plant, s (the uplink).
+    pub actuation_s: f64,
+    /// Delay compensation as the bridge runs it (none: the old state is used as it comes). Its
+    /// `actuation_delay_s` is taken to be `actuation_s`: the sim knows its own uplink.
+    pub prediction: Option<PredictionConfig>,
 }
 
 /// One physics step, as the plant took it: for checking the plant against an independent model.
@@ -45,6 +60,25 @@ pub fn run(scenario: &Scenario, options: RunOptions) -> Result<Vec<Row>, CoreErr
 pub fn run_observed(
     scenario: &Scenario,
     options: RunOptions,
+    observe: impl FnMut(&PhysicsStep),
+) -> Result<Vec<Row>, CoreError> {
+    run_delayed_observed(scenario, options, &LoopDelay::default(), observe)
+}
+
+/// As [`run`], with `delay` in the loop. Each row holds the plant's state at its time `t`, and the
+/// reference and desired position the controller computed for `t`.
+pub fn run_delayed(
+    scenario: &Scenario,
+    options: RunOptions,
+    delay: &LoopDelay,
+) -> Result<Vec<Row>, CoreError> {
+    run_delayed_observed(scenario, options, delay, |_| {})
+}
+
+fn run_delayed_observed(
+    scenario: &Scenario,
+    options: RunOptions,
+    delay: &LoopDelay,
     mut observe: impl FnMut(&PhysicsStep),
 ) -> Result<Vec<Row>, CoreError> {
     let mut controller = CompliantController::new(scenario.controller)?;
@@ -65,19 +99,77 @@ pub fn run_observed(
         .flatten()
         .map(|cfg| Disturbances::new(cfg, options.seed));
 
+    let tuned_gains = scenario.controller.gains;
+    let mut compensation = delay.prediction.map(|p| {
+        DelayCompensation::new(
+            PredictionConfig {
+                actuation_delay_s: delay.actuation_s,
+                ..p
+            },
+            scenario.controller.system,
+            scenario.controller.rotor_time_constant_s,
+        )
+    });
+    // The plant's past states (for the state delay), the setpoints on their way (for the actuation
+    // delay), and what each step computed for the time it acts at (for the rows).
+    let mut past = VecDeque::from([(0.0, *plant.state())]);
+    let mut in_flight: VecDeque<(f64, AttitudeTarget)> = VecDeque::new();
+    let mut computed: VecDeque<(f64, Vec3, Vec3)> = VecDeque::new();
+    let mut acting = AttitudeTarget {
+        attitude: plant.state().vehicle_attitude,
+        thrust_n: scenario.plant.vehicle_mass_kg * scenario.plant.gravity_mps2
+            + scenario.plant.load_mass_kg * scenario.plant.gravity_mps2,
+        body_rate_ff_radps: None,
+    };
+    let mut last_force = None;
+
     let mut rows = Vec::with_capacity(steps + 1);
     for k in 0..=steps {
         let t = k as f64 * dt_control;
         let s = *plant.state();
-        let measurement = Measurement {
-            vehicle_position_ned_m: s.vehicle_position_ned_m,
-            vehicle_velocity_ned_mps: s.vehicle_velocity_ned_mps,
-            vehicle_attitude: s.vehicle_attitude,
-            load_position_ned_m: s.load_position_ned_m,
-            load_velocity_ned_mps: s.load_velocity_ned_mps,
+        let sample_t = t - delay.state_s;
+        while past.len() > 1 && past[1].0 <= sample_t + 1e-9 {
+            past.pop_front();
+        }
+        let seen = past[0].1;
+        let measured = Measurement {
+            vehicle_position_ned_m: seen.vehicle_position_ned_m,
+            vehicle_velocity_ned_mps: seen.vehicle_velocity_ned_mps,
+            vehicle_attitude: seen.vehicle_attitude,
+            load_position_ned_m: seen.load_position_ned_m,
+            load_velocity_ned_mps: seen.load_velocity_ned_mps,
         };
-        let reference = scenario.reference.sample(t);
-        let out = controller.step(&measurement, &reference, dt_control)?;
+        let (measurement, for_t) = match compensation.as_mut() {
+            Some(c) => {
+                let h = c.horizon_s(delay.state_s);
+                controller.schedule_gains(c.gains(&tuned_gains))?;
+                (
+                    c.predict(&measured, sample_t, h, last_force.as_ref()),
+                    sample_t + h,
+                )
+            }
+            None => (measured, t),
+        };
+        let reference = scenario.reference.sample(for_t);
+        let out = match compensation.as_ref() {
+            Some(c) => controller.step_ahead(
+                &measured,
+                c.sampled_thrust_n(sample_t),
+                &measurement,
+                &reference,
+                dt_control,
+            )?,
+            None => controller.step(&measurement, &reference, dt_control)?,
+        };
+        last_force = out.force_estimate_ned_n;
+        if let Some(c) = compensation.as_mut() {
+            c.commanded(t, &out.setpoint.thrust_vector_ned_n);
+        }
+        computed.push_back((for_t, reference.position_ned_m, out.desired.position_ned_m));
+        while computed.len() > 1 && computed[1].0 <= t + 1e-9 {
+            computed.pop_front();
+        }
+        let (_, reference_at_t, desired_at_t) = computed[0];
         let force_true = scenario.external_force.force_at(t);
         rows.push(Row::from(RowParts {
             t,
@@ -88,8 +180,8 @@ pub fn run_observed(
             cable_dir: &out.load.cable_dir_ned,
             cable_rate: &out.load.cable_rate_ned_radps,
             attitude: &s.vehicle_attitude,
-            reference: Some(&reference.position_ned_m),
-            desired: Some(&out.desired.position_ned_m),
+            reference: Some(&reference_at_t),
+            desired: Some(&desired_at_t),
             force_true: Some(&force_true),
             force_estimate: out.force_estimate_ned_n.as_ref(),
             thrust_n: plant.thrust_n(),
@@ -103,13 +195,20 @@ pub fn run_observed(
         if k == steps {
             break;
         }
-        let target = AttitudeTarget {
-            attitude: out.setpoint.attitude,
-            thrust_n: out.setpoint.thrust_n,
-            body_rate_ff_radps: None,
-        };
+        in_flight.push_back((
+            t + delay.actuation_s,
+            AttitudeTarget {
+                attitude: out.setpoint.attitude,
+                thrust_n: out.setpoint.thrust_n,
+                body_rate_ff_radps: None,
+            },
+        ));
         for i in 0..substeps {
             let tp = t + i as f64 * dt_physics;
+            while in_flight.front().is_some_and(|(at, _)| *at <= tp + 1e-9) {
+                acting = in_flight.pop_front().map_or(acting, |(_, target)| target);
+            }
+            let target = acting;
             let (d1, d2) = disturbances
                 .as_mut()
                 .map_or((Vec3::zeros(), Vec3::zeros()), |d| d.at(tp));
@@ -119,6 +218,7 @@ pub fn run_observed(
             };
             let before = *plant.state();
             plant.step(&target, &external, dt_physics);
+            past.push_back((tp + dt_physics, *plant.state()));
             observe(&PhysicsStep {
                 t_s: tp,
                 dt_s: dt_physics,

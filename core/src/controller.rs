@@ -229,6 +229,21 @@ impl CompliantController {
         Ok(())
     }
 
+    /// Flies with `gains` in place of the tuned ones (a gain schedule), until the next call or
+    /// [`retune`](Self::retune); the config keeps the tuned gains. Refused if any gain is not positive.
+    pub fn schedule_gains(&mut self, gains: Gains) -> Result<(), CoreError> {
+        let mut candidate = self.config;
+        candidate.gains = gains;
+        candidate.validate()?;
+        // The flight controllers keep no state of their own: rebuilding one is bumpless.
+        self.transfer = Transfer::new(
+            self.config.flight_controller.build(gains),
+            self.config.system,
+            self.config.compensation,
+        );
+        Ok(())
+    }
+
     /// Freezes (or releases) the admittance filter: a frozen filter holds the desired position's
     /// offset still, whatever the force estimate says.
     pub fn set_admittance_frozen(&mut self, frozen: bool) {
@@ -255,6 +270,52 @@ impl CompliantController {
         reference: &FlatReference,
         dt_s: f64,
     ) -> Result<StepOutput, CoreError> {
+        self.checked_step(measurement, None, reference, dt_s)
+    }
+
+    /// One control step in a loop with delay ([`crate::prediction`]): the controller acts on
+    /// `predicted`, the state when this step's setpoint will act (and `reference` is for that
+    /// instant), while the force estimator balances `sampled`, the state as it was measured, with
+    /// `sampled_thrust_n`, the thrust that acted then. A prediction's error would otherwise enter the
+    /// estimate at once, and through it the thrust; the estimate lags by the state's age instead.
+    pub fn step_ahead(
+        &mut self,
+        sampled: &Measurement,
+        sampled_thrust_n: f64,
+        predicted: &Measurement,
+        reference: &FlatReference,
+        dt_s: f64,
+    ) -> Result<StepOutput, CoreError> {
+        check_finite("thrust at the sample", &[sampled_thrust_n])?;
+        check_finite(
+            "vehicle attitude",
+            sampled.vehicle_attitude.coords.as_slice(),
+        )?;
+        let load = Self::load_state(sampled)?;
+        self.checked_step(
+            predicted,
+            Some((sampled, &load, sampled_thrust_n)),
+            reference,
+            dt_s,
+        )
+    }
+
+    fn load_state(m: &Measurement) -> Result<LoadState, CoreError> {
+        LoadState::from_bodies(
+            &m.vehicle_position_ned_m,
+            &m.vehicle_velocity_ned_mps,
+            &m.load_position_ned_m,
+            &m.load_velocity_ned_mps,
+        )
+    }
+
+    fn checked_step(
+        &mut self,
+        measurement: &Measurement,
+        sampled: Option<(&Measurement, &LoadState, f64)>,
+        reference: &FlatReference,
+        dt_s: f64,
+    ) -> Result<StepOutput, CoreError> {
         if !(dt_s.is_finite() && dt_s > 0.0) {
             return Err(CoreError::BadTimeStep(dt_s));
         }
@@ -265,15 +326,10 @@ impl CompliantController {
         if !reference.is_finite() {
             return Err(CoreError::NonFinite("reference"));
         }
-        let load = LoadState::from_bodies(
-            &measurement.vehicle_position_ned_m,
-            &measurement.vehicle_velocity_ned_mps,
-            &measurement.load_position_ned_m,
-            &measurement.load_velocity_ned_mps,
-        )?;
+        let load = Self::load_state(measurement)?;
         // Work on a copy and commit only if the whole step succeeds.
         let mut next = self.clone();
-        let output = next.step_inner(measurement, &load, reference, dt_s)?;
+        let output = next.step_inner(measurement, &load, sampled, reference, dt_s)?;
         *self = next;
         Ok(output)
     }
@@ -282,19 +338,23 @@ impl CompliantController {
         &mut self,
         m: &Measurement,
         load: &LoadState,
+        sampled: Option<(&Measurement, &LoadState, f64)>,
         reference: &FlatReference,
         dt_s: f64,
     ) -> Result<StepOutput, CoreError> {
         let cfg = self.config;
         let thrust_believed_n = self.advance_thrust_belief(dt_s);
-        let body_z = m.vehicle_attitude * E3;
+        // The estimator balances one instant: the state and the thrust vector acting then.
+        let (estimated, estimated_load, estimated_thrust_n) =
+            sampled.unwrap_or((m, load, thrust_believed_n));
+        let body_z = estimated.vehicle_attitude * E3;
 
         let force_estimate = match cfg.mode {
             Mode::Transferred => Some(self.estimator.update(
                 &EstimatorInput {
-                    load,
-                    vehicle_velocity_ned_mps: &m.vehicle_velocity_ned_mps,
-                    thrust_vector_ned_n: &(body_z * thrust_believed_n),
+                    load: estimated_load,
+                    vehicle_velocity_ned_mps: &estimated.vehicle_velocity_ned_mps,
+                    thrust_vector_ned_n: &(body_z * estimated_thrust_n),
                 },
                 dt_s,
             )),

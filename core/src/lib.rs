@@ -34,6 +34,7 @@ pub mod flight_controller;
 pub mod jet;
 pub mod math;
 pub mod model;
+pub mod prediction;
 pub mod setpoint;
 pub mod thrust;
 pub mod trajectory;

@@ -1,6 +1,7 @@
 //! `config/px4.toml`, `config/ardupilot.toml`: the bridge's links, identity, failsafes and thrust model.
 
 use serde::{Deserialize, Serialize};
+use slungload_core::prediction::PredictionConfig;
 use slungload_core::thrust::ThrustCurve;
 use std::path::{Path, PathBuf};
 use thiserror::Error;
@@ -81,6 +82,10 @@ pub struct BridgeConfig {
     /// Where values tuned over MAVLink are written back, and read from at start (none: not kept).
     #[serde(default)]
     pub tuning_file: Option<PathBuf>,
+    /// Forward prediction over the loop's delay, and the gain schedule on it (absent: the defaults
+    /// of [`PredictionConfig`], prediction on).
+    #[serde(default)]
+    pub prediction: PredictionConfig,
 }
 
 /// A config that cannot be used.
@@ -149,6 +154,9 @@ impl BridgeConfig {
             return Err(err(
                 "failsafe thresholds and stream rates must be positive".into()
             ));
+        }
+        if !c.prediction.is_valid() {
+            return Err(err("prediction: horizons and delays must be non-negative, the attitude time constant positive, delay_smoothing in (0, 1], the schedule's scale positive and min_ratio in (0, 1]".into()));
         }
         Ok(c)
     }

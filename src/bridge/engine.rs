@@ -13,8 +13,9 @@ use mavlink::MavHeader;
 use serde::Serialize;
 use slungload_core::flat::FlatReference;
 use slungload_core::model::{CableMap, LoadState};
+use slungload_core::prediction::DelayCompensation;
 use slungload_core::setpoint::AttitudeSetpoint;
-use slungload_core::{CompliantController, Quat, Vec3};
+use slungload_core::{CompliantController, CoreError, Measurement, Quat, StepOutput, Vec3};
 
 /// MAV_CMD_USER_2 to the bridge re-arms automatic engagement after a pilot took control back.
 pub const REARM_AUTO_ENGAGE: MavCmd = MavCmd::MAV_CMD_USER_2;
@@ -109,6 +110,10 @@ pub struct Engine {
     next_request_s: f64,
     refused_logged: bool,
     health: LinkHealth,
+    /// The loop's delay, and the state brought forward over it.
+    delay: DelayCompensation,
+    /// The latest force estimate, for the prediction, N, NED.
+    last_force: Option<Vec3>,
 }
 
 /// What the health line reports, since the last one.
@@ -125,7 +130,12 @@ pub struct LinkHealth {
 impl Engine {
     /// An engine for `config`, flying `scenario` with `controller` (already tuned).
     pub fn new(config: BridgeConfig, scenario: Scenario, controller: CompliantController) -> Self {
+        let core = &scenario.controller;
+        let delay =
+            DelayCompensation::new(config.prediction, core.system, core.rotor_time_constant_s);
         Self {
+            delay,
+            last_force: None,
             supervisor: Supervisor::new(config.failsafe),
             scenario,
             controller,
@@ -552,15 +562,18 @@ impl Engine {
         let mut cable_plausible = true;
         let mut tension = None;
         let mut reference_position = None;
+        let mut acted_on = None;
         if let Some(m) = &measurement {
             let distance = (m.load_position_ned_m - m.vehicle_position_ned_m).norm();
             cable_plausible = (distance - params.cable_length_m).abs()
                 <= self.config.failsafe.cable_length_tolerance_m;
-            let reference = self.reference(now, m.load_position_ned_m);
-            reference_position = Some(reference.position_ned_m);
-            match self.controller.step(m, &reference, dt) {
+            let (result, ahead, for_s, reference) = self.step_ahead(m, now, dt);
+            reference_position = Some(reference);
+            acted_on = Some((ahead, for_s));
+            match result {
                 Ok(out) => {
-                    let body_z = m.vehicle_attitude * Vec3::z();
+                    self.last_force = out.force_estimate_ned_n;
+                    let body_z = ahead.vehicle_attitude * Vec3::z();
                     let force = out.force_estimate_ned_n;
                     tension = Some(
                         CableMap::new(&params, &out.load, force.as_ref())
@@ -624,8 +637,10 @@ impl Engine {
             self.last_safe = Some(setpoint);
         }
         self.send_setpoint(now, &setpoint, &mode);
-        if let (Some(m), Some(out), Some(reference)) = (&measurement, &step, &reference_position) {
-            self.log_state(now, m, out, reference, tension.unwrap_or(0.0), &mode);
+        if let (Some((m, for_s)), Some(out), Some(reference)) =
+            (&acted_on, &step, &reference_position)
+        {
+            self.log_state(*for_s, m, out, reference, tension.unwrap_or(0.0), &mode);
         }
         if self.config.engage == Engage::Auto
             && !self.auto_engage_spent
@@ -643,6 +658,46 @@ impl Engine {
                 [1.0, number, 0.0, 0.0, 0.0, 0.0, 0.0],
             );
         }
+    }
+
+    /// The core's step on measurement `m`, sampled at `sample_s`, brought forward over the loop's
+    /// delay: the state's age on the autopilot's clock (now, from the tracker) plus the actuation
+    /// delay. The reference is for the instant the setpoint will act. Returns the step, the state it
+    /// acted on, that instant, and the reference position there. With prediction off (or nothing to
+    /// predict over), the plain step on the sample.
+    fn step_ahead(
+        &mut self,
+        m: &Measurement,
+        sample_s: f64,
+        dt: f64,
+    ) -> (Result<StepOutput, CoreError>, Measurement, f64, Vec3) {
+        if !self.engaged() {
+            // Passive: the autopilot flies its own mode, so no command sent is in the pipeline.
+            self.delay.reset();
+            self.last_force = None;
+        }
+        let age_s = self
+            .tracker
+            .now_s(self.wall_s)
+            .map_or(0.0, |now| now - sample_s);
+        let horizon_s = self.delay.horizon_s(age_s);
+        if horizon_s <= 0.0 {
+            let reference = self.reference(sample_s, m.load_position_ned_m);
+            let result = self.controller.step(m, &reference, dt);
+            return (result, *m, sample_s, reference.position_ned_m);
+        }
+        let ahead = self
+            .delay
+            .predict(m, sample_s, horizon_s, self.last_force.as_ref());
+        let for_s = sample_s + horizon_s;
+        let reference = self.reference(for_s, ahead.load_position_ned_m);
+        let scheduled = self.delay.gains(&self.controller.config().gains);
+        let result = self.controller.schedule_gains(scheduled).and_then(|()| {
+            let thrust_n = self.delay.sampled_thrust_n(sample_s);
+            self.controller
+                .step_ahead(m, thrust_n, &ahead, &reference, dt)
+        });
+        (result, ahead, for_s, reference.position_ned_m)
     }
 
     /// Level at the current heading, hover thrust for vehicle and load.
@@ -676,6 +731,11 @@ impl Engine {
         });
         self.outbox.push(message);
         self.report.setpoints_sent += 1;
+        if self.engaged() {
+            if let Some(sent_s) = self.tracker.now_s(self.wall_s) {
+                self.delay.commanded(sent_s, &sp.thrust_vector_ned_n);
+            }
+        }
         if self.config.log_dir.is_some() {
             self.logs.push(LogLine::Setpoint(SetpointRow {
                 wall_time_s: self.wall_s,
