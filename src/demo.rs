@@ -211,8 +211,21 @@ pub async fn run(options: DemoOptions) -> Result<DemoSummary, DemoError> {
 pub async fn run_with(
     options: DemoOptions,
     sitl_config: SitlConfig,
-    mut bridge_config: BridgeConfig,
+    bridge_config: BridgeConfig,
 ) -> Result<DemoSummary, DemoError> {
+    let (flown, summary) = run_and_measure(options, sitl_config, bridge_config).await?;
+    flown?;
+    summary
+}
+
+/// As [`run_with`], but the figures are measured even when the flight went wrong after the bridge
+/// flew (a sweep wants the figures of a flight whose landing failed): the flight's own result, and
+/// the figures.
+pub async fn run_and_measure(
+    options: DemoOptions,
+    sitl_config: SitlConfig,
+    mut bridge_config: BridgeConfig,
+) -> Result<(Result<(), DemoError>, Result<DemoSummary, DemoError>), DemoError> {
     let mut sitl_config = sitl_config.on_loopback();
     sitl_config.speedup = options.speedup;
     sitl_config.external_force_start = ForceStart::External;
@@ -354,9 +367,7 @@ pub async fn run_with(
     let sitl_report = sitl_task
         .await
         .map_err(|e| DemoError::Flight(e.to_string()))??;
-    flown?;
-    let summary = measure(&options, bridge_report, sitl_report)?;
-    Ok(summary)
+    Ok((flown, measure(&options, bridge_report, sitl_report)))
 }
 
 /// The truth row nearest in time to `t`.

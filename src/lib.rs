@@ -22,6 +22,7 @@ pub mod scenario;
 pub mod sim;
 pub mod sitl_server;
 pub mod summary;
+pub mod sweep;
 pub mod wire;
 
 pub use slungload_core as core;

@@ -41,6 +41,30 @@ enum Command {
     /// The main job on the bundled SITL: SITL and bridge as MAVLink peers over loopback; arm, take
     /// off, OFFBOARD, the paper scenario with its pushes, hand back, land. Prints the figures.
     Demo(DemoArgs),
+    /// Many flights, one table: `sweep faults` flies the paper scenario through the SITL and the
+    /// bridge on a grid of link faults and finds the latency margin.
+    #[command(subcommand)]
+    Sweep(SweepCommand),
+}
+
+#[derive(Subcommand)]
+enum SweepCommand {
+    /// The fault matrix (loss, latency with jitter, load-tracker dropouts) and the latency margin
+    /// with and without prediction; writes faults.csv, margin.csv, faults.json and the PNGs.
+    Faults(FaultsArgs),
+}
+
+#[derive(clap::Args)]
+struct FaultsArgs {
+    /// Output directory (each flight's logs go under DIR/flights/).
+    #[arg(long, default_value = "out/sweep-faults")]
+    out: PathBuf,
+    /// SITL speedup.
+    #[arg(long, default_value_t = 10.0)]
+    speedup: f64,
+    /// Two cells and no margin scan.
+    #[arg(long)]
+    quick: bool,
 }
 
 #[derive(clap::Args)]
@@ -196,13 +220,19 @@ enum CompensationArg {
 }
 
 fn main() -> std::process::ExitCode {
+    let cli = Cli::parse();
+    // A sweep flies dozens of flights: their info lines would bury its progress.
+    let level = match cli.command {
+        Command::Sweep(_) => "warn",
+        _ => "info",
+    };
     tracing_subscriber::fmt()
         .with_env_filter(
-            tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()),
+            tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| level.into()),
         )
         .with_writer(std::io::stderr)
         .init();
-    match run(Cli::parse()) {
+    match run(cli) {
         Ok(()) => std::process::ExitCode::SUCCESS,
         Err(e) => {
             eprintln!("error: {e:#}");
@@ -218,6 +248,7 @@ fn run(cli: Cli) -> Result<()> {
         Command::Push(args) => push_command(args),
         Command::Bridge(args) => bridge_command(args),
         Command::Demo(args) => demo_command(args),
+        Command::Sweep(SweepCommand::Faults(args)) => sweep_faults_command(args),
     }
 }
 
@@ -242,6 +273,45 @@ fn bridge_command(args: BridgeArgs) -> Result<()> {
         .build()?;
     let report = runtime.block_on(slungload::bridge::run(config, shutdown_signal()))?;
     println!("{}", serde_json::to_string_pretty(&report)?);
+    Ok(())
+}
+
+fn sweep_faults_command(args: FaultsArgs) -> Result<()> {
+    use slungload::sweep::faults;
+    if !(args.speedup.is_finite() && args.speedup > 0.0) {
+        anyhow::bail!("--speedup must be positive");
+    }
+    let options = faults::SweepOptions {
+        out: args.out.clone(),
+        speedup: args.speedup,
+        quick: args.quick,
+    };
+    let started = Instant::now();
+    let report = runtime()?.block_on(faults::run(&options, |done, planned, o| {
+        println!(
+            "[{done}/{planned}] loss {:.0} % latency {:.0} ms dropouts {} prediction {}: tracking {} swing {} failsafe {} {} ({:.1} s)",
+            100.0 * o.loss,
+            o.latency_ms,
+            if o.dropouts { "on" } else { "off" },
+            if o.prediction { "on" } else { "off" },
+            o.tracking_rms_m.map_or("-".into(), |r| format!("{r:.3} m")),
+            o.max_swing_deg.map_or("-".into(), |s| format!("{s:.0} deg")),
+            if o.failsafe_setpoints > 0 { "yes" } else { "no" },
+            if o.inside_bounds { "inside" } else { "OUT" },
+            o.wall_s
+        );
+    }))?;
+    let margin = |m: Option<f64>| m.map_or("none".into(), |m| format!("{m:.0} ms"));
+    println!(
+        "latency margin (loop delay added, paper flight inside its bounds): without prediction {}, with prediction {}",
+        margin(report.margin_without_prediction_ms),
+        margin(report.margin_with_prediction_ms)
+    );
+    println!(
+        "wrote {0}/faults.csv, {0}/margin.csv, {0}/faults.json, {0}/faults_heatmap.png in {1:.0} s",
+        args.out.display(),
+        started.elapsed().as_secs_f64()
+    );
     Ok(())
 }
 

@@ -27,6 +27,8 @@ use serde::{Deserialize, Serialize};
 
 /// Commands remembered: enough for the longest horizon at the fastest control rate (0.25 s at 250 Hz).
 const HISTORY: usize = 64;
+/// A command this much earlier than the last one (s) belongs to a new clock: the history is void.
+const CLOCK_RESET_S: f64 = 1.0;
 
 /// How the vehicle answers a command, for the prediction.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -107,9 +109,15 @@ impl Predictor {
         if !(acts_at_s.is_finite() && setpoint_thrust_vector_ned_n.iter().all(|x| x.is_finite())) {
             return;
         }
-        // Out-of-order times (a clock reset) would make the ring's order wrong: start over.
-        if self.latest().is_some_and(|c| acts_at_s < c.acts_at_s) {
-            self.reset();
+        // The ring stays in time order. A small step back is the jitter of an estimated clock (this
+        // command acts with the last one); a large one is a new clock (a reboot): start over.
+        let mut acts_at_s = acts_at_s;
+        if let Some(latest) = self.latest() {
+            if acts_at_s < latest.acts_at_s - CLOCK_RESET_S {
+                self.reset();
+            } else {
+                acts_at_s = acts_at_s.max(latest.acts_at_s);
+            }
         }
         self.history[self.next] = Some(Command {
             acts_at_s,
@@ -538,6 +546,20 @@ mod tests {
         // The cable keeps its length.
         let d = (ahead.load_position_ned_m - ahead.vehicle_position_ned_m).norm();
         assert!((d - 1.2).abs() < 1e-9, "{d}");
+    }
+
+    #[test]
+    fn a_jittery_clock_keeps_the_history_and_a_reboot_clears_it() {
+        let mut p = Predictor::new(PAPER, RESPONSE);
+        p.commanded(10.0, &(E3 * 20.0));
+        // 3 ms back: clock jitter; the command acts with the last one, and both are kept.
+        p.commanded(9.997, &(E3 * 40.0));
+        assert_eq!(p.thrust_at(9.999), None);
+        assert!(p.thrust_at(10.5).unwrap() > 39.0);
+        // Far back: a new clock; what was known is void.
+        p.commanded(2.0, &(E3 * 30.0));
+        assert_eq!(p.thrust_at(9.0), Some(30.0));
+        assert_eq!(p.thrust_at(1.9), None);
     }
 
     #[test]

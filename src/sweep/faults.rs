@@ -1,0 +1,658 @@
+//! `slungload sweep faults`: the paper flight through the SITL and the bridge (real MAVLink peers over
+//! loopback, as `slungload demo` flies it) on a grid of link faults, and the latency margin.
+//!
+//! - **The grid.** Packet loss 0/5/10/20 % on each direction of the offboard link; added one-way
+//!   latency 0/10/20/50/100 ms on each direction, with a jitter of a fifth of it; and with and
+//!   without load-tracker dropouts. Per cell: tracking RMS, the largest cable swing, the estimator's
+//!   error, whether a failsafe fired, and whether the flight stayed inside its bounds.
+//! - **The margin.** The loop delay (both directions' added latency) is raised until the flight
+//!   leaves its bounds, with forward prediction off and on. The margin is the largest delay up to
+//!   which every delay tried stayed inside.
+//!
+//! "Inside its bounds" is the control-core issue's figures, with tracking allowed 1.5x for the wire,
+//! as the bridge's end-to-end test holds it: see [`Bounds`].
+//!
+//! The bridge cannot yet see the downlink's latency on its own (its clock is the last sample's stamp
+//! until TIMESYNC is in), so each flight's config tells it the link's added latency through
+//! `prediction.actuation_delay_s`, the part of the loop its timestamps cannot see.
+
+use crate::bridge::BridgeConfig;
+use crate::demo::{self, DemoError, DemoOptions, DemoSummary};
+use crate::faults::LinkFaults;
+use crate::output;
+use crate::sitl_server::config::Dropout;
+use plotters::prelude::*;
+use serde::{Deserialize, Serialize};
+use slungload_sitl::stock::Flavor;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+use thiserror::Error;
+
+/// The bounds a flight must stay inside: the control-core issue's figures for the paper scenario
+/// (with disturbances), tracking loosened 1.5x for the link, as `tests/bridge_e2e.rs` holds the demo.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct Bounds {
+    /// RMS of `|p_L - p_des|` over the tracking window, m (0.10 m in-process, times 1.5).
+    pub tracking_rms_m: f64,
+    /// `|f_hat - f_ext|` at the end of each hold, N.
+    pub estimation_error_n: f64,
+    /// `|(p_des - p_ref) - K^-1 f| / |K^-1 f|` at the end of each hold.
+    pub compliance_error: f64,
+}
+
+/// The paper scenario's bounds.
+pub const BOUNDS: Bounds = Bounds {
+    tracking_rms_m: 0.15,
+    estimation_error_n: 0.2,
+    compliance_error: 0.10,
+};
+
+/// The faults of one flight.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct Cell {
+    /// Probability of losing a datagram, on each direction of the offboard link.
+    pub loss: f64,
+    /// Added one-way latency on each direction, ms.
+    pub latency_ms: f64,
+    /// Extra latency drawn from U(0, jitter) on each direction, ms.
+    pub jitter_ms: f64,
+    /// Whether the load tracker drops out (150 ms every 3 s).
+    pub dropouts: bool,
+    /// Whether the bridge predicts over the delay.
+    pub prediction: bool,
+}
+
+impl Cell {
+    /// The loop's added delay, both directions, mean, ms.
+    pub fn loop_delay_ms(&self) -> f64 {
+        2.0 * (self.latency_ms + 0.5 * self.jitter_ms)
+    }
+
+    fn name(&self) -> String {
+        format!(
+            "loss{:02.0}_lat{:03.0}_{}_{}",
+            self.loss * 100.0,
+            self.latency_ms,
+            if self.dropouts { "drop" } else { "nodrop" },
+            if self.prediction { "pred" } else { "nopred" }
+        )
+    }
+}
+
+/// What one flight gave. Figures are empty when the flight did not complete.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Outcome {
+    /// Packet loss, 0..1.
+    pub loss: f64,
+    /// Added one-way latency, ms.
+    pub latency_ms: f64,
+    /// Jitter, ms.
+    pub jitter_ms: f64,
+    /// The loop's added delay, ms.
+    pub loop_delay_ms: f64,
+    /// Load-tracker dropouts on.
+    pub dropouts: bool,
+    /// Prediction on.
+    pub prediction: bool,
+    /// Whether the flight went through takeoff, the scenario, hand-back and landing (the figures
+    /// are of the scenario alone, and measured even when the landing went wrong).
+    pub completed: bool,
+    /// Tracking RMS (truth against the bridge's p_des), m.
+    pub tracking_rms_m: Option<f64>,
+    /// Largest cable angle from vertical while the bridge flew, deg (truth).
+    pub max_swing_deg: Option<f64>,
+    /// Largest `|f_hat - f_ext|` at the ends of the holds, N.
+    pub estimation_error_n: Option<f64>,
+    /// Largest compliance error at the ends of the holds, 0..1.
+    pub compliance_error: Option<f64>,
+    /// Vehicle-hold setpoints sent while the bridge flew (a failsafe fired if any).
+    pub failsafe_setpoints: u64,
+    /// Whether the flight stayed inside [`BOUNDS`].
+    pub inside_bounds: bool,
+    /// Why the flight failed, if it did.
+    pub error: Option<String>,
+    /// Wall time of the flight, s.
+    pub wall_s: f64,
+}
+
+/// How to run the sweep.
+#[derive(Debug, Clone)]
+pub struct SweepOptions {
+    /// Where the tables, the figures and each flight's logs go.
+    pub out: PathBuf,
+    /// The SITL's speedup.
+    pub speedup: f64,
+    /// Two cells and no margin scan: for a test, or a quick look.
+    pub quick: bool,
+}
+
+/// The sweep's results.
+#[derive(Debug, Clone, Serialize)]
+pub struct SweepReport {
+    /// The bounds used.
+    pub bounds: Bounds,
+    /// One per grid cell.
+    pub grid: Vec<Outcome>,
+    /// The margin scan, with prediction off and on.
+    pub margin_scan: Vec<Outcome>,
+    /// The largest loop delay up to which every flight stayed inside, without prediction, ms.
+    pub margin_without_prediction_ms: Option<f64>,
+    /// ... with prediction, ms.
+    pub margin_with_prediction_ms: Option<f64>,
+}
+
+/// Why the sweep failed (a single flight's failure is a result, not an error).
+#[derive(Debug, Error)]
+pub enum SweepError {
+    /// A config did not load.
+    #[error("{0}")]
+    Config(String),
+    /// A file could not be written.
+    #[error("{path}: {message}")]
+    Output {
+        /// The file.
+        path: String,
+        /// Why.
+        message: String,
+    },
+}
+
+const LOSSES: [f64; 4] = [0.0, 0.05, 0.10, 0.20];
+const LATENCIES_MS: [f64; 5] = [0.0, 10.0, 20.0, 50.0, 100.0];
+/// Loop delays tried for the margin (split evenly over the two directions), ms.
+const MARGIN_DELAYS_MS: [f64; 15] = [
+    0.0, 10.0, 20.0, 30.0, 40.0, 50.0, 60.0, 80.0, 100.0, 125.0, 150.0, 175.0, 200.0, 250.0, 300.0,
+];
+/// The scan of one mode stops after this many flights in a row outside the bounds.
+const MARGIN_FAILURES_TO_STOP: usize = 2;
+
+/// The grid's cells, prediction on (the default).
+pub fn grid(quick: bool) -> Vec<Cell> {
+    let cell = |loss, latency_ms: f64, dropouts| Cell {
+        loss,
+        latency_ms,
+        jitter_ms: 0.2 * latency_ms,
+        dropouts,
+        prediction: true,
+    };
+    if quick {
+        return vec![cell(0.0, 0.0, false), cell(0.10, 50.0, true)];
+    }
+    let mut cells = Vec::new();
+    for dropouts in [false, true] {
+        for &loss in &LOSSES {
+            for &latency in &LATENCIES_MS {
+                cells.push(cell(loss, latency, dropouts));
+            }
+        }
+    }
+    cells
+}
+
+/// The configs of one flight: the demo's, with the cell's faults.
+fn configs(cell: &Cell) -> Result<(crate::sitl_server::SitlConfig, BridgeConfig), SweepError> {
+    let (mut sitl, mut bridge) =
+        demo::default_configs(Flavor::Px4).map_err(|e| SweepError::Config(e.to_string()))?;
+    let faults = LinkFaults {
+        latency_ms: cell.latency_ms,
+        jitter_ms: cell.jitter_ms,
+        loss: cell.loss,
+        ..Default::default()
+    };
+    sitl.offboard.inbound = faults;
+    sitl.offboard.outbound = faults;
+    if cell.dropouts {
+        sitl.load_tracker_dropouts = (0..40)
+            .map(|k| Dropout {
+                start_s: 3.0 * k as f64 + 1.5,
+                end_s: 3.0 * k as f64 + 1.65,
+            })
+            .collect();
+    }
+    bridge.tuning_file = None;
+    bridge.prediction.enabled = cell.prediction;
+    // What the bridge's clock cannot see yet (no TIMESYNC): the link's added latency, both ways.
+    bridge.prediction.actuation_delay_s += 1e-3 * cell.loop_delay_ms();
+    Ok((sitl, bridge))
+}
+
+#[derive(Deserialize)]
+struct SetpointMode {
+    autopilot_time_s: f64,
+    mode: String,
+}
+
+/// Flies one cell; its logs go to `dir`.
+pub async fn fly(cell: &Cell, dir: &Path, speedup: f64) -> Result<Outcome, SweepError> {
+    let (sitl, bridge) = configs(cell)?;
+    let options = DemoOptions {
+        speedup,
+        out: dir.to_path_buf(),
+        fly_s: 30.0,
+        flavor: Flavor::Px4,
+    };
+    let started = Instant::now();
+    let (flown, measured) = match demo::run_and_measure(options.clone(), sitl, bridge).await {
+        Ok(both) => both,
+        Err(e) => (Err(e), Err(DemoError::Flight("not flown".into()))),
+    };
+    let wall_s = started.elapsed().as_secs_f64();
+    let mut o = outcome(cell, dir, &options, measured, wall_s);
+    o.completed = flown.is_ok();
+    if let Err(e) = flown {
+        o.error = Some(e.to_string());
+    }
+    Ok(o)
+}
+
+fn outcome(
+    cell: &Cell,
+    dir: &Path,
+    options: &DemoOptions,
+    flown: Result<DemoSummary, DemoError>,
+    wall_s: f64,
+) -> Outcome {
+    let mut o = Outcome {
+        loss: cell.loss,
+        latency_ms: cell.latency_ms,
+        jitter_ms: cell.jitter_ms,
+        loop_delay_ms: cell.loop_delay_ms(),
+        dropouts: cell.dropouts,
+        prediction: cell.prediction,
+        completed: false,
+        tracking_rms_m: None,
+        max_swing_deg: None,
+        estimation_error_n: None,
+        compliance_error: None,
+        failsafe_setpoints: 0,
+        inside_bounds: false,
+        error: None,
+        wall_s,
+    };
+    let summary = match flown {
+        Ok(s) => s,
+        Err(e) => {
+            o.error = Some(e.to_string());
+            return o;
+        }
+    };
+    let window = (summary.engaged_at_s, summary.engaged_at_s + options.fly_s);
+    o.tracking_rms_m = Some(summary.tracking_rms_m);
+    let max = |values: Vec<f64>| values.into_iter().reduce(f64::max);
+    o.estimation_error_n = max(summary
+        .holds
+        .iter()
+        .filter_map(|h| h.estimation_error_n)
+        .collect());
+    o.compliance_error = max(summary
+        .holds
+        .iter()
+        .map(|h| h.compliance_error_ratio)
+        .collect());
+    o.max_swing_deg = output::read_state_csv(&dir.join("sitl/state.csv"))
+        .ok()
+        .and_then(|truth| {
+            max(truth
+                .iter()
+                .filter(|r| r.t >= window.0 && r.t <= window.1)
+                .map(|r| {
+                    let q = (r.load_position() - r.vehicle_position()).normalize();
+                    q.z.clamp(-1.0, 1.0).acos().to_degrees()
+                })
+                .collect())
+        });
+    o.failsafe_setpoints = csv::Reader::from_path(dir.join("bridge/setpoints.csv"))
+        .map(|mut r| {
+            r.deserialize::<SetpointMode>()
+                .filter_map(Result::ok)
+                .filter(|s| {
+                    s.mode.starts_with("hold")
+                        && s.autopilot_time_s >= window.0
+                        && s.autopilot_time_s <= window.1
+                })
+                .count() as u64
+        })
+        .unwrap_or(0);
+    let holds_complete = summary.holds.len() == 2;
+    o.inside_bounds = holds_complete
+        && summary.tracking_rms_m <= BOUNDS.tracking_rms_m
+        && o.estimation_error_n
+            .is_some_and(|e| e <= BOUNDS.estimation_error_n)
+        && o.compliance_error
+            .is_some_and(|e| e <= BOUNDS.compliance_error);
+    o
+}
+
+/// The margin from a scan: the largest delay up to which every flight tried stayed inside.
+pub fn margin_ms(scan: &[Outcome], prediction: bool) -> Option<f64> {
+    let mut tried: Vec<&Outcome> = scan.iter().filter(|o| o.prediction == prediction).collect();
+    tried.sort_by(|a, b| a.loop_delay_ms.total_cmp(&b.loop_delay_ms));
+    tried
+        .iter()
+        .take_while(|o| o.inside_bounds)
+        .last()
+        .map(|o| o.loop_delay_ms)
+}
+
+/// Runs the sweep: every cell, then (unless quick) the margin scan; writes `faults.csv`,
+/// `margin.csv`, `faults.json`, `faults_heatmap.png` and `margin.png` to `options.out`, each flight's
+/// logs under `options.out/flights/`. `progress` hears of each flight as it ends.
+pub async fn run(
+    options: &SweepOptions,
+    mut progress: impl FnMut(usize, usize, &Outcome),
+) -> Result<SweepReport, SweepError> {
+    let flights = options.out.join("flights");
+    let cells = grid(options.quick);
+    let planned = cells.len()
+        + if options.quick {
+            0
+        } else {
+            2 * MARGIN_DELAYS_MS.len()
+        };
+    let mut done = 0;
+    let mut grid_outcomes = Vec::new();
+    for cell in &cells {
+        let o = fly(cell, &flights.join(cell.name()), options.speedup).await?;
+        done += 1;
+        progress(done, planned, &o);
+        grid_outcomes.push(o);
+    }
+    let mut scan = Vec::new();
+    if !options.quick {
+        for prediction in [false, true] {
+            let mut failures = 0;
+            for &delay in &MARGIN_DELAYS_MS {
+                // The delay split over the two directions, a fifth of each as jitter.
+                let latency_ms = delay / 2.0 / 1.1;
+                let cell = Cell {
+                    loss: 0.0,
+                    latency_ms,
+                    jitter_ms: 0.2 * latency_ms,
+                    dropouts: false,
+                    prediction,
+                };
+                let o = fly(&cell, &flights.join(cell.name()), options.speedup).await?;
+                done += 1;
+                progress(done, planned, &o);
+                failures = if o.inside_bounds { 0 } else { failures + 1 };
+                scan.push(o);
+                if failures >= MARGIN_FAILURES_TO_STOP {
+                    break;
+                }
+            }
+        }
+    }
+    let report = SweepReport {
+        bounds: BOUNDS,
+        margin_without_prediction_ms: margin_ms(&scan, false),
+        margin_with_prediction_ms: margin_ms(&scan, true),
+        grid: grid_outcomes,
+        margin_scan: scan,
+    };
+    write(&options.out, &report)?;
+    Ok(report)
+}
+
+fn write(out: &Path, report: &SweepReport) -> Result<(), SweepError> {
+    let fail = |path: &Path, e: &dyn std::fmt::Display| SweepError::Output {
+        path: path.display().to_string(),
+        message: e.to_string(),
+    };
+    std::fs::create_dir_all(out).map_err(|e| fail(out, &e))?;
+    for (name, rows) in [
+        ("faults.csv", &report.grid),
+        ("margin.csv", &report.margin_scan),
+    ] {
+        let path = out.join(name);
+        let mut w = csv::Writer::from_path(&path).map_err(|e| fail(&path, &e))?;
+        for row in rows {
+            w.serialize(row).map_err(|e| fail(&path, &e))?;
+        }
+        w.flush().map_err(|e| fail(&path, &e))?;
+    }
+    let path = out.join("faults.json");
+    std::fs::write(
+        &path,
+        serde_json::to_string_pretty(report).map_err(|e| fail(&path, &e))?,
+    )
+    .map_err(|e| fail(&path, &e))?;
+    let path = out.join("faults_heatmap.png");
+    heat_map(&path, &report.grid).map_err(|e| fail(&path, &e))?;
+    if !report.margin_scan.is_empty() {
+        let path = out.join("margin.png");
+        margin_plot(&path, &report.margin_scan).map_err(|e| fail(&path, &e))?;
+    }
+    Ok(())
+}
+
+/// Green at 0, red at the tracking bound and beyond.
+fn shade(rms_m: f64) -> RGBColor {
+    let x = (rms_m / BOUNDS.tracking_rms_m).clamp(0.0, 1.0);
+    let lerp = |a: f64, b: f64| (a + (b - a) * x) as u8;
+    RGBColor(lerp(46.0, 214.0), lerp(160.0, 39.0), lerp(67.0, 40.0))
+}
+
+/// Tracking RMS per cell, latency across and loss down, one panel without and one with dropouts.
+/// Each cell says its RMS and largest swing; a cell outside its bounds is crossed out, and one in
+/// which a failsafe fired is marked FS.
+fn heat_map(path: &Path, grid: &[Outcome]) -> Result<(), Box<dyn std::error::Error>> {
+    let root = BitMapBackend::new(path, (1200, 560)).into_drawing_area();
+    root.fill(&WHITE)?;
+    let root = root.titled(
+        "paper flight through SITL + bridge: tracking RMS (m) and largest swing (deg) per fault cell",
+        ("sans-serif", 20),
+    )?;
+    let panels = root.split_evenly((1, 2));
+    let latencies: Vec<f64> = dedup(grid.iter().map(|o| o.latency_ms));
+    let losses: Vec<f64> = dedup(grid.iter().map(|o| o.loss));
+    for (panel, dropouts) in panels.iter().zip([false, true]) {
+        let caption = if dropouts {
+            "with load-tracker dropouts (150 ms every 3 s)"
+        } else {
+            "no dropouts"
+        };
+        let mut chart = ChartBuilder::on(panel)
+            .caption(caption, ("sans-serif", 16))
+            .margin(10)
+            .x_label_area_size(40)
+            .y_label_area_size(60)
+            .build_cartesian_2d(
+                -0.5..latencies.len().max(1) as f64 - 0.5,
+                -0.5..losses.len().max(1) as f64 - 0.5,
+            )?;
+        chart
+            .configure_mesh()
+            .disable_mesh()
+            .x_labels(latencies.len().max(1))
+            .y_labels(losses.len().max(1))
+            .x_label_formatter(&|x| {
+                index(*x)
+                    .and_then(|i| latencies.get(i))
+                    .map_or(String::new(), |l| format!("{l:.0}"))
+            })
+            .y_label_formatter(&|y| {
+                index(*y)
+                    .and_then(|i| losses.get(i))
+                    .map_or(String::new(), |l| format!("{:.0} %", 100.0 * l))
+            })
+            .x_desc("added one-way latency, ms (each direction, jitter +20 %)")
+            .y_desc("packet loss (each direction)")
+            .draw()?;
+        for o in grid.iter().filter(|o| o.dropouts == dropouts) {
+            let (Some(i), Some(j)) = (
+                latencies.iter().position(|&l| l == o.latency_ms),
+                losses.iter().position(|&l| l == o.loss),
+            ) else {
+                continue;
+            };
+            let (x, y) = (i as f64, j as f64);
+            let color = o.tracking_rms_m.map_or(RGBColor(120, 120, 120), shade);
+            chart.draw_series([Rectangle::new(
+                [(x - 0.47, y - 0.47), (x + 0.47, y + 0.47)],
+                color.filled(),
+            )])?;
+            let text = match (o.tracking_rms_m, o.max_swing_deg) {
+                (Some(r), Some(s)) => format!("{r:.3} m  {s:.0}°"),
+                _ => "failed".into(),
+            };
+            let flags = format!(
+                "{}{}",
+                if o.inside_bounds { "" } else { "OUT " },
+                if o.failsafe_setpoints > 0 { "FS" } else { "" }
+            );
+            let style = ("sans-serif", 15).into_font().color(&WHITE);
+            chart.draw_series([
+                Text::new(text, (x - 0.4, y + 0.15), style.clone()),
+                Text::new(flags, (x - 0.4, y - 0.15), style),
+            ])?;
+        }
+    }
+    root.present()?;
+    Ok(())
+}
+
+/// Tracking RMS against the loop delay, prediction off and on, with the bound.
+fn margin_plot(path: &Path, scan: &[Outcome]) -> Result<(), Box<dyn std::error::Error>> {
+    let root = BitMapBackend::new(path, (900, 500)).into_drawing_area();
+    root.fill(&WHITE)?;
+    let max_delay = scan.iter().map(|o| o.loop_delay_ms).fold(10.0, f64::max);
+    let mut chart = ChartBuilder::on(&root)
+        .caption(
+            "latency margin: tracking RMS against the loop's added delay (SITL + bridge)",
+            ("sans-serif", 18),
+        )
+        .margin(15)
+        .x_label_area_size(40)
+        .y_label_area_size(60)
+        .build_cartesian_2d(0.0..max_delay * 1.05, 0.0..0.3)?;
+    chart
+        .configure_mesh()
+        .x_desc("loop delay added (uplink + downlink), ms")
+        .y_desc("tracking RMS, m (clipped at 0.3)")
+        .draw()?;
+    chart
+        .draw_series(LineSeries::new(
+            [
+                (0.0, BOUNDS.tracking_rms_m),
+                (max_delay * 1.05, BOUNDS.tracking_rms_m),
+            ],
+            BLACK.stroke_width(1),
+        ))?
+        .label("bound (0.15 m)")
+        .legend(|(x, y)| PathElement::new([(x, y), (x + 20, y)], BLACK));
+    for (prediction, color, label) in [
+        (false, RGBColor(214, 39, 40), "without prediction"),
+        (true, RGBColor(31, 119, 180), "with prediction"),
+    ] {
+        let points: Vec<(f64, f64)> = scan
+            .iter()
+            .filter(|o| o.prediction == prediction)
+            .map(|o| (o.loop_delay_ms, o.tracking_rms_m.unwrap_or(0.3).min(0.3)))
+            .collect();
+        chart
+            .draw_series(LineSeries::new(points.clone(), color.stroke_width(2)))?
+            .label(label)
+            .legend(move |(x, y)| PathElement::new([(x, y), (x + 20, y)], color));
+        chart.draw_series(
+            points
+                .iter()
+                .zip(scan.iter().filter(|o| o.prediction == prediction))
+                .map(|(&p, o)| {
+                    let style = if o.inside_bounds {
+                        color.filled()
+                    } else {
+                        color.stroke_width(2)
+                    };
+                    Circle::new(p, 5, style)
+                }),
+        )?;
+    }
+    chart
+        .configure_series_labels()
+        .background_style(WHITE.mix(0.8))
+        .border_style(BLACK)
+        .draw()?;
+    root.present()?;
+    Ok(())
+}
+
+/// The grid index an axis position names, if it is one (the mesh's labels fall on whole numbers).
+fn index(x: f64) -> Option<usize> {
+    ((x - x.round()).abs() < 1e-6 && x >= -1e-6).then(|| x.round() as usize)
+}
+
+/// The distinct values, in increasing order.
+fn dedup(values: impl Iterator<Item = f64>) -> Vec<f64> {
+    let mut v: Vec<f64> = values.collect();
+    v.sort_by(f64::total_cmp);
+    v.dedup();
+    v
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn outcome(delay: f64, prediction: bool, inside: bool) -> Outcome {
+        Outcome {
+            loss: 0.0,
+            latency_ms: delay / 2.0,
+            jitter_ms: 0.0,
+            loop_delay_ms: delay,
+            dropouts: false,
+            prediction,
+            completed: true,
+            tracking_rms_m: Some(0.05),
+            max_swing_deg: Some(15.0),
+            estimation_error_n: Some(0.1),
+            compliance_error: Some(0.02),
+            failsafe_setpoints: 0,
+            inside_bounds: inside,
+            error: None,
+            wall_s: 1.0,
+        }
+    }
+
+    #[test]
+    fn the_margin_is_the_last_delay_before_the_first_flight_outside() {
+        let scan = [
+            outcome(20.0, false, true),
+            outcome(0.0, false, true),
+            outcome(40.0, false, false),
+            // A lucky flight beyond a failure does not extend the margin.
+            outcome(60.0, false, true),
+            outcome(0.0, true, false),
+        ];
+        assert_eq!(margin_ms(&scan, false), Some(20.0));
+        assert_eq!(margin_ms(&scan, true), None);
+    }
+
+    #[test]
+    fn the_full_grid_covers_every_combination_once() {
+        let cells = grid(false);
+        assert_eq!(cells.len(), LOSSES.len() * LATENCIES_MS.len() * 2);
+        let mut names: Vec<String> = cells.iter().map(Cell::name).collect();
+        names.sort();
+        names.dedup();
+        assert_eq!(names.len(), cells.len());
+        assert!(cells.iter().all(|c| c.prediction));
+    }
+
+    #[test]
+    fn the_bridge_is_told_the_added_latency_and_the_sitl_gets_the_faults() {
+        let cell = Cell {
+            loss: 0.1,
+            latency_ms: 50.0,
+            jitter_ms: 10.0,
+            dropouts: true,
+            prediction: true,
+        };
+        let (sitl, bridge) = configs(&cell).unwrap();
+        assert_eq!(sitl.offboard.inbound.latency_ms, 50.0);
+        assert_eq!(sitl.offboard.outbound.loss, 0.1);
+        assert!(!sitl.load_tracker_dropouts.is_empty());
+        let default = BridgeConfig::built_in(false).prediction.actuation_delay_s;
+        assert!((bridge.prediction.actuation_delay_s - default - 0.11).abs() < 1e-12);
+        assert!(bridge.tuning_file.is_none());
+    }
+}
