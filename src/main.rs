@@ -182,6 +182,14 @@ struct SimArgs {
     /// Skip the PNG plots.
     #[arg(long)]
     no_plots: bool,
+    /// A delay in the loop, ms, half on the state and half on the setpoint: to find the latency
+    /// margin fast (the reported one is `sweep faults`, through the SITL and the bridge).
+    #[arg(long, default_value_t = 0.0)]
+    loop_delay_ms: f64,
+    /// With --loop-delay-ms: predict over the delay as the bridge does (config/px4.toml's
+    /// [prediction]).
+    #[arg(long)]
+    predict: bool,
     /// Output directory.
     #[arg(long)]
     out: PathBuf,
@@ -507,7 +515,18 @@ fn sim_command(args: SimArgs) -> Result<()> {
 
     tracing::info!(scenario = %scenario.name, mode = scenario.controller.mode.name(), seed = options.seed, "simulating {} s", scenario.duration_s);
     let started = Instant::now();
-    let rows = sim::run(&scenario, options).context("the control core rejected a step")?;
+    if !(args.loop_delay_ms.is_finite() && args.loop_delay_ms >= 0.0) {
+        anyhow::bail!("--loop-delay-ms must be non-negative");
+    }
+    let delay = sim::LoopDelay {
+        state_s: 0.5e-3 * args.loop_delay_ms,
+        actuation_s: 0.5e-3 * args.loop_delay_ms,
+        prediction: args
+            .predict
+            .then(|| slungload::bridge::BridgeConfig::built_in(false).prediction),
+    };
+    let rows =
+        sim::run_delayed(&scenario, options, &delay).context("the control core rejected a step")?;
     let elapsed = started.elapsed().as_secs_f64();
     let realtime_factor = scenario.duration_s / elapsed.max(1e-9);
 

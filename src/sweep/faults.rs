@@ -28,13 +28,14 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 use thiserror::Error;
 
-/// The bounds a flight must stay inside: the control-core issue's figures for the paper scenario
-/// (with disturbances), tracking loosened 1.5x for the link, as `tests/bridge_e2e.rs` holds the demo.
+/// The bounds a flight must stay inside: the control-core issue's figures for the paper scenario,
+/// as `tests/bridge_e2e.rs` holds the demo through the wire: tracking loosened 1.5x for the link,
+/// and the estimate within 0.3 N with the disturbances on (0.2 N is the figure without them).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 pub struct Bounds {
     /// RMS of `|p_L - p_des|` over the tracking window, m (0.10 m in-process, times 1.5).
     pub tracking_rms_m: f64,
-    /// `|f_hat - f_ext|` at the end of each hold, N.
+    /// `|f_hat - f_ext|` at the end of each hold, N (disturbances on).
     pub estimation_error_n: f64,
     /// `|(p_des - p_ref) - K^-1 f| / |K^-1 f|` at the end of each hold.
     pub compliance_error: f64,
@@ -43,7 +44,7 @@ pub struct Bounds {
 /// The paper scenario's bounds.
 pub const BOUNDS: Bounds = Bounds {
     tracking_rms_m: 0.15,
-    estimation_error_n: 0.2,
+    estimation_error_n: 0.3,
     compliance_error: 0.10,
 };
 

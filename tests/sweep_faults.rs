@@ -1,0 +1,52 @@
+//! `slungload sweep faults --quick` as a user runs it: two cells through the SITL and the bridge over
+//! loopback, a CSV with a row per cell and the heat map.
+
+use std::process::Command;
+
+#[test]
+fn quick_sweep_writes_its_table_and_heat_map() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("sweep");
+    let o = Command::new(env!("CARGO_BIN_EXE_slungload"))
+        .args(["sweep", "faults", "--quick", "--speedup", "10", "--out"])
+        .arg(&out)
+        .output()
+        .expect("the binary runs");
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    assert!(
+        o.status.success(),
+        "{stdout}\n{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    assert!(stdout.contains("[2/2]"), "progress: {stdout}");
+
+    let mut csv = csv::Reader::from_path(out.join("faults.csv")).unwrap();
+    let header = csv.headers().unwrap().clone();
+    for column in [
+        "loss",
+        "latency_ms",
+        "tracking_rms_m",
+        "max_swing_deg",
+        "estimation_error_n",
+        "failsafe_setpoints",
+        "inside_bounds",
+    ] {
+        assert!(header.iter().any(|h| h == column), "{column} in {header:?}");
+    }
+    let rows: Vec<csv::StringRecord> = csv.records().map(Result::unwrap).collect();
+    assert_eq!(rows.len(), 2);
+    let field = |r: &csv::StringRecord, name: &str| {
+        r.get(header.iter().position(|h| h == name).unwrap())
+            .unwrap()
+            .to_string()
+    };
+    // The clean cell flew the scenario, and its figures are there.
+    assert_eq!(field(&rows[0], "loss"), "0.0");
+    let rms: f64 = field(&rows[0], "tracking_rms_m").parse().unwrap();
+    assert!(rms > 0.0 && rms < 0.15, "clean cell tracking {rms}");
+    assert_eq!(field(&rows[0], "inside_bounds"), "true");
+
+    let png = std::fs::read(out.join("faults_heatmap.png")).unwrap();
+    assert_eq!(&png[..8], b"\x89PNG\r\n\x1a\n");
+    assert!(out.join("faults.json").exists());
+}
