@@ -387,11 +387,17 @@ fn measure(
 ) -> Result<DemoSummary, DemoError> {
     let truth = output::read_state_csv(&options.out.join("sitl/state.csv"))?;
     let mut rows = output::read_state_csv(&options.out.join("bridge/state.csv"))?;
-    let engaged_at_s = rows
+    let bridge_engaged_s = rows
         .iter()
         .find(|r| r.mode == "engaged")
         .map(|r| r.t)
         .ok_or_else(|| DemoError::Flight("the bridge never flew engaged".into()))?;
+    // The pushes' clock starts when the SITL first flies OFFBOARD; on a lossy link the bridge may log
+    // its first engaged step later than that, so the SITL's moment is the one the figures use.
+    let engaged_at_s = truth
+        .iter()
+        .find(|r| r.mode == "external")
+        .map_or(bridge_engaged_s, |r| r.t);
     let scenario = Scenario::load("paper").map_err(|e| DemoError::Config(e.to_string()))?;
     // The bridge does not know the true force: take it, and the true load position, from the SITL.
     for r in &mut rows {

@@ -476,7 +476,7 @@ fn heat_map(path: &Path, grid: &[Outcome]) -> Result<(), Box<dyn std::error::Err
                     .and_then(|i| losses.get(i))
                     .map_or(String::new(), |l| format!("{:.0} %", 100.0 * l))
             })
-            .x_desc("added one-way latency, ms (each direction, jitter +20 %)")
+            .x_desc("added one-way latency, ms (each direction, plus up to 20 % at random)")
             .y_desc("packet loss (each direction)")
             .draw()?;
         for o in grid.iter().filter(|o| o.dropouts == dropouts) {
