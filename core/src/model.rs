@@ -229,13 +229,14 @@ impl CableMap {
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
     use crate::E3;
     use nalgebra::{Matrix4x3, Vector4};
     use proptest::prelude::*;
 
-    const PAPER: SystemParams = SystemParams {
+    /// The paper scenario's masses and cable, for the tests of every module.
+    pub(crate) const PAPER: SystemParams = SystemParams {
         vehicle_mass_kg: 2.0,
         load_mass_kg: 1.0,
         cable_length_m: 1.2,

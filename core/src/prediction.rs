@@ -495,15 +495,9 @@ impl DelayCompensation {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::model::STANDARD_GRAVITY;
+    use crate::model::tests::PAPER;
     use proptest::prelude::*;
 
-    const PAPER: SystemParams = SystemParams {
-        vehicle_mass_kg: 2.0,
-        load_mass_kg: 1.0,
-        cable_length_m: 1.2,
-        gravity_mps2: STANDARD_GRAVITY,
-    };
     const RESPONSE: Response = Response {
         attitude_time_constant_s: 0.15,
         rotor_time_constant_s: 0.02,

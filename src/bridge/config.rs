@@ -161,3 +161,22 @@ impl BridgeConfig {
         Ok(c)
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn prediction_is_on_by_default_and_its_bad_values_are_refused() {
+        let px4 = BridgeConfig::built_in(false);
+        assert_eq!(px4.prediction, PredictionConfig::default());
+        assert!(px4.prediction.enabled);
+        // An older config without the section (the last in the file) gets the defaults.
+        let without = &PX4[..PX4.find("\n[prediction]").unwrap()];
+        let old = BridgeConfig::parse(without, "old").unwrap();
+        assert_eq!(old.prediction, PredictionConfig::default());
+        let bad = PX4.replace("actuation_delay_s = 0.005", "actuation_delay_s = -0.1");
+        let e = BridgeConfig::parse(&bad, "bad").unwrap_err().to_string();
+        assert!(e.contains("prediction"), "{e}");
+    }
+}
