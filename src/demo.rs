@@ -392,13 +392,21 @@ fn measure(
         .find(|r| r.mode == "engaged")
         .map(|r| r.t)
         .ok_or_else(|| DemoError::Flight("the bridge never flew engaged".into()))?;
-    // The pushes' clock starts when the SITL first flies OFFBOARD; on a lossy link the bridge may log
-    // its first engaged step later than that, so the SITL's moment is the one the figures use.
-    let engaged_at_s = truth
-        .iter()
-        .find(|r| r.mode == "external")
-        .map_or(bridge_engaged_s, |r| r.t);
     let scenario = Scenario::load("paper").map_err(|e| DemoError::Config(e.to_string()))?;
+    // The figures run on the SITL's push clock, which starts when it first flies OFFBOARD or GUIDED.
+    // On a lossy or slow link the bridge logs its first engaged step later (up to 1 s at 20 % loss),
+    // so the clock is read off the truth: the first push begins `start_s` after it.
+    let engaged_at_s = scenario
+        .external_force
+        .pushes
+        .first()
+        .and_then(|push| {
+            let pushed = truth
+                .iter()
+                .find(|r| r.force_true().is_some_and(|f| f.norm() > 0.0))?;
+            Some(pushed.t - push.start_s)
+        })
+        .unwrap_or(bridge_engaged_s);
     // The bridge does not know the true force: take it, and the true load position, from the SITL.
     for r in &mut rows {
         if let Some(t) = truth_at(&truth, r.t) {
