@@ -350,8 +350,21 @@ pub async fn run(options: DemoOptions) -> Result<DemoSummary, DemoError> {
 pub async fn run_with(
     options: DemoOptions,
     sitl_config: SitlConfig,
-    mut bridge_config: BridgeConfig,
+    bridge_config: BridgeConfig,
 ) -> Result<DemoSummary, DemoError> {
+    let (flown, summary) = run_and_measure(options, sitl_config, bridge_config).await?;
+    flown?;
+    summary
+}
+
+/// As [`run_with`], but the figures are measured even when the flight went wrong after the bridge
+/// flew (a sweep wants the figures of a flight whose landing failed): the flight's own result, and
+/// the figures.
+pub async fn run_and_measure(
+    options: DemoOptions,
+    sitl_config: SitlConfig,
+    mut bridge_config: BridgeConfig,
+) -> Result<(Result<(), DemoError>, Result<DemoSummary, DemoError>), DemoError> {
     let mut sitl_config = sitl_config.on_loopback();
     sitl_config.speedup = options.speedup;
     sitl_config.external_force_start = ForceStart::External;
@@ -476,9 +489,7 @@ pub async fn run_with(
     let sitl_report = sitl_task
         .await
         .map_err(|e| DemoError::Flight(e.to_string()))??;
-    flown?;
-    let summary = measure(&options, bridge_report, sitl_report)?;
-    Ok(summary)
+    Ok((flown, measure(&options, bridge_report, sitl_report)))
 }
 
 /// The truth row nearest in time to `t`.
@@ -530,13 +541,27 @@ pub(crate) fn measure_flight(
 ) -> Result<FlightFigures, DemoError> {
     let truth = output::read_state_csv(&out.join("sitl/state.csv"))?;
     let mut rows = output::read_state_csv(&out.join("bridge/state.csv"))?;
-    let engaged_at_s = rows
+    let bridge_engaged_s = rows
         .iter()
         .find(|r| r.mode == "engaged")
         .map(|r| r.t)
         .ok_or_else(|| DemoError::Flight("the bridge never flew engaged".into()))?;
-    let origin = origin_s.unwrap_or(engaged_at_s);
     let scenario = Scenario::load("paper").map_err(|e| DemoError::Config(e.to_string()))?;
+    // The figures run on the SITL's push clock, which starts when it first flies OFFBOARD or GUIDED.
+    // On a lossy or slow link the bridge logs its first engaged step later (up to 1 s at 20 % loss),
+    // so the clock is read off the truth: the first push begins `start_s` after it.
+    let pushes_clock_s = scenario
+        .external_force
+        .pushes
+        .first()
+        .and_then(|push| {
+            let pushed = truth
+                .iter()
+                .find(|r| r.force_true().is_some_and(|f| f.norm() > 0.0))?;
+            Some(pushed.t - push.start_s)
+        })
+        .unwrap_or(bridge_engaged_s);
+    let origin = origin_s.unwrap_or(pushes_clock_s);
     // The bridge does not know the true force: take it, and the true load position, from the SITL.
     for r in &mut rows {
         if let Some(t) = truth_at(&truth, r.t) {
@@ -567,11 +592,11 @@ pub(crate) fn measure_flight(
         .collect();
     let engaged: Vec<Row> = rows
         .into_iter()
-        .filter(|r| r.t >= engaged_at_s - 2.0 && r.t <= origin + fly_s + 2.0)
+        .filter(|r| r.t >= bridge_engaged_s - 2.0 && r.t <= origin + fly_s + 2.0)
         .collect();
     crate::plots::write_all(out, &engaged).map_err(|e| DemoError::Flight(e.to_string()))?;
     Ok(FlightFigures {
-        engaged_at_s,
+        engaged_at_s: bridge_engaged_s,
         tracking_rms_m,
         holds,
     })

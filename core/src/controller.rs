@@ -246,6 +246,21 @@ impl CompliantController {
         Ok(())
     }
 
+    /// Flies with `gains` in place of the tuned ones (a gain schedule), until the next call or
+    /// [`retune`](Self::retune); the config keeps the tuned gains. Refused if any gain is not positive.
+    pub fn schedule_gains(&mut self, gains: Gains) -> Result<(), CoreError> {
+        let mut candidate = self.config;
+        candidate.gains = gains;
+        candidate.validate()?;
+        // The flight controllers keep no state of their own: rebuilding one is bumpless.
+        self.transfer = Transfer::new(
+            self.config.flight_controller.build(gains),
+            self.config.system,
+            self.config.compensation,
+        );
+        Ok(())
+    }
+
     /// Freezes (or releases) the admittance filter: a frozen filter holds the desired position's
     /// offset still, whatever the force estimate says.
     pub fn set_admittance_frozen(&mut self, frozen: bool) {
@@ -289,6 +304,56 @@ impl CompliantController {
         dt_s: f64,
         fresh_load_dt_s: Option<f64>,
     ) -> Result<StepOutput, CoreError> {
+        self.checked_step(measurement, None, reference, dt_s, fresh_load_dt_s)
+    }
+
+    /// One control step in a loop with delay ([`crate::prediction`]): the controller acts on
+    /// `predicted`, the state when this step's setpoint will act (and `reference` is for that
+    /// instant), while the force estimator balances `sampled`, the state as it was measured, with
+    /// `sampled_thrust_n`, the thrust (commanded newtons) that acted then. A prediction's error would
+    /// otherwise enter the estimate at once, and through it the thrust; the estimate lags by the
+    /// state's age instead. `fresh_load_dt_s` is as in [`Self::step_at_rate`].
+    pub fn step_ahead(
+        &mut self,
+        sampled: &Measurement,
+        sampled_thrust_n: f64,
+        predicted: &Measurement,
+        reference: &FlatReference,
+        dt_s: f64,
+        fresh_load_dt_s: Option<f64>,
+    ) -> Result<StepOutput, CoreError> {
+        check_finite("thrust at the sample", &[sampled_thrust_n])?;
+        check_finite(
+            "vehicle attitude",
+            sampled.vehicle_attitude.coords.as_slice(),
+        )?;
+        let load = Self::load_state(sampled)?;
+        self.checked_step(
+            predicted,
+            Some((sampled, &load, sampled_thrust_n)),
+            reference,
+            dt_s,
+            fresh_load_dt_s,
+        )
+    }
+
+    fn load_state(m: &Measurement) -> Result<LoadState, CoreError> {
+        LoadState::from_bodies(
+            &m.vehicle_position_ned_m,
+            &m.vehicle_velocity_ned_mps,
+            &m.load_position_ned_m,
+            &m.load_velocity_ned_mps,
+        )
+    }
+
+    fn checked_step(
+        &mut self,
+        measurement: &Measurement,
+        sampled: Option<(&Measurement, &LoadState, f64)>,
+        reference: &FlatReference,
+        dt_s: f64,
+        fresh_load_dt_s: Option<f64>,
+    ) -> Result<StepOutput, CoreError> {
         for dt in core::iter::once(dt_s).chain(fresh_load_dt_s) {
             if !(dt.is_finite() && dt > 0.0) {
                 return Err(CoreError::BadTimeStep(dt));
@@ -301,15 +366,10 @@ impl CompliantController {
         if !reference.is_finite() {
             return Err(CoreError::NonFinite("reference"));
         }
-        let load = LoadState::from_bodies(
-            &measurement.vehicle_position_ned_m,
-            &measurement.vehicle_velocity_ned_mps,
-            &measurement.load_position_ned_m,
-            &measurement.load_velocity_ned_mps,
-        )?;
+        let load = Self::load_state(measurement)?;
         // Work on a copy and commit only if the whole step succeeds.
         let mut next = self.clone();
-        let output = next.step_inner(measurement, &load, reference, dt_s, fresh_load_dt_s)?;
+        let output = next.step_inner(measurement, &load, sampled, reference, dt_s, fresh_load_dt_s)?;
         *self = next;
         Ok(output)
     }
@@ -318,23 +378,32 @@ impl CompliantController {
         &mut self,
         m: &Measurement,
         load: &LoadState,
+        sampled: Option<(&Measurement, &LoadState, f64)>,
         reference: &FlatReference,
         dt_s: f64,
         fresh_load_dt_s: Option<f64>,
     ) -> Result<StepOutput, CoreError> {
         let cfg = self.config;
-        let body_z = m.vehicle_attitude * E3;
-        let thrust_command_vector = body_z * self.advance_thrust_belief(dt_s);
-        // What the rotors make of the command: its identified scale (1 until identified).
-        let thrust_believed_n = thrust_command_vector.norm() * self.identification.thrust_scale();
+        let commanded_n = self.advance_thrust_belief(dt_s);
+        // What the rotors make of a command: its identified scale (1 until identified).
+        let scale = self.identification.thrust_scale();
+        let thrust_believed_n = commanded_n * scale;
+        // The estimator (and the identification) balance one instant: the state and the thrust
+        // vector acting then.
+        let (estimated, estimated_load, estimated_thrust_n) = match sampled {
+            Some((state, load, commanded_then_n)) => (state, load, commanded_then_n * scale),
+            None => (m, load, thrust_believed_n),
+        };
+        let body_z = estimated.vehicle_attitude * E3;
+        let thrust_command_vector = body_z * (estimated_thrust_n / scale);
 
         // The estimate of every force the model misses, made with the identified mass...
         let force_estimate = match (cfg.mode, fresh_load_dt_s) {
             (Mode::Transferred, Some(sample_dt_s)) => Some(self.estimator.update(
                 &EstimatorInput {
-                    load,
-                    vehicle_velocity_ned_mps: &m.vehicle_velocity_ned_mps,
-                    thrust_vector_ned_n: &(body_z * thrust_believed_n),
+                    load: estimated_load,
+                    vehicle_velocity_ned_mps: &estimated.vehicle_velocity_ned_mps,
+                    thrust_vector_ned_n: &(body_z * estimated_thrust_n),
                 },
                 sample_dt_s,
             )),
@@ -356,8 +425,9 @@ impl CompliantController {
                         force_estimate_ned_n: &f,
                         admittance_offset_m: &(desired.position_ned_m - reference.position_ned_m),
                         admittance_frozen: self.admittance_frozen,
-                        cable_ned_m: &(m.load_position_ned_m - m.vehicle_position_ned_m),
-                        vehicle_velocity_ned_mps: &m.vehicle_velocity_ned_mps,
+                        cable_ned_m: &(estimated.load_position_ned_m
+                            - estimated.vehicle_position_ned_m),
+                        vehicle_velocity_ned_mps: &estimated.vehicle_velocity_ned_mps,
                         thrust_command_vector_ned_n: &thrust_command_vector,
                     },
                     fresh_load_dt_s.unwrap_or(dt_s),

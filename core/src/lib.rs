@@ -35,6 +35,7 @@ pub mod jet;
 pub mod load_identification;
 pub mod math;
 pub mod model;
+pub mod prediction;
 pub mod setpoint;
 pub mod smooth_move;
 pub mod thrust;

@@ -11,6 +11,7 @@
 use crate::flat::FlatReference;
 use crate::jet::{smooth_step, Jet};
 use crate::Vec3;
+use num_traits::Float;
 use serde::{Deserialize, Serialize};
 
 /// Instants at which a candidate duration's speed and acceleration are checked.
@@ -115,7 +116,7 @@ impl TargetFollower {
         let distance = displacement.norm();
         // A smooth step alone peaks at 630/256 of its mean speed, and at 9.37 |d| / T^2 of acceleration.
         let alone = (distance * 2.461 / self.limits.max_speed_mps)
-            .max((distance * 9.372 / self.limits.max_acceleration_mps2).sqrt());
+            .max(Float::sqrt(distance * 9.372 / self.limits.max_acceleration_mps2));
         let mut duration = alone.max(MIN_DURATION_S);
         let mut best: Option<(f64, f64)> = None;
         while duration <= MAX_DURATION_S {

@@ -1,6 +1,7 @@
 //! `config/px4.toml`, `config/ardupilot.toml`: the bridge's links, identity, failsafes and thrust model.
 
 use serde::{Deserialize, Serialize};
+use slungload_core::prediction::PredictionConfig;
 use slungload_core::thrust::ThrustCurve;
 use std::path::{Path, PathBuf};
 use thiserror::Error;
@@ -245,6 +246,10 @@ pub struct BridgeConfig {
     /// MAVLink 2 signing (none: no key, nothing signed, unsigned commands taken).
     #[serde(default)]
     pub signing: Option<Signing>,
+    /// Forward prediction over the loop's delay, and the gain schedule on it (absent: the defaults
+    /// of [`PredictionConfig`], prediction on).
+    #[serde(default)]
+    pub prediction: PredictionConfig,
 }
 
 /// A config that cannot be used.
@@ -348,6 +353,9 @@ impl BridgeConfig {
         if let Some(signing) = &c.signing {
             signing.key().map_err(err)?;
         }
+        if !c.prediction.is_valid() {
+            return Err(err("prediction: horizons and delays must be non-negative, the attitude time constant positive, delay_smoothing in (0, 1], the schedule's scale positive and min_ratio in (0, 1]".into()));
+        }
         Ok(c)
     }
 }
@@ -393,5 +401,19 @@ mod tests {
         assert!(error(signed("passphrase = \"\"")).contains("signing"));
         assert!(error(signed("key_hex = \"abc\"")).contains("64 hex"));
         assert!(BridgeConfig::parse(&signed("passphrase = \"x\""), "test").is_ok());
+    }
+
+    #[test]
+    fn prediction_is_on_by_default_and_its_bad_values_are_refused() {
+        let px4 = BridgeConfig::built_in(false);
+        assert_eq!(px4.prediction, PredictionConfig::default());
+        assert!(px4.prediction.enabled);
+        // An older config without the section (the last in the file) gets the defaults.
+        let without = &PX4[..PX4.find("\n[prediction]").unwrap()];
+        let old = BridgeConfig::parse(without, "old").unwrap();
+        assert_eq!(old.prediction, PredictionConfig::default());
+        let bad = PX4.replace("actuation_delay_s = 0.005", "actuation_delay_s = -0.1");
+        let e = BridgeConfig::parse(&bad, "bad").unwrap_err().to_string();
+        assert!(e.contains("prediction"), "{e}");
     }
 }

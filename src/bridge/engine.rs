@@ -13,9 +13,10 @@ use mavlink::{MavHeader, Message};
 use serde::Serialize;
 use slungload_core::flat::FlatReference;
 use slungload_core::model::{CableMap, LoadState};
+use slungload_core::prediction::DelayCompensation;
 use slungload_core::setpoint::AttitudeSetpoint;
 use slungload_core::smooth_move::{MotionLimits, TargetFollower};
-use slungload_core::{CompliantController, Quat, Vec3};
+use slungload_core::{CompliantController, CoreError, Measurement, Quat, StepOutput, Vec3};
 
 /// How often the bridge measures the autopilot's (and an own-clock tracker's) clock, wall s.
 const TIMESYNC_PERIOD_S: f64 = 0.2;
@@ -133,6 +134,10 @@ pub struct Engine {
     streams: StreamWatch,
     refused_logged: bool,
     health: LinkHealth,
+    /// The loop's delay, and the state brought forward over it.
+    delay: DelayCompensation,
+    /// The latest force estimate, for the prediction, N, NED.
+    last_force: Option<Vec3>,
 }
 
 /// Whether the requested streams come: when each last arrived (wall s), and whether the lack of
@@ -163,7 +168,12 @@ pub struct LinkHealth {
 impl Engine {
     /// An engine for `config`, flying `scenario` with `controller` (already tuned).
     pub fn new(config: BridgeConfig, scenario: Scenario, controller: CompliantController) -> Self {
+        let core = &scenario.controller;
+        let delay =
+            DelayCompensation::new(config.prediction, core.system, core.rotor_time_constant_s);
         Self {
+            delay,
+            last_force: None,
             supervisor: Supervisor::new(config.failsafe),
             scenario,
             controller,
@@ -871,18 +881,18 @@ impl Engine {
         let mut cable_plausible = true;
         let mut tension = None;
         let mut reference_position = None;
+        let mut acted_on = None;
         if let Some(m) = &measurement {
             let distance = (m.load_position_ned_m - m.vehicle_position_ned_m).norm();
             cable_plausible = (distance - params.cable_length_m).abs()
                 <= self.config.failsafe.cable_length_tolerance_m;
-            let reference = self.reference(now, m.load_position_ned_m);
-            reference_position = Some(reference.position_ned_m);
-            match self
-                .controller
-                .step_at_rate(m, &reference, dt, fresh_load_dt)
-            {
+            let (result, ahead, for_s, reference) = self.step_ahead(m, now, dt, fresh_load_dt);
+            reference_position = Some(reference);
+            acted_on = Some((ahead, for_s));
+            match result {
                 Ok(out) => {
-                    let body_z = m.vehicle_attitude * Vec3::z();
+                    self.last_force = out.force_estimate_ned_n;
+                    let body_z = ahead.vehicle_attitude * Vec3::z();
                     let force = out.force_estimate_ned_n;
                     tension = Some(
                         CableMap::new(&params, &out.load, force.as_ref())
@@ -946,8 +956,10 @@ impl Engine {
             self.last_safe = Some(setpoint);
         }
         self.send_setpoint(now, &setpoint, &mode);
-        if let (Some(m), Some(out), Some(reference)) = (&measurement, &step, &reference_position) {
-            self.log_state(now, m, out, reference, tension.unwrap_or(0.0), &mode);
+        if let (Some((m, for_s)), Some(out), Some(reference)) =
+            (&acted_on, &step, &reference_position)
+        {
+            self.log_state(*for_s, m, out, reference, tension.unwrap_or(0.0), &mode);
         }
         if self.config.engage == Engage::Auto
             && !self.auto_engage_spent
@@ -965,6 +977,49 @@ impl Engine {
                 [1.0, number, 0.0, 0.0, 0.0, 0.0, 0.0],
             );
         }
+    }
+
+    /// The core's step on measurement `m`, sampled at `sample_s`, brought forward over the loop's
+    /// delay: the state's age on the autopilot's clock (now, from the tracker) plus the actuation
+    /// delay. The reference is for the instant the setpoint will act. Returns the step, the state it
+    /// acted on, that instant, and the reference position there. With prediction off (or nothing to
+    /// predict over), the plain step on the sample.
+    fn step_ahead(
+        &mut self,
+        m: &Measurement,
+        sample_s: f64,
+        dt: f64,
+        fresh_load_dt: Option<f64>,
+    ) -> (Result<StepOutput, CoreError>, Measurement, f64, Vec3) {
+        if !self.engaged() {
+            // Passive: the autopilot flies its own mode, so no command sent is in the pipeline.
+            self.delay.reset();
+            self.last_force = None;
+        }
+        let age_s = self
+            .tracker
+            .now_s(self.wall_s)
+            .map_or(0.0, |now| now - sample_s);
+        let horizon_s = self.delay.horizon_s(age_s);
+        if horizon_s <= 0.0 {
+            let reference = self.reference(sample_s, m.load_position_ned_m);
+            let result = self
+                .controller
+                .step_at_rate(m, &reference, dt, fresh_load_dt);
+            return (result, *m, sample_s, reference.position_ned_m);
+        }
+        let ahead = self
+            .delay
+            .predict(m, sample_s, horizon_s, self.last_force.as_ref());
+        let for_s = sample_s + horizon_s;
+        let reference = self.reference(for_s, ahead.load_position_ned_m);
+        let scheduled = self.delay.gains(&self.controller.config().gains);
+        let result = self.controller.schedule_gains(scheduled).and_then(|()| {
+            let thrust_n = self.delay.sampled_thrust_n(sample_s);
+            self.controller
+                .step_ahead(m, thrust_n, &ahead, &reference, dt, fresh_load_dt)
+        });
+        (result, ahead, for_s, reference.position_ned_m)
     }
 
     /// Level at the current heading, hover thrust for vehicle and load.
@@ -998,6 +1053,11 @@ impl Engine {
         });
         self.outbox.push(message);
         self.report.setpoints_sent += 1;
+        if self.engaged() {
+            if let Some(sent_s) = self.tracker.now_s(self.wall_s) {
+                self.delay.commanded(sent_s, &sp.thrust_vector_ned_n);
+            }
+        }
         if self.config.log_dir.is_some() {
             self.logs.push(LogLine::Setpoint(SetpointRow {
                 wall_time_s: self.wall_s,

@@ -3,10 +3,13 @@
 //!
 //! - [`seeds`]: Monte Carlo over the disturbance seed, one row per run, shardable across machines;
 //! - [`merge`]: joins the shards into what one unsharded run writes;
-//! - [`mismatch`]: the model-mismatch table, before and after load identification.
+//! - [`mismatch`]: the model-mismatch table, before and after load identification;
+//! - [`faults`]: the paper flight through the SITL and the bridge on a grid of link faults, and the
+//!   latency margin with and without forward prediction.
 //!
 //! Each kind of sweep is one variant of [`SweepCommand`] and one file here.
 
+pub mod faults;
 pub mod merge;
 pub mod mismatch;
 pub mod seeds;
@@ -44,6 +47,10 @@ pub enum SweepCommand {
     /// The model-mismatch table: load mass, cable length, thrust model and attitude delay wrong in
     /// the controller's config, each flown with load identification off (before) and on (after).
     Mismatch(mismatch::MismatchArgs),
+    /// The fault matrix (loss, latency with jitter, load-tracker dropouts) through the SITL and the
+    /// bridge, and the latency margin with and without prediction; writes faults.csv, margin.csv,
+    /// faults.json and the PNGs.
+    Faults(faults::FaultsArgs),
 }
 
 /// Runs a sweep.
@@ -52,6 +59,7 @@ pub fn run(args: SweepArgs) -> Result<(), SweepError> {
         SweepCommand::Seeds(a) => seeds::run(a),
         SweepCommand::Merge(a) => merge::run(a),
         SweepCommand::Mismatch(a) => mismatch::run(a),
+        SweepCommand::Faults(a) => faults::run_command(a),
     }
 }
 
@@ -92,6 +100,9 @@ pub enum SweepError {
     /// The thread pool could not be built.
     #[error("thread pool: {0}")]
     ThreadPool(String),
+    /// The fault sweep failed.
+    #[error("faults: {0}")]
+    Faults(#[from] faults::SweepError),
 }
 
 impl SweepError {
