@@ -150,6 +150,37 @@ impl BridgeConfig {
                 "failsafe thresholds and stream rates must be positive".into()
             ));
         }
+        // The autopilot gets each rate as an interval in microseconds, a float: 1e-320 Hz would be
+        // an infinite one (found by `slungload fuzz`).
+        if ![c.vehicle_odometry_hz, c.heartbeat_hz]
+            .iter()
+            .all(|hz| STREAM_HZ.contains(hz))
+        {
+            return Err(err(format!(
+                "stream rates must be within {}..{} Hz",
+                STREAM_HZ.start(),
+                STREAM_HZ.end()
+            )));
+        }
         Ok(c)
+    }
+}
+
+/// The stream rates the bridge may request, Hz.
+const STREAM_HZ: std::ops::RangeInclusive<f64> = 0.1..=1000.0;
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn refuses_stream_rates_that_make_no_interval() {
+        for (key, bad) in [("heartbeat_hz", "1e-320"), ("vehicle_odometry_hz", "1e9")] {
+            let text = PX4.replace(&format!("{key} = 100.0"), &format!("{key} = {bad}"));
+            assert_ne!(text, PX4);
+            let e = BridgeConfig::parse(&text, "t").unwrap_err();
+            assert!(e.to_string().contains("stream rates"), "{e}");
+        }
+        assert!(BridgeConfig::parse(PX4, "t").is_ok());
     }
 }

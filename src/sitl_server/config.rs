@@ -193,6 +193,18 @@ impl SitlConfig {
         {
             return Err("thrust_curve: max_thrust_n > 0 and model_factor in 0..1".into());
         }
+        let n = &self.noise;
+        let sigmas = [
+            n.vehicle_position_m,
+            n.vehicle_velocity_mps,
+            n.attitude_rad,
+            n.load_position_m,
+            n.load_velocity_mps,
+        ];
+        // A NaN deviation panicked the vehicle's noise source (found by `slungload fuzz`).
+        if !sigmas.iter().all(|s| s.is_finite() && *s >= 0.0) {
+            return Err("noise: standard deviations must be finite and >= 0".into());
+        }
         for (name, link) in [("gcs", &self.gcs), ("offboard", &self.offboard)] {
             link.inbound
                 .validate()
@@ -269,6 +281,11 @@ mod tests {
             .unwrap_err()
             .to_string()
             .contains("speedup"));
+        let text = BUILT_IN.replace("load_velocity_mps = 0.0", "load_velocity_mps = nan");
+        assert!(SitlConfig::parse(&text, "x")
+            .unwrap_err()
+            .to_string()
+            .contains("noise"));
         let text = BUILT_IN.replace("loss = 0.0", "loss = 1.5");
         assert!(SitlConfig::parse(&text, "x")
             .unwrap_err()
