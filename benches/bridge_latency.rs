@@ -1,15 +1,16 @@
 //! Latency of the bridge on loopback: from a load-state datagram in to the SET_ATTITUDE_TARGET
 //! datagram out, p50 and p99; then the same for a minimal pymavlink relay (receive the state, send a
 //! fixed setpoint) in the same run, when pymavlink is installed. Then a 250 Hz stream held for a
-//! while, counting missed deadlines (a setpoint not back within the 4 ms period).
+//! while, counting missed deadlines (a state whose setpoint is not back within the 4 ms period),
+//! with the process's memory sampled every second and every setpoint's log row counted; then a
+//! flood at 10x the rate.
 //!
-//! `cargo bench --bench bridge_latency` (`SOAK_S=600` for the 10-minute soak; default 20 s).
+//! `cargo bench --bench bridge_latency` (`SOAK_S=600` for the 10-minute soak, default 20 s;
+//! `FLOOD_S`, default 5 s).
 
 use slungload::bridge::{self, BridgeConfig};
-use slungload::wire::{self, dialect::*, MavMessage};
-use std::net::SocketAddr;
-use std::time::{Duration, Instant};
-use tokio::net::UdpSocket;
+use slungload::loadgen::{self, SyntheticAutopilot, PERIOD};
+use std::time::Duration;
 
 fn free_port() -> u16 {
     std::net::UdpSocket::bind("127.0.0.1:0")
@@ -19,108 +20,47 @@ fn free_port() -> u16 {
         .port()
 }
 
-struct Autopilot {
-    socket: UdpSocket,
-    to: SocketAddr,
+/// Latencies of `samples` cycles against whatever listens on `port` (`stamped`: it stamps its
+/// setpoints with the state's time, as the bridge does). The autopilot's clock starts at `t_us`
+/// (it must not go back for a peer that has seen it).
+async fn measure(
+    port: u16,
+    samples: u64,
     t_us: u64,
-}
-
-impl Autopilot {
-    async fn send(&self, component: u8, m: &MavMessage) {
-        self.socket
-            .send_to(&wire::encode(&wire::header(1, component, 0), m), self.to)
-            .await
-            .unwrap();
-    }
-
-    fn odometry(&self, z: f32, load: bool) -> MavMessage {
-        MavMessage::ODOMETRY(ODOMETRY_DATA {
-            time_usec: self.t_us,
-            z,
-            q: [1.0, 0.0, 0.0, 0.0],
-            frame_id: MavFrame::MAV_FRAME_LOCAL_NED,
-            child_frame_id: if load {
-                MavFrame::MAV_FRAME_LOCAL_NED
-            } else {
-                MavFrame::MAV_FRAME_BODY_FRD
-            },
-            ..Default::default()
-        })
-    }
-
-    /// One control cycle: heartbeat and vehicle state, then the load state, timed to the setpoint.
-    async fn cycle(&mut self, buf: &mut [u8]) -> Option<Duration> {
-        self.t_us += 4_000;
-        let hb = MavMessage::HEARTBEAT(HEARTBEAT_DATA {
-            mavtype: MavType::MAV_TYPE_QUADROTOR,
-            autopilot: MavAutopilot::MAV_AUTOPILOT_PX4,
-            base_mode: MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
-                | MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED,
-            custom_mode: 6 << 16,
-            mavlink_version: 3,
-            ..Default::default()
-        });
-        self.send(1, &hb).await;
-        self.send(1, &self.odometry(-5.0, false)).await;
-        let load = self.odometry(-3.8, true);
-        let sent = Instant::now();
-        self.send(25, &load).await;
-        let deadline = sent + Duration::from_millis(4);
-        while let Ok(Ok((n, _))) =
-            tokio::time::timeout_at(deadline.into(), self.socket.recv_from(buf)).await
-        {
-            if wire::decode(&buf[..n])
-                .frames
-                .iter()
-                .any(|f| matches!(f.message, MavMessage::SET_ATTITUDE_TARGET(_)))
-            {
-                return Some(sent.elapsed());
-            }
-        }
-        None
-    }
-}
-
-fn percentile(sorted: &[Duration], p: f64) -> Duration {
-    sorted[((sorted.len() - 1) as f64 * p).round() as usize]
-}
-
-/// Latencies of `samples` cycles against whatever listens on `port`, and the cycles with no answer.
-/// The autopilot's clock starts at `t_us` (it must not go back for a peer that has seen it).
-async fn measure(port: u16, samples: usize, t_us: u64) -> (Vec<Duration>, usize, u64) {
-    let mut ap = Autopilot {
-        socket: UdpSocket::bind("127.0.0.1:0").await.unwrap(),
-        to: format!("127.0.0.1:{port}").parse().unwrap(),
-        t_us,
-    };
-    let mut buf = vec![0u8; 4096];
+    stamped: bool,
+    rss: bool,
+) -> (loadgen::RateFigures, u64) {
+    let to = format!("127.0.0.1:{port}").parse().unwrap();
+    let mut ap = SyntheticAutopilot::new(to, t_us, 4).await.unwrap();
     // Warm up: let the peer see the autopilot and settle.
-    for _ in 0..250 {
-        ap.cycle(&mut buf).await;
-    }
-    let mut latencies = Vec::with_capacity(samples);
-    let mut missed = 0;
-    let period = Duration::from_millis(4);
-    let mut next = Instant::now();
-    for _ in 0..samples {
-        match ap.cycle(&mut buf).await {
-            Some(l) => latencies.push(l),
-            None => missed += 1,
-        }
-        next += period;
-        tokio::time::sleep_until(next.into()).await;
-    }
-    latencies.sort();
-    (latencies, missed, ap.t_us)
+    ap.hold_rate(PERIOD, 250, stamped, None).await;
+    let figures = ap
+        .hold_rate(PERIOD, samples, stamped, rss.then_some(None))
+        .await;
+    (figures, ap.time_us())
 }
 
-fn report(name: &str, latencies: &[Duration], missed: usize) -> Option<Duration> {
+fn report(name: &str, figures: &loadgen::RateFigures) -> Option<Duration> {
+    let latencies = &figures.latencies;
     if latencies.is_empty() {
         println!("{name}: no answers");
         return None;
     }
-    let (p50, p99) = (percentile(latencies, 0.5), percentile(latencies, 0.99));
-    println!("{name}: {} samples, p50 {:.1} us, p99 {:.1} us, max {:.1} us, missed 4 ms deadlines {missed}", latencies.len(), p50.as_secs_f64() * 1e6, p99.as_secs_f64() * 1e6, latencies.last().unwrap().as_secs_f64() * 1e6);
+    let us = |d: Duration| d.as_secs_f64() * 1e6;
+    let (p50, p99) = (
+        loadgen::percentile(latencies, 0.5),
+        loadgen::percentile(latencies, 0.99),
+    );
+    println!(
+        "{name}: {} states, {} answered, p50 {:.1} us, p99 {:.1} us, p99.9 {:.1} us, max {:.1} us, missed 4 ms deadlines {}",
+        figures.states,
+        latencies.len(),
+        us(p50),
+        us(p99),
+        us(loadgen::percentile(latencies, 0.999)),
+        us(*latencies.last().unwrap()),
+        figures.missed
+    );
     Some(p99)
 }
 
@@ -134,7 +74,9 @@ fn main() {
         let port = free_port();
         let mut config = BridgeConfig::built_in(false);
         config.link = format!("udpin:127.0.0.1:{port}");
-        config.log_dir = None;
+        // Logs on, as deployed: the soak checks that every setpoint has its row.
+        let logs = tempfile::tempdir().unwrap();
+        config.log_dir = Some(logs.path().to_path_buf());
         config.tuning_file = None;
         // The bridge on a thread and a single-threaded runtime of its own, as `slungload bridge` runs.
         let (stop, stopped) = tokio::sync::oneshot::channel::<()>();
@@ -147,12 +89,8 @@ fn main() {
                 let _ = stopped.await;
             }))
         });
-        let (latencies, missed, t_us) = measure(port, 5000, 0).await;
-        let bridge_p99 = report(
-            "bridge (state in -> SET_ATTITUDE_TARGET out)",
-            &latencies,
-            missed,
-        );
+        let (figures, t_us) = measure(port, 5000, 0, true, false).await;
+        let bridge_p99 = report("bridge (state in -> SET_ATTITUDE_TARGET out)", &figures);
 
         // The pymavlink relay, if pymavlink is installed.
         let relay_port = free_port();
@@ -175,10 +113,10 @@ fn main() {
                     })
                     .unwrap_or(false);
                 if ready {
-                    let (latencies, missed, _) = measure(relay_port, 5000, 0).await;
+                    let (figures, _) = measure(relay_port, 5000, 0, false, false).await;
                     if let (Some(b), Some(r)) = (
                         bridge_p99,
-                        report("pymavlink relay (fixed setpoint)", &latencies, missed),
+                        report("pymavlink relay (fixed setpoint)", &figures),
                     ) {
                         println!(
                             "p99 ratio bridge / pymavlink relay: {:.3}",
@@ -193,22 +131,60 @@ fn main() {
             Err(e) => println!("pymavlink relay not run: {e}"),
         }
 
-        // The soak: a 250 Hz stream held, counting missed deadlines.
+        // The soak: a 250 Hz stream held, counting missed deadlines, with the memory sampled.
         let soak_s: f64 = std::env::var("SOAK_S")
             .ok()
             .and_then(|s| s.parse().ok())
             .unwrap_or(20.0);
-        let (latencies, missed, _) = measure(port, (soak_s * 250.0) as usize, t_us).await;
-        report(
-            &format!("bridge soak, {soak_s} s at 250 Hz"),
-            &latencies,
-            missed,
+        let (figures, t_us) = measure(port, (soak_s * 250.0) as u64, t_us, true, true).await;
+        report(&format!("bridge soak, {soak_s} s at 250 Hz"), &figures);
+        let rss = &figures.rss_kib;
+        if let (Some(first), Some(last), Some(growth)) = (
+            rss.first(),
+            rss.last(),
+            loadgen::rss_growth_kib(rss, 10.0_f64.min(soak_s / 2.0)),
+        ) {
+            let max = rss.iter().map(|(_, k)| *k).max().unwrap_or(0);
+            println!(
+                "soak RSS (this process: bridge and sender): {} KiB at start, {} KiB at {:.0} s, max {max} KiB, growth after warm-up {growth} KiB, {} samples",
+                first.1,
+                last.1,
+                last.0,
+                rss.len()
+            );
+        }
+
+        // The flood: 10x the rate, every setpoint matched to its state.
+        let flood_s: f64 = std::env::var("FLOOD_S")
+            .ok()
+            .and_then(|s| s.parse().ok())
+            .unwrap_or(5.0);
+        let to = format!("127.0.0.1:{port}").parse().unwrap();
+        let mut flood = SyntheticAutopilot::new(to, t_us + 1_000_000, 1)
+            .await
+            .unwrap();
+        let f = flood
+            .flood(2500.0, Duration::from_secs_f64(flood_s), None)
+            .await;
+        let kernel_drops = loadgen::udp_drops(port).unwrap_or(0);
+        let us = |d: Duration| d.as_secs_f64() * 1e6;
+        println!(
+            "bridge flood, {flood_s} s at 2500 Hz: {} states, {} answered, p50 {:.1} us, p99 {:.1} us, max {:.1} us, kernel drops at the bridge's socket {kernel_drops}",
+            f.states,
+            f.answered,
+            us(loadgen::percentile(&f.latencies, 0.5)),
+            us(loadgen::percentile(&f.latencies, 0.99)),
+            us(f.latencies.last().copied().unwrap_or_default())
         );
         let _ = stop.send(());
         let r = task.join().unwrap().unwrap();
+        let rows = csv::Reader::from_path(logs.path().join("setpoints.csv"))
+            .unwrap()
+            .records()
+            .count();
         println!(
-            "bridge: {} control steps, {} setpoints sent",
-            r.control_steps, r.setpoints_sent
+            "bridge: {} control steps, {} setpoints sent, {} rows in setpoints.csv, intake queue overflow {}",
+            r.control_steps, r.setpoints_sent, rows, r.queue_overflow
         );
     });
 }

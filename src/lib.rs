@@ -16,6 +16,7 @@ pub mod bridge;
 pub mod demo;
 pub mod faults;
 pub mod fuzz;
+pub mod loadgen;
 pub mod output;
 pub mod plots;
 pub mod record;

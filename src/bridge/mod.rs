@@ -17,4 +17,4 @@ pub mod tuning;
 
 pub use config::BridgeConfig;
 pub use engine::{BridgeReport, Engine, REARM_AUTO_ENGAGE};
-pub use service::{run, BridgeError};
+pub use service::{run, tuned_controller, BridgeError};

@@ -43,6 +43,9 @@ pub enum BridgeError {
     /// A log could not be written.
     #[error("log: {0}")]
     Log(String),
+    /// The controller's values cannot be served as MAVLink parameters.
+    #[error("tuning: {0}")]
+    Tuning(String),
 }
 
 /// The log queue and its writer thread (which returns the number of setpoint rows written).
@@ -50,6 +53,41 @@ type Logs = (
     std::sync::mpsc::Sender<LogLine>,
     std::thread::JoinHandle<Result<u64, String>>,
 );
+
+/// A CSV file written in whole rows: rows gather in memory and reach the file together at each
+/// flush, in one write, so that a crash (`kill -9`) can cut the file only between rows.
+struct RowFile {
+    rows: Vec<u8>,
+    header_written: bool,
+    file: std::fs::File,
+}
+
+impl RowFile {
+    fn create(path: &std::path::Path) -> std::io::Result<Self> {
+        Ok(RowFile {
+            rows: Vec::new(),
+            header_written: false,
+            file: std::fs::File::create(path)?,
+        })
+    }
+
+    fn write(&mut self, row: impl serde::Serialize) -> Result<(), String> {
+        let mut csv = csv::WriterBuilder::new()
+            .has_headers(!self.header_written)
+            .from_writer(&mut self.rows);
+        csv.serialize(row).map_err(|e| e.to_string())?;
+        csv.flush().map_err(|e| e.to_string())?;
+        self.header_written = true;
+        Ok(())
+    }
+
+    fn flush(&mut self) -> Result<(), String> {
+        use std::io::Write;
+        self.file.write_all(&self.rows).map_err(|e| e.to_string())?;
+        self.rows.clear();
+        Ok(())
+    }
+}
 
 /// Writes both CSVs on a thread of its own; nothing is dropped, and the files are flushed every
 /// [`LOG_FLUSH_S`] and at the end.
@@ -60,7 +98,7 @@ fn spawn_logs(config: &BridgeConfig) -> Result<Option<Logs>, BridgeError> {
     std::fs::create_dir_all(dir)
         .map_err(|e| BridgeError::Log(format!("{}: {e}", dir.display())))?;
     let open = |name: &str| {
-        csv::Writer::from_path(dir.join(name)).map_err(|e| BridgeError::Log(format!("{name}: {e}")))
+        RowFile::create(&dir.join(name)).map_err(|e| BridgeError::Log(format!("{name}: {e}")))
     };
     let (mut setpoints, mut states) = (open("setpoints.csv")?, open("state.csv")?);
     let (tx, rx) = std::sync::mpsc::channel::<LogLine>();
@@ -76,20 +114,20 @@ fn spawn_logs(config: &BridgeConfig) -> Result<Option<Logs>, BridgeError> {
             };
             match line {
                 Some(LogLine::Setpoint(r)) => {
-                    setpoints.serialize(r).map_err(|e| e.to_string())?;
+                    setpoints.write(r)?;
                     rows += 1;
                 }
-                Some(LogLine::State(r)) => states.serialize(*r).map_err(|e| e.to_string())?,
+                Some(LogLine::State(r)) => states.write(*r)?,
                 None => {}
             }
             if last_flush.elapsed() >= flush_every {
                 last_flush = Instant::now();
-                setpoints.flush().map_err(|e| e.to_string())?;
-                states.flush().map_err(|e| e.to_string())?;
+                setpoints.flush()?;
+                states.flush()?;
             }
         }
-        setpoints.flush().map_err(|e| e.to_string())?;
-        states.flush().map_err(|e| e.to_string())?;
+        setpoints.flush()?;
+        states.flush()?;
         Ok(rows)
     });
     Ok(Some((tx, handle)))
@@ -98,7 +136,7 @@ fn spawn_logs(config: &BridgeConfig) -> Result<Option<Logs>, BridgeError> {
 type Connection = mavlink::AsyncConnection<MavMessage>;
 
 /// The control core for `scenario`, with the values tuned in flight before, if the config keeps them.
-fn tuned_controller(
+pub fn tuned_controller(
     config: &BridgeConfig,
     scenario: &Scenario,
 ) -> Result<CompliantController, BridgeError> {
@@ -113,6 +151,7 @@ fn tuned_controller(
             }
         }
     }
+    tuning::publishable(controller.config()).map_err(BridgeError::Tuning)?;
     Ok(controller)
 }
 

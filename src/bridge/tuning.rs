@@ -88,6 +88,21 @@ pub fn to_toml(config: &ControllerConfig) -> String {
     text
 }
 
+/// Checks that every parameter can be published: PARAM_VALUE carries a 32-bit float, and a value
+/// beyond its range would reach the ground station as infinity (found by `slungload fuzz`).
+pub fn publishable(config: &ControllerConfig) -> Result<(), String> {
+    match PARAMS
+        .iter()
+        .find(|(_, get, _)| !(get(config) as f32).is_finite())
+    {
+        Some((name, get, _)) => Err(format!(
+            "{name} = {} does not fit a MAVLink parameter (32-bit float)",
+            get(config)
+        )),
+        None => Ok(()),
+    }
+}
+
 /// `config` with the values of a tuning file applied; unknown names are an error.
 pub fn apply_toml(config: &ControllerConfig, text: &str) -> Result<ControllerConfig, String> {
     let table: BTreeMap<String, f64> = toml::from_str(text).map_err(|e| e.to_string())?;
@@ -97,6 +112,7 @@ pub fn apply_toml(config: &ControllerConfig, text: &str) -> Result<ControllerCon
         c = with(&c, i, value);
     }
     c.validate().map_err(|e| e.to_string())?;
+    publishable(&c)?;
     Ok(c)
 }
 
@@ -125,5 +141,9 @@ mod tests {
             .validate()
             .is_err());
         assert!(apply_toml(&base, "SL_NOPE = 1.0").is_err());
+        assert!(publishable(&base).is_ok());
+        let huge = with(&base, index_of("SL_AXIS_P").unwrap(), 1e308);
+        assert!(huge.validate().is_ok() && publishable(&huge).is_err());
+        assert!(apply_toml(&base, "SL_AXIS_P = 1e308").is_err());
     }
 }

@@ -264,7 +264,7 @@ impl Fuzzer {
             for index in options.first..options.first + options.inputs {
                 self.run_input(options, index, &mut report);
                 report.inputs += 1;
-                if progress_every > 0 && report.inputs % progress_every == 0 {
+                if progress_every > 0 && report.inputs.is_multiple_of(progress_every) {
                     report.elapsed_s = started.elapsed().as_secs_f64();
                     progress(&report);
                 }
@@ -380,9 +380,10 @@ impl Fuzzer {
                 }
             },
             ConfigKind::Scenario => {
-                let parsed = Scenario::parse(text, "fuzz")
-                    .ok()
-                    .and_then(|s| Some((CompliantController::new(s.controller).ok()?, s)));
+                // The controller as the service builds it (checks included).
+                let parsed = Scenario::parse(text, "fuzz").ok().and_then(|s| {
+                    Some((crate::bridge::tuned_controller(&self.config, &s).ok()?, s))
+                });
                 FuzzReport::count(&mut report.configs, &outcome(parsed.is_some()));
                 let Some((controller, scenario)) = parsed else {
                     return Ok(());
@@ -421,12 +422,12 @@ impl Fuzzer {
         let own = self.config.component_id;
         let rate = *[0.0, 0.02, 0.1, 0.3, 1.0].choose(rng).expect("not empty");
         let mut count = |m: Mutation| FuzzReport::count(&mut report.mutations, m.name());
-        for i in 0..window.len() {
+        for datagram in &mut window {
             if rng.gen_bool(rate) {
                 for _ in 0..rng.gen_range(1..=3) {
                     let other = &all[rng.gen_range(0..all.len())].bytes;
                     count(mutate::mutate_datagram(
-                        &mut window[i].bytes,
+                        &mut datagram.bytes,
                         other,
                         rng,
                         own,

@@ -1,0 +1,346 @@
+//! Load for the bridge, for its benchmark and its soak, flood and durability tests: a synthetic
+//! PX4 (HEARTBEAT in OFFBOARD, armed; the vehicle's ODOMETRY) and load tracker (the load's
+//! ODOMETRY, hanging a cable length below) over loopback UDP, which times every setpoint back; and
+//! the memory of a process, sampled.
+//!
+//! A setpoint answers the load state whose time it carries: the autopilot's clock advances by a
+//! whole number of milliseconds per cycle, offset by half a millisecond, so `time_boot_ms` names the
+//! cycle exactly.
+
+use crate::wire::{self, dialect::*, MavMessage};
+use std::net::SocketAddr;
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+use tokio::net::UdpSocket;
+
+/// The bridge's normal input: one cycle of state every 4 ms (250 Hz).
+pub const PERIOD: Duration = Duration::from_millis(4);
+
+/// A synthetic autopilot and load tracker, talking to one bridge.
+pub struct SyntheticAutopilot {
+    socket: Arc<UdpSocket>,
+    bridge: SocketAddr,
+    /// The autopilot's clock, µs.
+    t_us: u64,
+    /// How far the clock advances per cycle, µs (a multiple of 1000).
+    clock_step_us: u64,
+    sequence: u8,
+    buf: Vec<u8>,
+}
+
+/// The resident memory of process `pid` (`None`: this one), KiB, from /proc (Linux).
+pub fn rss_kib(pid: Option<u32>) -> Option<u64> {
+    let path = match pid {
+        Some(pid) => format!("/proc/{pid}/status"),
+        None => "/proc/self/status".to_string(),
+    };
+    let status = std::fs::read_to_string(path).ok()?;
+    let line = status.lines().find(|l| l.starts_with("VmRSS:"))?;
+    line.split_whitespace().nth(1)?.parse().ok()
+}
+
+/// Datagrams the kernel dropped at the UDP socket bound to `port` (its receive buffer was full),
+/// from /proc/net/udp (Linux).
+pub fn udp_drops(port: u16) -> Option<u64> {
+    let table = std::fs::read_to_string("/proc/net/udp").ok()?;
+    let wanted = format!(":{port:04X}");
+    table.lines().skip(1).find_map(|line| {
+        let fields: Vec<&str> = line.split_whitespace().collect();
+        if fields.get(1)?.ends_with(&wanted) {
+            fields.last()?.parse().ok()
+        } else {
+            None
+        }
+    })
+}
+
+/// The `p` quantile (0..1) of `sorted`.
+pub fn percentile(sorted: &[Duration], p: f64) -> Duration {
+    if sorted.is_empty() {
+        return Duration::ZERO;
+    }
+    sorted[((sorted.len() - 1) as f64 * p).round() as usize]
+}
+
+impl SyntheticAutopilot {
+    /// An autopilot whose clock starts at `t_us` and advances `clock_step_ms` per cycle, sending to
+    /// `bridge` from a free loopback port.
+    pub async fn new(bridge: SocketAddr, t_us: u64, clock_step_ms: u64) -> std::io::Result<Self> {
+        Ok(SyntheticAutopilot {
+            socket: Arc::new(UdpSocket::bind("127.0.0.1:0").await?),
+            bridge,
+            t_us: t_us / 1000 * 1000 + 500,
+            clock_step_us: clock_step_ms.max(1) * 1000,
+            sequence: 0,
+            buf: vec![0u8; 65536],
+        })
+    }
+
+    /// The local UDP port it sends from (and where setpoints come back).
+    pub fn local_port(&self) -> u16 {
+        self.socket.local_addr().map_or(0, |a| a.port())
+    }
+
+    /// The autopilot's clock, µs.
+    pub fn time_us(&self) -> u64 {
+        self.t_us
+    }
+
+    async fn send(&mut self, component: u8, m: &MavMessage) -> std::io::Result<()> {
+        self.sequence = self.sequence.wrapping_add(1);
+        let bytes = wire::encode(&wire::header(1, component, self.sequence), m);
+        self.socket.send_to(&bytes, self.bridge).await.map(|_| ())
+    }
+
+    fn odometry(&self, z: f32, load: bool) -> MavMessage {
+        MavMessage::ODOMETRY(ODOMETRY_DATA {
+            time_usec: self.t_us,
+            z,
+            q: [1.0, 0.0, 0.0, 0.0],
+            frame_id: MavFrame::MAV_FRAME_LOCAL_NED,
+            child_frame_id: if load {
+                MavFrame::MAV_FRAME_LOCAL_NED
+            } else {
+                MavFrame::MAV_FRAME_BODY_FRD
+            },
+            ..Default::default()
+        })
+    }
+
+    /// One cycle: HEARTBEAT (OFFBOARD, armed), the vehicle's state, then the load's. Returns the
+    /// `time_boot_ms` the setpoint answering it will carry.
+    pub async fn send_cycle(&mut self) -> std::io::Result<u32> {
+        self.t_us += self.clock_step_us;
+        let hb = MavMessage::HEARTBEAT(HEARTBEAT_DATA {
+            mavtype: MavType::MAV_TYPE_QUADROTOR,
+            autopilot: MavAutopilot::MAV_AUTOPILOT_PX4,
+            base_mode: MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+                | MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED,
+            custom_mode: 6 << 16,
+            mavlink_version: 3,
+            ..Default::default()
+        });
+        self.send(1, &hb).await?;
+        self.send(1, &self.odometry(-5.0, false)).await?;
+        // The paper's cable is 1.2 m.
+        self.send(25, &self.odometry(-3.8, true)).await?;
+        Ok((self.t_us / 1000) as u32)
+    }
+
+    /// Waits until `deadline` for the SET_ATTITUDE_TARGET answering `key` (`None`: any, for a peer
+    /// that does not stamp its setpoints); others are skipped. Returns when it came.
+    pub async fn answer(&mut self, key: Option<u32>, deadline: Instant) -> Option<Instant> {
+        while let Ok(Ok((n, _))) =
+            tokio::time::timeout_at(deadline.into(), self.socket.recv_from(&mut self.buf)).await
+        {
+            let now = Instant::now();
+            let answered = wire::decode(&self.buf[..n]).frames.iter().any(|f| {
+                matches!(&f.message, MavMessage::SET_ATTITUDE_TARGET(sp)
+                    if key.is_none_or(|k| sp.time_boot_ms == k))
+            });
+            if answered {
+                return Some(now);
+            }
+        }
+        None
+    }
+
+    /// Cycles until a setpoint comes back (the bridge is up), for at most `limit`.
+    pub async fn wait_for_bridge(&mut self, limit: Duration) -> bool {
+        let give_up = Instant::now() + limit;
+        while Instant::now() < give_up {
+            if self.send_cycle().await.is_err() {
+                tokio::time::sleep(Duration::from_millis(50)).await;
+                continue;
+            }
+            if self
+                .answer(None, Instant::now() + Duration::from_millis(50))
+                .await
+                .is_some()
+            {
+                return true;
+            }
+        }
+        false
+    }
+
+    /// `cycles` cycles, one per `period`: each waits for its own setpoint until the next is due.
+    /// `stamped`: the peer stamps setpoints with the state's time (the bridge does; a relay may
+    /// not). `rss_of`: whose memory to sample every second (`Some(None)`: this process).
+    pub async fn hold_rate(
+        &mut self,
+        period: Duration,
+        cycles: u64,
+        stamped: bool,
+        rss_of: Option<Option<u32>>,
+    ) -> RateFigures {
+        let mut figures = RateFigures {
+            latencies: Vec::with_capacity(cycles as usize),
+            ..Default::default()
+        };
+        let started = Instant::now();
+        let mut next_rss = started;
+        let mut next = started;
+        for _ in 0..cycles {
+            if let Some(pid) = rss_of {
+                if Instant::now() >= next_rss {
+                    next_rss += Duration::from_secs(1);
+                    if let Some(kib) = rss_kib(pid) {
+                        figures.rss_kib.push((started.elapsed().as_secs_f64(), kib));
+                    }
+                }
+            }
+            next += period;
+            figures.states += 1;
+            let sent = Instant::now();
+            match self.send_cycle().await {
+                Ok(key) => match self.answer(stamped.then_some(key), sent + period).await {
+                    Some(at) => {
+                        // The timer may wake a little late: what came after the period missed it.
+                        figures.missed += u64::from(at - sent > period);
+                        figures.latencies.push(at - sent);
+                    }
+                    None => figures.missed += 1,
+                },
+                Err(_) => figures.missed += 1,
+            }
+            tokio::time::sleep_until(next.into()).await;
+        }
+        figures.latencies.sort();
+        figures
+    }
+
+    /// A flood: cycles at `rate_hz` (10x the normal 250 Hz, say) for `duration`, sent on a timer
+    /// without waiting for answers, while another task collects the setpoints. Every setpoint is
+    /// matched to the state it answers. `rss_of`: whose memory to sample every second.
+    pub async fn flood(
+        &mut self,
+        rate_hz: f64,
+        duration: Duration,
+        rss_of: Option<Option<u32>>,
+    ) -> FloodFigures {
+        let answers = Arc::new(Mutex::new(Vec::<(u32, Instant)>::new()));
+        let collector = {
+            let (socket, answers) = (self.socket.clone(), answers.clone());
+            tokio::spawn(async move {
+                let mut buf = vec![0u8; 65536];
+                while let Ok((n, _)) = socket.recv_from(&mut buf).await {
+                    let now = Instant::now();
+                    for f in wire::decode(&buf[..n]).frames {
+                        if let MavMessage::SET_ATTITUDE_TARGET(sp) = f.message {
+                            answers
+                                .lock()
+                                .expect("not poisoned")
+                                .push((sp.time_boot_ms, now));
+                        }
+                    }
+                }
+            })
+        };
+        let mut sent: Vec<(u32, Instant)> = Vec::new();
+        let mut rss = Vec::new();
+        let started = Instant::now();
+        let mut next_rss = started;
+        let mut ticker = tokio::time::interval(Duration::from_millis(1));
+        while started.elapsed() < duration {
+            ticker.tick().await;
+            let due = (started.elapsed().as_secs_f64() * rate_hz) as usize;
+            while sent.len() < due {
+                match self.send_cycle().await {
+                    Ok(key) => sent.push((key, Instant::now())),
+                    Err(_) => break, // the socket's buffer is full: this is a flood
+                }
+            }
+            if let Some(pid) = rss_of {
+                if Instant::now() >= next_rss {
+                    next_rss += Duration::from_secs(1);
+                    if let Some(kib) = rss_kib(pid) {
+                        rss.push((started.elapsed().as_secs_f64(), kib));
+                    }
+                }
+            }
+        }
+        // Let the last answers come, then match.
+        tokio::time::sleep(Duration::from_millis(200)).await;
+        collector.abort();
+        let answers = std::mem::take(&mut *answers.lock().expect("not poisoned"));
+        // Each state is answered once: the first setpoint with its time.
+        let mut sent_at: std::collections::HashMap<u32, Instant> = sent.iter().copied().collect();
+        let mut latencies: Vec<Duration> = answers
+            .iter()
+            .filter_map(|(key, at)| Some(*at - sent_at.remove(key)?))
+            .collect();
+        latencies.sort();
+        FloodFigures {
+            states: sent.len() as u64,
+            answered: latencies.len() as u64,
+            unmatched: answers.len() as u64 - latencies.len() as u64,
+            latencies,
+            elapsed: started.elapsed(),
+            rss_kib: rss,
+        }
+    }
+}
+
+/// What a fixed-rate stream measured.
+#[derive(Debug, Clone, Default)]
+pub struct RateFigures {
+    /// Cycles of state sent.
+    pub states: u64,
+    /// Latency from the load state out to its setpoint back, of those answered, sorted.
+    pub latencies: Vec<Duration>,
+    /// States whose setpoint did not come back within one period (4 ms at 250 Hz): missed
+    /// deadlines.
+    pub missed: u64,
+    /// Resident memory, (s since the start, KiB), every second.
+    pub rss_kib: Vec<(f64, u64)>,
+}
+
+/// What a flood measured.
+#[derive(Debug, Clone, Default)]
+pub struct FloodFigures {
+    /// Cycles of state sent.
+    pub states: u64,
+    /// Setpoints matched to their state.
+    pub answered: u64,
+    /// Setpoints that matched no state sent, or one already answered: the bridge's watchdog
+    /// holds, when a lost or late load state left a gap.
+    pub unmatched: u64,
+    /// Their latencies, sorted.
+    pub latencies: Vec<Duration>,
+    /// How long it ran.
+    pub elapsed: Duration,
+    /// Resident memory, (s since the start, KiB), every second.
+    pub rss_kib: Vec<(f64, u64)>,
+}
+
+/// How much the memory grew after the warm-up: the largest sample after `warmup_s` minus the first
+/// sample at or after it, KiB.
+pub fn rss_growth_kib(samples: &[(f64, u64)], warmup_s: f64) -> Option<i64> {
+    let after: Vec<u64> = samples
+        .iter()
+        .filter(|(t, _)| *t >= warmup_s)
+        .map(|(_, kib)| *kib)
+        .collect();
+    Some(*after.iter().max()? as i64 - *after.first()? as i64)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn reads_this_process_memory_and_growth() {
+        assert!(rss_kib(None).is_some_and(|kib| kib > 100));
+        let samples = [(0.0, 100), (1.0, 500), (2.0, 520), (3.0, 510)];
+        assert_eq!(rss_growth_kib(&samples, 1.0), Some(20));
+        assert_eq!(rss_growth_kib(&samples, 9.0), None);
+    }
+
+    #[test]
+    fn finds_the_drops_of_a_bound_port() {
+        let socket = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
+        let port = socket.local_addr().unwrap().port();
+        assert_eq!(udp_drops(port), Some(0));
+    }
+}
