@@ -494,6 +494,33 @@ impl Fuzzer {
         window
     }
 
+    /// Raw bytes as a sequence of datagrams, for a coverage-guided fuzzer (cargo-fuzz): each is a
+    /// byte of milliseconds since the last, a byte of length, and that many bytes.
+    pub fn datagrams_of(mut data: &[u8]) -> Vec<corpus::Datagram> {
+        let mut out = Vec::new();
+        let mut wall_us = 0u32;
+        while let [gap_ms, len, rest @ ..] = data {
+            let n = usize::from(*len).min(rest.len());
+            wall_us = wall_us.saturating_add(u32::from(*gap_ms) * 1000);
+            out.push(corpus::Datagram {
+                wall_us,
+                bytes: rest[..n].to_vec(),
+            });
+            data = &rest[n..];
+        }
+        out
+    }
+
+    /// Feeds `datagrams` to a fresh engine with the built-in configs and checks what it sends.
+    pub fn check(&self, datagrams: &[corpus::Datagram]) -> Result<(), oracle::Violation> {
+        let engine = Engine::new(
+            self.config.clone(),
+            self.scenario.clone(),
+            self.controller.clone(),
+        );
+        self.fly(engine, datagrams, &mut FuzzReport::default())
+    }
+
     /// Feeds `datagrams` to `engine` as the service would, checking everything it sends.
     fn fly(
         &self,
