@@ -93,6 +93,23 @@ fn the_same_seed_replays_the_same_inputs() {
 }
 
 #[test]
+fn whole_recorded_flights_pass_and_raw_bytes_split_for_libfuzzer() {
+    let recordings = corpus::load_dir(&corpus_dir()).unwrap();
+    let fuzzer = Fuzzer::new(recordings.clone()).unwrap();
+    for r in &recordings {
+        assert!(fuzzer.check(&r.datagrams).is_ok(), "{}", r.name);
+    }
+    // cargo-fuzz's bytes: a gap in ms, a length, the datagram; a short tail is cut.
+    let d = Fuzzer::datagrams_of(&[5, 2, 0xAA, 0xBB, 1, 9, 0xCC]);
+    assert_eq!(d.len(), 2);
+    assert_eq!(
+        (d[0].wall_us, d[0].bytes.as_slice()),
+        (5000, &[0xAA, 0xBB][..])
+    );
+    assert_eq!((d[1].wall_us, d[1].bytes.as_slice()), (6000, &[0xCC][..]));
+}
+
+#[test]
 fn the_corpus_is_small_and_real() {
     let recordings = corpus::load_dir(&corpus_dir()).unwrap();
     let bytes: usize = recordings
