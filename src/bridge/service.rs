@@ -275,3 +275,42 @@ pub async fn run(
     tracing::info!(?report, "bridge stopped");
     Ok(report)
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_row_file_holds_only_whole_rows_and_one_header() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("t.csv");
+        let mut f = RowFile::create(&path).unwrap();
+        #[derive(serde::Serialize)]
+        struct R {
+            a: f64,
+            mode: &'static str,
+        }
+        for i in 0..1000 {
+            f.write(R {
+                a: i as f64 / 7.0,
+                mode: "hold: load state stale",
+            })
+            .unwrap();
+            if i == 500 {
+                // Nothing reaches the file between flushes.
+                assert_eq!(std::fs::metadata(&path).unwrap().len(), 0);
+                f.flush().unwrap();
+                let text = std::fs::read_to_string(&path).unwrap();
+                assert!(text.ends_with('\n') && text.lines().count() == 502);
+            }
+        }
+        f.flush().unwrap();
+        let text = std::fs::read_to_string(&path).unwrap();
+        assert!(text.ends_with('\n'));
+        assert_eq!(text.lines().filter(|l| l.starts_with("a,")).count(), 1);
+        assert_eq!(
+            csv::Reader::from_path(&path).unwrap().records().count(),
+            1000
+        );
+    }
+}
