@@ -174,10 +174,11 @@ impl SyntheticAutopilot {
         stamped: bool,
         rss_of: Option<Option<u32>>,
     ) -> RateFigures {
-        let mut figures = RateFigures {
-            latencies: Vec::with_capacity(cycles as usize),
-            ..Default::default()
-        };
+        let mut figures = RateFigures::default();
+        // Written through now, so that the memory sampled during the run does not grow by this
+        // buffer's pages as it fills (16 bytes a cycle: 2.4 MB in 10 minutes).
+        let mut latencies = vec![Duration::MAX; cycles as usize];
+        let mut answered = 0;
         let started = Instant::now();
         let mut next_rss = started;
         let mut next = started;
@@ -198,7 +199,8 @@ impl SyntheticAutopilot {
                     Some(at) => {
                         // The timer may wake a little late: what came after the period missed it.
                         figures.missed += u64::from(at - sent > period);
-                        figures.latencies.push(at - sent);
+                        latencies[answered] = at - sent;
+                        answered += 1;
                     }
                     None => figures.missed += 1,
                 },
@@ -206,7 +208,9 @@ impl SyntheticAutopilot {
             }
             tokio::time::sleep_until(next.into()).await;
         }
-        figures.latencies.sort();
+        latencies.truncate(answered);
+        latencies.sort();
+        figures.latencies = latencies;
         figures
     }
 

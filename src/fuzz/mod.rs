@@ -32,7 +32,6 @@ use std::cell::RefCell;
 use std::collections::BTreeMap;
 use std::panic::AssertUnwindSafe;
 use std::path::PathBuf;
-use std::sync::Arc;
 use std::time::Instant;
 
 const PX4_TOML: &str = include_str!("../../config/px4.toml");
@@ -184,8 +183,29 @@ struct Case {
 }
 
 thread_local! {
-    /// While this thread runs inputs, a panic's message lands here instead of on stderr.
+    /// While this thread runs an input, a panic's message lands here instead of on stderr.
     static CAUGHT: RefCell<Option<Option<String>>> = const { RefCell::new(None) };
+}
+
+/// Installs, once per process, a panic hook that keeps the message of a panic in an input (for the
+/// report) and passes every other panic to the hook that was there before.
+fn catch_panics_quietly() {
+    static INSTALLED: std::sync::Once = std::sync::Once::new();
+    INSTALLED.call_once(|| {
+        let previous = std::panic::take_hook();
+        std::panic::set_hook(Box::new(move |info| {
+            let caught = CAUGHT.with(|c| match c.borrow_mut().as_mut() {
+                Some(slot) => {
+                    *slot = Some(info.to_string());
+                    true
+                }
+                None => false,
+            });
+            if !caught {
+                previous(info);
+            }
+        }));
+    });
 }
 
 /// The fuzzer: the corpus and the unmutated setup.
@@ -241,24 +261,7 @@ impl Fuzzer {
             ..Default::default()
         };
         let started = Instant::now();
-        let previous: Arc<dyn Fn(&std::panic::PanicHookInfo<'_>) + Sync + Send> =
-            Arc::from(std::panic::take_hook());
-        let forward = previous.clone();
-        std::panic::set_hook(Box::new(move |info| {
-            let caught = CAUGHT.with(|c| {
-                let mut c = c.borrow_mut();
-                match c.as_mut() {
-                    Some(slot) => {
-                        *slot = Some(info.to_string());
-                        true
-                    }
-                    None => false,
-                }
-            });
-            if !caught {
-                forward(info);
-            }
-        }));
+        catch_panics_quietly();
         // The engine warns on much of what it is fed; here that is the point, not news.
         tracing::subscriber::with_default(tracing::subscriber::NoSubscriber::default(), || {
             for index in options.first..options.first + options.inputs {
@@ -270,8 +273,6 @@ impl Fuzzer {
                 }
             }
         });
-        let _ = std::panic::take_hook();
-        std::panic::set_hook(Box::new(move |info| previous(info)));
         report.elapsed_s = started.elapsed().as_secs_f64();
         report
     }
@@ -284,7 +285,7 @@ impl Fuzzer {
         let outcome = std::panic::catch_unwind(AssertUnwindSafe(|| {
             self.build_and_run(&mut rng, &mut case, report)
         }));
-        let panic = CAUGHT.with(|c| c.borrow_mut().take()).flatten();
+        let panic = CAUGHT.with(|c| c.borrow_mut().take()).flatten(); // and stop catching
         let finding = match outcome {
             Ok(Ok(())) => None,
             Ok(Err(violation)) => Some(match violation {
