@@ -356,9 +356,24 @@ impl BridgeConfig {
         if !c.prediction.is_valid() {
             return Err(err("prediction: horizons and delays must be non-negative, the attitude time constant positive, delay_smoothing in (0, 1], the schedule's scale positive and min_ratio in (0, 1]".into()));
         }
+        // The autopilot gets each rate as an interval in microseconds, a float: 1e-320 Hz would be
+        // an infinite one (found by `slungload fuzz`).
+        if ![c.vehicle_odometry_hz, c.heartbeat_hz]
+            .iter()
+            .all(|hz| STREAM_HZ.contains(hz))
+        {
+            return Err(err(format!(
+                "stream rates must be within {}..{} Hz",
+                STREAM_HZ.start(),
+                STREAM_HZ.end()
+            )));
+        }
         Ok(c)
     }
 }
+
+/// The stream rates the bridge may request, Hz.
+const STREAM_HZ: std::ops::RangeInclusive<f64> = 0.1..=1000.0;
 
 #[cfg(test)]
 mod tests {
@@ -415,5 +430,16 @@ mod tests {
         let bad = PX4.replace("actuation_delay_s = 0.005", "actuation_delay_s = -0.1");
         let e = BridgeConfig::parse(&bad, "bad").unwrap_err().to_string();
         assert!(e.contains("prediction"), "{e}");
+    }
+
+    #[test]
+    fn refuses_stream_rates_that_make_no_interval() {
+        for (key, bad) in [("heartbeat_hz", "1e-320"), ("vehicle_odometry_hz", "1e9")] {
+            let text = PX4.replace(&format!("{key} = 100.0"), &format!("{key} = {bad}"));
+            assert_ne!(text, PX4);
+            let e = BridgeConfig::parse(&text, "t").unwrap_err();
+            assert!(e.to_string().contains("stream rates"), "{e}");
+        }
+        assert!(BridgeConfig::parse(PX4, "t").is_ok());
     }
 }
