@@ -28,6 +28,19 @@ pub struct SyntheticAutopilot {
     buf: Vec<u8>,
 }
 
+/// The HEARTBEAT of a PX4 armed in OFFBOARD: what a fake autopilot sends to engage the bridge.
+pub fn px4_offboard_heartbeat() -> MavMessage {
+    MavMessage::HEARTBEAT(HEARTBEAT_DATA {
+        mavtype: MavType::MAV_TYPE_QUADROTOR,
+        autopilot: MavAutopilot::MAV_AUTOPILOT_PX4,
+        base_mode: MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+            | MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED,
+        custom_mode: 6 << 16,
+        mavlink_version: 3,
+        ..Default::default()
+    })
+}
+
 /// The resident memory of process `pid` (`None`: this one), KiB, from /proc (Linux).
 pub fn rss_kib(pid: Option<u32>) -> Option<u64> {
     let path = match pid {
@@ -111,16 +124,7 @@ impl SyntheticAutopilot {
     /// `time_boot_ms` the setpoint answering it will carry.
     pub async fn send_cycle(&mut self) -> std::io::Result<u32> {
         self.t_us += self.clock_step_us;
-        let hb = MavMessage::HEARTBEAT(HEARTBEAT_DATA {
-            mavtype: MavType::MAV_TYPE_QUADROTOR,
-            autopilot: MavAutopilot::MAV_AUTOPILOT_PX4,
-            base_mode: MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
-                | MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED,
-            custom_mode: 6 << 16,
-            mavlink_version: 3,
-            ..Default::default()
-        });
-        self.send(1, &hb).await?;
+        self.send(1, &px4_offboard_heartbeat()).await?;
         self.send(1, &self.odometry(-5.0, false)).await?;
         // The paper's cable is 1.2 m.
         self.send(25, &self.odometry(-3.8, true)).await?;

@@ -215,15 +215,7 @@ async fn bad_frames_and_nan_states_never_make_a_bad_setpoint() {
     let send = |system: u8, component: u8, m: MavMessage| {
         wire::encode(&wire::header(system, component, 0), &m)
     };
-    let heartbeat = MavMessage::HEARTBEAT(HEARTBEAT_DATA {
-        mavtype: MavType::MAV_TYPE_QUADROTOR,
-        autopilot: MavAutopilot::MAV_AUTOPILOT_PX4,
-        base_mode: MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
-            | MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED,
-        custom_mode: 6 << 16,
-        mavlink_version: 3,
-        ..Default::default()
-    });
+    let heartbeat = slungload::loadgen::px4_offboard_heartbeat();
     let odometry = |t_us: u64, z: f32, component: u8| {
         MavMessage::ODOMETRY(ODOMETRY_DATA {
             time_usec: t_us,

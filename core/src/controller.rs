@@ -369,7 +369,14 @@ impl CompliantController {
         let load = Self::load_state(measurement)?;
         // Work on a copy and commit only if the whole step succeeds.
         let mut next = self.clone();
-        let output = next.step_inner(measurement, &load, sampled, reference, dt_s, fresh_load_dt_s)?;
+        let output = next.step_inner(
+            measurement,
+            &load,
+            sampled,
+            reference,
+            dt_s,
+            fresh_load_dt_s,
+        )?;
         *self = next;
         Ok(output)
     }

@@ -115,8 +115,9 @@ impl TargetFollower {
         let displacement = target_ned_m - self.target_ned_m;
         let distance = displacement.norm();
         // A smooth step alone peaks at 630/256 of its mean speed, and at 9.37 |d| / T^2 of acceleration.
-        let alone = (distance * 2.461 / self.limits.max_speed_mps)
-            .max(Float::sqrt(distance * 9.372 / self.limits.max_acceleration_mps2));
+        let alone = (distance * 2.461 / self.limits.max_speed_mps).max(Float::sqrt(
+            distance * 9.372 / self.limits.max_acceleration_mps2,
+        ));
         let mut duration = alone.max(MIN_DURATION_S);
         let mut best: Option<(f64, f64)> = None;
         while duration <= MAX_DURATION_S {

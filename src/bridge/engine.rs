@@ -1149,18 +1149,7 @@ mod tests {
             for k in 0..steps {
                 self.t_s += 0.01;
                 if k % 10 == 0 {
-                    self.frame(
-                        1,
-                        MavMessage::HEARTBEAT(HEARTBEAT_DATA {
-                            mavtype: MavType::MAV_TYPE_QUADROTOR,
-                            autopilot: MavAutopilot::MAV_AUTOPILOT_PX4,
-                            base_mode: MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
-                                | MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED,
-                            custom_mode: 6 << 16,
-                            mavlink_version: 3,
-                            ..Default::default()
-                        }),
-                    );
+                    self.frame(1, crate::loadgen::px4_offboard_heartbeat());
                 }
                 let odometry = |z: f32, child| {
                     MavMessage::ODOMETRY(ODOMETRY_DATA {
