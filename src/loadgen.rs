@@ -121,14 +121,17 @@ impl SyntheticAutopilot {
     }
 
     /// One cycle: HEARTBEAT (OFFBOARD, armed), the vehicle's state, then the load's. Returns the
-    /// `time_boot_ms` the setpoint answering it will carry.
-    pub async fn send_cycle(&mut self) -> std::io::Result<u32> {
+    /// `time_boot_ms` the setpoint answering it will carry, and when the load's state was sent (the
+    /// latency is measured from it: the setpoint answers the load's state, and the two datagrams
+    /// before it would add the peer's wake-ups for them).
+    pub async fn send_cycle(&mut self) -> std::io::Result<(u32, Instant)> {
         self.t_us += self.clock_step_us;
         self.send(1, &px4_offboard_heartbeat()).await?;
         self.send(1, &self.odometry(-5.0, false)).await?;
         // The paper's cable is 1.2 m.
+        let load_sent = Instant::now();
         self.send(25, &self.odometry(-3.8, true)).await?;
-        Ok((self.t_us / 1000) as u32)
+        Ok(((self.t_us / 1000) as u32, load_sent))
     }
 
     /// Waits until `deadline` for the SET_ATTITUDE_TARGET answering `key` (`None`: any, for a peer
@@ -197,9 +200,12 @@ impl SyntheticAutopilot {
             }
             next += period;
             figures.states += 1;
-            let sent = Instant::now();
+            let cycle_start = Instant::now();
             match self.send_cycle().await {
-                Ok(key) => match self.answer(stamped.then_some(key), sent + period).await {
+                Ok((key, sent)) => match self
+                    .answer(stamped.then_some(key), cycle_start + period)
+                    .await
+                {
                     Some(at) => {
                         // The timer may wake a little late: what came after the period missed it.
                         figures.missed += u64::from(at - sent > period);
@@ -255,7 +261,7 @@ impl SyntheticAutopilot {
             let due = (started.elapsed().as_secs_f64() * rate_hz) as usize;
             while sent.len() < due {
                 match self.send_cycle().await {
-                    Ok(key) => sent.push((key, Instant::now())),
+                    Ok((key, at)) => sent.push((key, at)),
                     Err(_) => break, // the socket's buffer is full: this is a flood
                 }
             }

@@ -273,7 +273,7 @@ async fn kill_9_loses_at_most_the_last_second_and_the_logs_parse() {
     let mut answered_at: Vec<Instant> = Vec::new();
     while started.elapsed() < Duration::from_secs(3) {
         let sent = Instant::now();
-        let key = ap.send_cycle().await.unwrap();
+        let (key, _) = ap.send_cycle().await.unwrap();
         if let Some(at) = ap.answer(Some(key), sent + PERIOD).await {
             answered_at.push(at);
         }
