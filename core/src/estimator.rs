@@ -125,14 +125,8 @@ impl ForceEstimator {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::model::STANDARD_GRAVITY;
 
-    const P: SystemParams = SystemParams {
-        vehicle_mass_kg: 2.0,
-        load_mass_kg: 1.0,
-        cable_length_m: 1.2,
-        gravity_mps2: STANDARD_GRAVITY,
-    };
+    use crate::model::tests::PAPER as P;
 
     /// A free body of total mass pushed by a constant force: the estimate converges to it at rate k_I.
     #[test]

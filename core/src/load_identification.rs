@@ -467,15 +467,9 @@ impl LoadIdentification {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::model::STANDARD_GRAVITY;
     use proptest::prelude::*;
 
-    const P: SystemParams = SystemParams {
-        vehicle_mass_kg: 2.0,
-        load_mass_kg: 1.0,
-        cable_length_m: 1.2,
-        gravity_mps2: STANDARD_GRAVITY,
-    };
+    use crate::model::tests::PAPER as P;
     const DT: f64 = 0.01;
 
     /// One step in a still hover: vehicle at rest, thrust and cable vertical.

@@ -112,15 +112,8 @@ impl<C: FlightController> Transfer<C> {
 mod tests {
     use super::*;
     use crate::flight_controller::{FlightControllerKind, Gains};
-    use crate::model::STANDARD_GRAVITY;
+    use crate::model::tests::PAPER as P;
     use crate::E3;
-
-    const P: SystemParams = SystemParams {
-        vehicle_mass_kg: 2.0,
-        load_mass_kg: 1.0,
-        cable_length_m: 1.2,
-        gravity_mps2: STANDARD_GRAVITY,
-    };
     const GAINS: Gains = Gains {
         position: [1.0; 3],
         velocity: [1.5; 3],
