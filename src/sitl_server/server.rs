@@ -335,6 +335,14 @@ pub async fn run(
             _ = tick.tick(), if !behind => {}
         }
     }
+    // What the peers sent before they were told to stop is already in the sockets' buffers; take
+    // it, so the report counts every datagram a peer sent while the SITL ran.
+    for (index, socket) in sockets.iter().enumerate() {
+        let buffer = &mut buffers[index];
+        while let Ok((n, from)) = socket.try_recv_from(buffer) {
+            sitl.receive(index, from, &buffer[..n]);
+        }
+    }
     let mut report = counters.report();
     report.sim_time_s = sitl.vehicle.time_s();
     report.wall_time_s = started.elapsed().as_secs_f64();
