@@ -5,8 +5,9 @@
 //! the new one, and the reference is the sum of the moves under way. A new target in mid-move adds a
 //! move that starts at rest, so the sum stays continuous to snap; it never needs to know how the
 //! reference was moving. Each move's duration is the shortest, on a geometric grid, that keeps the
-//! sum's speed and acceleration within the limits at [`CHECK_POINTS`] instants (so within about
-//! 1 % everywhere).
+//! sum's speed and acceleration within the limits at instants at most 1/[`CHECKS_PER_MOVE`] of the
+//! shortest move under way apart (a peak is never narrower than a move), within 0.5 %
+//! ([`LIMIT_TOLERANCE`]), so within 1 % everywhere.
 
 use crate::flat::FlatReference;
 use crate::jet::{smooth_step, Jet};
@@ -14,10 +15,19 @@ use crate::Vec3;
 use num_traits::Float;
 use serde::{Deserialize, Serialize};
 
-/// Instants at which a candidate duration's speed and acceleration are checked.
-const CHECK_POINTS: usize = 128;
+/// A candidate duration's speed and acceleration are checked at least this often per the shortest
+/// move's duration, and at least [`MIN_CHECK_POINTS`] times in all.
+const CHECKS_PER_MOVE: f64 = 64.0;
+const MIN_CHECK_POINTS: usize = 128;
+/// At most this many instants per check (a long span with a short move still under way).
+const MAX_CHECK_POINTS: usize = 16_384;
 /// The duration grows by this factor until the limits hold.
 const DURATION_GROWTH: f64 = 1.1;
+/// How far over a limit a sum of moves may go, as a ratio. A move that starts while another is at
+/// its limit (decelerating at full acceleration, say) adds a little to it however long it is made:
+/// a smooth step's acceleration grows from 0 as `t^3`, but it does grow. So the limits hold within
+/// this, and the new move stays of finite length.
+const LIMIT_TOLERANCE: f64 = 1.005;
 /// The shortest move, s.
 const MIN_DURATION_S: f64 = 0.2;
 /// The longest tried, s.
@@ -130,7 +140,7 @@ impl TargetFollower {
             if best.is_none_or(|(r, _)| ratio < r) {
                 best = Some((ratio, duration));
             }
-            if ratio <= 1.0 {
+            if ratio <= LIMIT_TOLERANCE {
                 break;
             }
             duration *= DURATION_GROWTH;
@@ -160,9 +170,18 @@ impl TargetFollower {
         if span <= 0.0 {
             return 0.0;
         }
-        (0..=CHECK_POINTS)
+        let shortest = self
+            .moves
+            .iter()
+            .flatten()
+            .filter(|m| m.end_s() > from_s)
+            .map(|m| m.duration_s)
+            .fold(f64::INFINITY, f64::min);
+        let points = (Float::ceil(CHECKS_PER_MOVE * span / shortest) as usize)
+            .clamp(MIN_CHECK_POINTS, MAX_CHECK_POINTS);
+        (0..=points)
             .map(|i| {
-                let r = self.sample(from_s + span * i as f64 / CHECK_POINTS as f64);
+                let r = self.sample(from_s + span * i as f64 / points as f64);
                 (r.velocity_ned_mps.norm() / self.limits.max_speed_mps)
                     .max(r.acceleration_ned_mps2.norm() / self.limits.max_acceleration_mps2)
             })
