@@ -106,7 +106,8 @@ async fn the_bridge_flies_the_paper_scenario_on_the_ardupilot_firmware() {
 }
 
 /// The companion is lost in GUIDED: after GUID_TIMEOUT (3 s) the firmware levels the vehicle and
-/// holds its height, in GUIDED, until the pilot lands.
+/// holds its height, in GUIDED, until the pilot lands. Until then it flies the last setpoint, so
+/// the height drifts some first; the two are bounded apart.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn when_the_bridge_stops_the_firmware_levels_and_holds_height() {
     let firmware = match firmware::resolve(None) {
@@ -130,7 +131,10 @@ async fn when_the_bridge_stops_the_firmware_levels_and_holds_height() {
     let lost = s.companion_lost.unwrap();
     eprintln!("companion lost: {lost:?}");
     assert!(lost.stayed_in_guided, "{lost:?}");
-    assert!(lost.height_change_m < 1.0, "{lost:?}");
+    // Before it levels, the firmware flies the last setpoint for GUID_TIMEOUT: 1 m in 3 s is a
+    // thrust 2 % off hover, which the load's swing at that instant can ask for.
+    assert!(lost.drift_before_level_m < 2.0, "{lost:?}");
+    assert!(lost.height_change_after_level_m < 0.5, "{lost:?}");
     assert!(lost.tilt_after_deg < 5.0, "{lost:?}");
     // The bridge stopped streaming, so it never saw the LAND: no disengagement.
     assert_eq!(s.bridge.disengagements, 0);

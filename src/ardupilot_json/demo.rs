@@ -58,8 +58,12 @@ pub enum Ending {
 pub struct CompanionLost {
     /// When the bridge stopped (firmware clock), s.
     pub stopped_at_s: f64,
-    /// Largest height change over the 8 s after, m.
-    pub height_change_m: f64,
+    /// Largest height change before the firmware levels (the first 3.5 s: GUID_TIMEOUT, in which
+    /// it still flies the last setpoint, whose thrust was for the load's state then), m.
+    pub drift_before_level_m: f64,
+    /// Largest height change after it levelled (from 4 s to 8 s, against the height at 4 s): its
+    /// height hold, m.
+    pub height_change_after_level_m: f64,
     /// Whether it stayed armed in GUIDED throughout.
     pub stayed_in_guided: bool,
     /// The vehicle's tilt 8 s after, from the ground truth, deg.
@@ -243,13 +247,19 @@ pub async fn run(options: FirmwareDemoOptions) -> Result<FirmwareDemoSummary, De
                         let _ = stop.send(());
                     }
                     let (stopped_at_s, height) = (pilot.time_ms as f64 * 1e-3, pilot.altitude_m);
-                    let (mut change, mut guided) = (0.0f32, true);
-                    for _ in 0..16 {
+                    let (mut drift, mut hold, mut guided) = (0.0f32, 0.0f32, true);
+                    let mut levelled_height = height;
+                    for half_second in 1..=16 {
                         pilot.wait_sim(0.5, wall(0.5)).await?;
-                        change = change.max((pilot.altitude_m - height).abs());
+                        let h = pilot.altitude_m;
+                        match half_second {
+                            ..=7 => drift = drift.max((h - height).abs()),
+                            8 => levelled_height = h,
+                            _ => hold = hold.max((h - levelled_height).abs()),
+                        }
                         guided &= pilot.armed && pilot.custom_mode == GUIDED as u32;
                     }
-                    Some((stopped_at_s, f64::from(change), guided))
+                    Some((stopped_at_s, f64::from(drift), f64::from(hold), guided))
                 }
             };
             tracing::info!("pilot: LAND (the bridge goes passive)");
@@ -300,7 +310,12 @@ pub async fn run(options: FirmwareDemoOptions) -> Result<FirmwareDemoSummary, De
         }
     };
     let companion_lost = match lost {
-        Some((stopped_at_s, height_change_m, stayed_in_guided)) => {
+        Some((
+            stopped_at_s,
+            drift_before_level_m,
+            height_change_after_level_m,
+            stayed_in_guided,
+        )) => {
             let truth = crate::output::read_state_csv(&options.out.join("sitl/state.csv"))?;
             let after = stopped_at_s - clock_offset_s + 8.0;
             let row = truth
@@ -311,7 +326,8 @@ pub async fn run(options: FirmwareDemoOptions) -> Result<FirmwareDemoSummary, De
                 (row.attitude() * slungload_sitl::Vec3::z()).angle(&slungload_sitl::Vec3::z());
             Some(CompanionLost {
                 stopped_at_s,
-                height_change_m,
+                drift_before_level_m,
+                height_change_after_level_m,
                 stayed_in_guided,
                 tilt_after_deg: tilt.to_degrees(),
             })
