@@ -37,6 +37,7 @@ fn fly_bare(kind: FlightControllerKind) -> f64 {
     };
     let body = Body {
         mass_kg: p.vehicle_mass_kg,
+        feedback_mass_kg: p.vehicle_mass_kg,
         gravity_mps2: p.gravity_mps2,
     };
     let mut controller = kind.build(VEHICLE_GAINS);

@@ -33,19 +33,26 @@ fn a_heavier_load_than_configured_meets_every_figure_with_identification() {
     assert!((m - 1.3).abs() < 0.01, "identified {m} kg of 1.3");
 }
 
-/// A 30 % lighter load is identified as well, and then flies as a correctly configured 0.7-kg load
-/// does: estimation and compliance hold; the tracking RMS (about 0.063 m, over the 0.05 m of #2)
-/// is the default gains' with a lighter load, not the mismatch's, so it is compared with that.
+/// A 30 % lighter load is identified as well, and meets every figure: the position loop keeps the
+/// stiffness (N/m) and damping (N s/m) its gains were tuned with for the configured load, so a
+/// force the estimator has not caught up with moves the lighter load no further. It then flies as a
+/// correctly configured 0.7-kg load does whose gains were scaled to that same stiffness.
 #[test]
-fn a_lighter_load_than_configured_flies_as_if_configured_right() {
+fn a_lighter_load_than_configured_meets_every_figure_with_the_tuned_stiffness() {
     let after = case(Mismatch::LoadMass(0.7), true);
+    assert!(after.meets_bounds(), "{after:?}");
     assert_estimation_and_compliance(&after);
     let m = after.calm.load_mass_hat_kg.unwrap();
     assert!((m - 0.7).abs() < 0.01, "identified {m} kg of 0.7");
 
     let mut configured = Scenario::load("paper").unwrap();
+    let tuned_mass = configured.controller.system.load_mass_kg;
     configured.plant.load_mass_kg = 0.7;
     configured.controller.system.load_mass_kg = 0.7;
+    let same_stiffness = tuned_mass / 0.7;
+    let gains = &mut configured.controller.gains;
+    gains.position = gains.position.map(|k| k * same_stiffness);
+    gains.velocity = gains.velocity.map(|k| k * same_stiffness);
     let right =
         slungload::sweep::mismatch::fly_case(&configured, Mismatch::None, false, 1).unwrap();
     for (a, b) in [
@@ -57,10 +64,9 @@ fn a_lighter_load_than_configured_flies_as_if_configured_right() {
     ] {
         assert!(
             (a - b).abs() < 0.05 * b,
-            "identified {a} m vs configured right {b} m"
+            "identified {a} m vs configured right at the same stiffness {b} m"
         );
     }
-    assert!(after.disturbed.tracking_rms_m <= 0.10);
 }
 
 #[test]

@@ -236,9 +236,10 @@ impl CompliantController {
         }
         self.transfer = Transfer::new(
             config.flight_controller.build(config.gains),
-            self.identification.params(),
+            config.system,
             config.compensation,
         );
+        self.transfer.set_params(self.identification.params());
         self.estimator
             .set_gain(Vec3::from(config.estimator.gain_per_s));
         self.admittance.set_params(config.admittance);
@@ -258,6 +259,8 @@ impl CompliantController {
             self.config.system,
             self.config.compensation,
         );
+        // What the identification learnt stays in use.
+        self.transfer.set_params(self.identification.params());
         Ok(())
     }
 

@@ -22,8 +22,14 @@ pub struct AxisCommand {
 /// The body a controller flies: its mass and the gravity it hangs in.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Body {
-    /// Mass, kg.
+    /// Mass, kg: what the weight, the reference's acceleration and the known force are scaled by.
     pub mass_kg: f64,
+    /// The mass the position and velocity gains were tuned for, kg: the feedback force is
+    /// `feedback_mass_kg (k_p e + k_v e')`, so the loop keeps its tuned stiffness (N/m) and damping
+    /// (N s/m) when the mass in use is an identified one that differs. A force the estimator has
+    /// not caught up with yet (the release of a push) then moves a light load no further than the
+    /// tuned one. Equal to `mass_kg` for a body whose mass is known.
+    pub feedback_mass_kg: f64,
     /// Gravity, m/s^2.
     pub gravity_mps2: f64,
 }
@@ -69,7 +75,7 @@ impl Gains {
         let ev = state.velocity_ned_mps - reference.velocity_ned_mps;
         let pd = -Vec3::from(self.position).component_mul(&ep)
             - Vec3::from(self.velocity).component_mul(&ev);
-        let force_d = (pd + reference.acceleration_ned_mps2) * body.mass_kg;
+        let force_d = pd * body.feedback_mass_kg + reference.acceleration_ned_mps2 * body.mass_kg;
         E3 * (body.mass_kg * body.gravity_mps2) - force_d + known_force_ned_n
     }
 }
@@ -229,6 +235,7 @@ mod tests {
     fn fly(mut controller: impl FlightController, force: Vec3, known: Vec3) -> f64 {
         let body = Body {
             mass_kg: 1.5,
+            feedback_mass_kg: 1.5,
             gravity_mps2: 9.81,
         };
         let reference = HoverThenCircle {

@@ -30,6 +30,8 @@ pub struct Transfer<C> {
     /// The flight controller being transferred, with the load's gains `K_2`.
     pub flight_controller: C,
     params: SystemParams,
+    /// The load mass the gains were tuned for (see [`Body::feedback_mass_kg`]).
+    tuned_load_mass_kg: f64,
     compensation: ForceCompensation,
 }
 
@@ -45,7 +47,7 @@ pub struct TransferOutput {
 }
 
 impl<C: FlightController> Transfer<C> {
-    /// Transfers `flight_controller` to the load of `params`.
+    /// Transfers `flight_controller`, whose gains were tuned for the load of `params`, to that load.
     pub fn new(
         flight_controller: C,
         params: SystemParams,
@@ -54,11 +56,13 @@ impl<C: FlightController> Transfer<C> {
         Self {
             flight_controller,
             params,
+            tuned_load_mass_kg: params.load_mass_kg,
             compensation,
         }
     }
 
-    /// New masses and length (an identified load mass).
+    /// New masses and length (an identified load mass); the gains keep the stiffness they were
+    /// tuned with.
     pub fn set_params(&mut self, params: SystemParams) {
         self.params = params;
     }
@@ -76,6 +80,7 @@ impl<C: FlightController> Transfer<C> {
         let p = &self.params;
         let body = Body {
             mass_kg: p.load_mass_kg,
+            feedback_mass_kg: self.tuned_load_mass_kg,
             gravity_mps2: p.gravity_mps2,
         };
         let reduced = ReducedState {
@@ -142,6 +147,43 @@ mod tests {
                 (out.thrust_vector_ned_n - E3 * weight).norm() < 1e-9,
                 "{kind:?}: {}",
                 out.thrust_vector_ned_n
+            );
+        }
+    }
+
+    /// With an identified load mass that differs from the configured one, the weight is the
+    /// identified load's, and the feedback force for a position error keeps the stiffness the
+    /// gains were tuned with (the configured mass times `k_p`).
+    #[test]
+    fn an_identified_mass_keeps_the_tuned_stiffness_and_its_own_weight() {
+        for (kind, _) in FlightControllerKind::ALL {
+            let mut t = Transfer::new(kind.build(GAINS), P, ForceCompensation::Full);
+            let identified = SystemParams {
+                load_mass_kg: 0.7 * P.load_mass_kg,
+                ..P
+            };
+            t.set_params(identified);
+            let error_north_m = 0.1;
+            let load = LoadState {
+                position_ned_m: Vec3::new(error_north_m, 0.0, 0.0),
+                velocity_ned_mps: Vec3::zeros(),
+                cable_dir_ned: E3,
+                cable_rate_ned_radps: Vec3::zeros(),
+            };
+            let out = t.step(
+                &load,
+                &FlatReference::hold(Vec3::zeros(), 0.0),
+                Some(&Vec3::zeros()),
+                &Vec3::zeros(),
+            );
+            // The desired axis leans by the feedback force against the weight (both controllers
+            // point it along their desired T r_d).
+            let axis = out.cable_dir_desired_ned;
+            let stiffness_n = GAINS.position[0] * P.load_mass_kg * error_north_m;
+            let weight_n = identified.load_mass_kg * identified.gravity_mps2;
+            assert!(
+                (axis.x / axis.z - stiffness_n / weight_n).abs() < 1e-9,
+                "{kind:?}: axis {axis:?}, want {stiffness_n} N north against {weight_n} N down"
             );
         }
     }

@@ -46,7 +46,7 @@ pub enum Mismatch {
 }
 
 /// The cases of the table: load mass +-30 %, cable length +-20 %, thrust +-15 %, attitude delay.
-pub const CASES: [Mismatch; 11] = [
+pub const CASES: [Mismatch; 12] = [
     Mismatch::None,
     Mismatch::LoadMass(0.7),
     Mismatch::LoadMass(1.3),
@@ -57,6 +57,7 @@ pub const CASES: [Mismatch; 11] = [
     Mismatch::AttitudeDelay(0.01),
     Mismatch::AttitudeDelay(0.015),
     Mismatch::AttitudeDelay(0.02),
+    Mismatch::AttitudeDelay(0.03),
     Mismatch::AttitudeDelay(0.04),
 ];
 
