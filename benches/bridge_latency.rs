@@ -1,15 +1,18 @@
 //! Latency of the bridge on loopback: from a load-state datagram in to the SET_ATTITUDE_TARGET
 //! datagram out, p50 and p99; then the same for a minimal pymavlink relay (receive the state, send a
-//! fixed setpoint) in the same run, when pymavlink is installed. Then a 250 Hz stream held for a
-//! while, counting missed deadlines (a state whose setpoint is not back within the 4 ms period),
-//! with the process's memory sampled every second and every setpoint's log row counted; then a
-//! flood at 10x the rate.
+//! fixed setpoint, stamped with the state's time as the bridge stamps its own) in the same run, when
+//! pymavlink is installed, and for the floor of this machine, a blocking Rust echo. The harness is a
+//! blocking socket on a thread (`loadgen`), so that it adds one wake-up of its own, the same to all.
+//! Then a 250 Hz stream held for a while, counting missed deadlines (a state whose setpoint is not
+//! back within the 4 ms period), with the process's memory sampled every second and every
+//! setpoint's log row counted; then a flood at 10x the rate.
 //!
 //! `cargo bench --bench bridge_latency` (`SOAK_S=600` for the 10-minute soak, default 20 s;
 //! `FLOOD_S`, default 5 s).
 
 use slungload::bridge::{self, BridgeConfig};
 use slungload::loadgen::{self, SyntheticAutopilot, PERIOD};
+use slungload::wire::{self, dialect::*, MavMessage};
 use std::time::Duration;
 
 fn free_port() -> u16 {
@@ -20,24 +23,44 @@ fn free_port() -> u16 {
         .port()
 }
 
-/// Latencies of `samples` cycles against whatever listens on `port` (`stamped`: it stamps its
-/// setpoints with the state's time, as the bridge does). The autopilot's clock starts at `t_us`
-/// (it must not go back for a peer that has seen it).
-async fn measure(
-    port: u16,
-    samples: u64,
-    t_us: u64,
-    stamped: bool,
-    rss: bool,
-) -> (loadgen::RateFigures, u64) {
+/// Latencies of `samples` cycles against whatever listens on `port`, which stamps its setpoints
+/// with the state's time as the bridge does. The autopilot's clock starts at `t_us` (it must not go
+/// back for a peer that has seen it).
+fn measure(port: u16, samples: u64, t_us: u64, rss: bool) -> (loadgen::RateFigures, u64) {
     let to = format!("127.0.0.1:{port}").parse().unwrap();
-    let mut ap = SyntheticAutopilot::new(to, t_us, 4).await.unwrap();
+    let mut ap = SyntheticAutopilot::new(to, t_us, 4).unwrap();
     // Warm up: let the peer see the autopilot and settle.
-    ap.hold_rate(PERIOD, 250, stamped, None).await;
-    let figures = ap
-        .hold_rate(PERIOD, samples, stamped, rss.then_some(None))
-        .await;
+    ap.hold_rate(PERIOD, 250, true, None);
+    let figures = ap.hold_rate(PERIOD, samples, true, rss.then_some(None));
     (figures, ap.time_us())
+}
+
+/// The floor: the least any companion can do on this machine, in Rust, with a blocking socket on a
+/// thread of its own: receive, decode, answer each load state with a fixed setpoint stamped with
+/// its time. What it measures is the machine's wake-ups and loopback, not a controller.
+fn spawn_floor_echo() -> u16 {
+    let socket = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
+    let port = socket.local_addr().unwrap().port();
+    std::thread::spawn(move || {
+        let mut buf = vec![0u8; 65536];
+        while let Ok((n, from)) = socket.recv_from(&mut buf) {
+            for frame in wire::decode(&buf[..n]).frames {
+                if let (MavMessage::ODOMETRY(state), 25) =
+                    (&frame.message, frame.header.component_id)
+                {
+                    let setpoint = MavMessage::SET_ATTITUDE_TARGET(SET_ATTITUDE_TARGET_DATA {
+                        time_boot_ms: (state.time_usec / 1000) as u32,
+                        q: [1.0, 0.0, 0.0, 0.0],
+                        thrust: 0.49,
+                        ..Default::default()
+                    });
+                    let _ =
+                        socket.send_to(&wire::encode(&wire::header(1, 191, 0), &setpoint), from);
+                }
+            }
+        }
+    });
+    port
 }
 
 fn report(name: &str, figures: &loadgen::RateFigures) -> Option<Duration> {
@@ -64,23 +87,26 @@ fn report(name: &str, figures: &loadgen::RateFigures) -> Option<Duration> {
     Some(p99)
 }
 
-fn main() {
-    let runtime = tokio::runtime::Builder::new_multi_thread()
-        .worker_threads(2)
-        .enable_all()
-        .build()
-        .unwrap();
-    runtime.block_on(async {
+/// A bridge on a thread and a single-threaded runtime of its own, as `slungload bridge` runs it,
+/// with its logs on (as deployed: the soak checks that every setpoint has its row).
+struct BenchBridge {
+    port: u16,
+    stop: tokio::sync::oneshot::Sender<()>,
+    thread: std::thread::JoinHandle<Result<bridge::BridgeReport, bridge::BridgeError>>,
+    logs: tempfile::TempDir,
+}
+
+impl BenchBridge {
+    fn start(busy_poll: bool) -> BenchBridge {
         let port = free_port();
         let mut config = BridgeConfig::built_in(false);
         config.link = format!("udpin:127.0.0.1:{port}");
-        // Logs on, as deployed: the soak checks that every setpoint has its row.
         let logs = tempfile::tempdir().unwrap();
         config.log_dir = Some(logs.path().to_path_buf());
         config.tuning_file = None;
-        // The bridge on a thread and a single-threaded runtime of its own, as `slungload bridge` runs.
+        config.busy_poll = busy_poll;
         let (stop, stopped) = tokio::sync::oneshot::channel::<()>();
-        let task = std::thread::spawn(move || {
+        let thread = std::thread::spawn(move || {
             let rt = tokio::runtime::Builder::new_current_thread()
                 .enable_all()
                 .build()
@@ -89,102 +115,128 @@ fn main() {
                 let _ = stopped.await;
             }))
         });
-        let (figures, t_us) = measure(port, 5000, 0, true, false).await;
-        let bridge_p99 = report("bridge (state in -> SET_ATTITUDE_TARGET out)", &figures);
-
-        // The pymavlink relay, if pymavlink is installed.
-        let relay_port = free_port();
-        let script = concat!(env!("CARGO_MANIFEST_DIR"), "/benches/pymavlink_relay.py");
-        match std::process::Command::new("python3")
-            .arg(script)
-            .arg(relay_port.to_string())
-            .stdout(std::process::Stdio::piped())
-            .spawn()
-        {
-            Ok(mut child) => {
-                let mut line = String::new();
-                let ready = child
-                    .stdout
-                    .take()
-                    .map(|out| {
-                        std::io::BufRead::read_line(&mut std::io::BufReader::new(out), &mut line)
-                            .is_ok()
-                            && line.starts_with("ready")
-                    })
-                    .unwrap_or(false);
-                if ready {
-                    let (figures, _) = measure(relay_port, 5000, 0, false, false).await;
-                    if let (Some(b), Some(r)) = (
-                        bridge_p99,
-                        report("pymavlink relay (fixed setpoint)", &figures),
-                    ) {
-                        println!(
-                            "p99 ratio bridge / pymavlink relay: {:.3}",
-                            b.as_secs_f64() / r.as_secs_f64()
-                        );
-                    }
-                } else {
-                    println!("pymavlink relay did not start (is pymavlink installed?)");
-                }
-                let _ = child.kill();
-            }
-            Err(e) => println!("pymavlink relay not run: {e}"),
+        BenchBridge {
+            port,
+            stop,
+            thread,
+            logs,
         }
+    }
 
-        // The soak: a 250 Hz stream held, counting missed deadlines, with the memory sampled.
-        let soak_s: f64 = std::env::var("SOAK_S")
-            .ok()
-            .and_then(|s| s.parse().ok())
-            .unwrap_or(20.0);
-        let (figures, t_us) = measure(port, (soak_s * 250.0) as u64, t_us, true, true).await;
-        report(&format!("bridge soak, {soak_s} s at 250 Hz"), &figures);
-        let rss = &figures.rss_kib;
-        if let (Some(first), Some(last), Some(growth)) = (
-            rss.first(),
-            rss.last(),
-            loadgen::rss_growth_kib(rss, 10.0_f64.min(soak_s / 2.0)),
-        ) {
-            let max = rss.iter().map(|(_, k)| *k).max().unwrap_or(0);
-            println!(
-                "soak RSS (this process: bridge and sender): {} KiB at start, {} KiB at {:.0} s, max {max} KiB, growth after warm-up {growth} KiB, {} samples",
-                first.1,
-                last.1,
-                last.0,
-                rss.len()
-            );
-        }
-
-        // The flood: 10x the rate, every setpoint matched to its state.
-        let flood_s: f64 = std::env::var("FLOOD_S")
-            .ok()
-            .and_then(|s| s.parse().ok())
-            .unwrap_or(5.0);
-        let to = format!("127.0.0.1:{port}").parse().unwrap();
-        let mut flood = SyntheticAutopilot::new(to, t_us + 1_000_000, 1)
-            .await
-            .unwrap();
-        let f = flood
-            .flood(2500.0, Duration::from_secs_f64(flood_s), None)
-            .await;
-        let kernel_drops = loadgen::udp_drops(port).unwrap_or(0);
-        let us = |d: Duration| d.as_secs_f64() * 1e6;
-        println!(
-            "bridge flood, {flood_s} s at 2500 Hz: {} states, {} answered, p50 {:.1} us, p99 {:.1} us, max {:.1} us, kernel drops at the bridge's socket {kernel_drops}",
-            f.states,
-            f.answered,
-            us(loadgen::percentile(&f.latencies, 0.5)),
-            us(loadgen::percentile(&f.latencies, 0.99)),
-            us(f.latencies.last().copied().unwrap_or_default())
-        );
-        let _ = stop.send(());
-        let r = task.join().unwrap().unwrap();
-        let rows = csv::Reader::from_path(logs.path().join("setpoints.csv"))
+    fn stop(self) -> (bridge::BridgeReport, usize, tempfile::TempDir) {
+        let _ = self.stop.send(());
+        let report = self.thread.join().unwrap().unwrap();
+        let rows = csv::Reader::from_path(self.logs.path().join("setpoints.csv"))
             .unwrap()
             .records()
             .count();
+        (report, rows, self.logs)
+    }
+}
+
+fn main() {
+    let bridge = BenchBridge::start(false);
+    let port = bridge.port;
+    let samples = 5000;
+    let (figures, t_us) = measure(port, samples, 0, false);
+    let bridge_p99 = report("bridge (state in -> SET_ATTITUDE_TARGET out)", &figures);
+    let busy = BenchBridge::start(true);
+    let (busy_figures, _) = measure(busy.port, samples, 0, false);
+    let busy_p99 = report("bridge with busy_poll = true", &busy_figures);
+    busy.stop();
+    let (floor, _) = measure(spawn_floor_echo(), samples, 0, false);
+    let floor_p99 = report("floor: blocking Rust echo (fixed setpoint)", &floor);
+
+    // The pymavlink relay, if pymavlink is installed.
+    let relay_port = free_port();
+    let script = concat!(env!("CARGO_MANIFEST_DIR"), "/benches/pymavlink_relay.py");
+    match std::process::Command::new("python3")
+        .arg(script)
+        .arg(relay_port.to_string())
+        .stdout(std::process::Stdio::piped())
+        .spawn()
+    {
+        Ok(mut child) => {
+            let mut line = String::new();
+            let ready = child
+                .stdout
+                .take()
+                .map(|out| {
+                    std::io::BufRead::read_line(&mut std::io::BufReader::new(out), &mut line)
+                        .is_ok()
+                        && line.starts_with("ready")
+                })
+                .unwrap_or(false);
+            if ready {
+                let (figures, _) = measure(relay_port, samples, 0, false);
+                if let Some(relay_p99) = report("pymavlink relay (fixed setpoint)", &figures) {
+                    for (name, p99) in [
+                        ("bridge", bridge_p99),
+                        ("bridge, busy_poll", busy_p99),
+                        ("floor", floor_p99),
+                    ] {
+                        if let Some(p99) = p99 {
+                            println!(
+                                "p99 ratio {name} / pymavlink relay: {:.3}",
+                                p99.as_secs_f64() / relay_p99.as_secs_f64()
+                            );
+                        }
+                    }
+                }
+            } else {
+                println!("pymavlink relay did not start (is pymavlink installed?)");
+            }
+            let _ = child.kill();
+        }
+        Err(e) => println!("pymavlink relay not run: {e}"),
+    }
+
+    // The soak: a 250 Hz stream held, counting missed deadlines, with the memory sampled.
+    let soak_s: f64 = std::env::var("SOAK_S")
+        .ok()
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(20.0);
+    let (figures, t_us) = measure(port, (soak_s * 250.0) as u64, t_us, true);
+    report(&format!("bridge soak, {soak_s} s at 250 Hz"), &figures);
+    let rss = &figures.rss_kib;
+    if let (Some(first), Some(last), Some(growth)) = (
+        rss.first(),
+        rss.last(),
+        loadgen::rss_growth_kib(rss, 10.0_f64.min(soak_s / 2.0)),
+    ) {
+        let max = rss.iter().map(|(_, k)| *k).max().unwrap_or(0);
         println!(
-            "bridge: {} control steps, {} setpoints sent, {} rows in setpoints.csv, intake queue overflow {}",
-            r.control_steps, r.setpoints_sent, rows, r.queue_overflow
+            "soak RSS (this process: bridge and sender): {} KiB at start, {} KiB at {:.0} s, max {max} KiB, growth after warm-up {growth} KiB, {} samples",
+            first.1,
+            last.1,
+            last.0,
+            rss.len()
         );
-    });
+    }
+
+    // The flood: 10x the rate, every setpoint matched to its state.
+    let flood_s: f64 = std::env::var("FLOOD_S")
+        .ok()
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(5.0);
+    let to = format!("127.0.0.1:{port}").parse().unwrap();
+    let mut flood = SyntheticAutopilot::new(to, t_us + 1_000_000, 1).unwrap();
+    let f = flood
+        .flood(2500.0, Duration::from_secs_f64(flood_s), None)
+        .unwrap();
+    let kernel_drops = loadgen::udp_drops(port).unwrap_or(0);
+    let us = |d: Duration| d.as_secs_f64() * 1e6;
+    println!(
+        "bridge flood, {flood_s} s at 2500 Hz: {} states, {} answered, p50 {:.1} us, p99 {:.1} us, max {:.1} us, kernel drops at the bridge's socket {kernel_drops}",
+        f.states,
+        f.answered,
+        us(loadgen::percentile(&f.latencies, 0.5)),
+        us(loadgen::percentile(&f.latencies, 0.99)),
+        us(f.latencies.last().copied().unwrap_or_default())
+    );
+    let (r, rows, _logs) = bridge.stop();
+    println!(
+        "bridge: {} control steps, {} setpoints sent, {} rows in setpoints.csv, intake queue overflow {}",
+        r.control_steps, r.setpoints_sent, rows, r.queue_overflow
+    );
 }

@@ -1,7 +1,8 @@
 #!/usr/bin/env python3
 """The baseline for benches/bridge_latency.rs: a minimal pymavlink relay. It listens on udpin PORT,
-and answers every load ODOMETRY (component 25) with a fixed SET_ATTITUDE_TARGET, as the smallest
-possible companion would."""
+and answers every load ODOMETRY (component 25) with a fixed SET_ATTITUDE_TARGET, stamped as the
+bridge stamps its own (time_boot_ms: the state's time in ms), so that each answer is matched to the
+state it answers, as the bridge's are."""
 import sys
 
 from pymavlink import mavutil
@@ -13,4 +14,5 @@ while True:
     msg = link.recv_match(type="ODOMETRY", blocking=True)
     if msg is None or msg.get_srcComponent() != 25:
         continue
-    link.mav.set_attitude_target_send(0, 1, 1, 7, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, 0.49)
+    stamp_ms = (msg.time_usec // 1000) & 0xFFFFFFFF
+    link.mav.set_attitude_target_send(stamp_ms, 1, 1, 7, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, 0.49)

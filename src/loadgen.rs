@@ -8,17 +8,17 @@
 //! cycle exactly.
 
 use crate::wire::{self, dialect::*, MavMessage};
-use std::net::SocketAddr;
-use std::sync::{Arc, Mutex};
+use std::net::{SocketAddr, UdpSocket};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
 use std::time::{Duration, Instant};
-use tokio::net::UdpSocket;
 
 /// The bridge's normal input: one cycle of state every 4 ms (250 Hz).
 pub const PERIOD: Duration = Duration::from_millis(4);
 
 /// A synthetic autopilot and load tracker, talking to one bridge.
 pub struct SyntheticAutopilot {
-    socket: Arc<UdpSocket>,
+    socket: UdpSocket,
     bridge: SocketAddr,
     /// The autopilot's clock, µs.
     t_us: u64,
@@ -78,9 +78,9 @@ pub fn percentile(sorted: &[Duration], p: f64) -> Duration {
 impl SyntheticAutopilot {
     /// An autopilot whose clock starts at `t_us` and advances `clock_step_ms` per cycle, sending to
     /// `bridge` from a free loopback port.
-    pub async fn new(bridge: SocketAddr, t_us: u64, clock_step_ms: u64) -> std::io::Result<Self> {
+    pub fn new(bridge: SocketAddr, t_us: u64, clock_step_ms: u64) -> std::io::Result<Self> {
         Ok(SyntheticAutopilot {
-            socket: Arc::new(UdpSocket::bind("127.0.0.1:0").await?),
+            socket: UdpSocket::bind("127.0.0.1:0")?,
             bridge,
             t_us: t_us / 1000 * 1000 + 500,
             clock_step_us: clock_step_ms.max(1) * 1000,
@@ -99,10 +99,10 @@ impl SyntheticAutopilot {
         self.t_us
     }
 
-    async fn send(&mut self, component: u8, m: &MavMessage) -> std::io::Result<()> {
+    fn send(&mut self, component: u8, m: &MavMessage) -> std::io::Result<()> {
         self.sequence = self.sequence.wrapping_add(1);
         let bytes = wire::encode(&wire::header(1, component, self.sequence), m);
-        self.socket.send_to(&bytes, self.bridge).await.map(|_| ())
+        self.socket.send_to(&bytes, self.bridge).map(|_| ())
     }
 
     fn odometry(&self, z: f32, load: bool) -> MavMessage {
@@ -124,22 +124,27 @@ impl SyntheticAutopilot {
     /// `time_boot_ms` the setpoint answering it will carry, and when the load's state was sent (the
     /// latency is measured from it: the setpoint answers the load's state, and the two datagrams
     /// before it would add the peer's wake-ups for them).
-    pub async fn send_cycle(&mut self) -> std::io::Result<(u32, Instant)> {
+    pub fn send_cycle(&mut self) -> std::io::Result<(u32, Instant)> {
         self.t_us += self.clock_step_us;
-        self.send(1, &px4_offboard_heartbeat()).await?;
-        self.send(1, &self.odometry(-5.0, false)).await?;
+        self.send(1, &px4_offboard_heartbeat())?;
+        self.send(1, &self.odometry(-5.0, false))?;
         // The paper's cable is 1.2 m.
         let load_sent = Instant::now();
-        self.send(25, &self.odometry(-3.8, true)).await?;
+        self.send(25, &self.odometry(-3.8, true))?;
         Ok(((self.t_us / 1000) as u32, load_sent))
     }
 
-    /// Waits until `deadline` for the SET_ATTITUDE_TARGET answering `key` (`None`: any, for a peer
-    /// that does not stamp its setpoints); others are skipped. Returns when it came.
-    pub async fn answer(&mut self, key: Option<u32>, deadline: Instant) -> Option<Instant> {
-        while let Ok(Ok((n, _))) =
-            tokio::time::timeout_at(deadline.into(), self.socket.recv_from(&mut self.buf)).await
-        {
+    /// Waits until `deadline` for the SET_ATTITUDE_TARGET answering `key` (`None`: any); others
+    /// are skipped. Returns when it came. The wait is a blocking receive, so that the harness adds
+    /// no more than one wake-up of its own to what it measures.
+    pub fn answer(&mut self, key: Option<u32>, deadline: Instant) -> Option<Instant> {
+        loop {
+            let left = deadline.checked_duration_since(Instant::now())?;
+            // A zero timeout would block forever.
+            self.socket
+                .set_read_timeout(Some(left.max(Duration::from_micros(1))))
+                .ok()?;
+            let (n, _) = self.socket.recv_from(&mut self.buf).ok()?;
             let now = Instant::now();
             let answered = wire::decode(&self.buf[..n]).frames.iter().any(|f| {
                 matches!(&f.message, MavMessage::SET_ATTITUDE_TARGET(sp)
@@ -149,20 +154,18 @@ impl SyntheticAutopilot {
                 return Some(now);
             }
         }
-        None
     }
 
     /// Cycles until a setpoint comes back (the bridge is up), for at most `limit`.
-    pub async fn wait_for_bridge(&mut self, limit: Duration) -> bool {
+    pub fn wait_for_bridge(&mut self, limit: Duration) -> bool {
         let give_up = Instant::now() + limit;
         while Instant::now() < give_up {
-            if self.send_cycle().await.is_err() {
-                tokio::time::sleep(Duration::from_millis(50)).await;
+            if self.send_cycle().is_err() {
+                std::thread::sleep(Duration::from_millis(50));
                 continue;
             }
             if self
                 .answer(None, Instant::now() + Duration::from_millis(50))
-                .await
                 .is_some()
             {
                 return true;
@@ -172,9 +175,10 @@ impl SyntheticAutopilot {
     }
 
     /// `cycles` cycles, one per `period`: each waits for its own setpoint until the next is due.
-    /// `stamped`: the peer stamps setpoints with the state's time (the bridge does; a relay may
-    /// not). `rss_of`: whose memory to sample every second (`Some(None)`: this process).
-    pub async fn hold_rate(
+    /// `stamped`: the peer stamps setpoints with the state's time, as the bridge does (`false`:
+    /// any setpoint answers). `rss_of`: whose memory to sample every second (`Some(None)`: this
+    /// process).
+    pub fn hold_rate(
         &mut self,
         period: Duration,
         cycles: u64,
@@ -200,15 +204,9 @@ impl SyntheticAutopilot {
             }
             next += period;
             figures.states += 1;
-            let cycle_start = Instant::now();
-            match self.send_cycle().await {
-                Ok((key, sent)) => match self
-                    .answer(stamped.then_some(key), cycle_start + period)
-                    .await
-                {
+            match self.send_cycle() {
+                Ok((key, sent)) => match self.answer(stamped.then_some(key), sent + period) {
                     Some(at) => {
-                        // The timer may wake a little late: what came after the period missed it.
-                        figures.missed += u64::from(at - sent > period);
                         latencies[answered] = at - sent;
                         answered += 1;
                     }
@@ -216,7 +214,7 @@ impl SyntheticAutopilot {
                 },
                 Err(_) => figures.missed += 1,
             }
-            tokio::time::sleep_until(next.into()).await;
+            sleep_until(next);
         }
         latencies.truncate(answered);
         latencies.sort();
@@ -225,42 +223,46 @@ impl SyntheticAutopilot {
     }
 
     /// A flood: cycles at `rate_hz` (10x the normal 250 Hz, say) for `duration`, sent on a timer
-    /// without waiting for answers, while another task collects the setpoints. Every setpoint is
+    /// without waiting for answers, while a thread collects the setpoints. Every setpoint is
     /// matched to the state it answers. `rss_of`: whose memory to sample every second.
-    pub async fn flood(
+    pub fn flood(
         &mut self,
         rate_hz: f64,
         duration: Duration,
         rss_of: Option<Option<u32>>,
-    ) -> FloodFigures {
-        let answers = Arc::new(Mutex::new(Vec::<(u32, Instant)>::new()));
+    ) -> std::io::Result<FloodFigures> {
+        let stop = Arc::new(AtomicBool::new(false));
         let collector = {
-            let (socket, answers) = (self.socket.clone(), answers.clone());
-            tokio::spawn(async move {
+            let (socket, stop) = (self.socket.try_clone()?, stop.clone());
+            socket.set_read_timeout(Some(Duration::from_millis(20)))?;
+            std::thread::spawn(move || {
+                let mut answers = Vec::<(u32, Instant)>::new();
                 let mut buf = vec![0u8; 65536];
-                while let Ok((n, _)) = socket.recv_from(&mut buf).await {
+                while !stop.load(Ordering::Relaxed) {
+                    let Ok((n, _)) = socket.recv_from(&mut buf) else {
+                        continue;
+                    };
                     let now = Instant::now();
                     for f in wire::decode(&buf[..n]).frames {
                         if let MavMessage::SET_ATTITUDE_TARGET(sp) = f.message {
-                            answers
-                                .lock()
-                                .expect("not poisoned")
-                                .push((sp.time_boot_ms, now));
+                            answers.push((sp.time_boot_ms, now));
                         }
                     }
                 }
+                answers
             })
         };
         let mut sent: Vec<(u32, Instant)> = Vec::new();
         let mut rss = Vec::new();
         let started = Instant::now();
         let mut next_rss = started;
-        let mut ticker = tokio::time::interval(Duration::from_millis(1));
+        let mut next = started;
         while started.elapsed() < duration {
-            ticker.tick().await;
+            next += Duration::from_millis(1);
+            sleep_until(next);
             let due = (started.elapsed().as_secs_f64() * rate_hz) as usize;
             while sent.len() < due {
-                match self.send_cycle().await {
+                match self.send_cycle() {
                     Ok((key, at)) => sent.push((key, at)),
                     Err(_) => break, // the socket's buffer is full: this is a flood
                 }
@@ -275,9 +277,9 @@ impl SyntheticAutopilot {
             }
         }
         // Let the last answers come, then match.
-        tokio::time::sleep(Duration::from_millis(200)).await;
-        collector.abort();
-        let answers = std::mem::take(&mut *answers.lock().expect("not poisoned"));
+        std::thread::sleep(Duration::from_millis(200));
+        stop.store(true, Ordering::Relaxed);
+        let answers = collector.join().unwrap_or_default();
         // Each state is answered once: the first setpoint with its time.
         let mut sent_at: std::collections::HashMap<u32, Instant> = sent.iter().copied().collect();
         let mut latencies: Vec<Duration> = answers
@@ -285,14 +287,21 @@ impl SyntheticAutopilot {
             .filter_map(|(key, at)| Some(*at - sent_at.remove(key)?))
             .collect();
         latencies.sort();
-        FloodFigures {
+        Ok(FloodFigures {
             states: sent.len() as u64,
             answered: latencies.len() as u64,
             unmatched: answers.len() as u64 - latencies.len() as u64,
             latencies,
             elapsed: started.elapsed(),
             rss_kib: rss,
-        }
+        })
+    }
+}
+
+/// Sleeps until `when` (at once if it has passed).
+fn sleep_until(when: Instant) {
+    if let Some(left) = when.checked_duration_since(Instant::now()) {
+        std::thread::sleep(left);
     }
 }
 

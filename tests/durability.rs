@@ -9,11 +9,11 @@
 use slungload::loadgen::{self, SyntheticAutopilot, PERIOD};
 use std::path::Path;
 use std::process::{Child, Command, Stdio};
+use std::sync::Mutex;
 use std::time::{Duration, Instant};
-use tokio::sync::Mutex;
 
 /// These are load tests: one at a time, or they measure each other.
-static ONE_AT_A_TIME: Mutex<()> = Mutex::const_new(());
+static ONE_AT_A_TIME: Mutex<()> = Mutex::new(());
 
 /// A `slungload bridge` child listening on a free loopback port, logging under a temp dir.
 struct Bridge {
@@ -94,12 +94,10 @@ impl Drop for Bridge {
     }
 }
 
-async fn autopilot(bridge: &Bridge) -> SyntheticAutopilot {
-    let mut ap = SyntheticAutopilot::new(bridge.address(), 0, 4)
-        .await
-        .unwrap();
+fn autopilot(bridge: &Bridge) -> SyntheticAutopilot {
+    let mut ap = SyntheticAutopilot::new(bridge.address(), 0, 4).unwrap();
     assert!(
-        ap.wait_for_bridge(Duration::from_secs(20)).await,
+        ap.wait_for_bridge(Duration::from_secs(20)),
         "the bridge never answered"
     );
     ap
@@ -140,16 +138,14 @@ fn print_latencies(what: &str, latencies: &[Duration], missed: u64) {
     );
 }
 
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn short_soak_at_250_hz_keeps_memory_flat_and_every_row() {
-    let _one = ONE_AT_A_TIME.lock().await;
+#[test]
+fn short_soak_at_250_hz_keeps_memory_flat_and_every_row() {
+    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
     let bridge = Bridge::start();
-    let mut ap = autopilot(&bridge).await;
+    let mut ap = autopilot(&bridge);
     let pid = bridge.child.id();
     let soak_s = 15;
-    let figures = ap
-        .hold_rate(PERIOD, soak_s * 250, true, Some(Some(pid)))
-        .await;
+    let figures = ap.hold_rate(PERIOD, soak_s * 250, true, Some(Some(pid)));
     let (report, logs) = bridge.stop();
     print_latencies("soak 15 s at 250 Hz", &figures.latencies, figures.missed);
     eprintln!("soak RSS (s, KiB): {:?}", figures.rss_kib);
@@ -167,27 +163,24 @@ async fn short_soak_at_250_hz_keeps_memory_flat_and_every_row() {
     assert_eq!(setpoint_rows(logs.path()).len() as u64, sent);
 }
 
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn a_flood_at_ten_times_the_rate_is_bounded_and_every_row_kept() {
-    let _one = ONE_AT_A_TIME.lock().await;
+#[test]
+fn a_flood_at_ten_times_the_rate_is_bounded_and_every_row_kept() {
+    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
     let bridge = Bridge::start();
-    let ap = autopilot(&bridge).await;
+    let ap = autopilot(&bridge);
     let pid = bridge.child.id();
     // 1 ms of autopilot clock per cycle, so that each setpoint names its state at 2500 cycles/s.
-    let mut flood = SyntheticAutopilot::new(bridge.address(), ap.time_us() + 1_000_000, 1)
-        .await
-        .unwrap();
+    let mut flood = SyntheticAutopilot::new(bridge.address(), ap.time_us() + 1_000_000, 1).unwrap();
     let figures = flood
         .flood(2500.0, Duration::from_secs(6), Some(Some(pid)))
-        .await;
+        .unwrap();
     // The kernel's drops at both ends: the bridge's socket, and the autopilot's (setpoints back).
     let kernel_drops = loadgen::udp_drops(bridge.port).unwrap_or(0)
         + loadgen::udp_drops(flood.local_port()).unwrap_or(0);
     // Afterwards the normal stream is answered at once: nothing was left queued.
-    let mut after = SyntheticAutopilot::new(bridge.address(), flood.time_us() + 1_000_000, 4)
-        .await
-        .unwrap();
-    let calm = after.hold_rate(PERIOD, 250, true, None).await;
+    let mut after =
+        SyntheticAutopilot::new(bridge.address(), flood.time_us() + 1_000_000, 4).unwrap();
+    let calm = after.hold_rate(PERIOD, 250, true, None);
     let (report, logs) = bridge.stop();
     print_latencies("flood 6 s at 2500 Hz", &figures.latencies, 0);
     print_latencies(
@@ -227,19 +220,19 @@ async fn a_flood_at_ten_times_the_rate_is_bounded_and_every_row_kept() {
     assert_eq!(setpoint_rows(logs.path()).len() as u64, sent);
 }
 
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn sigterm_while_streaming_loses_nothing() {
-    let _one = ONE_AT_A_TIME.lock().await;
+#[test]
+fn sigterm_while_streaming_loses_nothing() {
+    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
     let bridge = Bridge::start();
-    let mut ap = autopilot(&bridge).await;
-    let before = ap.hold_rate(PERIOD, 500, true, None).await;
+    let mut ap = autopilot(&bridge);
+    let before = ap.hold_rate(PERIOD, 500, true, None);
     // The signal lands while states keep coming.
     let pid = bridge.child.id();
-    let streaming = tokio::spawn(async move {
-        let figures = ap.hold_rate(PERIOD, 250, true, None).await;
+    let streaming = std::thread::spawn(move || {
+        let figures = ap.hold_rate(PERIOD, 250, true, None);
         figures.latencies.len()
     });
-    tokio::time::sleep(Duration::from_millis(300)).await;
+    std::thread::sleep(Duration::from_millis(300));
     let ok = Command::new("kill")
         .args(["-TERM", &pid.to_string()])
         .status()
@@ -247,7 +240,7 @@ async fn sigterm_while_streaming_loses_nothing() {
         .success();
     assert!(ok);
     let (status, out, logs) = bridge.wait();
-    let during = streaming.await.unwrap();
+    let during = streaming.join().unwrap();
     assert!(status.success(), "{status}");
     let report: serde_json::Value = serde_json::from_str(&out).unwrap();
     let sent = report_u64(&report, "setpoints_sent");
@@ -263,21 +256,21 @@ async fn sigterm_while_streaming_loses_nothing() {
     eprintln!("SIGTERM: exit {status}, {sent} setpoints sent, {sent} rows in setpoints.csv, {received} received by the autopilot");
 }
 
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn kill_9_loses_at_most_the_last_second_and_the_logs_parse() {
-    let _one = ONE_AT_A_TIME.lock().await;
+#[test]
+fn kill_9_loses_at_most_the_last_second_and_the_logs_parse() {
+    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
     let bridge = Bridge::start();
-    let mut ap = autopilot(&bridge).await;
+    let mut ap = autopilot(&bridge);
     // Stream for 3 s, noting when each setpoint came back.
     let started = Instant::now();
     let mut answered_at: Vec<Instant> = Vec::new();
     while started.elapsed() < Duration::from_secs(3) {
         let sent = Instant::now();
-        let (key, _) = ap.send_cycle().await.unwrap();
-        if let Some(at) = ap.answer(Some(key), sent + PERIOD).await {
+        let (key, _) = ap.send_cycle().unwrap();
+        if let Some(at) = ap.answer(Some(key), sent + PERIOD) {
             answered_at.push(at);
         }
-        tokio::time::sleep_until((sent + PERIOD).into()).await;
+        std::thread::sleep((sent + PERIOD).saturating_duration_since(Instant::now()));
     }
     let killed_at = Instant::now();
     bridge.signal("-KILL");

@@ -231,6 +231,11 @@ pub struct BridgeConfig {
     /// The control loop's rate, Hz, 50..250 (none: a step on every fresh load sample).
     #[serde(default)]
     pub control_rate_hz: Option<f64>,
+    /// Keep the bridge's thread awake, polling its sockets, instead of sleeping until a datagram
+    /// comes. It spends a whole core, and saves the wake-up of a sleeping thread on every state:
+    /// for a companion computer with a core to spare (README, "Deployment"). Off by default.
+    #[serde(default)]
+    pub busy_poll: bool,
     /// Rate requested of the autopilot's ODOMETRY, Hz.
     pub vehicle_odometry_hz: f64,
     /// Rate requested of the autopilot's HEARTBEAT, Hz (fast, to see a pilot's mode switch within a

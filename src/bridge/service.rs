@@ -23,6 +23,15 @@ const INTAKE_QUEUE: usize = 256;
 /// The log writer flushes at least this often, so a crash or `kill -9` loses at most this much.
 const LOG_FLUSH_S: f64 = 0.5;
 
+/// The engine's periodic work comes this often, in the autopilot's time: its watchdog's
+/// resolution, and the rate of the hold stream when states stop (100 Hz; PX4 wants more than 2 Hz).
+/// Each tick wakes the bridge's thread, which on a small computer costs the next state's answer
+/// a little, so it is no more often than the watchdog needs.
+const TICK_PERIOD: Duration = Duration::from_millis(10);
+
+/// Rows go to the log writer in batches at most this often (see [`Logs`]).
+const LOG_BATCH: Duration = Duration::from_millis(20);
+
 /// Why the bridge could not run.
 #[derive(Debug, Error)]
 pub enum BridgeError {
@@ -51,9 +60,11 @@ pub enum BridgeError {
     Tuning(String),
 }
 
-/// The log queue and its writer thread (which returns the number of setpoint rows written).
+/// The log queue and its writer thread (which returns the number of setpoint rows written). Rows
+/// go in batches, one per [`LOG_BATCH`]: a row sent alone would wake the writer for every
+/// setpoint, and on a small companion computer that wake-up competes with the next state's answer.
 type Logs = (
-    std::sync::mpsc::Sender<LogLine>,
+    std::sync::mpsc::Sender<Vec<LogLine>>,
     std::thread::JoinHandle<Result<u64, String>>,
 );
 
@@ -104,24 +115,25 @@ fn spawn_logs(config: &BridgeConfig) -> Result<Option<Logs>, BridgeError> {
         RowFile::create(&dir.join(name)).map_err(|e| BridgeError::Log(format!("{name}: {e}")))
     };
     let (mut setpoints, mut states) = (open("setpoints.csv")?, open("state.csv")?);
-    let (tx, rx) = std::sync::mpsc::channel::<LogLine>();
+    let (tx, rx) = std::sync::mpsc::channel::<Vec<LogLine>>();
     let handle = std::thread::spawn(move || {
         let mut rows = 0u64;
         let flush_every = Duration::from_secs_f64(LOG_FLUSH_S);
         let mut last_flush = Instant::now();
         loop {
-            let line = match rx.recv_timeout(flush_every) {
-                Ok(line) => Some(line),
-                Err(std::sync::mpsc::RecvTimeoutError::Timeout) => None,
+            let batch = match rx.recv_timeout(flush_every) {
+                Ok(batch) => batch,
+                Err(std::sync::mpsc::RecvTimeoutError::Timeout) => Vec::new(),
                 Err(std::sync::mpsc::RecvTimeoutError::Disconnected) => break,
             };
-            match line {
-                Some(LogLine::Setpoint(r)) => {
-                    setpoints.write(r)?;
-                    rows += 1;
+            for line in batch {
+                match line {
+                    LogLine::Setpoint(r) => {
+                        setpoints.write(r)?;
+                        rows += 1;
+                    }
+                    LogLine::State(r) => states.write(*r)?,
                 }
-                Some(LogLine::State(r)) => states.write(*r)?,
-                None => {}
             }
             if last_flush.elapsed() >= flush_every {
                 last_flush = Instant::now();
@@ -134,6 +146,21 @@ fn spawn_logs(config: &BridgeConfig) -> Result<Option<Logs>, BridgeError> {
         Ok(rows)
     });
     Ok(Some((tx, handle)))
+}
+
+/// Hands the rows the engine has made since the last batch to the log writer.
+fn ship_logs(
+    engine: &mut Engine,
+    logs: &Option<std::sync::mpsc::Sender<Vec<LogLine>>>,
+    failed: &mut bool,
+) {
+    let batch = engine.take_logs();
+    if let Some(tx) = logs {
+        if !batch.is_empty() && tx.send(batch).is_err() && !*failed {
+            *failed = true;
+            tracing::error!("the log writer stopped; rows are being lost");
+        }
+    }
 }
 
 type Connection = mavlink::AsyncConnection<MavMessage>;
@@ -231,17 +258,18 @@ pub async fn run(
     let wall_s = || started.elapsed().as_secs_f64();
     let mut engine = Engine::new(config, scenario, controller);
     tracing::info!(link = %engine.config().link, "bridge up, waiting for the autopilot's heartbeat");
-    let mut tick = tokio::time::interval(Duration::from_millis(2));
-    tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
+    let mut next_tick = tokio::time::Instant::now();
     // The fixed-rate control loop, if configured, on the autopilot's clock (whose rate against the
     // wall is the speedup in SITL). A tick more than one period late is a missed deadline.
     let control_hz = engine.config().control_rate_hz;
+    let busy_poll = engine.config().busy_poll;
     let mut next_control = tokio::time::Instant::now();
     let mut missed_deadlines = 0u64;
     let health_period_s = 5.0;
     let mut next_health_log = health_period_s;
     let mut worst_turnaround_s: f64 = 0.0;
     let mut log_failed = false;
+    let mut next_log_batch = Instant::now();
     tokio::pin!(shutdown);
     loop {
         tokio::select! {
@@ -267,7 +295,11 @@ pub async fn run(
                 }
                 engine.control_tick(wall_s());
             }
-            _ = tick.tick() => {
+            _ = tokio::time::sleep_until(next_tick) => {
+                // On the autopilot's clock, so that a SITL sped up gets its holds as often in sim
+                // time as a real vehicle does.
+                next_tick = tokio::time::Instant::now()
+                    + TICK_PERIOD.div_f64(engine.clock_rate().clamp(1.0, 1000.0));
                 let wall = wall_s();
                 engine.tick(wall);
                 if wall >= next_health_log {
@@ -292,21 +324,20 @@ pub async fn run(
                     worst_turnaround_s = 0.0;
                 }
             }
+            // Busy polling: the loop never parks, so the runtime polls the sockets between turns.
+            _ = tokio::task::yield_now(), if busy_poll => {}
         }
         for (header, message) in engine.take_outbox() {
             if let Err(e) = main.send(&header, &message).await {
                 tracing::warn!("send failed: {e}");
             }
         }
-        for line in engine.take_logs() {
-            if let Some(tx) = &logs {
-                if tx.send(line).is_err() && !log_failed {
-                    log_failed = true;
-                    tracing::error!("the log writer stopped; rows are being lost");
-                }
-            }
+        if next_log_batch.elapsed() > Duration::ZERO {
+            next_log_batch = Instant::now() + LOG_BATCH;
+            ship_logs(&mut engine, &logs, &mut log_failed);
         }
     }
+    ship_logs(&mut engine, &logs, &mut log_failed);
     let mut report = engine.report().clone();
     report.queue_overflow = overflow.load(Ordering::Relaxed);
     report.malformed_frames = malformed.load(Ordering::Relaxed);

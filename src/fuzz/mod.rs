@@ -38,7 +38,8 @@ const PX4_TOML: &str = include_str!("../../config/px4.toml");
 const SITL_TOML: &str = include_str!("../../config/sitl.toml");
 const PAPER_TOML: &str = include_str!("../../config/paper.toml");
 
-/// The engine's periodic work runs this often, as in the service.
+/// The engine's periodic work runs this often: denser than the service's (`TICK_PERIOD`, 10 ms of
+/// autopilot time), so that every tick the service could make is among those made here.
 const TICK_S: f64 = 0.002;
 
 /// What to run.
@@ -533,8 +534,8 @@ impl Fuzzer {
         let mut last_tick: Option<f64> = None;
         for d in datagrams {
             let wall = f64::from(d.wall_us) * 1e-6;
-            // The periodic work between datagrams, as the service's 2 ms interval does it (a stall
-            // skips missed ticks, as MissedTickBehavior::Skip does).
+            // The periodic work between datagrams (a stall skips missed ticks, as the service's
+            // loop does).
             let mut t = last_tick.map_or(wall, |t| (t + TICK_S).max(wall - 50.0 * TICK_S));
             while t <= wall {
                 engine.tick(t);
