@@ -3,7 +3,7 @@
 //! autopilot over loopback UDP feeds it (`slungload::loadgen`).
 //!
 //! Timing is reported here, not asserted (CI's machine is shared): the deadline figures come from
-//! `cargo bench --bench bridge_latency` (docs/robustness-3-4.md). What is asserted: memory flat,
+//! `cargo bench --bench bridge_latency` (docs/robustness.md, section 4). What is asserted: memory flat,
 //! no row lost, drops counted, files that parse.
 
 use slungload::loadgen::{self, SyntheticAutopilot, PERIOD};
