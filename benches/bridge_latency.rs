@@ -8,7 +8,7 @@
 //! setpoint's log row counted; then a flood at 10x the rate.
 //!
 //! `cargo bench --bench bridge_latency` (`SOAK_S=600` for the 10-minute soak, default 20 s;
-//! `FLOOD_S`, default 5 s).
+//! `SOAK_FLOOR=1` to soak the floor too; `FLOOD_S`, default 5 s).
 
 use slungload::bridge::{self, BridgeConfig};
 use slungload::loadgen::{self, SyntheticAutopilot, PERIOD};
@@ -198,6 +198,11 @@ fn main() {
         .unwrap_or(20.0);
     let (figures, t_us) = measure(port, (soak_s * 250.0) as u64, t_us, true);
     report(&format!("bridge soak, {soak_s} s at 250 Hz"), &figures);
+    // The same soak against the floor (`SOAK_FLOOR=1`): the misses this machine makes on its own.
+    if std::env::var("SOAK_FLOOR").is_ok() {
+        let (floor, _) = measure(spawn_floor_echo(), (soak_s * 250.0) as u64, 0, false);
+        report(&format!("floor soak, {soak_s} s at 250 Hz"), &floor);
+    }
     let rss = &figures.rss_kib;
     if let (Some(first), Some(last), Some(growth)) = (
         rss.first(),

@@ -126,22 +126,31 @@ mod tests {
         axis_rate: 5.0,
     };
 
+    /// One step holding the origin, with the load hanging still at `load_position_ned_m` and no
+    /// force estimated.
+    fn hold_the_origin<C: FlightController>(
+        t: &mut Transfer<C>,
+        load_position_ned_m: Vec3,
+    ) -> TransferOutput {
+        let load = LoadState {
+            position_ned_m: load_position_ned_m,
+            velocity_ned_mps: Vec3::zeros(),
+            cable_dir_ned: E3,
+            cable_rate_ned_radps: Vec3::zeros(),
+        };
+        t.step(
+            &load,
+            &FlatReference::hold(Vec3::zeros(), 0.0),
+            Some(&Vec3::zeros()),
+            &Vec3::zeros(),
+        )
+    }
+
     #[test]
     fn hanging_at_rest_on_target_needs_the_total_weight() {
         for (kind, _) in FlightControllerKind::ALL {
             let mut t = Transfer::new(kind.build(GAINS), P, ForceCompensation::Full);
-            let load = LoadState {
-                position_ned_m: Vec3::zeros(),
-                velocity_ned_mps: Vec3::zeros(),
-                cable_dir_ned: E3,
-                cable_rate_ned_radps: Vec3::zeros(),
-            };
-            let out = t.step(
-                &load,
-                &FlatReference::hold(Vec3::zeros(), 0.0),
-                Some(&Vec3::zeros()),
-                &Vec3::zeros(),
-            );
+            let out = hold_the_origin(&mut t, Vec3::zeros());
             let weight = P.total_mass_kg() * P.gravity_mps2;
             assert!(
                 (out.thrust_vector_ned_n - E3 * weight).norm() < 1e-9,
@@ -164,18 +173,7 @@ mod tests {
             };
             t.set_params(identified);
             let error_north_m = 0.1;
-            let load = LoadState {
-                position_ned_m: Vec3::new(error_north_m, 0.0, 0.0),
-                velocity_ned_mps: Vec3::zeros(),
-                cable_dir_ned: E3,
-                cable_rate_ned_radps: Vec3::zeros(),
-            };
-            let out = t.step(
-                &load,
-                &FlatReference::hold(Vec3::zeros(), 0.0),
-                Some(&Vec3::zeros()),
-                &Vec3::zeros(),
-            );
+            let out = hold_the_origin(&mut t, Vec3::new(error_north_m, 0.0, 0.0));
             // The desired axis leans by the feedback force against the weight (both controllers
             // point it along their desired T r_d).
             let axis = out.cable_dir_desired_ned;

@@ -327,12 +327,18 @@ pub async fn run(
             // Busy polling: the loop never parks, so the runtime polls the sockets between turns.
             _ = tokio::task::yield_now(), if busy_poll => {}
         }
+        let mut answered = false;
         for (header, message) in engine.take_outbox() {
+            answered |= matches!(message, MavMessage::SET_ATTITUDE_TARGET(_));
             if let Err(e) = main.send(&header, &message).await {
                 tracing::warn!("send failed: {e}");
             }
         }
-        if next_log_batch.elapsed() > Duration::ZERO {
+        // Right after a setpoint has gone, the next state is a control period away: waking the
+        // writer then costs no state its answer. (Without setpoints, on the tick.)
+        if next_log_batch.elapsed() > Duration::ZERO
+            && (answered || next_log_batch.elapsed() > LOG_BATCH)
+        {
             next_log_batch = Instant::now() + LOG_BATCH;
             ship_logs(&mut engine, &logs, &mut log_failed);
         }
