@@ -148,6 +148,13 @@ fn spawn_logs(config: &BridgeConfig) -> Result<Option<Logs>, BridgeError> {
     Ok(Some((tx, handle)))
 }
 
+/// The autopilot's seconds per wall second, for the loop's timers (1 until it is known).
+fn clock_rate(engine: &Engine) -> f64 {
+    Some(engine.clock_rate())
+        .filter(|r| r.is_finite() && *r > 0.0)
+        .unwrap_or(1.0)
+}
+
 /// Hands the rows the engine has made since the last batch to the log writer.
 fn ship_logs(
     engine: &mut Engine,
@@ -284,7 +291,7 @@ pub async fn run(
                 None => break,
             },
             _ = tokio::time::sleep_until(next_control), if control_hz.is_some() => {
-                let hz = control_hz.unwrap_or(100.0) * engine.clock_rate();
+                let hz = control_hz.unwrap_or(100.0) * clock_rate(&engine);
                 let period = Duration::from_secs_f64(1.0 / hz.clamp(1.0, 1e5));
                 let late = next_control.elapsed();
                 next_control += period;
@@ -299,7 +306,7 @@ pub async fn run(
                 // On the autopilot's clock, so that a SITL sped up gets its holds as often in sim
                 // time as a real vehicle does.
                 next_tick = tokio::time::Instant::now()
-                    + TICK_PERIOD.div_f64(engine.clock_rate().clamp(1.0, 1000.0));
+                    + TICK_PERIOD.div_f64(clock_rate(&engine).clamp(1.0, 1000.0));
                 let wall = wall_s();
                 engine.tick(wall);
                 if wall >= next_health_log {
