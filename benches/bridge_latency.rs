@@ -30,8 +30,8 @@ fn measure(port: u16, samples: u64, t_us: u64, rss: bool) -> (loadgen::RateFigur
     let to = format!("127.0.0.1:{port}").parse().unwrap();
     let mut ap = SyntheticAutopilot::new(to, t_us, 4).unwrap();
     // Warm up: let the peer see the autopilot and settle.
-    ap.hold_rate(PERIOD, 250, true, None);
-    let figures = ap.hold_rate(PERIOD, samples, true, rss.then_some(None));
+    ap.hold_rate(PERIOD, 250, None);
+    let figures = ap.hold_rate(PERIOD, samples, rss.then_some(None));
     (figures, ap.time_us())
 }
 

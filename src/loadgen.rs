@@ -174,15 +174,13 @@ impl SyntheticAutopilot {
         false
     }
 
-    /// `cycles` cycles, one per `period`: each waits for its own setpoint until the next is due.
-    /// `stamped`: the peer stamps setpoints with the state's time, as the bridge does (`false`:
-    /// any setpoint answers). `rss_of`: whose memory to sample every second (`Some(None)`: this
-    /// process).
+    /// `cycles` cycles, one per `period`: each waits for its own setpoint (the peer stamps it with
+    /// the state's time, as the bridge does) until the next is due. `rss_of`: whose memory to
+    /// sample every second (`Some(None)`: this process).
     pub fn hold_rate(
         &mut self,
         period: Duration,
         cycles: u64,
-        stamped: bool,
         rss_of: Option<Option<u32>>,
     ) -> RateFigures {
         let mut figures = RateFigures::default();
@@ -205,7 +203,7 @@ impl SyntheticAutopilot {
             next += period;
             figures.states += 1;
             match self.send_cycle() {
-                Ok((key, sent)) => match self.answer(stamped.then_some(key), sent + period) {
+                Ok((key, sent)) => match self.answer(Some(key), sent + period) {
                     Some(at) => {
                         latencies[answered] = at - sent;
                         answered += 1;

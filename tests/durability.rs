@@ -145,7 +145,7 @@ fn short_soak_at_250_hz_keeps_memory_flat_and_every_row() {
     let mut ap = autopilot(&bridge);
     let pid = bridge.child.id();
     let soak_s = 15;
-    let figures = ap.hold_rate(PERIOD, soak_s * 250, true, Some(Some(pid)));
+    let figures = ap.hold_rate(PERIOD, soak_s * 250, Some(Some(pid)));
     let (report, logs) = bridge.stop();
     print_latencies("soak 15 s at 250 Hz", &figures.latencies, figures.missed);
     eprintln!("soak RSS (s, KiB): {:?}", figures.rss_kib);
@@ -180,7 +180,7 @@ fn a_flood_at_ten_times_the_rate_is_bounded_and_every_row_kept() {
     // Afterwards the normal stream is answered at once: nothing was left queued.
     let mut after =
         SyntheticAutopilot::new(bridge.address(), flood.time_us() + 1_000_000, 4).unwrap();
-    let calm = after.hold_rate(PERIOD, 250, true, None);
+    let calm = after.hold_rate(PERIOD, 250, None);
     let (report, logs) = bridge.stop();
     print_latencies("flood 6 s at 2500 Hz", &figures.latencies, 0);
     print_latencies(
@@ -225,11 +225,11 @@ fn sigterm_while_streaming_loses_nothing() {
     let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
     let bridge = Bridge::start();
     let mut ap = autopilot(&bridge);
-    let before = ap.hold_rate(PERIOD, 500, true, None);
+    let before = ap.hold_rate(PERIOD, 500, None);
     // The signal lands while states keep coming.
     let pid = bridge.child.id();
     let streaming = std::thread::spawn(move || {
-        let figures = ap.hold_rate(PERIOD, 250, true, None);
+        let figures = ap.hold_rate(PERIOD, 250, None);
         figures.latencies.len()
     });
     std::thread::sleep(Duration::from_millis(300));

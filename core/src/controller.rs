@@ -234,12 +234,9 @@ impl CompliantController {
                 reason: "masses, mode and structure cannot change in flight",
             });
         }
-        self.transfer = Transfer::new(
-            config.flight_controller.build(config.gains),
-            config.system,
-            config.compensation,
-        );
-        self.transfer.set_params(self.identification.params());
+        // The flight controllers keep no state of their own: swapping one is bumpless, and the
+        // transfer keeps the masses identified so far.
+        self.transfer.flight_controller = config.flight_controller.build(config.gains);
         self.estimator
             .set_gain(Vec3::from(config.estimator.gain_per_s));
         self.admittance.set_params(config.admittance);
@@ -253,14 +250,8 @@ impl CompliantController {
         let mut candidate = self.config;
         candidate.gains = gains;
         candidate.validate()?;
-        // The flight controllers keep no state of their own: rebuilding one is bumpless.
-        self.transfer = Transfer::new(
-            self.config.flight_controller.build(gains),
-            self.config.system,
-            self.config.compensation,
-        );
-        // What the identification learnt stays in use.
-        self.transfer.set_params(self.identification.params());
+        // As in `retune`: only the flight controller changes.
+        self.transfer.flight_controller = self.config.flight_controller.build(gains);
         Ok(())
     }
 
