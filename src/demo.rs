@@ -267,20 +267,7 @@ impl Pilot {
     ) -> Result<MavResult, DemoError> {
         for _ in 0..5 {
             let before = self.acks.len();
-            self.send(&MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
-                param1: p[0],
-                param2: p[1],
-                param3: p[2],
-                param4: p[3],
-                param5: p[4],
-                param6: p[5],
-                param7: p[6],
-                command,
-                target_system: 1,
-                target_component: 1,
-                confirmation: 0,
-            }))
-            .await?;
+            self.send(&wire::command_long(1, 1, command, p)).await?;
             // No ack within the wait is not an error yet: the command protocol resends.
             let _ = self
                 .until("ack", Duration::from_millis(500), |s| {

@@ -128,6 +128,30 @@ pub fn text<const N: usize>(chars: &mavlink::types::CharArray<N>) -> String {
         .to_string()
 }
 
+/// A COMMAND_LONG of `command` with `params` (param1..param7) to `target_system`/`target_component`,
+/// first transmission (`confirmation` 0).
+pub fn command_long(
+    target_system: u8,
+    target_component: u8,
+    command: dialect::MavCmd,
+    params: [f32; 7],
+) -> MavMessage {
+    let [param1, param2, param3, param4, param5, param6, param7] = params;
+    MavMessage::COMMAND_LONG(dialect::COMMAND_LONG_DATA {
+        param1,
+        param2,
+        param3,
+        param4,
+        param5,
+        param6,
+        param7,
+        command,
+        target_system,
+        target_component,
+        confirmation: 0,
+    })
+}
+
 /// A header from `system_id`/`component_id` with sequence `sequence`.
 pub fn header(system_id: u8, component_id: u8, sequence: u8) -> MavHeader {
     MavHeader {

@@ -309,20 +309,12 @@ impl Engine {
     }
 
     fn command(&mut self, command: MavCmd, params: [f32; 7]) {
-        self.outbox
-            .push(MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
-                param1: params[0],
-                param2: params[1],
-                param3: params[2],
-                param4: params[3],
-                param5: params[4],
-                param6: params[5],
-                param7: params[6],
-                command,
-                target_system: self.config.autopilot_system,
-                target_component: self.config.autopilot_component,
-                confirmation: 0,
-            }));
+        self.outbox.push(crate::wire::command_long(
+            self.config.autopilot_system,
+            self.config.autopilot_component,
+            command,
+            params,
+        ));
     }
 
     /// A TIMESYNC request (`tc1 = 0`) to a component of the autopilot's system.

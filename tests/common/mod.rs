@@ -185,20 +185,8 @@ impl Client {
     /// Sends a COMMAND_LONG to (1, component) and waits for its ack.
     pub async fn command(&mut self, component: u8, command: MavCmd, params: [f32; 7]) -> MavResult {
         let before = self.heard.acks.len();
-        self.send(&MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
-            param1: params[0],
-            param2: params[1],
-            param3: params[2],
-            param4: params[3],
-            param5: params[4],
-            param6: params[5],
-            param7: params[6],
-            command,
-            target_system: 1,
-            target_component: component,
-            confirmation: 0,
-        }))
-        .await;
+        self.send(&wire::command_long(1, component, command, params))
+            .await;
         self.until(
             &format!("ack of {command:?}"),
             Duration::from_secs(5),
