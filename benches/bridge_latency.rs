@@ -97,7 +97,7 @@ struct BenchBridge {
 }
 
 impl BenchBridge {
-    fn start(busy_poll: bool) -> BenchBridge {
+    fn start(busy_poll: bool, control_cpu: Option<usize>) -> BenchBridge {
         let port = free_port();
         let mut config = BridgeConfig::built_in(false);
         config.link = format!("udpin:127.0.0.1:{port}");
@@ -105,6 +105,7 @@ impl BenchBridge {
         config.log_dir = Some(logs.path().to_path_buf());
         config.tuning_file = None;
         config.busy_poll = busy_poll;
+        config.control_cpu = control_cpu;
         let (stop, stopped) = tokio::sync::oneshot::channel::<()>();
         let thread = std::thread::spawn(move || {
             let rt = tokio::runtime::Builder::new_current_thread()
@@ -135,15 +136,25 @@ impl BenchBridge {
 }
 
 fn main() {
-    let bridge = BenchBridge::start(false);
+    let bridge = BenchBridge::start(false, None);
     let port = bridge.port;
     let samples = 5000;
     let (figures, t_us) = measure(port, samples, 0, false);
     let bridge_p99 = report("bridge (state in -> SET_ATTITUDE_TARGET out)", &figures);
-    let busy = BenchBridge::start(true);
+    let busy = BenchBridge::start(true, None);
     let (busy_figures, _) = measure(busy.port, samples, 0, false);
     let busy_p99 = report("bridge with busy_poll = true", &busy_figures);
     busy.stop();
+    let pinned = BenchBridge::start(true, Some(1));
+    let whole = nix::sched::sched_getaffinity(nix::unistd::Pid::from_raw(0)).unwrap();
+    slungload::bridge::host::pin_to(0).unwrap();
+    let (pinned_figures, _) = measure(pinned.port, samples, 0, false);
+    nix::sched::sched_setaffinity(nix::unistd::Pid::from_raw(0), &whole).unwrap();
+    let _ = report(
+        "bridge with busy_poll = true, control_cpu = 1, harness on CPU 0",
+        &pinned_figures,
+    );
+    pinned.stop();
     let (floor, _) = measure(spawn_floor_echo(), samples, 0, false);
     let floor_p99 = report("floor: blocking Rust echo (fixed setpoint)", &floor);
 
@@ -241,7 +252,7 @@ fn main() {
     );
     let (r, rows, _logs) = bridge.stop();
     println!(
-        "bridge: {} control steps, {} setpoints sent, {} rows in setpoints.csv, intake queue overflow {}",
-        r.control_steps, r.setpoints_sent, rows, r.queue_overflow
+        "bridge: {} control steps, {} setpoints sent, {} rows in setpoints.csv, kernel drops at its socket {:?}",
+        r.control_steps, r.setpoints_sent, rows, r.kernel_drops
     );
 }

@@ -53,20 +53,7 @@ pub fn rss_kib(pid: Option<u32>) -> Option<u64> {
     line.split_whitespace().nth(1)?.parse().ok()
 }
 
-/// Datagrams the kernel dropped at the UDP socket bound to `port` (its receive buffer was full),
-/// from /proc/net/udp (Linux).
-pub fn udp_drops(port: u16) -> Option<u64> {
-    let table = std::fs::read_to_string("/proc/net/udp").ok()?;
-    let wanted = format!(":{port:04X}");
-    table.lines().skip(1).find_map(|line| {
-        let fields: Vec<&str> = line.split_whitespace().collect();
-        if fields.get(1)?.ends_with(&wanted) {
-            fields.last()?.parse().ok()
-        } else {
-            None
-        }
-    })
-}
+pub use crate::bridge::host::udp_drops;
 
 /// The `p` quantile (0..1) of `sorted`.
 pub fn percentile(sorted: &[Duration], p: f64) -> Duration {
@@ -357,12 +344,5 @@ mod tests {
         let samples = [(0.0, 100), (1.0, 500), (2.0, 520), (3.0, 510)];
         assert_eq!(rss_growth_kib(&samples, 1.0), Some(20));
         assert_eq!(rss_growth_kib(&samples, 9.0), None);
-    }
-
-    #[test]
-    fn finds_the_drops_of_a_bound_port() {
-        let socket = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
-        let port = socket.local_addr().unwrap().port();
-        assert_eq!(udp_drops(port), Some(0));
     }
 }

@@ -174,9 +174,10 @@ fn a_flood_at_ten_times_the_rate_is_bounded_and_every_row_kept() {
     let figures = flood
         .flood(2500.0, Duration::from_secs(6), Some(Some(pid)))
         .unwrap();
-    // The kernel's drops at both ends: the bridge's socket, and the autopilot's (setpoints back).
-    let kernel_drops = loadgen::udp_drops(bridge.port).unwrap_or(0)
-        + loadgen::udp_drops(flood.local_port()).unwrap_or(0);
+    // The kernel's drops at both ends: the bridge's socket (its only intake queue), and the
+    // autopilot's (setpoints back).
+    let at_bridge = loadgen::udp_drops(bridge.port).unwrap_or(0);
+    let kernel_drops = at_bridge + loadgen::udp_drops(flood.local_port()).unwrap_or(0);
     // Afterwards the normal stream is answered at once: nothing was left queued.
     let mut after =
         SyntheticAutopilot::new(bridge.address(), flood.time_us() + 1_000_000, 4).unwrap();
@@ -188,9 +189,11 @@ fn a_flood_at_ten_times_the_rate_is_bounded_and_every_row_kept() {
         &calm.latencies,
         calm.missed,
     );
-    let overflow = report_u64(&report, "queue_overflow");
+    // The bridge counts the drops at its own socket, as the kernel does.
+    let counted = report_u64(&report, "kernel_drops");
+    assert_eq!(counted, at_bridge, "{report}");
     eprintln!(
-        "flood: {} states ({:.0}/s, {} datagrams/s), {} answered, {} other setpoints (watchdog holds), intake queue overflow {overflow} frames, kernel drops {kernel_drops} datagrams, RSS (s, KiB) {:?}",
+        "flood: {} states ({:.0}/s, {} datagrams/s), {} answered, {} other setpoints (watchdog holds), kernel drops {kernel_drops} datagrams ({counted} counted by the bridge at its socket), RSS (s, KiB) {:?}",
         figures.states,
         figures.states as f64 / figures.elapsed.as_secs_f64(),
         (3.0 * figures.states as f64 / figures.elapsed.as_secs_f64()).round(),
@@ -198,13 +201,13 @@ fn a_flood_at_ten_times_the_rate_is_bounded_and_every_row_kept() {
         figures.unmatched,
         figures.rss_kib
     );
-    // Every state is answered or one of its frames was dropped where it is counted: in the
-    // intake queue's overflow or by the kernel (one datagram per frame). (Setpoints that answer no
-    // state are the watchdog's holds, when a lost load state left a gap.)
+    // Every state is answered or one of its frames was dropped where it is counted, by the kernel
+    // (one datagram per frame). (Setpoints that answer no state are the watchdog's holds, when a
+    // lost load state left a gap.)
     let unanswered = figures.states - figures.answered;
     assert!(
-        unanswered <= overflow + kernel_drops,
-        "{unanswered} states neither answered nor counted as dropped ({overflow} + {kernel_drops} frames)"
+        unanswered <= kernel_drops,
+        "{unanswered} states neither answered nor counted as dropped ({kernel_drops} datagrams)"
     );
     // Bounded: the worst answer is far from what a queue without limit would make of 6 s of
     // overload (seconds); the bound is loose because the machine is shared (figures: the bench).

@@ -236,6 +236,11 @@ pub struct BridgeConfig {
     /// for a companion computer with a core to spare (README, "Deployment"). Off by default.
     #[serde(default)]
     pub busy_poll: bool,
+    /// The CPU (numbered from 0, as `taskset` and systemd's `CPUAffinity` number them) that the
+    /// control loop's thread is pinned to; the log writer is kept off it. With `busy_poll`, that
+    /// core is the bridge's alone (README, "On a companion computer"). None: the scheduler chooses.
+    #[serde(default)]
+    pub control_cpu: Option<usize>,
     /// Rate requested of the autopilot's ODOMETRY, Hz.
     pub vehicle_odometry_hz: f64,
     /// Rate requested of the autopilot's HEARTBEAT, Hz (fast, to see a pilot's mode switch within a
@@ -355,6 +360,13 @@ impl BridgeConfig {
                 )));
             }
         }
+        if let Some(cpu) = c.control_cpu {
+            if !crate::bridge::host::may_run_on(cpu) {
+                return Err(err(format!(
+                    "control_cpu = {cpu} is not one of the CPUs this process may run on"
+                )));
+            }
+        }
         if let Some(signing) = &c.signing {
             signing.key().map_err(err)?;
         }
@@ -400,6 +412,8 @@ mod tests {
                 .to_string()
         };
         assert!(error(with("control_rate_hz = 400.0")).contains("control_rate_hz"));
+        assert!(BridgeConfig::parse(&with("control_cpu = 0"), "test").is_ok());
+        assert!(error(with("control_cpu = 4096")).contains("control_cpu"));
         let file = |line: &str| with(line).replace("reference = \"hold\"", "reference = \"file\"");
         assert!(error(file("")).contains("trajectory_file"));
         assert!(error(file("trajectory_file = \"config/nowhere.csv\"")).contains("nowhere"));

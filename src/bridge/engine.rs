@@ -45,8 +45,10 @@ pub struct BridgeReport {
     pub disengagements: u64,
     /// Whether the autopilot ever engaged.
     pub engaged_once: bool,
-    /// Frames dropped because the intake queue was full (a flood).
-    pub queue_overflow: u64,
+    /// Datagrams the kernel dropped at the bridge's socket because its receive buffer was full (a
+    /// flood), while the bridge ran: the socket's buffer is the bridge's only intake queue. Counted
+    /// for a `udpin` link on a fixed port (Linux); none where the kernel cannot say.
+    pub kernel_drops: Option<u64>,
     /// Unsigned PARAM_SET and commands to the bridge refused because signing is on.
     pub unsigned_refused: u64,
     /// Frames with a good CRC whose payload did not parse.

@@ -7,11 +7,13 @@
 //! - `supervisor`: engagement and failsafes (pure).
 //! - `tuning`: the core's gains as MAVLink parameters of the bridge (pure).
 //! - `engine`: frames in, setpoints and log rows out, with wall time as an argument (pure).
+//! - `host`: what it asks of the host's kernel: CPU affinity, and drops at its UDP socket.
 //! - `service`: the MAVLink service around the engine, `run(config, shutdown)`.
 
 pub mod clock;
 pub mod config;
 pub mod engine;
+pub mod host;
 pub mod service;
 pub mod state;
 pub mod supervisor;

@@ -14,11 +14,6 @@ use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 use thiserror::Error;
-use tokio::sync::mpsc;
-
-/// Frames waiting for the engine. Past this, new frames are dropped and counted rather than queued
-/// without limit: under a flood the latency stays bounded and the newest state wins soon enough.
-const INTAKE_QUEUE: usize = 256;
 
 /// The log writer flushes at least this often, so a crash or `kill -9` loses at most this much.
 const LOG_FLUSH_S: f64 = 0.5;
@@ -55,6 +50,14 @@ pub enum BridgeError {
     /// The signing key in the config is not usable.
     #[error("signing: {0}")]
     Signing(String),
+    /// The control loop could not be pinned to its CPU.
+    #[error("control_cpu = {cpu}: {source}")]
+    Affinity {
+        /// The CPU asked for.
+        cpu: usize,
+        /// Why.
+        source: nix::Error,
+    },
     /// The controller's values cannot be served as MAVLink parameters.
     #[error("tuning: {0}")]
     Tuning(String),
@@ -116,7 +119,17 @@ fn spawn_logs(config: &BridgeConfig) -> Result<Option<Logs>, BridgeError> {
     };
     let (mut setpoints, mut states) = (open("setpoints.csv")?, open("state.csv")?);
     let (tx, rx) = std::sync::mpsc::channel::<Vec<LogLine>>();
+    let control_cpu = config.control_cpu;
     let handle = std::thread::spawn(move || {
+        if let Some(cpu) = control_cpu {
+            match super::host::keep_off(cpu) {
+                Ok(true) => {}
+                Ok(false) => tracing::warn!(
+                    "the log writer shares CPU {cpu} with the control loop: it is the only one"
+                ),
+                Err(e) => tracing::warn!("the log writer could not be kept off CPU {cpu}: {e}"),
+            }
+        }
         let mut rows = 0u64;
         let flush_every = Duration::from_secs_f64(LOG_FLUSH_S);
         let mut last_flush = Instant::now();
@@ -172,6 +185,40 @@ fn ship_logs(
 
 type Connection = mavlink::AsyncConnection<MavMessage>;
 
+/// Hands `frame` to the engine, keeping the worst time it took (the turnaround of a state).
+fn receive(engine: &mut Engine, frame: Frame, wall_s: f64, worst_turnaround_s: &mut f64) {
+    let arrived = Instant::now();
+    engine.receive(frame, wall_s);
+    *worst_turnaround_s = worst_turnaround_s.max(arrived.elapsed().as_secs_f64());
+}
+
+/// The next frame from `link` that the crate accepts (CRC and signature checked) and that parses;
+/// frames that do not parse are counted in `malformed`. Without a link it never resolves.
+async fn next_frame(link: Option<&Connection>, malformed: &AtomicU64) -> Frame {
+    let Some(link) = link else {
+        return std::future::pending().await;
+    };
+    loop {
+        // Raw first: the crate has checked CRC and signature; whether it was signed is kept.
+        match link.recv_raw().await {
+            Ok(raw) => match Frame::from_raw(&raw) {
+                Ok(frame) => return frame,
+                Err(_) => {
+                    malformed.fetch_add(1, Ordering::Relaxed);
+                }
+            },
+            Err(mavlink::error::MessageReadError::Io(e))
+                if e.kind() != std::io::ErrorKind::WouldBlock
+                    && e.kind() != std::io::ErrorKind::TimedOut =>
+            {
+                tracing::warn!("link read error: {e}");
+                tokio::time::sleep(Duration::from_millis(10)).await;
+            }
+            Err(_) => {}
+        }
+    }
+}
+
 /// The control core for `scenario`, with the values tuned in flight before, if the config keeps them.
 pub fn tuned_controller(
     config: &BridgeConfig,
@@ -225,52 +272,32 @@ pub async fn run(
         Some((tx, handle)) => (Some(tx), Some(handle)),
         None => (None, None),
     };
-    // Receivers forward frames to the engine; frames the crate cannot parse are its drops, and frames
-    // that find the queue full are counted here.
-    let (tx, mut rx) = mpsc::channel::<Frame>(INTAKE_QUEUE);
-    let overflow = Arc::new(AtomicU64::new(0));
-    let malformed = Arc::new(AtomicU64::new(0));
-    for conn in std::iter::once(main.clone()).chain(load_link.iter().cloned()) {
-        let (tx, overflow, malformed) = (tx.clone(), overflow.clone(), malformed.clone());
-        tokio::spawn(async move {
-            loop {
-                // Raw first: the crate has checked CRC and signature; whether it was signed is kept.
-                match conn.recv_raw().await {
-                    Ok(raw) => match Frame::from_raw(&raw) {
-                        Ok(frame) => match tx.try_send(frame) {
-                            Ok(()) => {}
-                            Err(mpsc::error::TrySendError::Full(_)) => {
-                                overflow.fetch_add(1, Ordering::Relaxed);
-                            }
-                            Err(mpsc::error::TrySendError::Closed(_)) => break,
-                        },
-                        Err(_) => {
-                            malformed.fetch_add(1, Ordering::Relaxed);
-                        }
-                    },
-                    Err(mavlink::error::MessageReadError::Io(e))
-                        if e.kind() != std::io::ErrorKind::WouldBlock
-                            && e.kind() != std::io::ErrorKind::TimedOut =>
-                    {
-                        tracing::warn!("link read error: {e}");
-                        tokio::time::sleep(Duration::from_millis(10)).await;
-                    }
-                    Err(_) => {}
-                }
-            }
-        });
+    // After the writer has started: it must not inherit the pin.
+    if let Some(cpu) = config.control_cpu {
+        super::host::pin_to(cpu).map_err(|source| BridgeError::Affinity { cpu, source })?;
+        tracing::info!(cpu, "control loop pinned");
     }
-    drop(tx);
+    // The links are read right here, in the control loop's own task: a datagram wakes this thread
+    // and is answered in the same turn, with no hand-over to another task or thread on the way. The
+    // kernel's socket buffer is the only queue.
+    let malformed = AtomicU64::new(0);
+    let mut from_main = std::pin::pin!(next_frame(Some(&main), &malformed));
+    let mut from_load = std::pin::pin!(next_frame(load_link.as_deref(), &malformed));
+    // The kernel's count is since the socket was made, which is now.
+    let drop_port = super::host::udpin_port(&config.link);
+    let kernel_drops = || drop_port.and_then(super::host::udp_drops);
     let started = Instant::now();
     let wall_s = || started.elapsed().as_secs_f64();
     let mut engine = Engine::new(config, scenario, controller);
     tracing::info!(link = %engine.config().link, "bridge up, waiting for the autopilot's heartbeat");
-    let mut next_tick = tokio::time::Instant::now();
+    // Timers made once and reset, not remade on every turn of the loop: a timer made and dropped
+    // per datagram is a trip through the runtime's timer wheel for each of them.
+    let mut tick = std::pin::pin!(tokio::time::sleep(Duration::ZERO));
     // The fixed-rate control loop, if configured, on the autopilot's clock (whose rate against the
     // wall is the speedup in SITL). A tick more than one period late is a missed deadline.
     let control_hz = engine.config().control_rate_hz;
     let busy_poll = engine.config().busy_poll;
-    let mut next_control = tokio::time::Instant::now();
+    let mut control = std::pin::pin!(tokio::time::sleep(Duration::ZERO));
     let mut missed_deadlines = 0u64;
     let health_period_s = 5.0;
     let mut next_health_log = health_period_s;
@@ -282,31 +309,32 @@ pub async fn run(
         tokio::select! {
             biased;
             _ = &mut shutdown => break,
-            frame = rx.recv() => match frame {
-                Some(frame) => {
-                    let arrived = Instant::now();
-                    engine.receive(frame, wall_s());
-                    worst_turnaround_s = worst_turnaround_s.max(arrived.elapsed().as_secs_f64());
-                }
-                None => break,
-            },
-            _ = tokio::time::sleep_until(next_control), if control_hz.is_some() => {
+            frame = &mut from_main => {
+                from_main.set(next_frame(Some(&main), &malformed));
+                receive(&mut engine, frame, wall_s(), &mut worst_turnaround_s);
+            }
+            frame = &mut from_load => {
+                from_load.set(next_frame(load_link.as_deref(), &malformed));
+                receive(&mut engine, frame, wall_s(), &mut worst_turnaround_s);
+            }
+            _ = &mut control, if control_hz.is_some() => {
                 let hz = control_hz.unwrap_or(100.0) * clock_rate(&engine);
                 let period = Duration::from_secs_f64(1.0 / hz.clamp(1.0, 1e5));
-                let late = next_control.elapsed();
-                next_control += period;
+                let late = control.deadline().elapsed();
+                let mut next_control = control.deadline() + period;
                 if late > period {
                     // Skip what was missed rather than burst to catch up.
                     missed_deadlines += (late.as_secs_f64() / period.as_secs_f64()) as u64;
                     next_control = tokio::time::Instant::now() + period;
                 }
+                control.as_mut().reset(next_control);
                 engine.control_tick(wall_s());
             }
-            _ = tokio::time::sleep_until(next_tick) => {
+            _ = &mut tick => {
                 // On the autopilot's clock, so that a SITL sped up gets its holds as often in sim
                 // time as a real vehicle does.
-                next_tick = tokio::time::Instant::now()
-                    + TICK_PERIOD.div_f64(clock_rate(&engine).clamp(1.0, 1000.0));
+                tick.as_mut().reset(tokio::time::Instant::now()
+                    + TICK_PERIOD.div_f64(clock_rate(&engine).clamp(1.0, 1000.0)));
                 let wall = wall_s();
                 engine.tick(wall);
                 if wall >= next_health_log {
@@ -317,7 +345,7 @@ pub async fn run(
                         vehicle_hz = h.vehicle_samples as f64 / health_period_s,
                         load_hz = h.load_samples as f64 / health_period_s,
                         dropped = h.dropped,
-                        queue_overflow = overflow.load(Ordering::Relaxed),
+                        kernel_drops = kernel_drops(),
                         malformed = malformed.load(Ordering::Relaxed),
                         worst_turnaround_us = (worst_turnaround_s * 1e6).round(),
                         downlink_latency_ms = engine
@@ -341,6 +369,7 @@ pub async fn run(
                 tracing::warn!("send failed: {e}");
             }
         }
+
         // Right after a setpoint has gone, the next state is a control period away: waking the
         // writer then costs no state its answer. (Without setpoints, on the tick.)
         if next_log_batch.elapsed() > Duration::ZERO
@@ -352,8 +381,8 @@ pub async fn run(
     }
     ship_logs(&mut engine, &logs, &mut log_failed);
     let mut report = engine.report().clone();
-    report.queue_overflow = overflow.load(Ordering::Relaxed);
     report.malformed_frames = malformed.load(Ordering::Relaxed);
+    report.kernel_drops = kernel_drops();
     report.missed_deadlines = missed_deadlines;
     drop(logs);
     if let Some(handle) = writer {
