@@ -7,8 +7,8 @@
 //! back within the 4 ms period), with the process's memory sampled every second and every
 //! setpoint's log row counted; then a flood at 10x the rate.
 //!
-//! `cargo bench --bench bridge_latency` (`SOAK_S=600` for the 10-minute soak, default 20 s;
-//! `SOAK_FLOOR=1` to soak the floor too; `FLOOD_S`, default 5 s).
+//! `cargo bench --bench bridge_latency` (`SOAK_S=600` for the 10-minute soak, default 20 s, with the
+//! floor soaked beside it; `FLOOD_S`, default 5 s).
 
 use slungload::bridge::{self, BridgeConfig};
 use slungload::loadgen::{self, SyntheticAutopilot, PERIOD};
@@ -202,18 +202,112 @@ fn main() {
         Err(e) => println!("pymavlink relay not run: {e}"),
     }
 
-    // The soak: a 250 Hz stream held, counting missed deadlines, with the memory sampled.
+    // The soak: a 250 Hz stream held, counting missed deadlines, with the memory sampled. The
+    // floor is soaked beside it, in the same minutes, half a period out of step: what it misses is
+    // what this machine misses on its own, and a miss of both within the same 50 ms is the
+    // machine's, not the bridge's.
     let soak_s: f64 = std::env::var("SOAK_S")
         .ok()
         .and_then(|s| s.parse().ok())
         .unwrap_or(20.0);
-    let (figures, t_us) = measure(port, (soak_s * 250.0) as u64, t_us, true);
+    let cycles = (soak_s * 250.0) as u64;
+    let floor_port = spawn_floor_echo();
+    // The hypervisor's steal, per vCPU, sampled every 100 ms through the soak.
+    let sampling = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(true));
+    let sampler = {
+        let sampling = sampling.clone();
+        std::thread::spawn(move || {
+            let mut samples = Vec::new();
+            while sampling.load(std::sync::atomic::Ordering::Relaxed) {
+                if let Some(steal) = loadgen::steal_per_cpu() {
+                    samples.push((std::time::Instant::now(), steal));
+                }
+                std::thread::sleep(Duration::from_millis(100));
+            }
+            samples
+        })
+    };
+    // The soak proper starts after the harness's 1 s warm-up.
+    let soak_started = std::time::Instant::now() + Duration::from_secs(1);
+    let beside = std::thread::spawn(move || {
+        std::thread::sleep(PERIOD / 2);
+        measure(floor_port, cycles, 0, false).0
+    });
+    let (figures, t_us) = measure(port, cycles, t_us, true);
+    let floor = beside.join().unwrap();
+    sampling.store(false, std::sync::atomic::Ordering::Relaxed);
+    let steal = sampler.join().unwrap();
+    let stolen: Option<Duration> = steal
+        .first()
+        .zip(steal.last())
+        .map(|((_, a), (_, b))| b.iter().zip(a).map(|(b, a)| *b - *a).sum());
+    // The most any one vCPU lost within 200 ms of `t` (the samples' 100 ms and /proc/stat's 10 ms
+    // resolution make the window that wide).
+    let stolen_near = |t: &std::time::Instant| -> Duration {
+        let span = Duration::from_millis(200);
+        let before = steal.iter().rev().find(|(at, _)| *at + span <= *t);
+        let after = steal.iter().find(|(at, _)| *at >= *t + span);
+        match (before, after) {
+            (Some((_, a)), Some((_, b))) => b
+                .iter()
+                .zip(a)
+                .map(|(b, a)| *b - *a)
+                .max()
+                .unwrap_or_default(),
+            _ => Duration::ZERO,
+        }
+    };
     report(&format!("bridge soak, {soak_s} s at 250 Hz"), &figures);
-    // The same soak against the floor (`SOAK_FLOOR=1`): the misses this machine makes on its own.
-    if std::env::var("SOAK_FLOOR").is_ok() {
-        let (floor, _) = measure(spawn_floor_echo(), (soak_s * 250.0) as u64, 0, false);
-        report(&format!("floor soak, {soak_s} s at 250 Hz"), &floor);
-    }
+    report(
+        &format!("floor soaked beside it, {soak_s} s at 250 Hz"),
+        &floor,
+    );
+    // A stall of the machine (the hypervisor, a kernel thread) can last longer than a period, and
+    // then it makes each stream miss at a different moment: misses within half a second of the
+    // other stream's are counted as shared.
+    let window = Duration::from_millis(500);
+    let near = |t: &std::time::Instant, others: &[std::time::Instant]| {
+        others.iter().any(|o| {
+            let gap = if o > t { *o - *t } else { *t - *o };
+            gap < window
+        })
+    };
+    let shared = figures
+        .missed_at
+        .iter()
+        .filter(|t| near(t, &floor.missed_at))
+        .count();
+    // Each miss: when (s from the soak's start), and the most a vCPU lost to the hypervisor
+    // around it (ms).
+    let at = |misses: &[std::time::Instant]| {
+        misses
+            .iter()
+            .map(|t| {
+                format!(
+                    "{:.1} s (steal {} ms)",
+                    t.saturating_duration_since(soak_started).as_secs_f64(),
+                    stolen_near(t).as_millis()
+                )
+            })
+            .collect::<Vec<_>>()
+    };
+    let in_steal = |misses: &[std::time::Instant]| {
+        misses
+            .iter()
+            .filter(|t| stolen_near(t) >= Duration::from_millis(10))
+            .count()
+    };
+    println!(
+        "soak misses: bridge {} at {:?}, floor {} at {:?}; in a burst of steal (>= 10 ms on one vCPU within 200 ms): bridge {}, floor {}; bridge misses within {} ms of a floor miss: {shared}; hypervisor steal during the soak {}",
+        figures.missed,
+        at(&figures.missed_at),
+        floor.missed,
+        at(&floor.missed_at),
+        in_steal(&figures.missed_at),
+        in_steal(&floor.missed_at),
+        window.as_millis(),
+        stolen.map_or("unknown".into(), |d| format!("{} ms", d.as_millis())),
+    );
     let rss = &figures.rss_kib;
     if let (Some(first), Some(last), Some(growth)) = (
         rss.first(),

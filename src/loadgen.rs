@@ -55,6 +55,24 @@ pub fn rss_kib(pid: Option<u32>) -> Option<u64> {
 
 pub use crate::bridge::host::udp_drops;
 
+/// Time this machine's hypervisor has taken from each of its CPUs since boot (the `steal` column of
+/// /proc/stat's `cpuN` lines, at its 10 ms resolution; Linux, none elsewhere). On a VM, a vCPU
+/// stolen for a few ms stalls whatever thread it was running: a missed deadline that no program on
+/// it could have kept.
+pub fn steal_per_cpu() -> Option<Vec<Duration>> {
+    let stat = std::fs::read_to_string("/proc/stat").ok()?;
+    let per_cpu: Option<Vec<Duration>> = stat
+        .lines()
+        .filter(|l| l.starts_with("cpu") && l.as_bytes().get(3).is_some_and(u8::is_ascii_digit))
+        .map(|l| {
+            let ticks: u64 = l.split_whitespace().nth(8)?.parse().ok()?;
+            // USER_HZ is 100 on every Linux this runs on.
+            Some(Duration::from_millis(ticks * 10))
+        })
+        .collect();
+    per_cpu.filter(|v| !v.is_empty())
+}
+
 /// The `p` quantile (0..1) of `sorted`.
 pub fn percentile(sorted: &[Duration], p: f64) -> Duration {
     if sorted.is_empty() {
@@ -196,9 +214,15 @@ impl SyntheticAutopilot {
                         latencies[answered] = at - sent;
                         answered += 1;
                     }
-                    None => figures.missed += 1,
+                    None => {
+                        figures.missed += 1;
+                        figures.missed_at.push(sent);
+                    }
                 },
-                Err(_) => figures.missed += 1,
+                Err(_) => {
+                    figures.missed += 1;
+                    figures.missed_at.push(Instant::now());
+                }
             }
             sleep_until(next);
         }
@@ -301,6 +325,9 @@ pub struct RateFigures {
     /// States whose setpoint did not come back within one period (4 ms at 250 Hz): missed
     /// deadlines.
     pub missed: u64,
+    /// When each missed state was sent, so that misses of two streams run side by side can be
+    /// matched in time.
+    pub missed_at: Vec<Instant>,
     /// Resident memory, (s since the start, KiB), every second.
     pub rss_kib: Vec<(f64, u64)>,
 }
@@ -337,6 +364,19 @@ pub fn rss_growth_kib(samples: &[(f64, u64)], warmup_s: f64) -> Option<i64> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn reads_each_cpus_steal_time_as_a_clock_that_never_goes_back() {
+        let (a, b) = (steal_per_cpu().unwrap(), steal_per_cpu().unwrap());
+        let cpus = std::thread::available_parallelism().unwrap().get();
+        assert!(
+            a.len() >= cpus,
+            "{} CPUs in /proc/stat, {cpus} available",
+            a.len()
+        );
+        assert_eq!(a.len(), b.len());
+        assert!(a.iter().zip(&b).all(|(a, b)| b >= a));
+    }
 
     #[test]
     fn reads_this_process_memory_and_growth() {

@@ -336,7 +336,7 @@ pub fn margin_ms(scan: &[Outcome], prediction: bool) -> Option<f64> {
 }
 
 /// Runs the sweep: every cell, then (unless quick) the margin scan; writes `faults.csv`,
-/// `margin.csv`, `faults.json`, `faults_heatmap.png` and `margin.png` to `options.out`, each flight's
+/// `margin.csv`, `faults.md` (the tables of docs/robustness.md), `faults.json`, `faults_heatmap.png` and `margin.png` to `options.out`, each flight's
 /// logs under `options.out/flights/`. `progress` hears of each flight as it ends.
 pub async fn run(
     options: &SweepOptions,
@@ -411,6 +411,8 @@ fn write(out: &Path, report: &SweepReport) -> Result<(), SweepError> {
         }
         w.flush().map_err(|e| fail(&path, &e))?;
     }
+    let path = out.join("faults.md");
+    std::fs::write(&path, markdown(report)).map_err(|e| fail(&path, &e))?;
     let path = out.join("faults.json");
     std::fs::write(
         &path,
@@ -424,6 +426,90 @@ fn write(out: &Path, report: &SweepReport) -> Result<(), SweepError> {
         margin_plot(&path, &report.margin_scan).map_err(|e| fail(&path, &e))?;
     }
     Ok(())
+}
+
+/// The tables of `docs/robustness.md` section 1, as measured: the grid (one table per dropout
+/// setting, loss by latency), the margins, and the margin scan.
+fn markdown(report: &SweepReport) -> String {
+    use std::fmt::Write;
+    let or_dash = |x: Option<f64>, f: &dyn Fn(f64) -> String| x.map_or("-".into(), f);
+    let verdict = |o: &Outcome| if o.inside_bounds { "in" } else { "**out**" };
+    let mut md = String::new();
+    let latencies = dedup(report.grid.iter().map(|o| o.latency_ms));
+    let losses = dedup(report.grid.iter().map(|o| o.loss));
+    for dropouts in [false, true] {
+        let cells: Vec<&Outcome> = report
+            .grid
+            .iter()
+            .filter(|o| o.dropouts == dropouts)
+            .collect();
+        if cells.is_empty() {
+            continue;
+        }
+        let title = if dropouts {
+            "Load-tracker dropouts: 150 ms every 3 s."
+        } else {
+            "No load-tracker dropouts."
+        };
+        let _ = writeln!(md, "**{title}** Each cell: tracking RMS / largest swing / max \\|f̂ − f\\| / max compliance error / hold setpoints while flying / verdict.\n");
+        let _ = write!(md, "| loss \\ one-way latency (loop) |");
+        for l in &latencies {
+            let loop_ms = cells
+                .iter()
+                .find(|o| o.latency_ms == *l)
+                .map_or(2.0 * l, |o| o.loop_delay_ms);
+            let _ = write!(md, " {l:.0} ms ({loop_ms:.0} ms) |");
+        }
+        let _ = writeln!(md, "\n|---|{}", "---|".repeat(latencies.len()));
+        for loss in &losses {
+            let _ = write!(md, "| {:.0} % |", 100.0 * loss);
+            for l in &latencies {
+                match cells.iter().find(|o| o.loss == *loss && o.latency_ms == *l) {
+                    Some(o) => {
+                        let _ = write!(
+                            md,
+                            " {} / {} / {} / {} / {} / {} |",
+                            or_dash(o.tracking_rms_m, &|x| format!("{x:.3} m")),
+                            or_dash(o.max_swing_deg, &|x| format!("{x:.0}°")),
+                            or_dash(o.estimation_error_n, &|x| format!("{x:.2} N")),
+                            or_dash(o.compliance_error, &|x| format!("{:.1} %", 100.0 * x)),
+                            o.failsafe_setpoints,
+                            verdict(o)
+                        );
+                    }
+                    None => md.push_str(" - |"),
+                }
+            }
+            md.push('\n');
+        }
+        md.push('\n');
+    }
+    if report.margin_scan.is_empty() {
+        return md;
+    }
+    let margin = |m: Option<f64>| m.map_or("none".into(), |m| format!("**{m:.0} ms**"));
+    let _ = writeln!(
+        md,
+        "| | latency margin (loop delay added) |\n|---|---|\n| before: no prediction | {} |\n| after: prediction on (default gains, default `[prediction]`) | {} |\n",
+        margin(report.margin_without_prediction_ms),
+        margin(report.margin_with_prediction_ms)
+    );
+    md.push_str("| loop delay added | prediction | tracking RMS | largest swing | max \\|f̂ − f\\| | max compliance error | hold setpoints | inside |\n|---|---|---|---|---|---|---|---|\n");
+    for o in &report.margin_scan {
+        let _ = writeln!(
+            md,
+            "| {:.0} ms | {} | {} | {} | {} | {} | {} | {} |",
+            o.loop_delay_ms,
+            if o.prediction { "on" } else { "off" },
+            or_dash(o.tracking_rms_m, &|x| format!("{x:.3} m")),
+            or_dash(o.max_swing_deg, &|x| format!("{x:.0}°")),
+            or_dash(o.estimation_error_n, &|x| format!("{x:.2} N")),
+            or_dash(o.compliance_error, &|x| format!("{:.1} %", 100.0 * x)),
+            o.failsafe_setpoints,
+            if o.inside_bounds { "yes" } else { "**no**" }
+        );
+    }
+    md
 }
 
 /// Green at 0, red at the tracking bound and beyond.
@@ -641,7 +727,7 @@ pub fn run_command(args: FaultsArgs) -> Result<(), super::SweepError> {
         margin(report.margin_with_prediction_ms)
     );
     println!(
-        "wrote {0}/faults.csv, {0}/margin.csv, {0}/faults.json, {0}/faults_heatmap.png in {1:.0} s",
+        "wrote {0}/faults.csv, {0}/margin.csv, {0}/faults.md, {0}/faults.json, {0}/faults_heatmap.png in {1:.0} s",
         args.out.display(),
         started.elapsed().as_secs_f64()
     );
@@ -684,6 +770,50 @@ mod tests {
         ];
         assert_eq!(margin_ms(&scan, false), Some(20.0));
         assert_eq!(margin_ms(&scan, true), None);
+    }
+
+    #[test]
+    fn the_tables_have_a_cell_for_every_flight_and_mark_the_ones_outside() {
+        let mut grid: Vec<Outcome> = [0.0, 20.0, 40.0]
+            .iter()
+            .flat_map(|d| {
+                [outcome(*d, true, true), {
+                    let mut o = outcome(*d, true, *d < 30.0);
+                    o.loss = 0.1;
+                    o
+                }]
+            })
+            .collect();
+        grid[0].tracking_rms_m = None;
+        let report = SweepReport {
+            bounds: BOUNDS,
+            grid,
+            margin_scan: vec![outcome(0.0, false, true), outcome(20.0, false, false)],
+            margin_without_prediction_ms: Some(0.0),
+            margin_with_prediction_ms: None,
+        };
+        let md = markdown(&report);
+        let rows: Vec<&str> = md.lines().filter(|l| l.starts_with("| ")).collect();
+        // One header and two loss rows for the grid (no dropouts), a header and two margins, a
+        // header and two scan rows.
+        assert_eq!(rows.len(), 3 + 3 + 3, "{md}");
+        assert!(rows[0].contains("20 ms (40 ms)"), "{}", rows[0]);
+        // Every row of a table has as many cells as its header (escaped pipes are not cells).
+        let cells = |l: &str| l.replace("\\|", "").matches('|').count();
+        assert_eq!(cells(rows[1]), cells(rows[0]));
+        assert!(
+            rows[1].starts_with("| 0 % | - / 15° / 0.10 N / 2.0 % / 0 / in |"),
+            "{}",
+            rows[1]
+        );
+        assert!(rows[2].starts_with("| 10 % |") && rows[2].ends_with("/ **out** |"));
+        assert!(md.contains("| before: no prediction | **0 ms** |"));
+        assert!(
+            md.contains("| after: prediction on (default gains, default `[prediction]`) | none |")
+        );
+        assert_eq!(cells(rows[6]), cells(rows[7]));
+        assert!(rows[8].starts_with("| 20 ms | off |") && rows[8].ends_with("| **no** |"));
+        assert!(!md.contains("Load-tracker dropouts"));
     }
 
     #[test]
