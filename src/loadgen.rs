@@ -27,6 +27,8 @@ pub struct SyntheticAutopilot {
     clock_step_us: u64,
     sequence: u8,
     buf: Vec<u8>,
+    /// Room for the kernel's receive timestamp that comes with each datagram.
+    cmsg: Vec<u8>,
 }
 
 /// The HEARTBEAT of a PX4 armed in OFFBOARD: what a fake autopilot sends to engage the bridge.
@@ -85,8 +87,16 @@ impl SyntheticAutopilot {
     /// An autopilot whose clock starts at `t_us` and advances `clock_step_ms` per cycle, sending to
     /// `bridge` from a free loopback port.
     pub fn new(bridge: SocketAddr, t_us: u64, clock_step_ms: u64) -> std::io::Result<Self> {
+        let socket = UdpSocket::bind("127.0.0.1:0")?;
+        // Each datagram stamped with when the kernel received it (Linux).
+        let _ = nix::sys::socket::setsockopt(
+            &socket,
+            nix::sys::socket::sockopt::ReceiveTimestampns,
+            &true,
+        );
         Ok(SyntheticAutopilot {
-            socket: UdpSocket::bind("127.0.0.1:0")?,
+            socket,
+            cmsg: nix::cmsg_space!(nix::sys::time::TimeSpec),
             bridge,
             t_us: t_us / 1000 * 1000 + 500,
             clock_step_us: clock_step_ms.max(1) * 1000,
@@ -141,25 +151,58 @@ impl SyntheticAutopilot {
     }
 
     /// Waits until `deadline` for the SET_ATTITUDE_TARGET answering `key` (`None`: any); others
-    /// are skipped. Returns when it came. The wait is a blocking receive, so that the harness adds
-    /// no more than one wake-up of its own to what it measures.
+    /// are skipped. Returns when it came: when the kernel put it in this socket's queue, so that a
+    /// harness thread that wakes late (its vCPU taken, say) does not charge its own lateness to the
+    /// peer. Past the deadline, what is already queued is still looked at, for the same reason.
     pub fn answer(&mut self, key: Option<u32>, deadline: Instant) -> Option<Instant> {
         loop {
-            let left = deadline.checked_duration_since(Instant::now())?;
+            let left = deadline.saturating_duration_since(Instant::now());
             // A zero timeout would block forever.
             self.socket
                 .set_read_timeout(Some(left.max(Duration::from_micros(1))))
                 .ok()?;
-            let (n, _) = self.socket.recv_from(&mut self.buf).ok()?;
-            let now = Instant::now();
+            let (n, arrived) = self.receive_stamped().ok()?;
             let answered = wire::decode(&self.buf[..n]).frames.iter().any(|f| {
                 matches!(&f.message, MavMessage::SET_ATTITUDE_TARGET(sp)
                     if key.is_none_or(|k| sp.time_boot_ms == k))
             });
             if answered {
-                return Some(now);
+                return (arrived <= deadline).then_some(arrived);
             }
         }
+    }
+
+    /// One datagram into `buf`: its length, and when the kernel received it (SO_TIMESTAMPNS, on
+    /// CLOCK_REALTIME, brought onto the monotonic clock; where the kernel gives no stamp, now).
+    fn receive_stamped(&mut self) -> std::io::Result<(usize, Instant)> {
+        use nix::sys::socket::{recvmsg, ControlMessageOwned, MsgFlags, SockaddrStorage};
+        use std::os::fd::AsRawFd;
+        let mut iov = [std::io::IoSliceMut::new(&mut self.buf)];
+        let (n, stamp) = {
+            let msg = recvmsg::<SockaddrStorage>(
+                self.socket.as_raw_fd(),
+                &mut iov,
+                Some(&mut self.cmsg),
+                MsgFlags::empty(),
+            )
+            .map_err(std::io::Error::from)?;
+            let stamp = msg.cmsgs().ok().and_then(|mut c| {
+                c.find_map(|c| match c {
+                    ControlMessageOwned::ScmTimestampns(ts) => Some(Duration::from(ts)),
+                    _ => None,
+                })
+            });
+            (msg.bytes, stamp)
+        };
+        let (now, wall) = (Instant::now(), std::time::SystemTime::now());
+        let ago = stamp
+            .and_then(|at| {
+                wall.duration_since(std::time::UNIX_EPOCH)
+                    .ok()?
+                    .checked_sub(at)
+            })
+            .unwrap_or_default();
+        Ok((n, now.checked_sub(ago).unwrap_or(now)))
     }
 
     /// Cycles until a setpoint comes back (the bridge is up), for at most `limit`.
@@ -376,6 +419,44 @@ mod tests {
         );
         assert_eq!(a.len(), b.len());
         assert!(a.iter().zip(&b).all(|(a, b)| b >= a));
+    }
+
+    #[test]
+    fn an_answer_is_timed_by_its_arrival_not_by_when_the_harness_reads_it() {
+        let peer = UdpSocket::bind("127.0.0.1:0").unwrap();
+        let mut ap = SyntheticAutopilot::new(peer.local_addr().unwrap(), 0, 4).unwrap();
+        let to = ("127.0.0.1", ap.local_port());
+        // The kernel turns receive timestamps on a moment after the first socket asks (until then
+        // a datagram is stamped when it is read).
+        std::thread::sleep(Duration::from_millis(100));
+        let setpoint = |key: u32| {
+            let m = MavMessage::SET_ATTITUDE_TARGET(SET_ATTITUDE_TARGET_DATA {
+                time_boot_ms: key,
+                ..Default::default()
+            });
+            wire::encode(&wire::header(1, 191, 0), &m)
+        };
+        let sent = Instant::now();
+        peer.send_to(&setpoint(7), to).unwrap();
+        peer.send_to(&setpoint(8), to).unwrap();
+        // The harness reads them 20 ms late, after a 4 ms deadline: both came in time.
+        std::thread::sleep(Duration::from_millis(20));
+        let arrived = ap.answer(Some(8), sent + PERIOD).expect("queued in time");
+        assert!(
+            arrived >= sent && arrived < sent + Duration::from_millis(10),
+            "{:?}",
+            arrived - sent
+        );
+        // One that comes after the deadline is late, whenever it is read.
+        let deadline = Instant::now();
+        std::thread::sleep(Duration::from_millis(5));
+        peer.send_to(&setpoint(9), to).unwrap();
+        std::thread::sleep(Duration::from_millis(5));
+        assert_eq!(ap.answer(Some(9), deadline), None);
+        // And nothing at all: none, at the deadline.
+        let started = Instant::now();
+        assert_eq!(ap.answer(Some(10), started + PERIOD), None);
+        assert!(started.elapsed() >= PERIOD);
     }
 
     #[test]
