@@ -2,15 +2,19 @@
 //! datagram out, p50 and p99; then the same for a minimal pymavlink relay (receive the state, send a
 //! fixed setpoint, stamped with the state's time as the bridge stamps its own) in the same run, when
 //! pymavlink is installed, and for the floor of this machine, a blocking Rust echo. The harness is a
-//! blocking socket on a thread (`loadgen`), so that it adds one wake-up of its own, the same to all.
+//! blocking socket on a thread (`loadgen`), and times each answer by the kernel's stamp of when it
+//! reached the harness's socket: its own wake-up is in no figure. The bridge is timed as configured
+//! by default, with `busy_poll`, and (on a machine with CPUs 0 and 1) with `busy_poll` and
+//! `control_cpu = 1` while the harness keeps to CPU 0, as on a companion with a core given to it.
 //! Then a 250 Hz stream held for a while, counting missed deadlines (a state whose setpoint is not
 //! back within the 4 ms period), with the process's memory sampled every second and every
 //! setpoint's log row counted; then a flood at 10x the rate.
 //!
 //! `cargo bench --bench bridge_latency` (`SOAK_S=600` for the 10-minute soak, default 20 s, with the
-//! floor soaked beside it; `FLOOD_S`, default 5 s).
+//! floor soaked beside it; `SOAK_BUSY=1` soaks the bridge with `busy_poll` on CPU 1 of its own;
+//! `FLOOD_S`, default 5 s).
 
-use slungload::bridge::{self, BridgeConfig};
+use slungload::bridge::{self, host, BridgeConfig};
 use slungload::loadgen::{self, SyntheticAutopilot, PERIOD};
 use slungload::wire::{self, dialect::*, MavMessage};
 use std::time::Duration;
@@ -61,6 +65,90 @@ fn spawn_floor_echo() -> u16 {
         }
     });
     port
+}
+
+/// The hypervisor's steal on each vCPU, sampled every 100 ms on a thread of its own, into storage
+/// written through before the soak (so that the memory the soak samples does not grow with it).
+struct StealSampler {
+    sampling: std::sync::Arc<std::sync::atomic::AtomicBool>,
+    thread: std::thread::JoinHandle<StealLog>,
+}
+
+/// What [`StealSampler`] saw: when each sample was taken, and each vCPU's steal then.
+struct StealLog {
+    at: Vec<std::time::Instant>,
+    /// `cpus` values per sample, in order.
+    steal: Vec<Duration>,
+    cpus: usize,
+}
+
+impl StealSampler {
+    fn start(slots: usize) -> StealSampler {
+        let sampling = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(true));
+        let cpus = loadgen::steal_per_cpu().map_or(0, |v| v.len());
+        let mut log = StealLog {
+            at: vec![std::time::Instant::now(); slots],
+            steal: vec![Duration::ZERO; slots * cpus],
+            cpus,
+        };
+        let running = sampling.clone();
+        let thread = std::thread::spawn(move || {
+            let mut taken = 0;
+            while running.load(std::sync::atomic::Ordering::Relaxed) && taken < slots {
+                if let Some(steal) = loadgen::steal_per_cpu().filter(|v| v.len() == cpus) {
+                    log.at[taken] = std::time::Instant::now();
+                    log.steal[taken * cpus..(taken + 1) * cpus].copy_from_slice(&steal);
+                    taken += 1;
+                }
+                std::thread::sleep(Duration::from_millis(100));
+            }
+            log.at.truncate(taken);
+            log.steal.truncate(taken * cpus);
+            log
+        });
+        StealSampler { sampling, thread }
+    }
+
+    fn stop(self) -> StealLog {
+        self.sampling
+            .store(false, std::sync::atomic::Ordering::Relaxed);
+        self.thread.join().unwrap()
+    }
+}
+
+impl StealLog {
+    fn sample(&self, i: usize) -> &[Duration] {
+        &self.steal[i * self.cpus..(i + 1) * self.cpus]
+    }
+
+    /// The most any one vCPU lost between samples `a` and `b`.
+    fn most_lost(&self, a: usize, b: usize) -> Duration {
+        let (a, b) = (self.sample(a), self.sample(b));
+        b.iter()
+            .zip(a)
+            .map(|(b, a)| *b - *a)
+            .max()
+            .unwrap_or_default()
+    }
+
+    /// All vCPUs together, over the whole log.
+    fn total(&self) -> Option<Duration> {
+        let last = self.at.len().checked_sub(1)?;
+        let (a, b) = (self.sample(0), self.sample(last));
+        Some(b.iter().zip(a).map(|(b, a)| *b - *a).sum())
+    }
+
+    /// The most any one vCPU lost within 200 ms of `t` (the samples' 100 ms and /proc/stat's
+    /// 10 ms resolution make the window that wide).
+    fn near(&self, t: std::time::Instant) -> Duration {
+        let span = Duration::from_millis(200);
+        let before = self.at.iter().rposition(|at| *at + span <= t);
+        let after = self.at.iter().position(|at| *at >= t + span);
+        match (before, after) {
+            (Some(a), Some(b)) => self.most_lost(a, b),
+            _ => Duration::ZERO,
+        }
+    }
 }
 
 fn report(name: &str, figures: &loadgen::RateFigures) -> Option<Duration> {
@@ -145,16 +233,20 @@ fn main() {
     let (busy_figures, _) = measure(busy.port, samples, 0, false);
     let busy_p99 = report("bridge with busy_poll = true", &busy_figures);
     busy.stop();
-    let pinned = BenchBridge::start(true, Some(1));
-    let whole = nix::sched::sched_getaffinity(nix::unistd::Pid::from_raw(0)).unwrap();
-    slungload::bridge::host::pin_to(0).unwrap();
-    let (pinned_figures, _) = measure(pinned.port, samples, 0, false);
-    nix::sched::sched_setaffinity(nix::unistd::Pid::from_raw(0), &whole).unwrap();
-    let _ = report(
-        "bridge with busy_poll = true, control_cpu = 1, harness on CPU 0",
-        &pinned_figures,
-    );
-    pinned.stop();
+    let pinned_p99 = if host::may_run_on(0) && host::may_run_on(1) {
+        let pinned = BenchBridge::start(true, Some(1));
+        let whole = nix::sched::sched_getaffinity(nix::unistd::Pid::from_raw(0)).unwrap();
+        host::pin_to(0).unwrap();
+        let (pinned_figures, _) = measure(pinned.port, samples, 0, false);
+        nix::sched::sched_setaffinity(nix::unistd::Pid::from_raw(0), &whole).unwrap();
+        pinned.stop();
+        report(
+            "bridge with busy_poll = true, control_cpu = 1, harness on CPU 0",
+            &pinned_figures,
+        )
+    } else {
+        None
+    };
     let (floor, _) = measure(spawn_floor_echo(), samples, 0, false);
     let floor_p99 = report("floor: blocking Rust echo (fixed setpoint)", &floor);
 
@@ -184,6 +276,7 @@ fn main() {
                     for (name, p99) in [
                         ("bridge", bridge_p99),
                         ("bridge, busy_poll", busy_p99),
+                        ("bridge, busy_poll, control_cpu", pinned_p99),
                         ("floor", floor_p99),
                     ] {
                         if let Some(p99) = p99 {
@@ -211,53 +304,39 @@ fn main() {
         .and_then(|s| s.parse().ok())
         .unwrap_or(20.0);
     let cycles = (soak_s * 250.0) as u64;
-    let floor_port = spawn_floor_echo();
-    // The hypervisor's steal, per vCPU, sampled every 100 ms through the soak.
-    let sampling = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(true));
-    let sampler = {
-        let sampling = sampling.clone();
-        std::thread::spawn(move || {
-            let mut samples = Vec::new();
-            while sampling.load(std::sync::atomic::Ordering::Relaxed) {
-                if let Some(steal) = loadgen::steal_per_cpu() {
-                    samples.push((std::time::Instant::now(), steal));
-                }
-                std::thread::sleep(Duration::from_millis(100));
-            }
-            samples
-        })
+    // `SOAK_BUSY=1`: soak a bridge that has CPU 1 to itself and polls (`busy_poll`, `control_cpu =
+    // 1`), everything else on CPU 0, as on a companion with a core given to the control loop.
+    let busy_soak =
+        std::env::var("SOAK_BUSY").is_ok() && host::may_run_on(0) && host::may_run_on(1);
+    let whole = nix::sched::sched_getaffinity(nix::unistd::Pid::from_raw(0)).unwrap();
+    let soaked = busy_soak.then(|| {
+        let bridge = BenchBridge::start(true, Some(1));
+        host::pin_to(0).unwrap();
+        bridge
+    });
+    let (soak_port, soak_t_us, soaked_name) = match &soaked {
+        Some(b) => (b.port, 0, "bridge (busy_poll, control_cpu = 1)"),
+        None => (port, t_us, "bridge"),
     };
+    let floor_port = spawn_floor_echo();
+    let sampler = StealSampler::start((soak_s * 10.0) as usize + 100);
     // The soak proper starts after the harness's 1 s warm-up.
     let soak_started = std::time::Instant::now() + Duration::from_secs(1);
     let beside = std::thread::spawn(move || {
         std::thread::sleep(PERIOD / 2);
         measure(floor_port, cycles, 0, false).0
     });
-    let (figures, t_us) = measure(port, cycles, t_us, true);
+    let (figures, soak_end_us) = measure(soak_port, cycles, soak_t_us, true);
+    let t_us = if busy_soak { t_us } else { soak_end_us };
     let floor = beside.join().unwrap();
-    sampling.store(false, std::sync::atomic::Ordering::Relaxed);
-    let steal = sampler.join().unwrap();
-    let stolen: Option<Duration> = steal
-        .first()
-        .zip(steal.last())
-        .map(|((_, a), (_, b))| b.iter().zip(a).map(|(b, a)| *b - *a).sum());
-    // The most any one vCPU lost within 200 ms of `t` (the samples' 100 ms and /proc/stat's 10 ms
-    // resolution make the window that wide).
-    let stolen_near = |t: &std::time::Instant| -> Duration {
-        let span = Duration::from_millis(200);
-        let before = steal.iter().rev().find(|(at, _)| *at + span <= *t);
-        let after = steal.iter().find(|(at, _)| *at >= *t + span);
-        match (before, after) {
-            (Some((_, a)), Some((_, b))) => b
-                .iter()
-                .zip(a)
-                .map(|(b, a)| *b - *a)
-                .max()
-                .unwrap_or_default(),
-            _ => Duration::ZERO,
-        }
-    };
-    report(&format!("bridge soak, {soak_s} s at 250 Hz"), &figures);
+    nix::sched::sched_setaffinity(nix::unistd::Pid::from_raw(0), &whole).unwrap();
+    let steal = sampler.stop();
+    let stolen_near = |t: &std::time::Instant| steal.near(*t);
+    let stolen = steal.total();
+    report(
+        &format!("{soaked_name} soak, {soak_s} s at 250 Hz"),
+        &figures,
+    );
     report(
         &format!("floor soaked beside it, {soak_s} s at 250 Hz"),
         &floor,
@@ -344,9 +423,13 @@ fn main() {
         us(loadgen::percentile(&f.latencies, 0.99)),
         us(f.latencies.last().copied().unwrap_or_default())
     );
-    let (r, rows, _logs) = bridge.stop();
-    println!(
-        "bridge: {} control steps, {} setpoints sent, {} rows in setpoints.csv, kernel drops at its socket {:?}",
-        r.control_steps, r.setpoints_sent, rows, r.kernel_drops
-    );
+    for (name, bridge) in
+        std::iter::once(("bridge", bridge)).chain(soaked.map(|b| (soaked_name, b)))
+    {
+        let (r, rows, _logs) = bridge.stop();
+        println!(
+            "{name}: {} control steps, {} setpoints sent, {} rows in setpoints.csv, kernel drops at its socket {:?}",
+            r.control_steps, r.setpoints_sent, rows, r.kernel_drops
+        );
+    }
 }
