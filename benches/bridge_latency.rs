@@ -322,6 +322,10 @@ fn main() {
     let sampler = StealSampler::start((soak_s * 10.0) as usize + 100);
     // The soak proper starts after the harness's 1 s warm-up.
     let soak_started = std::time::Instant::now() + Duration::from_secs(1);
+    // The same moment on CLOCK_MONOTONIC, the clock of `perf` traces (benches/vcpu_stalls.py).
+    let soak_started_mono_s = nix::time::clock_gettime(nix::time::ClockId::CLOCK_MONOTONIC)
+        .ok()
+        .map(|t| t.tv_sec() as f64 + t.tv_nsec() as f64 * 1e-9 + 1.0);
     let beside = std::thread::spawn(move || {
         std::thread::sleep(PERIOD / 2);
         measure(floor_port, cycles, 0, false).0
@@ -376,6 +380,9 @@ fn main() {
             .filter(|t| stolen_near(t) >= Duration::from_millis(10))
             .count()
     };
+    if let Some(at) = soak_started_mono_s {
+        println!("the soak started at {at:.3} s of CLOCK_MONOTONIC");
+    }
     println!(
         "soak misses: bridge {} at {:?}, floor {} at {:?}; in a burst of steal (>= 10 ms on one vCPU within 200 ms): bridge {}, floor {}; bridge misses within {} ms of a floor miss: {shared}; hypervisor steal during the soak {}",
         figures.missed,

@@ -307,16 +307,9 @@ pub async fn run(
     tokio::pin!(shutdown);
     loop {
         tokio::select! {
+            // In this order: shutdown first, the timers, then the links.
             biased;
             _ = &mut shutdown => break,
-            frame = &mut from_main => {
-                from_main.set(next_frame(Some(&main), &malformed));
-                receive(&mut engine, frame, wall_s(), &mut worst_turnaround_s);
-            }
-            frame = &mut from_load => {
-                from_load.set(next_frame(load_link.as_deref(), &malformed));
-                receive(&mut engine, frame, wall_s(), &mut worst_turnaround_s);
-            }
             _ = &mut control, if control_hz.is_some() => {
                 let hz = control_hz.unwrap_or(100.0) * clock_rate(&engine);
                 let period = Duration::from_secs_f64(1.0 / hz.clamp(1.0, 1e5));
@@ -358,6 +351,16 @@ pub async fn run(
                     );
                     worst_turnaround_s = 0.0;
                 }
+            }
+            // The links after the timers: a timer is due at most every few ms, and under a flood of
+            // frames the heartbeat, the watchdog and the fixed-rate loop still get their turn.
+            frame = &mut from_main => {
+                from_main.set(next_frame(Some(&main), &malformed));
+                receive(&mut engine, frame, wall_s(), &mut worst_turnaround_s);
+            }
+            frame = &mut from_load => {
+                from_load.set(next_frame(load_link.as_deref(), &malformed));
+                receive(&mut engine, frame, wall_s(), &mut worst_turnaround_s);
             }
             // Busy polling: the loop never parks, so the runtime polls the sockets between turns.
             _ = tokio::task::yield_now(), if busy_poll => {}
