@@ -11,7 +11,6 @@ use mavlink::AsyncMavConnection;
 use slungload_core::CompliantController;
 use std::future::Future;
 use std::sync::atomic::{AtomicU64, Ordering};
-use std::sync::Arc;
 use std::time::{Duration, Instant};
 use thiserror::Error;
 
@@ -239,7 +238,8 @@ pub fn tuned_controller(
     Ok(controller)
 }
 
-/// Runs the bridge until `shutdown` resolves.
+/// Runs the bridge until `shutdown` resolves. With `control_cpu`, it pins the thread that polls it:
+/// run it on a current-thread runtime of its own, as `slungload bridge` does.
 pub async fn run(
     config: BridgeConfig,
     shutdown: impl Future<Output = ()>,
@@ -260,11 +260,11 @@ pub async fn run(
         async move {
             let mut conn = link(url).await?;
             conn.setup_signing(signing);
-            Ok::<_, BridgeError>(Arc::new(conn))
+            Ok::<_, BridgeError>(conn)
         }
     };
-    let main: Arc<Connection> = link(config.link.clone()).await?;
-    let load_link: Option<Arc<Connection>> = match &config.load_link {
+    let main: Connection = link(config.link.clone()).await?;
+    let load_link: Option<Connection> = match &config.load_link {
         Some(url) => Some(link(url.clone()).await?),
         None => None,
     };
@@ -282,7 +282,7 @@ pub async fn run(
     // kernel's socket buffer is the only queue.
     let malformed = AtomicU64::new(0);
     let mut from_main = std::pin::pin!(next_frame(Some(&main), &malformed));
-    let mut from_load = std::pin::pin!(next_frame(load_link.as_deref(), &malformed));
+    let mut from_load = std::pin::pin!(next_frame(load_link.as_ref(), &malformed));
     // The kernel's count is since the socket was made, which is now.
     let drop_port = super::host::udpin_port(&config.link);
     let kernel_drops = || drop_port.and_then(super::host::udp_drops);
@@ -359,7 +359,7 @@ pub async fn run(
                 receive(&mut engine, frame, wall_s(), &mut worst_turnaround_s);
             }
             frame = &mut from_load => {
-                from_load.set(next_frame(load_link.as_deref(), &malformed));
+                from_load.set(next_frame(load_link.as_ref(), &malformed));
                 receive(&mut engine, frame, wall_s(), &mut worst_turnaround_s);
             }
             // Busy polling: the loop never parks, so the runtime polls the sockets between turns.
@@ -372,7 +372,6 @@ pub async fn run(
                 tracing::warn!("send failed: {e}");
             }
         }
-
         // Right after a setpoint has gone, the next state is a control period away: waking the
         // writer then costs no state its answer. (Without setpoints, on the tick.)
         if next_log_batch.elapsed() > Duration::ZERO
