@@ -1,8 +1,9 @@
 //! Load for the bridge, for its benchmark and its soak, flood and durability tests: a synthetic
 //! PX4 (HEARTBEAT in OFFBOARD, armed; the vehicle's ODOMETRY) and load tracker (the load's
 //! ODOMETRY, hanging a cable length below) over loopback UDP, which times every setpoint back; and
-//! the memory of a process, sampled. It is a blocking socket, so that it adds one wake-up of its
-//! own to what it times (an async runtime added two or three: the reactor's, then the task's).
+//! the memory of a process, sampled. It is a blocking socket, and it times each setpoint by the
+//! kernel's stamp of when it reached that socket, so that its own wake-up is in no figure (an async
+//! runtime, before, added two or three: the reactor's, then the task's).
 //!
 //! A setpoint answers the load state whose time it carries: the autopilot's clock advances by a
 //! whole number of milliseconds per cycle, offset by half a millisecond, so `time_boot_ms` names the
