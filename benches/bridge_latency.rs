@@ -151,6 +151,26 @@ impl StealLog {
     }
 }
 
+/// The calling thread kept to CPU 0 until this is dropped: the harness's side of a bridge that has
+/// CPU 1 to itself. (Threads spawned meanwhile inherit it.)
+struct OnCpu0 {
+    mask_before: nix::sched::CpuSet,
+}
+
+impl OnCpu0 {
+    fn pin() -> OnCpu0 {
+        let mask_before = nix::sched::sched_getaffinity(nix::unistd::Pid::from_raw(0)).unwrap();
+        host::pin_to(0).unwrap();
+        OnCpu0 { mask_before }
+    }
+}
+
+impl Drop for OnCpu0 {
+    fn drop(&mut self) {
+        let _ = nix::sched::sched_setaffinity(nix::unistd::Pid::from_raw(0), &self.mask_before);
+    }
+}
+
 fn report(name: &str, figures: &loadgen::RateFigures) -> Option<Duration> {
     let latencies = &figures.latencies;
     if latencies.is_empty() {
@@ -235,10 +255,9 @@ fn main() {
     busy.stop();
     let pinned_p99 = if host::may_run_on(0) && host::may_run_on(1) {
         let pinned = BenchBridge::start(true, Some(1));
-        let whole = nix::sched::sched_getaffinity(nix::unistd::Pid::from_raw(0)).unwrap();
-        host::pin_to(0).unwrap();
+        let on_cpu0 = OnCpu0::pin();
         let (pinned_figures, _) = measure(pinned.port, samples, 0, false);
-        nix::sched::sched_setaffinity(nix::unistd::Pid::from_raw(0), &whole).unwrap();
+        drop(on_cpu0);
         pinned.stop();
         report(
             "bridge with busy_poll = true, control_cpu = 1, harness on CPU 0",
@@ -297,7 +316,7 @@ fn main() {
 
     // The soak: a 250 Hz stream held, counting missed deadlines, with the memory sampled. The
     // floor is soaked beside it, in the same minutes, half a period out of step: what it misses is
-    // what this machine misses on its own, and a miss of both within the same 50 ms is the
+    // what this machine misses on its own, and a miss of both within the same half-second is the
     // machine's, not the bridge's.
     let soak_s: f64 = std::env::var("SOAK_S")
         .ok()
@@ -308,12 +327,8 @@ fn main() {
     // 1`), everything else on CPU 0, as on a companion with a core given to the control loop.
     let busy_soak =
         std::env::var("SOAK_BUSY").is_ok() && host::may_run_on(0) && host::may_run_on(1);
-    let whole = nix::sched::sched_getaffinity(nix::unistd::Pid::from_raw(0)).unwrap();
-    let soaked = busy_soak.then(|| {
-        let bridge = BenchBridge::start(true, Some(1));
-        host::pin_to(0).unwrap();
-        bridge
-    });
+    let soaked = busy_soak.then(|| BenchBridge::start(true, Some(1)));
+    let on_cpu0 = busy_soak.then(OnCpu0::pin);
     let (soak_port, soak_t_us, soaked_name) = match &soaked {
         Some(b) => (b.port, 0, "bridge (busy_poll, control_cpu = 1)"),
         None => (port, t_us, "bridge"),
@@ -333,9 +348,8 @@ fn main() {
     let (figures, soak_end_us) = measure(soak_port, cycles, soak_t_us, true);
     let t_us = if busy_soak { t_us } else { soak_end_us };
     let floor = beside.join().unwrap();
-    nix::sched::sched_setaffinity(nix::unistd::Pid::from_raw(0), &whole).unwrap();
+    drop(on_cpu0);
     let steal = sampler.stop();
-    let stolen_near = |t: &std::time::Instant| steal.near(*t);
     let stolen = steal.total();
     report(
         &format!("{soaked_name} soak, {soak_s} s at 250 Hz"),
@@ -369,7 +383,7 @@ fn main() {
                 format!(
                     "{:.1} s (steal {} ms)",
                     t.saturating_duration_since(soak_started).as_secs_f64(),
-                    stolen_near(t).as_millis()
+                    steal.near(*t).as_millis()
                 )
             })
             .collect::<Vec<_>>()
@@ -377,7 +391,7 @@ fn main() {
     let in_steal = |misses: &[std::time::Instant]| {
         misses
             .iter()
-            .filter(|t| stolen_near(t) >= Duration::from_millis(10))
+            .filter(|t| steal.near(**t) >= Duration::from_millis(10))
             .count()
     };
     if let Some(at) = soak_started_mono_s {
