@@ -50,6 +50,12 @@ pub enum DemoError {
     /// The firmware or its physics failed.
     #[error("firmware: {0}")]
     Firmware(#[from] crate::ardupilot_json::JsonError),
+    /// The PX4 firmware or its physics failed.
+    #[error("PX4: {0}")]
+    Px4(#[from] crate::px4_hil::Px4Error),
+    /// The physics of a firmware backend failed.
+    #[error("physics: {0}")]
+    Physics(#[from] crate::lockstep::PhysicsError),
     /// The flight did not go as planned.
     #[error("flight: {0}")]
     Flight(String),
@@ -121,6 +127,16 @@ pub(crate) struct Pilot {
     /// ATTITUDE_TARGET's thrust: what the autopilot's attitude controller asks of the motors, 0..1.
     pub(crate) thrust_samples: Vec<f32>,
     pub(crate) params: std::collections::HashMap<String, f32>,
+    /// The autopilot's system id (1 + its instance).
+    pub(crate) target_system: u8,
+    /// The autopilot's STATUSTEXTs: (its time, ms; the text).
+    pub(crate) statustexts: Vec<(u32, String)>,
+    /// Every change of the autopilot's custom mode: (its time, ms; the new mode).
+    pub(crate) mode_changes: Vec<(u32, u32)>,
+    /// ATTITUDE_TARGETs seen, and those with a non-finite or non-unit quaternion or a thrust outside
+    /// 0..1: what the autopilot took as its setpoint.
+    pub(crate) attitude_targets: u64,
+    pub(crate) bad_attitude_targets: u64,
 }
 
 impl Pilot {
@@ -139,6 +155,11 @@ impl Pilot {
             timesync: Vec::new(),
             thrust_samples: Vec::new(),
             params: Default::default(),
+            target_system: 1,
+            statustexts: Vec::new(),
+            mode_changes: Vec::new(),
+            attitude_targets: 0,
+            bad_attitude_targets: 0,
         }
     }
 
@@ -211,12 +232,19 @@ impl Pilot {
             id = mavlink::Message::message_id(&message),
             "pilot received"
         );
+        if let MavMessage::PARAM_VALUE(p) = &message {
+            // The autopilot's and, forwarded by it, the companion's.
+            self.params.insert(wire::text(&p.param_id), p.param_value);
+        }
         if header.component_id != 1 {
             return;
         }
         match message {
             MavMessage::HEARTBEAT(h) => {
                 self.heartbeats += 1;
+                if h.custom_mode != self.custom_mode || self.mode_changes.is_empty() {
+                    self.mode_changes.push((self.time_ms, h.custom_mode));
+                }
                 self.custom_mode = h.custom_mode;
                 self.armed = h
                     .base_mode
@@ -232,13 +260,22 @@ impl Pilot {
                 self.in_air = s.landed_state == MavLandedState::MAV_LANDED_STATE_IN_AIR;
             }
             MavMessage::COMMAND_ACK(a) => self.acks.push((a.command, a.result)),
-            MavMessage::ATTITUDE_TARGET(a) => self.thrust_samples.push(a.thrust),
-            MavMessage::TIMESYNC(t) if t.tc1 != 0 => self.timesync.push((t.ts1, t.tc1)),
-            MavMessage::PARAM_VALUE(p) => {
-                self.params.insert(wire::text(&p.param_id), p.param_value);
+            MavMessage::ATTITUDE_TARGET(a) => {
+                self.attitude_targets += 1;
+                let norm = a.q.iter().map(|x| x * x).sum::<f32>().sqrt();
+                let sane = a.q.iter().all(|x| x.is_finite())
+                    && (norm - 1.0).abs() < 1e-3
+                    && (0.0..=1.0).contains(&a.thrust);
+                if !sane {
+                    self.bad_attitude_targets += 1;
+                }
+                self.thrust_samples.push(a.thrust)
             }
+            MavMessage::TIMESYNC(t) if t.tc1 != 0 => self.timesync.push((t.ts1, t.tc1)),
             MavMessage::STATUSTEXT(t) => {
-                tracing::info!(text = wire::text(&t.text), "autopilot says")
+                let text = wire::text(&t.text);
+                tracing::info!(text, "autopilot says");
+                self.statustexts.push((self.time_ms, text));
             }
             _ => {}
         }
@@ -267,7 +304,8 @@ impl Pilot {
     ) -> Result<MavResult, DemoError> {
         for _ in 0..5 {
             let before = self.acks.len();
-            self.send(&wire::command_long(1, 1, command, p)).await?;
+            let target = self.target_system;
+            self.send(&wire::command_long(target, 1, command, p)).await?;
             // No ack within the wait is not an error yet: the command protocol resends.
             let _ = self
                 .until("ack", Duration::from_millis(500), |s| {
@@ -297,7 +335,7 @@ impl Pilot {
     pub(crate) async fn set_param(&mut self, name: &str, value: f32) -> Result<(), DemoError> {
         self.send(&MavMessage::PARAM_SET(PARAM_SET_DATA {
             param_value: value,
-            target_system: 1,
+            target_system: self.target_system,
             target_component: 1,
             param_id: name.into(),
             param_type: MavParamType::MAV_PARAM_TYPE_REAL32,
@@ -314,6 +352,84 @@ impl Pilot {
         self.until("sim time", wall_limit, |s| s.time_ms >= until)
             .await
     }
+}
+
+/// The firmware's clock minus the physics time, s: TIMESYNC stamped with the physics time, answered
+/// with the firmware's; of five exchanges, the one with the shortest round trip (in sim time), halved.
+pub(crate) async fn measure_clock_offset(
+    pilot: &mut Pilot,
+    physics: &crate::lockstep::Physics,
+    wall: Duration,
+) -> Result<f64, DemoError> {
+    let mut best: Option<(f64, f64)> = None;
+    for _ in 0..5 {
+        pilot.timesync.clear();
+        let sent_ns = (physics.sim_time_s() * 1e9) as i64;
+        pilot
+            .send(&MavMessage::TIMESYNC(TIMESYNC_DATA {
+                tc1: 0,
+                ts1: sent_ns,
+                ..Default::default()
+            }))
+            .await?;
+        pilot
+            .until("TIMESYNC", wall, |p| {
+                p.timesync.iter().any(|(ts, _)| *ts == sent_ns)
+            })
+            .await?;
+        let received_s = physics.sim_time_s();
+        let (_, firmware_ns) = pilot
+            .timesync
+            .iter()
+            .find(|(ts, _)| *ts == sent_ns)
+            .copied()
+            .unwrap_or_default();
+        let sent_s = sent_ns as f64 * 1e-9;
+        let round_trip = received_s - sent_s;
+        let offset = firmware_ns as f64 * 1e-9 - (sent_s + 0.5 * round_trip);
+        if best.is_none_or(|(rt, _)| round_trip < rt) {
+            best = Some((round_trip, offset));
+        }
+    }
+    let (round_trip, offset) = best.expect("five exchanges");
+    tracing::debug!(round_trip, offset, "TIMESYNC");
+    Ok(offset)
+}
+
+/// The hover thrust, measured from the firmware's own command: the mean of ATTITUDE_TARGET's
+/// `thrust` (its attitude controller's collective thrust, 0..1) over 10 s of sim time, after 15 s
+/// for the load's swing from the takeoff to die down. Also returns the firmware's own hover
+/// parameter `hover_param` (ArduPilot's MOT_THST_HOVER, PX4's MPC_THR_HOVER), for the record.
+pub(crate) async fn measure_hover(
+    pilot: &mut Pilot,
+    hover_param: &str,
+    wall: Duration,
+) -> Result<(f64, f64), DemoError> {
+    pilot.wait_sim(15.0, wall).await?;
+    pilot.thrust_samples.clear();
+    pilot.wait_sim(10.0, wall).await?;
+    let samples = std::mem::take(&mut pilot.thrust_samples);
+    if samples.len() < 20 {
+        return Err(DemoError::Flight(format!(
+            "only {} ATTITUDE_TARGET samples in 10 s of hover",
+            samples.len()
+        )));
+    }
+    let mean = samples.iter().map(|&x| f64::from(x)).sum::<f64>() / samples.len() as f64;
+    pilot.params.remove(hover_param);
+    let target_system = pilot.target_system;
+    pilot
+        .send(&MavMessage::PARAM_REQUEST_READ(PARAM_REQUEST_READ_DATA {
+            param_index: -1,
+            target_system,
+            target_component: 1,
+            param_id: hover_param.into(),
+        }))
+        .await?;
+    pilot
+        .until(hover_param, wall, |p| p.params.contains_key(hover_param))
+        .await?;
+    Ok((mean, f64::from(pilot.params[hover_param])))
 }
 
 /// The configs the demo uses: the built-in SITL config in `flavor`, and the matching bridge config.

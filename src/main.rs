@@ -98,12 +98,12 @@ struct DemoArgs {
     /// Which autopilot the SITL imitates.
     #[arg(long, value_enum, default_value = "px4")]
     flavor: FlavorArg,
-    /// Which autopilot flies: the bundled SITL's model (`own`, in `--flavor`), or the real ArduCopter
-    /// SITL firmware on our plant (`ardupilot-sitl`).
+    /// Which autopilot flies: the bundled SITL's model (`own`, in `--flavor`), or the real firmware on
+    /// our plant: ArduCopter (`ardupilot-sitl`) or PX4 (`px4-sitl`).
     #[arg(long, value_enum, default_value = "own")]
     autopilot: AutopilotArg,
-    /// The ArduCopter SITL executable for `--autopilot ardupilot-sitl` (default:
-    /// ../shared/ardupilot/arducopter).
+    /// The firmware: the ArduCopter SITL executable (default: ../shared/ardupilot/arducopter), or the
+    /// PX4 folder with bin/px4 and etc/ (default: ../shared/px4).
     #[arg(long)]
     firmware: Option<PathBuf>,
 }
@@ -114,6 +114,8 @@ enum AutopilotArg {
     Own,
     /// The ArduCopter SITL firmware, with our plant as its JSON physics.
     ArdupilotSitl,
+    /// The PX4 SITL firmware, with our plant as its MAVLink HIL simulator.
+    Px4Sitl,
 }
 
 #[derive(clap::Args)]
@@ -163,14 +165,19 @@ struct SitlArgs {
     /// Where to write the ground truth state.csv.
     #[arg(long)]
     log_dir: Option<PathBuf>,
-    /// Which autopilot flies the plant: our model of one (`own`), or the real ArduCopter SITL
-    /// firmware with our plant as its JSON physics (`ardupilot-json`).
+    /// Which autopilot flies the plant: our model of one (`own`), the real ArduCopter SITL firmware
+    /// with our plant as its JSON physics (`ardupilot-json`), or the real PX4 SITL firmware with our
+    /// plant as its MAVLink HIL simulator (`px4-hil`).
     #[arg(long, value_enum, default_value = "own")]
     backend: BackendArg,
-    /// The ArduCopter SITL executable for `--backend ardupilot-json` (default:
-    /// ../shared/ardupilot/arducopter, see README).
+    /// The firmware: the ArduCopter SITL executable for `ardupilot-json` (default:
+    /// ../shared/ardupilot/arducopter), or the PX4 folder (bin/px4, etc/) for `px4-hil` (default:
+    /// ../shared/px4). See README.
     #[arg(long)]
     firmware: Option<PathBuf>,
+    /// With `px4-hil` and `--log-dir`: PX4 writes its ULog, kept in LOG_DIR/px4/log (off otherwise).
+    #[arg(long)]
+    ulog: bool,
 }
 
 #[derive(Clone, Copy, PartialEq, Eq, ValueEnum)]
@@ -179,6 +186,9 @@ enum BackendArg {
     Own,
     /// The real ArduCopter SITL firmware, started here, on our plant through its JSON interface.
     ArdupilotJson,
+    /// The real PX4 SITL firmware, started here, on our plant through MAVLink HIL (simulator_mavlink
+    /// on TCP 4560 + instance), in lockstep.
+    Px4Hil,
 }
 
 #[derive(Clone, Copy, ValueEnum)]
@@ -364,6 +374,7 @@ fn demo_command(args: DemoArgs) -> Result<()> {
     let default_speedup = match args.autopilot {
         AutopilotArg::Own => 5.0,
         AutopilotArg::ArdupilotSitl => 20.0,
+        AutopilotArg::Px4Sitl => 10.0,
     };
     let speedup = args.speedup.unwrap_or(default_speedup);
     if !(speedup.is_finite() && speedup > 0.0 && args.fly.is_finite() && args.fly > 0.0) {
@@ -371,6 +382,9 @@ fn demo_command(args: DemoArgs) -> Result<()> {
     }
     if args.autopilot == AutopilotArg::ArdupilotSitl {
         return firmware_demo_command(&args, speedup);
+    }
+    if args.autopilot == AutopilotArg::Px4Sitl {
+        return px4_demo_command(&args, speedup);
     }
     let flavor = match args.flavor {
         FlavorArg::Px4 => slungload_sitl::stock::Flavor::Px4,
@@ -552,9 +566,28 @@ fn sitl_command(args: SitlArgs) -> Result<()> {
     config
         .validate()
         .map_err(|e| anyhow::anyhow!("sitl config: {e}"))?;
+    if args.backend == BackendArg::Px4Hil {
+        let firmware = slungload::px4_hil::firmware::resolve(args.firmware.as_deref())?;
+        let options = slungload::px4_hil::physics_options(config);
+        let runtime = tokio::runtime::Builder::new_current_thread()
+            .enable_all()
+            .build()?;
+        let report = runtime.block_on(slungload::px4_hil::run_standalone(
+            options,
+            &firmware,
+            args.ulog,
+            shutdown_signal(),
+        ))?;
+        println!("{}", serde_json::to_string_pretty(&report)?);
+        println!(
+            "real-time factor {:.1} ({:.1} s of sim time in {:.1} s)",
+            report.real_time_factor, report.sim_time_s, report.wall_time_s
+        );
+        return Ok(());
+    }
     if args.backend == BackendArg::ArdupilotJson {
         let firmware = slungload::ardupilot_json::firmware::resolve(args.firmware.as_deref())?;
-        let options = slungload::ardupilot_json::PhysicsOptions::new(config);
+        let options = slungload::ardupilot_json::physics_options(config);
         let runtime = tokio::runtime::Builder::new_current_thread()
             .enable_all()
             .build()?;
@@ -715,5 +748,66 @@ fn sim_command(args: SimArgs) -> Result<()> {
         scenario.duration_s
     );
     println!("  wrote {}", args.out.display());
+    Ok(())
+}
+
+fn px4_demo_command(args: &DemoArgs, speedup: f64) -> Result<()> {
+    use slungload::px4_hil::{demo, firmware};
+    let options = demo::Px4DemoOptions {
+        firmware: firmware::resolve(args.firmware.as_deref())?,
+        speedup,
+        out: args.out.clone(),
+        fly_s: args.fly,
+        ending: demo::Ending::HandBack,
+    };
+    // Ctrl-C or SIGTERM: the demo's future is dropped, which stops PX4 and its physics.
+    let s = runtime()?.block_on(async {
+        tokio::select! {
+            r = demo::run(options) => Ok(r?),
+            _ = shutdown_signal() => Err(anyhow::anyhow!("interrupted; PX4 was stopped")),
+        }
+    })?;
+    println!(
+        "demo: the bridge flew the paper scenario on the PX4 SITL firmware from t = {:.2} s (pushes from {:.2} s)",
+        s.engaged_at_s, s.force_origin_s
+    );
+    println!(
+        "  hover thrust commanded by PX4 {:.4} (its MPC_THR_HOVER {:.3}) -> bridge thrust curve {:.2} N at full thrust",
+        s.hover_thrust, s.mpc_thr_hover, s.calibrated_max_thrust_n
+    );
+    print_flight_figures(args.fly, s.tracking_rms_m, &s.holds);
+    if let Some(a) = &s.attitude {
+        println!(
+            "  attitude tracking, same setpoints: PX4 tilt error {:.2} deg RMS, lag {:.0} ms; our model {:.2} deg, {:.0} ms",
+            a.firmware.tilt_error_rms_rad.to_degrees(),
+            a.firmware.lag_s * 1e3,
+            a.model.tilt_error_rms_rad.to_degrees(),
+            a.model.lag_s * 1e3
+        );
+    }
+    println!(
+        "  lockstep: {} steps, {:.1} s of sim time, real-time factor {:.1}, {} waits for the bridge ({:.2} s); run {:.1} s wall",
+        s.physics.steps,
+        s.physics.sim_time_s,
+        s.physics.real_time_factor,
+        s.physics.companion_waits,
+        s.physics.companion_wait_s,
+        s.wall_time_s
+    );
+    println!(
+        "  setpoints sent {} (logged {}), holds {}, rejected states {}, disengagements {}; PX4's ATTITUDE_TARGET {} ({} bad)",
+        s.bridge.setpoints_sent,
+        s.bridge.setpoint_rows,
+        s.bridge.hold_setpoints,
+        s.bridge.rejected_states,
+        s.bridge.disengagements,
+        s.attitude_targets,
+        s.bad_attitude_targets
+    );
+    println!(
+        "  wrote {} and {}/px4.log",
+        slungload::demo::describe(&args.out),
+        args.out.display()
+    );
     Ok(())
 }

@@ -93,6 +93,56 @@ pub fn decode(datagram: &[u8]) -> Decoded {
     out
 }
 
+/// Frames out of a byte stream (a TCP link), whose reads may cut a frame anywhere.
+#[derive(Debug, Default)]
+pub struct StreamDecoder {
+    pending: Vec<u8>,
+    /// Bytes skipped that began no valid frame.
+    pub garbage_bytes: usize,
+}
+
+impl StreamDecoder {
+    /// Takes `bytes` read from the stream; returns the frames now complete, in order. A frame cut
+    /// at the end waits for the next read.
+    pub fn push(&mut self, bytes: &[u8]) -> Vec<Frame> {
+        self.pending.extend_from_slice(bytes);
+        let mut frames = Vec::new();
+        let mut start = 0;
+        while start < self.pending.len() {
+            let rest = &self.pending[start..];
+            // MAVLink 2: magic, length, incompat flags, ..., 10-byte header, payload, CRC, signature.
+            // MAVLink 1: magic, length, 6-byte header, payload, CRC.
+            let frame_len = match rest[0] {
+                0xFD if rest.len() >= 3 => {
+                    let signed = rest[2] & MAVLINK_IFLAG_SIGNED != 0;
+                    12 + usize::from(rest[1]) + if signed { 13 } else { 0 }
+                }
+                0xFE if rest.len() >= 2 => 8 + usize::from(rest[1]),
+                0xFD | 0xFE => break, // the length is not here yet
+                _ => {
+                    start += 1;
+                    self.garbage_bytes += 1;
+                    continue;
+                }
+            };
+            if rest.len() < frame_len {
+                break;
+            }
+            let decoded = decode(&rest[..frame_len]);
+            if decoded.frames.is_empty() && decoded.malformed == 0 {
+                // Not a frame after all (a bad CRC, a magic byte in noise): resynchronise.
+                start += 1;
+                self.garbage_bytes += 1;
+            } else {
+                frames.extend(decoded.frames);
+                start += frame_len;
+            }
+        }
+        self.pending.drain(..start);
+        frames
+    }
+}
+
 /// Serializes one MAVLink 2 frame.
 pub fn encode(header: &MavHeader, message: &MavMessage) -> Vec<u8> {
     let mut bytes = Vec::with_capacity(64);
@@ -205,5 +255,23 @@ mod tests {
         let d = decode(&[0u8, 1, 2, 3, 0xFD, 0xFE, 0xFF]);
         assert!(d.frames.is_empty());
         assert_eq!(d.garbage_bytes, 7);
+    }
+
+    /// A stream cut anywhere, with noise between frames: every frame comes out once, in order.
+    #[test]
+    fn a_stream_decoder_reassembles_frames_cut_anywhere() {
+        let mut stream = vec![0x00, 0xFD, 0x42];
+        for sequence in 0..5 {
+            stream.extend(encode(&header(1, 1, sequence), &heartbeat()));
+            stream.push(0x17);
+        }
+        for cut in 1..stream.len() {
+            let mut decoder = StreamDecoder::default();
+            let mut frames = decoder.push(&stream[..cut]);
+            frames.extend(decoder.push(&stream[cut..]));
+            let sequences: Vec<u8> = frames.iter().map(|f| f.header.sequence).collect();
+            assert_eq!(sequences, vec![0, 1, 2, 3, 4], "cut at {cut}");
+            assert_eq!(decoder.garbage_bytes, 3 + 5, "cut at {cut}");
+        }
     }
 }

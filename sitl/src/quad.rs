@@ -149,14 +149,31 @@ impl QuadRotors {
     /// Advances the motors by `dt_s` towards the thrust that `pwm_us` (outputs 1-4) commands; the lag
     /// is integrated exactly over the step.
     pub fn step(&mut self, pwm_us: &[u16; 4], dt_s: f64) {
+        let targets = pwm_us.map(|pwm| self.params.rotor_thrust_n(f64::from(pwm)));
+        self.approach(targets, dt_s);
+    }
+
+    /// Advances the motors by `dt_s` towards the thrust that normalized outputs `controls` (0..1,
+    /// outputs 1-4) command, as PX4's actuator outputs are: `T_max ((1 - k) u + k u^2)`, with `k`
+    /// PX4's THR_MDL_FAC (0: thrust linear in the output). Out-of-range or non-finite outputs make no
+    /// thrust beyond the range.
+    pub fn step_controls(&mut self, controls: &[f64; 4], model_factor: f64, dt_s: f64) {
+        let targets = controls.map(|u| {
+            let u = if u.is_finite() { u.clamp(0.0, 1.0) } else { 0.0 };
+            self.params.rotor_max_thrust_n * ((1.0 - model_factor) * u + model_factor * u * u)
+        });
+        self.approach(targets, dt_s);
+    }
+
+    /// The first-order lag towards `targets`, integrated exactly over the step.
+    fn approach(&mut self, targets: [f64; 4], dt_s: f64) {
         let tau = self.params.motor_time_constant_s;
         let alpha = if tau > 0.0 {
             1.0 - (-dt_s / tau).exp()
         } else {
             1.0
         };
-        for (thrust, pwm) in self.thrust_n.iter_mut().zip(pwm_us) {
-            let target = self.params.rotor_thrust_n(f64::from(*pwm));
+        for (thrust, target) in self.thrust_n.iter_mut().zip(targets) {
             *thrust += alpha * (target - *thrust);
         }
     }
@@ -250,5 +267,22 @@ mod tests {
         let full = 4.0 * p.rotor_thrust_n(f64::from(pwm));
         let ratio = r.collective_n() / full;
         assert!((ratio - (1.0 - (-1.0f64).exp())).abs() < 1e-3, "{ratio}");
+    }
+
+    /// PX4's outputs: linear at THR_MDL_FAC 0, quadratic at 1, and an output out of range or NaN
+    /// makes nothing beyond the rotor's range.
+    #[test]
+    fn normalized_outputs_follow_px4s_thrust_model() {
+        let p = QuadParams {
+            motor_time_constant_s: 0.0,
+            ..QuadParams::default()
+        };
+        let mut r = QuadRotors::new(p);
+        r.step_controls(&[0.5; 4], 0.0, 1e-3);
+        assert!((r.collective_n() - 2.0 * p.rotor_max_thrust_n).abs() < 1e-9);
+        r.step_controls(&[0.5; 4], 1.0, 1e-3);
+        assert!((r.collective_n() - p.rotor_max_thrust_n).abs() < 1e-9);
+        r.step_controls(&[f64::NAN, 2.0, -1.0, 1.0], 0.0, 1e-3);
+        assert_eq!(r.rotor_thrust_n(), [0.0, p.rotor_max_thrust_n, 0.0, p.rotor_max_thrust_n]);
     }
 }

@@ -11,12 +11,15 @@
 //! thrust), start the bridge with its thrust curve calibrated from that, let it engage, start the pushes, fly the paper scenario, LAND.
 
 use super::firmware::{self, Firmware, FirmwareOptions};
-use super::{Physics, PhysicsOptions, PhysicsReport, JSON_PORT, MAVLINK_TCP_PORT};
+use super::{JSON_PORT, MAVLINK_TCP_PORT};
+use crate::lockstep::PhysicsReport;
 use crate::bridge::{self, BridgeReport};
-use crate::demo::{default_configs, measure_flight, DemoError, Pilot, PilotLink};
+use crate::demo::{
+    default_configs, measure_clock_offset, measure_flight, measure_hover, DemoError, Pilot, PilotLink,
+};
 use crate::sitl_server::config::ForceStart;
 use crate::summary::HoldFigures;
-use crate::wire::{dialect::*, MavMessage};
+use crate::wire::dialect::*;
 use serde::Serialize;
 use slungload_core::thrust::ThrustCurve;
 use slungload_sitl::stock::Flavor;
@@ -133,7 +136,7 @@ pub async fn run(options: FirmwareDemoOptions) -> Result<FirmwareDemoSummary, De
         .controller
         .system;
     let tracker_port = free_udp_port()?;
-    let mut physics_options = PhysicsOptions::new(sitl.clone());
+    let mut physics_options = super::physics_options(sitl.clone());
     physics_options.tracker_to = SocketAddr::from(([127, 0, 0, 1], tracker_port));
     physics_options.tracker_bind = SocketAddr::from(([127, 0, 0, 1], 0));
     let firmware_options = FirmwareOptions {
@@ -144,7 +147,7 @@ pub async fn run(options: FirmwareDemoOptions) -> Result<FirmwareDemoSummary, De
         parameters: firmware::parameters(&physics_options.quad),
         log: Some(options.out.join("firmware.log")),
     };
-    let physics = Physics::start(physics_options)?;
+    let physics = super::start_physics(physics_options).map_err(super::JsonError::from)?;
     let fw = Firmware::start(&firmware_options).map_err(super::JsonError::from)?;
     let base = MAVLINK_TCP_PORT + 10 * sitl.instance;
     let wall = |sim_s: f64| Duration::from_secs_f64(20.0 + 2.0 * sim_s);
@@ -211,7 +214,8 @@ pub async fn run(options: FirmwareDemoOptions) -> Result<FirmwareDemoSummary, De
             t = pilot.time_ms as f64 * 1e-3,
             "pilot: hovering in GUIDED to measure the hover thrust"
         );
-        let (hover_thrust, mot_thst_hover) = measure_hover(&mut pilot, wall(15.0)).await?;
+        let (hover_thrust, mot_thst_hover) =
+            measure_hover(&mut pilot, "MOT_THST_HOVER", wall(15.0)).await?;
         let max_thrust_n = scenario_system.total_mass_kg() * scenario_system.gravity_mps2 / hover_thrust;
         tracing::info!(
             hover_thrust,
@@ -354,79 +358,4 @@ pub async fn run(options: FirmwareDemoOptions) -> Result<FirmwareDemoSummary, De
         serde_json::to_string_pretty(&summary).unwrap_or_default(),
     )?;
     Ok(summary)
-}
-
-/// The firmware's clock minus the physics time, s: TIMESYNC stamped with the physics time, answered
-/// with the firmware's; of five exchanges, the one with the shortest round trip (in sim time), halved.
-async fn measure_clock_offset(
-    pilot: &mut Pilot,
-    physics: &Physics,
-    wall: Duration,
-) -> Result<f64, DemoError> {
-    let mut best: Option<(f64, f64)> = None;
-    for _ in 0..5 {
-        pilot.timesync.clear();
-        let sent_ns = (physics.sim_time_s() * 1e9) as i64;
-        pilot
-            .send(&MavMessage::TIMESYNC(TIMESYNC_DATA {
-                tc1: 0,
-                ts1: sent_ns,
-                ..Default::default()
-            }))
-            .await?;
-        pilot
-            .until("TIMESYNC", wall, |p| {
-                p.timesync.iter().any(|(ts, _)| *ts == sent_ns)
-            })
-            .await?;
-        let received_s = physics.sim_time_s();
-        let (_, firmware_ns) = pilot
-            .timesync
-            .iter()
-            .find(|(ts, _)| *ts == sent_ns)
-            .copied()
-            .unwrap_or_default();
-        let sent_s = sent_ns as f64 * 1e-9;
-        let round_trip = received_s - sent_s;
-        let offset = firmware_ns as f64 * 1e-9 - (sent_s + 0.5 * round_trip);
-        if best.is_none_or(|(rt, _)| round_trip < rt) {
-            best = Some((round_trip, offset));
-        }
-    }
-    let (round_trip, offset) = best.expect("five exchanges");
-    tracing::debug!(round_trip, offset, "TIMESYNC");
-    Ok(offset)
-}
-
-/// The hover thrust, measured from the firmware's own command: the mean of ATTITUDE_TARGET's
-/// `thrust` (its attitude controller's throttle, with angle boost off the motors' thrust fraction)
-/// over 10 s of sim time, after 15 s for the load's swing from the takeoff to die down. Also returns
-/// the firmware's MOT_THST_HOVER, for the record.
-async fn measure_hover(pilot: &mut Pilot, wall: Duration) -> Result<(f64, f64), DemoError> {
-    pilot.wait_sim(15.0, wall).await?;
-    pilot.thrust_samples.clear();
-    pilot.wait_sim(10.0, wall).await?;
-    let samples = std::mem::take(&mut pilot.thrust_samples);
-    if samples.len() < 20 {
-        return Err(DemoError::Flight(format!(
-            "only {} ATTITUDE_TARGET samples in 10 s of hover",
-            samples.len()
-        )));
-    }
-    let mean = samples.iter().map(|&x| f64::from(x)).sum::<f64>() / samples.len() as f64;
-    pilot.params.remove("MOT_THST_HOVER");
-    pilot
-        .send(&MavMessage::PARAM_REQUEST_READ(PARAM_REQUEST_READ_DATA {
-            param_index: -1,
-            target_system: 1,
-            target_component: 1,
-            param_id: "MOT_THST_HOVER".into(),
-        }))
-        .await?;
-    pilot
-        .until("MOT_THST_HOVER", wall, |p| {
-            p.params.contains_key("MOT_THST_HOVER")
-        })
-        .await?;
-    Ok((mean, f64::from(pilot.params["MOT_THST_HOVER"])))
 }

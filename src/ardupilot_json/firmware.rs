@@ -2,14 +2,15 @@
 //! parameter file written for our plant, and stopped.
 //!
 //! The firmware exits when its parent dies, so the process that calls [`Firmware::start`] must live
-//! for the whole run; it does not stop on SIGTERM while its physics is silent, so [`Firmware::stop`]
-//! asks first (SIGTERM, with the physics still answering) and kills only after a grace period.
+//! for the whole run; it does not stop on SIGTERM while its physics is silent, so
+//! [`FirmwareProcess::stop`] asks first (SIGTERM, with the physics still answering) and kills only
+//! after a grace period.
 
 use crate::sitl_server::config::Home;
 use slungload_sitl::QuadParams;
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
-use std::time::{Duration, Instant};
+use crate::lockstep::{FirmwareProcess, Spawned};
+use std::process::Command;
 use thiserror::Error;
 
 /// Where the firmware is looked for when no path is given, relative to the working directory and to
@@ -120,27 +121,18 @@ pub struct FirmwareOptions {
 }
 
 /// The running firmware.
-pub struct Firmware {
-    child: Child,
-    folder: PathBuf,
-}
+pub type Firmware = FirmwareProcess;
 
-impl Firmware {
-    /// Starts it in a fresh temporary folder with `-w` (wipe saved parameters).
+impl FirmwareProcess {
+    /// Starts ArduCopter in a fresh temporary folder with `-w` (wipe saved parameters).
     pub fn start(options: &FirmwareOptions) -> Result<Self, FirmwareError> {
-        let stamp = std::time::SystemTime::now()
-            .duration_since(std::time::UNIX_EPOCH)
-            .map(|d| d.as_nanos())
-            .unwrap_or(0);
-        let folder = std::env::temp_dir().join(format!(
-            "slungload-arducopter-{}-{stamp}",
-            std::process::id()
-        ));
+        let folder = FirmwareProcess::fresh_folder("arducopter").map_err(|(path, source)| {
+            FirmwareError::Folder { path, source }
+        })?;
         let folder_error = |source| FirmwareError::Folder {
             path: folder.display().to_string(),
             source,
         };
-        std::fs::create_dir_all(&folder).map_err(folder_error)?;
         let ours = folder.join("slungload.parm");
         std::fs::write(&ours, &options.parameters).map_err(folder_error)?;
         let mut defaults = Vec::new();
@@ -151,22 +143,13 @@ impl Firmware {
         }
         defaults.push(ours);
         let defaults: Vec<String> = defaults.iter().map(|p| p.display().to_string()).collect();
-        let log_path = options
-            .log
-            .clone()
-            .unwrap_or_else(|| folder.join("firmware.log"));
-        if let Some(dir) = log_path.parent() {
-            std::fs::create_dir_all(dir).map_err(folder_error)?;
-        }
-        let log = std::fs::File::create(&log_path).map_err(folder_error)?;
-        let err_log = log.try_clone().map_err(folder_error)?;
         let h = options.home;
         let path = options
             .path
             .canonicalize()
             .unwrap_or_else(|_| options.path.clone());
-        let child = Command::new(&path)
-            .current_dir(&folder)
+        let mut command = Command::new(&path);
+        command
             .args(["--model", "JSON:127.0.0.1", "-w"])
             .arg(format!("-I{}", options.instance))
             .arg("--speedup")
@@ -177,60 +160,16 @@ impl Firmware {
                 h.latitude_deg, h.longitude_deg, h.altitude_m
             ))
             .arg("--defaults")
-            .arg(defaults.join(","))
-            .stdin(Stdio::null())
-            .stdout(log)
-            .stderr(err_log)
-            .spawn()
-            .map_err(|source| FirmwareError::Spawn {
-                path: path.display().to_string(),
-                source,
-            })?;
-        tracing::info!(pid = child.id(), folder = %folder.display(), log = %log_path.display(), "ArduCopter SITL started");
-        Ok(Self { child, folder })
-    }
-
-    /// The process id.
-    pub fn pid(&self) -> u32 {
-        self.child.id()
-    }
-
-    /// Whether it has exited (and how).
-    pub fn exited(&mut self) -> Option<std::process::ExitStatus> {
-        self.child.try_wait().ok().flatten()
-    }
-
-    /// Asks it to stop (SIGTERM) and waits up to `grace`; kills it after that. Keep its physics
-    /// answering meanwhile: it acts on the signal in its main loop, which waits for the physics.
-    pub fn stop(mut self, grace: Duration) {
-        self.terminate(grace);
-    }
-
-    fn terminate(&mut self, grace: Duration) {
-        if self.exited().is_none() {
-            let _ = Command::new("kill")
-                .args(["-TERM", &self.child.id().to_string()])
-                .status();
-            let deadline = Instant::now() + grace;
-            while self.exited().is_none() && Instant::now() < deadline {
-                std::thread::sleep(Duration::from_millis(20));
-            }
-            if self.exited().is_none() {
-                tracing::warn!(
-                    pid = self.child.id(),
-                    "firmware did not stop on SIGTERM; killing it"
-                );
-                let _ = self.child.kill();
-                let _ = self.child.wait();
-            }
-        }
-        let _ = std::fs::remove_dir_all(&self.folder);
-    }
-}
-
-impl Drop for Firmware {
-    fn drop(&mut self) {
-        self.terminate(Duration::from_millis(500));
+            .arg(defaults.join(","));
+        FirmwareProcess::spawn("ArduCopter SITL", command, folder, options.log.clone()).map_err(
+            |(what, source)| match what {
+                Spawned::Folder(path) => FirmwareError::Folder { path, source },
+                Spawned::Executable => FirmwareError::Spawn {
+                    path: path.display().to_string(),
+                    source,
+                },
+            },
+        )
     }
 }
 

@@ -31,6 +31,8 @@ pub struct BridgeReport {
     pub setpoints_sent: u64,
     /// Of which vehicle holds.
     pub hold_setpoints: u64,
+    /// Times the stream stopped while engaged (a hold ran out), to stay stopped until re-armed.
+    pub stream_stops: u64,
     /// Rows written to setpoints.csv.
     pub setpoint_rows: u64,
     /// Control steps run.
@@ -126,10 +128,17 @@ pub struct Engine {
     /// ArduPilot's latest ATTITUDE_QUATERNION (it has no ODOMETRY): joined to LOCAL_POSITION_NED.
     attitude: Option<Quat>,
     auto_engage_spent: bool,
+    /// The bridge stopped streaming while the autopilot flew its setpoints (the hold ran out): it
+    /// stays silent until the operator re-arms it (MAV_CMD_USER_2) or the vehicle is disarmed. PX4
+    /// keeps OFFBOARD as the intended mode under its failsafe and goes back to it by itself when a
+    /// stream comes again, and ArduPilot's GUIDED flies any new target: without this, the state
+    /// coming back would fly the vehicle again with no one asking.
+    stream_stopped: bool,
     frozen: bool,
     report: BridgeReport,
     logs: Vec<LogLine>,
     outbox: Vec<MavMessage>,
+    replies: Vec<MavMessage>,
     next_heartbeat_s: f64,
     next_request_s: f64,
     next_timesync_s: f64,
@@ -191,10 +200,12 @@ impl Engine {
             last_safe: None,
             attitude: None,
             auto_engage_spent: false,
+            stream_stopped: false,
             frozen: false,
             report: BridgeReport::default(),
             logs: Vec::new(),
             outbox: Vec::new(),
+            replies: Vec::new(),
             next_heartbeat_s: 0.0,
             next_request_s: 0.0,
             next_timesync_s: 0.0,
@@ -233,6 +244,16 @@ impl Engine {
     /// The messages to send, each with its header, in order; the queue is emptied.
     pub fn take_outbox(&mut self) -> Vec<(MavHeader, MavMessage)> {
         std::mem::take(&mut self.outbox)
+            .into_iter()
+            .map(|m| (self.header(), m))
+            .collect()
+    }
+
+    /// The answers to the frames received since the last call, each with its header: they go back on
+    /// the link those frames came in on (a load tracker's TIMESYNC on its own link, say), not to the
+    /// autopilot. Take them after [`Self::take_outbox`], so that a setpoint a frame caused goes first.
+    pub fn take_replies(&mut self) -> Vec<(MavHeader, MavMessage)> {
+        std::mem::take(&mut self.replies)
             .into_iter()
             .map(|m| (self.header(), m))
             .collect()
@@ -338,7 +359,7 @@ impl Engine {
             return;
         }
         if t.tc1 == 0 {
-            self.outbox.push(MavMessage::TIMESYNC(TIMESYNC_DATA {
+            self.replies.push(MavMessage::TIMESYNC(TIMESYNC_DATA {
                 tc1: (self.wall_s * 1e9) as i64,
                 ts1: t.ts1,
                 target_system: 0,
@@ -520,7 +541,12 @@ impl Engine {
                     && c.command == REARM_AUTO_ENGAGE =>
             {
                 self.auto_engage_spent = false;
-                tracing::info!("automatic engagement re-armed by the operator");
+                if std::mem::take(&mut self.stream_stopped) {
+                    tracing::warn!("stream re-armed by the operator: setpoints flow again");
+                    self.statustext("SL: re-armed, streaming");
+                } else {
+                    tracing::info!("automatic engagement re-armed by the operator");
+                }
             }
             _ if from_autopilot || from_tracker => {}
             _ => {
@@ -653,9 +679,13 @@ impl Engine {
         let first = !self.autopilot.seen;
         self.autopilot.seen = true;
         self.autopilot.ardupilot = hb.autopilot == MavAutopilot::MAV_AUTOPILOT_ARDUPILOTMEGA;
-        self.autopilot.armed = hb
+        let armed = hb
             .base_mode
             .contains(MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED);
+        if self.autopilot.armed && !armed && std::mem::take(&mut self.stream_stopped) {
+            tracing::info!("vehicle disarmed: the stopped stream may run again");
+        }
+        self.autopilot.armed = armed;
         let external = if self.autopilot.ardupilot {
             hb.custom_mode == 4
         } else {
@@ -710,7 +740,23 @@ impl Engine {
                 self.send_setpoint(now, &sp, &format!("hold: {}", reason.text()));
             }
             Decision::Hold(_) => {}
-            Decision::Silent(reason) => tracing::debug!("silent: {}", reason.text()),
+            Decision::Silent(reason) => self.silent(reason),
+        }
+    }
+
+    /// The hold ran out: no more setpoints, so the autopilot's own failsafe takes over. Stopped
+    /// while the autopilot flew them, the stream stays stopped until the operator re-arms it.
+    fn silent(&mut self, reason: HoldReason) {
+        if self.engaged() && !self.stream_stopped {
+            self.stream_stopped = true;
+            self.report.stream_stops += 1;
+            tracing::error!(
+                "{} for the whole hold: stream stopped, the autopilot's failsafe flies; it stays stopped until MAV_CMD_USER_2 to the bridge or a disarm",
+                reason.text()
+            );
+            self.statustext(&format!("SL: stopped ({}), USER_2 re-arms", reason.text()));
+        } else {
+            tracing::debug!("silent: {}", reason.text());
         }
     }
 
@@ -726,7 +772,7 @@ impl Engine {
     /// none until engaged, and none at all unless GUID_OPTIONS makes thrust a thrust.
     fn may_send(&mut self) -> bool {
         // Nothing before the autopilot has said who it is: its flavour decides what a setpoint means.
-        if !self.autopilot.seen {
+        if !self.autopilot.seen || self.stream_stopped {
             return false;
         }
         if !self.autopilot.ardupilot {
@@ -942,7 +988,7 @@ impl Engine {
                 }
             }
             Decision::Silent(reason) => {
-                tracing::debug!("silent: {}", reason.text());
+                self.silent(reason);
                 return;
             }
         };

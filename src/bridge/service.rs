@@ -306,6 +306,8 @@ pub async fn run(
     let mut next_log_batch = Instant::now();
     tokio::pin!(shutdown);
     loop {
+        // The link the frame of this turn came in on: its answers go back there.
+        let mut reply_on: Option<&Connection> = None;
         tokio::select! {
             // In this order: shutdown first, the timers, then the links.
             biased;
@@ -357,10 +359,12 @@ pub async fn run(
             frame = &mut from_main => {
                 from_main.set(next_frame(Some(&main), &malformed));
                 receive(&mut engine, frame, wall_s(), &mut worst_turnaround_s);
+                reply_on = Some(&main);
             }
             frame = &mut from_load => {
                 from_load.set(next_frame(load_link.as_ref(), &malformed));
                 receive(&mut engine, frame, wall_s(), &mut worst_turnaround_s);
+                reply_on = load_link.as_ref();
             }
             // Busy polling: the loop never parks, so the runtime polls the sockets between turns.
             _ = tokio::task::yield_now(), if busy_poll => {}
@@ -370,6 +374,13 @@ pub async fn run(
             answered |= matches!(message, MavMessage::SET_ATTITUDE_TARGET(_));
             if let Err(e) = main.send(&header, &message).await {
                 tracing::warn!("send failed: {e}");
+            }
+        }
+        for (header, message) in engine.take_replies() {
+            if let Some(link) = reply_on {
+                if let Err(e) = link.send(&header, &message).await {
+                    tracing::warn!("reply failed: {e}");
+                }
             }
         }
         // Right after a setpoint has gone, the next state is a control period away: waking the

@@ -574,7 +574,9 @@ fn drain(
     config: &BridgeConfig,
     report: &mut FuzzReport,
 ) -> Result<(), oracle::Violation> {
-    for (_, message) in engine.take_outbox() {
+    let mut out = engine.take_outbox();
+    out.extend(engine.take_replies());
+    for (_, message) in out {
         report.messages_out += 1;
         if matches!(message, wire::MavMessage::SET_ATTITUDE_TARGET(_)) {
             report.setpoints_checked += 1;

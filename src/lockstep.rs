@@ -1,0 +1,633 @@
+//! What the two firmware backends share: our plant as the physics of a real autopilot, stepped in
+//! lockstep with its motor outputs ([`crate::ardupilot_json`] for ArduCopter, [`crate::px4_hil`] for
+//! PX4).
+//!
+//! - [`Physics`]: the physics thread's handle: sim time, the start of the pushes, the clock offset,
+//!   stop and report.
+//! - [`Tracker`]: the load tracker, a device of its own on a UDP link to the companion: ODOMETRY of
+//!   the load, HEARTBEAT, pushes by MAV_CMD_USER_1, and the [companion gate](Tracker::wait_for_companion).
+//! - [`TruthLog`]: the ground truth to `state.csv`, written off the physics thread.
+//!
+//! **Why the gate.** A lockstep firmware runs as fast as its physics, and the physics as fast as the
+//! CPU allows; the companion runs on wall time. On a loaded machine the companion is starved while
+//! the firmware flies on, so its setpoints reach the vehicle late in sim time, later than any real
+//! loop would deliver them, and the flight's verdict depends on the machine. The load tracker
+//! therefore follows each sample with a TIMESYNC request stamped with the sample's time. The
+//! companion answers it after it has taken the sample in (one socket, in order), and the physics
+//! does not run more than [`PhysicsOptions::max_companion_lead_s`] past the last sample answered. A
+//! companion that has never answered, or has been silent for [`COMPANION_GONE`] of wall time, holds
+//! nothing back: the firmware flies alone, as it does after losing its companion.
+
+use crate::scenario::ScenarioError;
+use crate::sitl_server::config::SitlConfig;
+use crate::sitl_server::server::{load_odometry, spawn_truth_log, PUSH_COMMAND};
+use crate::sitl_server::vehicle::SimVehicle;
+use crate::sitl_server::SitlError;
+use crate::wire::{self, dialect::*, MavMessage};
+use serde::Serialize;
+use slungload_sitl::Vec3;
+use std::net::{SocketAddr, UdpSocket};
+use std::sync::atomic::{AtomicBool, AtomicI64, AtomicU64, Ordering};
+use std::sync::Arc;
+use std::thread::JoinHandle;
+use std::time::{Duration, Instant};
+use thiserror::Error;
+
+/// Where the load tracker sends by default (+10 per instance): the bridge's `load_link`
+/// (`udpin:127.0.0.1:14560`).
+pub const LOAD_TRACKER_PORT: u16 = 14560;
+
+/// A companion silent for this long (wall time) no longer holds the physics back.
+pub const COMPANION_GONE: Duration = Duration::from_secs(1);
+
+/// Why the physics stopped with an error.
+#[derive(Debug, Error)]
+pub enum PhysicsError {
+    /// A socket.
+    #[error("{what}: {source}")]
+    Socket {
+        /// Which.
+        what: String,
+        /// Why.
+        source: std::io::Error,
+    },
+    /// The scenario.
+    #[error(transparent)]
+    Scenario(#[from] ScenarioError),
+    /// The truth log.
+    #[error(transparent)]
+    Sitl(#[from] SitlError),
+    /// The rotors' parameters.
+    #[error("quad parameter {0} out of range")]
+    Quad(&'static str),
+}
+
+impl PhysicsError {
+    /// A socket error's constructor, for `map_err`.
+    pub fn socket(what: &str) -> impl FnOnce(std::io::Error) -> Self {
+        let what = what.to_string();
+        move |source| Self::Socket { what, source }
+    }
+}
+
+/// What the physics did.
+#[derive(Debug, Clone, Default, Serialize)]
+pub struct PhysicsReport {
+    /// Steps run (motor outputs answered).
+    pub steps: u64,
+    /// Sim time reached, s.
+    pub sim_time_s: f64,
+    /// Wall time from the first step, s.
+    pub wall_time_s: f64,
+    /// Sim time over wall time from the first step.
+    pub real_time_factor: f64,
+    /// Messages from the firmware that were not what the interface expects.
+    pub bad_packets: u64,
+    /// Packets sent again by the firmware (same frame): answered, not stepped.
+    pub repeated_packets: u64,
+    /// Gaps in the firmware's frame count, or steps the firmware did not answer in time.
+    pub missed_frames: u64,
+    /// When the scheduled pushes started, s of sim time.
+    pub force_profile_origin_s: Option<f64>,
+    /// Load-tracker ODOMETRY sent.
+    pub tracker_samples: u64,
+    /// Times the physics waited for the companion to answer a load sample.
+    pub companion_waits: u64,
+    /// Wall time spent in those waits, s.
+    pub companion_wait_s: f64,
+}
+
+/// How the physics runs, whichever firmware drives it.
+#[derive(Debug, Clone)]
+pub struct PhysicsOptions {
+    /// Scenario, seed, noise, load tracker, truth log, instance: as `slungload sitl`.
+    pub sitl: SitlConfig,
+    /// The four rotors.
+    pub quad: slungload_sitl::QuadParams,
+    /// Where the load tracker sends its MAVLink.
+    pub tracker_to: SocketAddr,
+    /// Where the load tracker listens for pushes (`slungload push --to`).
+    pub tracker_bind: SocketAddr,
+    /// How far the physics may run past the last load sample the companion answered, s of sim time
+    /// (`None`: it never waits for the companion).
+    pub max_companion_lead_s: Option<f64>,
+}
+
+/// The companion's default lead: two load-tracker periods at 100 Hz, about the loop's own delay
+/// (the vehicle's ODOMETRY and the load's arrive 10 ms apart at most).
+pub const DEFAULT_COMPANION_LEAD_S: f64 = 0.02;
+
+impl PhysicsOptions {
+    /// `sitl` with the default rotors, the tracker sending to 127.0.0.1:`tracker_port` and
+    /// listening on the port after it, and the default companion lead.
+    pub fn new(sitl: SitlConfig, tracker_port: u16) -> Self {
+        Self {
+            sitl,
+            quad: slungload_sitl::QuadParams::default(),
+            tracker_to: SocketAddr::from(([127, 0, 0, 1], tracker_port)),
+            tracker_bind: SocketAddr::from(([127, 0, 0, 1], tracker_port + 1)),
+            max_companion_lead_s: Some(DEFAULT_COMPANION_LEAD_S),
+        }
+    }
+}
+
+/// What the physics thread and its owner share.
+#[derive(Debug, Default)]
+pub(crate) struct Shared {
+    pub(crate) stop: AtomicBool,
+    start_forces: AtomicBool,
+    sim_time_us: AtomicU64,
+    /// The firmware's clock minus the physics time, µs: the load tracker stamps on the firmware's clock.
+    clock_offset_us: AtomicI64,
+    /// The load tracker sends nothing (a lost tracker, for the failsafe tests).
+    tracker_silent: AtomicBool,
+    /// The load tracker's next sample is NaN (a faulty tracker).
+    tracker_nan_once: AtomicBool,
+}
+
+impl Shared {
+    /// Whether the owner asked for the pushes to start (once).
+    pub(crate) fn take_start_forces(&self) -> bool {
+        self.start_forces.swap(false, Ordering::Relaxed)
+    }
+
+    /// Publishes the sim time.
+    pub(crate) fn set_sim_time_s(&self, t: f64) {
+        self.sim_time_us.store((t * 1e6) as u64, Ordering::Relaxed);
+    }
+
+    /// The firmware's clock minus the physics time, s.
+    pub(crate) fn clock_offset_s(&self) -> f64 {
+        self.clock_offset_us.load(Ordering::Relaxed) as f64 * 1e-6
+    }
+}
+
+/// The physics in a thread of its own.
+pub struct Physics {
+    shared: Arc<Shared>,
+    thread: Option<JoinHandle<Result<PhysicsReport, PhysicsError>>>,
+    addr: SocketAddr,
+}
+
+impl Physics {
+    /// Runs `body` on a thread named `name`; `addr` is where the firmware reaches it.
+    pub(crate) fn spawn(
+        name: &str,
+        addr: SocketAddr,
+        body: impl FnOnce(&Shared) -> Result<PhysicsReport, PhysicsError> + Send + 'static,
+    ) -> Result<Self, PhysicsError> {
+        let shared = Arc::new(Shared::default());
+        let thread_shared = shared.clone();
+        let thread = std::thread::Builder::new()
+            .name(name.into())
+            .spawn(move || body(&thread_shared))
+            .map_err(PhysicsError::socket("physics thread"))?;
+        Ok(Self {
+            shared,
+            thread: Some(thread),
+            addr,
+        })
+    }
+
+    /// Where the firmware reaches the physics.
+    pub fn addr(&self) -> SocketAddr {
+        self.addr
+    }
+
+    /// Sim time now, s.
+    pub fn sim_time_s(&self) -> f64 {
+        self.shared.sim_time_us.load(Ordering::Relaxed) as f64 * 1e-6
+    }
+
+    /// Starts the scenario's scheduled pushes at the next step.
+    pub fn start_force_profile(&self) {
+        self.shared.start_forces.store(true, Ordering::Relaxed);
+    }
+
+    /// The firmware's clock minus the physics time, s, as measured over MAVLink (TIMESYNC): from now
+    /// on the load tracker stamps its samples on the firmware's clock, as a motion-capture system
+    /// synchronised to the autopilot does.
+    pub fn set_clock_offset_s(&self, offset_s: f64) {
+        self.shared
+            .clock_offset_us
+            .store((offset_s * 1e6).round() as i64, Ordering::Relaxed);
+    }
+
+    /// Silences the load tracker (`true`) or lets it send again: a tracker lost and found.
+    pub fn silence_load_tracker(&self, silent: bool) {
+        self.shared.tracker_silent.store(silent, Ordering::Relaxed);
+    }
+
+    /// Makes the load tracker's next sample NaN, as a faulty tracker would send.
+    pub fn send_nan_load_sample(&self) {
+        self.shared.tracker_nan_once.store(true, Ordering::Relaxed);
+    }
+
+    /// Whether the physics thread has ended (an error, or the firmware went away).
+    pub fn finished(&self) -> bool {
+        self.thread.as_ref().is_none_or(|t| t.is_finished())
+    }
+
+    /// Stops the physics and returns its report.
+    pub fn stop(mut self) -> Result<PhysicsReport, PhysicsError> {
+        self.shared.stop.store(true, Ordering::Relaxed);
+        match self.thread.take().map(|t| t.join()) {
+            Some(Ok(r)) => r,
+            _ => Ok(PhysicsReport::default()),
+        }
+    }
+}
+
+impl Drop for Physics {
+    fn drop(&mut self) {
+        self.shared.stop.store(true, Ordering::Relaxed);
+    }
+}
+
+/// The load tracker: ODOMETRY of the load at its rate, each followed by a TIMESYNC request for the
+/// companion gate, HEARTBEAT at 1 Hz, and pushes by MAV_CMD_USER_1 (as `slungload push` sends) on
+/// its own UDP socket.
+pub(crate) struct Tracker {
+    socket: UdpSocket,
+    to: SocketAddr,
+    system: u8,
+    component: u8,
+    sequence: u8,
+    next_s: f64,
+    heartbeat_next_s: f64,
+    period_s: f64,
+    sent: u64,
+    max_lead_s: Option<f64>,
+    /// Stamp of the newest sample sent, and of the newest the companion answered (tracker clock), s.
+    last_sent_s: Option<f64>,
+    answered_s: Option<f64>,
+    /// When the companion last answered.
+    answered_at: Option<Instant>,
+    waits: u64,
+    wait_s: f64,
+}
+
+impl Tracker {
+    /// The tracker of `options`, on its own socket.
+    pub(crate) fn bind(options: &PhysicsOptions) -> Result<Self, PhysicsError> {
+        let socket = UdpSocket::bind(options.tracker_bind)
+            .map_err(PhysicsError::socket("load tracker socket"))?;
+        socket
+            .set_nonblocking(true)
+            .map_err(PhysicsError::socket("load tracker socket"))?;
+        Ok(Self {
+            socket,
+            to: options.tracker_to,
+            system: options.sitl.system_id(),
+            component: options.sitl.load_tracker_component,
+            sequence: 0,
+            next_s: 0.0,
+            heartbeat_next_s: 0.0,
+            period_s: 1.0 / options.sitl.load_tracker_rate_hz,
+            sent: 0,
+            max_lead_s: options.max_companion_lead_s,
+            last_sent_s: None,
+            answered_s: None,
+            answered_at: None,
+            waits: 0,
+            wait_s: 0.0,
+        })
+    }
+
+    /// Writes the tracker's figures into `report`.
+    pub(crate) fn report(&self, report: &mut PhysicsReport) {
+        report.tracker_samples = self.sent;
+        report.companion_waits = self.waits;
+        report.companion_wait_s = self.wait_s;
+    }
+
+    fn send(&mut self, to: SocketAddr, message: &MavMessage) {
+        self.sequence = self.sequence.wrapping_add(1);
+        let bytes = wire::encode(
+            &wire::header(self.system, self.component, self.sequence),
+            message,
+        );
+        // A full socket buffer drops one sample; the next one follows within a period.
+        let _ = self.socket.send_to(&bytes, to);
+    }
+
+    /// Sends what is due at the vehicle's time and takes what arrived. The stamps are on the
+    /// firmware's clock (the physics time plus `shared`'s clock offset).
+    pub(crate) fn step(&mut self, vehicle: &mut SimVehicle, config: &SitlConfig, shared: &Shared) {
+        let clock_offset_s = shared.clock_offset_s();
+        let now = vehicle.time_s();
+        if now + 1e-9 >= self.heartbeat_next_s {
+            self.heartbeat_next_s += 1.0;
+            let hb = HEARTBEAT_DATA {
+                mavtype: MavType::MAV_TYPE_GENERIC,
+                autopilot: MavAutopilot::MAV_AUTOPILOT_INVALID,
+                system_status: MavState::MAV_STATE_ACTIVE,
+                mavlink_version: 3,
+                ..Default::default()
+            };
+            self.send(self.to, &MavMessage::HEARTBEAT(hb));
+        }
+        if now + 1e-9 >= self.next_s {
+            self.next_s += self.period_s;
+            let dropped = shared.tracker_silent.load(Ordering::Relaxed)
+                || config
+                    .load_tracker_dropouts
+                    .iter()
+                    .any(|d| now >= d.start_s && now < d.end_s);
+            if !dropped {
+                let stamp_s = now + clock_offset_s;
+                let load = vehicle.measured_load();
+                let mut odometry = load_odometry(stamp_s, &load, &config.noise);
+                if shared.tracker_nan_once.swap(false, Ordering::Relaxed) {
+                    (odometry.x, odometry.vx) = (f32::NAN, f32::NAN);
+                }
+                self.send(self.to, &MavMessage::ODOMETRY(odometry));
+                self.sent += 1;
+                if self.max_lead_s.is_some() {
+                    // Answered once the companion has read the sample before it.
+                    let request = TIMESYNC_DATA {
+                        tc1: 0,
+                        ts1: (stamp_s * 1e9) as i64,
+                        target_system: self.system,
+                        target_component: 0,
+                    };
+                    self.send(self.to, &MavMessage::TIMESYNC(request));
+                    self.last_sent_s = Some(stamp_s);
+                }
+            }
+        }
+        self.take_incoming(vehicle);
+    }
+
+    /// Holds the physics while the companion has not answered the samples sent more than the lead
+    /// ago: returns once it has, or once it is gone ([`COMPANION_GONE`]), or when `stop` is set.
+    pub(crate) fn wait_for_companion(&mut self, vehicle: &mut SimVehicle, stop: &AtomicBool) {
+        let Some(lead) = self.max_lead_s else {
+            return;
+        };
+        let behind = |t: &Self| match (t.last_sent_s, t.answered_s) {
+            (Some(sent), Some(answered)) => sent - answered > lead,
+            _ => false,
+        };
+        if !behind(self) {
+            return;
+        }
+        let started = Instant::now();
+        let mut waited = false;
+        while behind(self) && !stop.load(Ordering::Relaxed) {
+            if self.answered_at.is_none_or(|at| at.elapsed() > COMPANION_GONE) {
+                break;
+            }
+            waited = true;
+            std::thread::sleep(Duration::from_micros(100));
+            self.take_incoming(vehicle);
+        }
+        if waited {
+            self.waits += 1;
+            self.wait_s += started.elapsed().as_secs_f64();
+        }
+    }
+
+    /// Pushes (answered with COMMAND_ACK) and the companion's TIMESYNC answers.
+    fn take_incoming(&mut self, vehicle: &mut SimVehicle) {
+        let mut buf = [0u8; 2048];
+        while let Ok((n, from)) = self.socket.recv_from(&mut buf) {
+            for frame in wire::decode(&buf[..n]).frames {
+                match frame.message {
+                    MavMessage::TIMESYNC(t) if t.tc1 != 0 => {
+                        let stamp_s = t.ts1 as f64 * 1e-9;
+                        if self.answered_s.is_none_or(|a| stamp_s > a) {
+                            self.answered_s = Some(stamp_s);
+                        }
+                        self.answered_at = Some(Instant::now());
+                    }
+                    MavMessage::COMMAND_LONG(c)
+                        if c.target_system == self.system
+                            && c.target_component == self.component
+                            && c.command == PUSH_COMMAND =>
+                    {
+                        let force = Vec3::new(c.param1.into(), c.param2.into(), c.param3.into());
+                        let ok = force.iter().all(|x| x.is_finite()) && c.param4.is_finite();
+                        if ok {
+                            vehicle.push_load(force, c.param4.into());
+                            tracing::info!(?force, duration_s = c.param4, "push on the load");
+                        }
+                        let ack = COMMAND_ACK_DATA {
+                            command: c.command,
+                            result: if ok {
+                                MavResult::MAV_RESULT_ACCEPTED
+                            } else {
+                                MavResult::MAV_RESULT_DENIED
+                            },
+                            ..Default::default()
+                        };
+                        self.send(from, &MavMessage::COMMAND_ACK(ack));
+                    }
+                    _ => {}
+                }
+            }
+        }
+    }
+}
+
+/// The ground truth at `truth_rate_hz` to `state.csv`, by a thread of its own.
+pub(crate) struct TruthLog {
+    log: Option<(
+        std::sync::mpsc::SyncSender<crate::record::Row>,
+        JoinHandle<Result<(), String>>,
+    )>,
+    next_s: f64,
+    period_s: f64,
+}
+
+impl TruthLog {
+    /// A log into `config.log_dir`, if set.
+    pub(crate) fn start(config: &SitlConfig) -> Result<Self, PhysicsError> {
+        let log = match &config.log_dir {
+            Some(dir) => Some(spawn_truth_log(dir.clone())?),
+            None => None,
+        };
+        Ok(Self {
+            log,
+            next_s: 0.0,
+            period_s: 1.0 / config.truth_rate_hz,
+        })
+    }
+
+    /// Records the vehicle's truth if a row is due.
+    pub(crate) fn record(&mut self, vehicle: &SimVehicle) {
+        if vehicle.time_s() + 1e-9 >= self.next_s {
+            self.next_s += self.period_s;
+            if let Some((tx, _)) = &self.log {
+                let _ = tx.try_send(vehicle.truth_row("firmware"));
+            }
+        }
+    }
+
+    /// Closes the file.
+    pub(crate) fn finish(self) -> Result<(), PhysicsError> {
+        let Some((tx, handle)) = self.log else {
+            return Ok(());
+        };
+        drop(tx);
+        let message = match handle.join() {
+            Ok(Ok(())) => return Ok(()),
+            Ok(Err(message)) => message,
+            Err(_) => "writer thread panicked".into(),
+        };
+        Err(PhysicsError::Sitl(SitlError::Log {
+            path: "state.csv".into(),
+            message,
+        }))
+    }
+}
+
+/// The accelerometer: what the body feels, all forces but gravity (the ground's and the cable's
+/// included), from the step's change of velocity, body FRD, m/s^2.
+pub(crate) fn specific_force_frd(
+    vehicle: &SimVehicle,
+    velocity_before_ned_mps: Vec3,
+    dt_s: f64,
+    gravity_mps2: f64,
+) -> Vec3 {
+    let s = vehicle.plant.state();
+    let accel_ned = (s.vehicle_velocity_ned_mps - velocity_before_ned_mps) / dt_s;
+    s.vehicle_attitude.inverse() * (accel_ned - Vec3::new(0.0, 0.0, gravity_mps2))
+}
+
+/// Ends a report: sim and wall time, and their ratio.
+pub(crate) fn finish_report(report: &mut PhysicsReport, sim_time_s: f64, started: Option<Instant>) {
+    report.sim_time_s = sim_time_s;
+    report.wall_time_s = started.map_or(0.0, |s| s.elapsed().as_secs_f64());
+    report.real_time_factor = if report.wall_time_s > 0.0 {
+        report.sim_time_s / report.wall_time_s
+    } else {
+        0.0
+    };
+}
+
+/// What failed when a firmware was started: its folder (with the path) or the executable.
+#[derive(Debug)]
+pub enum Spawned {
+    /// The temporary folder or the log file.
+    Folder(String),
+    /// The executable.
+    Executable,
+}
+
+/// A firmware as a child process, in a temporary folder of its own that goes with it.
+///
+/// Both firmwares wait on their physics: ArduCopter acts on SIGTERM in its main loop, and PX4's
+/// modules stop on its lockstep clock. So [`Self::stop`] asks first (SIGTERM) while the physics still
+/// answers, and kills only after a grace period.
+pub struct FirmwareProcess {
+    child: std::process::Child,
+    folder: std::path::PathBuf,
+    name: &'static str,
+    keep_folder: bool,
+}
+
+impl FirmwareProcess {
+    /// A new, empty folder under the system's temporary folder, named for `what`, this process and
+    /// the time. On failure, its path and the error.
+    pub fn fresh_folder(what: &str) -> Result<std::path::PathBuf, (String, std::io::Error)> {
+        let stamp = std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .map(|d| d.as_nanos())
+            .unwrap_or(0);
+        let folder = std::env::temp_dir().join(format!(
+            "slungload-{what}-{}-{stamp}",
+            std::process::id()
+        ));
+        std::fs::create_dir_all(&folder).map_err(|e| (folder.display().to_string(), e))?;
+        Ok(folder)
+    }
+
+    /// Runs `command` in `folder`, its console output (stdout and stderr) to `log` (none: a file in
+    /// the folder), stdin closed.
+    pub fn spawn(
+        name: &'static str,
+        mut command: std::process::Command,
+        folder: std::path::PathBuf,
+        log: Option<std::path::PathBuf>,
+    ) -> Result<Self, (Spawned, std::io::Error)> {
+        let log_path = log.unwrap_or_else(|| folder.join("firmware.log"));
+        let folder_error = |e| (Spawned::Folder(log_path.display().to_string()), e);
+        if let Some(dir) = log_path.parent() {
+            std::fs::create_dir_all(dir).map_err(folder_error)?;
+        }
+        let log = std::fs::File::create(&log_path).map_err(folder_error)?;
+        let err_log = log.try_clone().map_err(folder_error)?;
+        let child = command
+            .current_dir(&folder)
+            .stdin(std::process::Stdio::null())
+            .stdout(log)
+            .stderr(err_log)
+            .spawn()
+            .map_err(|e| (Spawned::Executable, e))?;
+        tracing::info!(pid = child.id(), folder = %folder.display(), log = %log_path.display(), "{name} started");
+        Ok(Self {
+            child,
+            folder,
+            name,
+            keep_folder: false,
+        })
+    }
+
+    /// Leaves its folder when it stops (its logs are there).
+    pub fn keep_folder(mut self) -> Self {
+        self.keep_folder = true;
+        self
+    }
+
+    /// The process id.
+    pub fn pid(&self) -> u32 {
+        self.child.id()
+    }
+
+    /// Its folder.
+    pub fn folder(&self) -> &std::path::Path {
+        &self.folder
+    }
+
+    /// Whether it has exited (and how).
+    pub fn exited(&mut self) -> Option<std::process::ExitStatus> {
+        self.child.try_wait().ok().flatten()
+    }
+
+    /// Asks it to stop (SIGTERM) and waits up to `grace`; kills it after that. Keep its physics
+    /// answering meanwhile.
+    pub fn stop(mut self, grace: Duration) {
+        self.terminate(grace);
+    }
+
+    fn terminate(&mut self, grace: Duration) {
+        if self.exited().is_none() {
+            let _ = std::process::Command::new("kill")
+                .args(["-TERM", &self.child.id().to_string()])
+                .status();
+            let deadline = Instant::now() + grace;
+            while self.exited().is_none() && Instant::now() < deadline {
+                std::thread::sleep(Duration::from_millis(20));
+            }
+            if self.exited().is_none() {
+                tracing::warn!(
+                    pid = self.child.id(),
+                    "{} did not stop on SIGTERM; killing it",
+                    self.name
+                );
+                let _ = self.child.kill();
+                let _ = self.child.wait();
+            }
+        }
+        if !self.keep_folder {
+            let _ = std::fs::remove_dir_all(&self.folder);
+        }
+    }
+}
+
+impl Drop for FirmwareProcess {
+    fn drop(&mut self) {
+        self.terminate(Duration::from_millis(500));
+    }
+}

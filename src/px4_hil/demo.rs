@@ -1,0 +1,547 @@
+//! `slungload demo --autopilot px4-sitl`: the bridge flies the real PX4 SITL firmware, which flies
+//! our plant through MAVLink HIL in lockstep.
+//!
+//! Links, as on a vehicle: the pilot (a GCS) on PX4's GCS link (it listens on UDP 18570 and answers
+//! whoever sent), the bridge on PX4's onboard link (PX4 sends to UDP 14540, where the bridge
+//! listens, as MAVSDK does), and the load tracker on a UDP link of its own to the bridge's
+//! `load_link`. Ports move by the instance; the demo takes the first instance whose ports are free.
+//!
+//! The flight: arm (PX4 refuses until its EKF has settled), take off in PX4's own AUTO.TAKEOFF to
+//! 5 m, hover in AUTO.LOITER while the hover thrust is measured from PX4's own command
+//! (ATTITUDE_TARGET thrust), start the bridge with its thrust curve calibrated from that, let it
+//! stream, switch to OFFBOARD, start the pushes, fly the paper scenario; then the [`Ending`].
+
+use super::{firmware, Px4Error, GCS_PORT, ONBOARD_PORT, ONBOARD_REMOTE_PORT, SIMULATOR_PORT};
+use crate::bridge::{self, BridgeReport};
+use crate::demo::{
+    default_configs, measure_clock_offset, measure_flight, measure_hover, DemoError, Pilot,
+    PilotLink,
+};
+use crate::lockstep::PhysicsReport;
+use crate::sitl_server::config::ForceStart;
+use crate::summary::HoldFigures;
+use crate::wire::{self, dialect::*, MavMessage};
+use serde::Serialize;
+use slungload_core::thrust::ThrustCurve;
+use slungload_sitl::stock::Flavor;
+use std::net::{SocketAddr, TcpListener, UdpSocket};
+use std::path::PathBuf;
+use std::time::{Duration, Instant};
+
+/// PX4's custom modes (main << 16 | sub << 24), as HEARTBEAT carries them.
+pub mod modes {
+    /// AUTO.LOITER (Hold).
+    pub const HOLD: u32 = 4 << 16 | 3 << 24;
+    /// OFFBOARD.
+    pub const OFFBOARD: u32 = 6 << 16;
+    /// AUTO.RTL.
+    pub const RTL: u32 = 4 << 16 | 5 << 24;
+    /// AUTO.LAND.
+    pub const LAND: u32 = 4 << 16 | 6 << 24;
+
+    /// A mode's name, for reports.
+    pub fn name(custom_mode: u32) -> String {
+        let main = (custom_mode >> 16) & 0xFF;
+        let sub = custom_mode >> 24;
+        let main_name = match main {
+            1 => "MANUAL",
+            2 => "ALTCTL",
+            3 => "POSCTL",
+            4 => "AUTO",
+            5 => "ACRO",
+            6 => "OFFBOARD",
+            7 => "STABILIZED",
+            _ => "?",
+        };
+        let sub_name = match (main, sub) {
+            (4, 1) => ".READY",
+            (4, 2) => ".TAKEOFF",
+            (4, 3) => ".LOITER",
+            (4, 4) => ".MISSION",
+            (4, 5) => ".RTL",
+            (4, 6) => ".LAND",
+            (4, 8) => ".FOLLOW_TARGET",
+            (4, 9) => ".PRECLAND",
+            _ => "",
+        };
+        format!("{main_name}{sub_name}")
+    }
+}
+
+/// How to run the PX4 demo.
+#[derive(Debug, Clone)]
+pub struct Px4DemoOptions {
+    /// The firmware folder (bin/px4, etc/).
+    pub firmware: PathBuf,
+    /// The most sim seconds per wall second; lockstep runs as fast as all sides go below it.
+    pub speedup: f64,
+    /// Output directory.
+    pub out: PathBuf,
+    /// Seconds of sim time the bridge flies the scenario after the pushes start.
+    pub fly_s: f64,
+    /// How the bridge's flight ends.
+    pub ending: Ending,
+}
+
+/// How the bridge's flight ends.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Ending {
+    /// The pilot hands back (AUTO.LOITER: the bridge goes passive at once) and lands.
+    HandBack,
+    /// The load tracker is lost in OFFBOARD: the bridge holds, then stops streaming, and PX4's own
+    /// failsafe takes over. The tracker comes back; the bridge must not fly again until the operator
+    /// re-arms it (MAV_CMD_USER_2). Then the pilot lands.
+    TrackerLost,
+}
+
+/// What PX4 and the bridge did when the load tracker was lost in OFFBOARD.
+#[derive(Debug, Clone, Serialize)]
+pub struct TrackerLost {
+    /// When the tracker went silent, PX4's clock, s.
+    pub lost_at_s: f64,
+    /// Setpoints the bridge sent as a hold after the last good one, and for how long, s.
+    pub hold_setpoints: usize,
+    pub hold_s: f64,
+    /// When the bridge's stream stopped, after the tracker was lost, s.
+    pub stream_stopped_after_s: f64,
+    /// When PX4 left OFFBOARD, after the last setpoint, s; and the mode it went to.
+    pub px4_left_offboard_after_s: Option<f64>,
+    pub px4_mode_after: String,
+    /// PX4's STATUSTEXTs from the loss on.
+    pub px4_said: Vec<String>,
+    /// Setpoints the bridge sent between the tracker's return and the operator's re-arm (none: it
+    /// keeps its promise), over how long, s.
+    pub setpoints_before_rearm: usize,
+    pub waited_before_rearm_s: f64,
+    /// Whether PX4 was back in OFFBOARD before the re-arm.
+    pub offboard_before_rearm: bool,
+    /// Whether PX4 went back to OFFBOARD by itself once the re-armed bridge streamed again, and
+    /// after how long, s.
+    pub offboard_after_rearm_s: Option<f64>,
+}
+
+/// The figures of the flight on PX4.
+#[derive(Debug, Clone, Serialize)]
+pub struct Px4DemoSummary {
+    /// When the bridge first flew engaged (PX4's clock), s.
+    pub engaged_at_s: f64,
+    /// When the scenario's pushes started (physics time), s.
+    pub force_origin_s: f64,
+    /// RMS of |p_L (truth) - p_des (bridge)| over [origin + 5, origin + fly] s, m.
+    pub tracking_rms_m: f64,
+    /// Per push: estimation and compliance at the end of its hold.
+    pub holds: Vec<HoldFigures>,
+    /// The hover thrust PX4 commanded in AUTO.LOITER with the load: mean ATTITUDE_TARGET thrust.
+    pub hover_thrust: f64,
+    /// PX4's MPC_THR_HOVER then.
+    pub mpc_thr_hover: f64,
+    /// The bridge's thrust curve from it: (m_V + m_L) g / hover, N at full thrust.
+    pub calibrated_max_thrust_n: f64,
+    /// PX4's clock minus the physics time, s (zero: PX4's clock is the HIL_SENSOR time).
+    pub clock_offset_s: f64,
+    /// SL_ADM_K as the bridge reported it to the pilot through PX4's forwarding of the GCS link,
+    /// after the pilot set it there.
+    pub tuned_over_px4: Option<f32>,
+    /// ATTITUDE_TARGETs PX4 reported to the pilot, and those with a non-finite or non-unit
+    /// quaternion or a thrust outside 0..1.
+    pub attitude_targets: u64,
+    pub bad_attitude_targets: u64,
+    /// PX4's mode changes, (PX4's clock s, mode).
+    pub px4_modes: Vec<(f64, String)>,
+    /// Wall time of the whole run, s.
+    pub wall_time_s: f64,
+    /// Attitude tracking of PX4 against our SITL's autopilot model, same setpoints.
+    pub attitude: Option<crate::ardupilot_json::attitude::AttitudeComparison>,
+    /// The bridge's report.
+    pub bridge: BridgeReport,
+    /// The physics' report (steps, real-time factor, companion waits).
+    pub physics: PhysicsReport,
+    /// With [`Ending::TrackerLost`]: what happened.
+    pub tracker_lost: Option<TrackerLost>,
+}
+
+/// The first instance whose PX4 ports (TCP 4560, UDP 18570, 14580 and 14540, + i) are free.
+fn free_instance() -> Result<u16, DemoError> {
+    (0..10u16)
+        .find(|i| {
+            TcpListener::bind(("127.0.0.1", SIMULATOR_PORT + i)).is_ok()
+                && [GCS_PORT, ONBOARD_PORT, ONBOARD_REMOTE_PORT]
+                    .iter()
+                    .all(|p| UdpSocket::bind(("127.0.0.1", p + i)).is_ok())
+        })
+        .ok_or_else(|| DemoError::Flight("no free PX4 instance (ports 4560+i, 18570+i)".into()))
+}
+
+fn free_udp_port() -> Result<u16, DemoError> {
+    Ok(UdpSocket::bind("127.0.0.1:0")?.local_addr()?.port())
+}
+
+/// Runs the demo flight on PX4; writes `out/sitl/state.csv` (truth), `out/bridge/*.csv`,
+/// `out/px4.log` (PX4's console), the plots and `out/summary.json`.
+pub async fn run(options: Px4DemoOptions) -> Result<Px4DemoSummary, DemoError> {
+    let started = Instant::now();
+    let (mut sitl, mut bridge_config) = default_configs(Flavor::Px4)?;
+    sitl.instance = free_instance()?;
+    sitl.external_force_start = ForceStart::External;
+    sitl.log_dir = Some(options.out.join("sitl"));
+    sitl.speedup = options.speedup;
+    let instance = sitl.instance;
+    let system = sitl.system_id();
+    let home_altitude_m = sitl.home.altitude_m;
+    let scenario = crate::scenario::Scenario::load(&sitl.scenario)
+        .map_err(|e| DemoError::Config(e.to_string()))?;
+    let tracker_port = free_udp_port()?;
+    let mut physics_options = super::physics_options(sitl.clone());
+    physics_options.tracker_to = SocketAddr::from(([127, 0, 0, 1], tracker_port));
+    physics_options.tracker_bind = SocketAddr::from(([127, 0, 0, 1], 0));
+    let firmware_options = firmware::FirmwareOptions {
+        folder: options.firmware.clone(),
+        instance,
+        parameters: firmware::parameters(&super::airframe(&physics_options, &scenario), false),
+        console_log: Some(options.out.join("px4.log")),
+        keep_folder: None,
+    };
+    let physics = super::start_physics(physics_options)?;
+    let fw = firmware::start(&firmware_options).map_err(Px4Error::from)?;
+    let wall = |sim_s: f64| Duration::from_secs_f64(20.0 + 2.0 * sim_s);
+
+    let flight = async {
+        let socket = tokio::net::UdpSocket::bind("127.0.0.1:0").await?;
+        let gcs = SocketAddr::from(([127, 0, 0, 1], GCS_PORT + instance));
+        let mut pilot = Pilot::new(PilotLink::Udp(socket, gcs));
+        pilot.target_system = system;
+        // PX4 opens its links once its startup script has run: say hello until it answers.
+        let deadline = Instant::now() + wall(10.0);
+        while pilot.heartbeats == 0 {
+            if Instant::now() > deadline {
+                return Err(DemoError::Flight("PX4 never sent a heartbeat".into()));
+            }
+            pilot.hello().await?;
+            let _ = pilot
+                .until("PX4's heartbeat", Duration::from_millis(500), |p| {
+                    p.heartbeats > 0
+                })
+                .await;
+        }
+        pilot
+            .until("PX4's clock", wall(5.0), |p| p.time_ms > 1000)
+            .await?;
+        let clock_offset_s = measure_clock_offset(&mut pilot, &physics, wall(1.0)).await?;
+        physics.set_clock_offset_s(clock_offset_s);
+        tracing::info!(clock_offset_s, "pilot: PX4's clock minus the physics time (TIMESYNC)");
+        let arm_deadline = Instant::now() + wall(60.0);
+        loop {
+            pilot.hello().await?;
+            let arm = [1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0];
+            if pilot.command(MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, arm).await?
+                == MavResult::MAV_RESULT_ACCEPTED
+            {
+                break;
+            }
+            if Instant::now() > arm_deadline {
+                return Err(DemoError::Flight("PX4 never accepted arming".into()));
+            }
+            pilot.wait_sim(1.0, wall(1.0)).await?;
+        }
+        tracing::info!(t = pilot.time_ms as f64 * 1e-3, "pilot: armed; AUTO.TAKEOFF to 5 m");
+        // Latitude, longitude and yaw NaN: here, as it is. (0 would be a place: 0 N, 0 E.)
+        let nan = f32::NAN;
+        let takeoff = [0.0, 0.0, 0.0, nan, nan, nan, (home_altitude_m + 5.0) as f32];
+        pilot
+            .require(MavCmd::MAV_CMD_NAV_TAKEOFF, takeoff, "takeoff")
+            .await?;
+        pilot
+            .until("5 m in AUTO.LOITER", wall(30.0), |p| {
+                p.altitude_m > 4.5 && p.custom_mode == modes::HOLD
+            })
+            .await?;
+        tracing::info!(t = pilot.time_ms as f64 * 1e-3, "pilot: hovering in AUTO.LOITER to measure the hover thrust");
+        let (hover_thrust, mpc_thr_hover) =
+            measure_hover(&mut pilot, "MPC_THR_HOVER", wall(15.0)).await?;
+        let system_params = scenario.controller.system;
+        let max_thrust_n = system_params.total_mass_kg() * system_params.gravity_mps2 / hover_thrust;
+        tracing::info!(hover_thrust, mpc_thr_hover, max_thrust_n, "pilot: the bridge's thrust curve from PX4's hover thrust");
+
+        let bridge_component = bridge_config.component_id;
+        bridge_config.link = format!("udpin:127.0.0.1:{}", ONBOARD_REMOTE_PORT + instance);
+        bridge_config.load_link = Some(format!("udpin:127.0.0.1:{tracker_port}"));
+        bridge_config.autopilot_system = system;
+        bridge_config.log_dir = Some(options.out.join("bridge"));
+        bridge_config.tuning_file = None;
+        bridge_config.thrust_curve = ThrustCurve {
+            max_thrust_n,
+            model_factor: 0.0,
+        };
+        let (stop_bridge, bridge_stopped) = tokio::sync::oneshot::channel::<()>();
+        let bridge_task = tokio::spawn(bridge::run(bridge_config, async {
+            let _ = bridge_stopped.await;
+        }));
+        let flown = async {
+            // PX4 takes OFFBOARD only once the stream has run (more than 1 s at 2 Hz or faster).
+            pilot.wait_sim(3.0, wall(3.0)).await?;
+            tracing::info!(t = pilot.time_ms as f64 * 1e-3, "pilot: OFFBOARD");
+            pilot
+                .require(
+                    MavCmd::MAV_CMD_DO_SET_MODE,
+                    [1.0, 6.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+                    "OFFBOARD",
+                )
+                .await?;
+            pilot
+                .until("OFFBOARD", wall(2.0), |p| p.custom_mode == modes::OFFBOARD)
+                .await?;
+            physics.start_force_profile();
+            tracing::info!(t = pilot.time_ms as f64 * 1e-3, "pilot: the pushes start");
+            // Tuning through PX4: the pilot sets a bridge parameter on PX4's GCS link, PX4 forwards
+            // it to its onboard link, and the bridge's answer comes back the same way.
+            pilot.params.remove("SL_ADM_K");
+            let bridge_component = bridge_component;
+            let stiffness = scenario.controller.admittance.stiffness_npm[0] as f32;
+            pilot
+                .send(&MavMessage::PARAM_SET(PARAM_SET_DATA {
+                    param_value: stiffness,
+                    target_system: system,
+                    target_component: bridge_component,
+                    param_id: "SL_ADM_K".into(),
+                    param_type: MavParamType::MAV_PARAM_TYPE_REAL32,
+                }))
+                .await?;
+            let _ = pilot
+                .until("SL_ADM_K through PX4", wall(2.0), |p| {
+                    p.params.contains_key("SL_ADM_K")
+                })
+                .await;
+            let tuned = pilot.params.get("SL_ADM_K").copied();
+            // A faulty tracker's NaN sample: the bridge must drop it; PX4 must never see it.
+            pilot.wait_sim(8.0, wall(8.0)).await?;
+            physics.send_nan_load_sample();
+            pilot.wait_sim(options.fly_s - 8.0, wall(options.fly_s)).await?;
+            let lost = match options.ending {
+                Ending::HandBack => None,
+                Ending::TrackerLost => Some(
+                    lose_the_tracker(&mut pilot, &physics, bridge_component, wall).await?,
+                ),
+            };
+            if pilot.custom_mode == modes::OFFBOARD {
+                tracing::info!("pilot: hand back (AUTO.LOITER: the bridge goes passive)");
+                pilot
+                    .require(
+                        MavCmd::MAV_CMD_DO_SET_MODE,
+                        [1.0, 4.0, 3.0, 0.0, 0.0, 0.0, 0.0],
+                        "hand back",
+                    )
+                    .await?;
+                pilot.wait_sim(2.0, wall(2.0)).await?;
+            }
+            tracing::info!("pilot: land");
+            pilot
+                .require(MavCmd::MAV_CMD_NAV_LAND, [0.0, 0.0, 0.0, nan, nan, nan, nan], "land")
+                .await?;
+            pilot
+                .until("landed and disarmed", wall(60.0), |p| p.landed && !p.armed)
+                .await?;
+            Ok::<_, DemoError>((tuned, lost))
+        }
+        .await;
+        let _ = stop_bridge.send(());
+        let bridge_report = bridge_task
+            .await
+            .map_err(|e| DemoError::Flight(e.to_string()))??;
+        let (tuned, lost) = flown?;
+        let px4_modes = pilot
+            .mode_changes
+            .iter()
+            .map(|&(t, m)| (f64::from(t) * 1e-3, modes::name(m)))
+            .collect();
+        Ok::<_, DemoError>(FlightOutcome {
+            hover_thrust,
+            mpc_thr_hover,
+            max_thrust_n,
+            clock_offset_s,
+            bridge: bridge_report,
+            tuned,
+            lost,
+            px4_modes,
+            attitude_targets: pilot.attitude_targets,
+            bad_attitude_targets: pilot.bad_attitude_targets,
+        })
+    }
+    .await;
+    // PX4 stops on its lockstep clock: the physics answers until it has gone.
+    tokio::task::block_in_place(|| fw.stop(Duration::from_secs(5)));
+    let physics_report = physics.stop()?;
+    let flight = flight?;
+    let force_origin_s = physics_report
+        .force_profile_origin_s
+        .ok_or_else(|| DemoError::Flight("the pushes never started".into()))?;
+    let figures = measure_flight(&options.out, options.fly_s, Some(force_origin_s))?;
+    let attitude =
+        match crate::ardupilot_json::attitude::compare(&options.out, flight.clock_offset_s, None) {
+            Ok(c) => Some(c),
+            Err(e) => {
+                tracing::warn!("attitude comparison: {e}");
+                None
+            }
+        };
+    let tracker_lost = match flight.lost {
+        Some(events) => Some(events.measure(&options.out)?),
+        None => None,
+    };
+    let summary = Px4DemoSummary {
+        engaged_at_s: figures.engaged_at_s,
+        force_origin_s,
+        tracking_rms_m: figures.tracking_rms_m,
+        holds: figures.holds,
+        hover_thrust: flight.hover_thrust,
+        mpc_thr_hover: flight.mpc_thr_hover,
+        calibrated_max_thrust_n: flight.max_thrust_n,
+        clock_offset_s: flight.clock_offset_s,
+        tuned_over_px4: flight.tuned,
+        attitude_targets: flight.attitude_targets,
+        bad_attitude_targets: flight.bad_attitude_targets,
+        px4_modes: flight.px4_modes,
+        wall_time_s: started.elapsed().as_secs_f64(),
+        attitude,
+        bridge: flight.bridge,
+        physics: physics_report,
+        tracker_lost,
+    };
+    std::fs::write(
+        options.out.join("summary.json"),
+        serde_json::to_string_pretty(&summary).unwrap_or_default(),
+    )?;
+    Ok(summary)
+}
+
+/// What the flight gave, before it is measured.
+struct FlightOutcome {
+    hover_thrust: f64,
+    mpc_thr_hover: f64,
+    max_thrust_n: f64,
+    clock_offset_s: f64,
+    bridge: BridgeReport,
+    tuned: Option<f32>,
+    lost: Option<LossEvents>,
+    px4_modes: Vec<(f64, String)>,
+    attitude_targets: u64,
+    bad_attitude_targets: u64,
+}
+
+/// The moments of the tracker's loss, on PX4's clock, s.
+struct LossEvents {
+    lost_at_s: f64,
+    left_offboard_at_s: Option<f64>,
+    mode_after: u32,
+    said: Vec<String>,
+    back_at_s: f64,
+    offboard_before_rearm: bool,
+    rearmed_at_s: f64,
+    offboard_after_rearm_at_s: Option<f64>,
+}
+
+/// Loses the load tracker in OFFBOARD for 6 s, brings it back, waits 4 s, then re-arms the bridge
+/// as an operator would (MAV_CMD_USER_2 to it, through PX4's forwarding) and watches for 3 s.
+async fn lose_the_tracker(
+    pilot: &mut Pilot,
+    physics: &crate::lockstep::Physics,
+    bridge_component: u8,
+    wall: impl Fn(f64) -> Duration,
+) -> Result<LossEvents, DemoError> {
+    let t = |p: &Pilot| f64::from(p.time_ms) * 1e-3;
+    tracing::info!("the load tracker is lost");
+    physics.silence_load_tracker(true);
+    let lost_at_s = t(pilot);
+    let texts_before = pilot.statustexts.len();
+    let mut left_offboard_at_s = None;
+    while t(pilot) < lost_at_s + 6.0 {
+        pilot.wait_sim(0.05, wall(0.05)).await?;
+        if left_offboard_at_s.is_none() && pilot.custom_mode != modes::OFFBOARD {
+            left_offboard_at_s = Some(t(pilot));
+        }
+    }
+    let mode_after = pilot.custom_mode;
+    tracing::info!(mode = modes::name(mode_after), "the load tracker is back");
+    physics.silence_load_tracker(false);
+    let back_at_s = t(pilot);
+    let mut offboard_before_rearm = false;
+    while t(pilot) < back_at_s + 4.0 {
+        pilot.wait_sim(0.05, wall(0.05)).await?;
+        offboard_before_rearm |= pilot.custom_mode == modes::OFFBOARD;
+    }
+    tracing::info!("the operator re-arms the bridge (MAV_CMD_USER_2)");
+    let rearmed_at_s = t(pilot);
+    let system = pilot.target_system;
+    pilot
+        .send(&wire::command_long(
+            system,
+            bridge_component,
+            bridge::engine::REARM_AUTO_ENGAGE,
+            [0.0; 7],
+        ))
+        .await?;
+    let mut offboard_after_rearm_at_s = None;
+    while t(pilot) < rearmed_at_s + 3.0 {
+        pilot.wait_sim(0.05, wall(0.05)).await?;
+        if offboard_after_rearm_at_s.is_none() && pilot.custom_mode == modes::OFFBOARD {
+            offboard_after_rearm_at_s = Some(t(pilot));
+        }
+    }
+    let said = pilot.statustexts[texts_before..]
+        .iter()
+        .map(|(ms, text)| format!("{:.2} s: {text}", f64::from(*ms) * 1e-3 - lost_at_s))
+        .collect();
+    Ok(LossEvents {
+        lost_at_s,
+        left_offboard_at_s,
+        mode_after,
+        said,
+        back_at_s,
+        offboard_before_rearm,
+        rearmed_at_s,
+        offboard_after_rearm_at_s,
+    })
+}
+
+#[derive(serde::Deserialize)]
+struct SetpointRow {
+    autopilot_time_s: f64,
+    mode: String,
+}
+
+impl LossEvents {
+    /// The bridge's side, from its setpoints.csv.
+    fn measure(self, out: &std::path::Path) -> Result<TrackerLost, DemoError> {
+        let rows: Vec<SetpointRow> = csv::Reader::from_path(out.join("bridge/setpoints.csv"))
+            .map_err(|e| DemoError::Flight(e.to_string()))?
+            .deserialize()
+            .collect::<Result<_, _>>()
+            .map_err(|e| DemoError::Flight(e.to_string()))?;
+        let during = |from: f64, to: f64| {
+            rows.iter()
+                .filter(move |r| r.autopilot_time_s >= from && r.autopilot_time_s < to)
+        };
+        let holds: Vec<&SetpointRow> = during(self.lost_at_s, self.back_at_s)
+            .filter(|r| r.mode.starts_with("hold"))
+            .collect();
+        let last = during(self.lost_at_s - 1.0, self.back_at_s)
+            .last()
+            .map_or(self.lost_at_s, |r| r.autopilot_time_s);
+        let hold_s = match (holds.first(), holds.last()) {
+            (Some(a), Some(b)) => b.autopilot_time_s - a.autopilot_time_s,
+            _ => 0.0,
+        };
+        Ok(TrackerLost {
+            lost_at_s: self.lost_at_s,
+            hold_setpoints: holds.len(),
+            hold_s,
+            stream_stopped_after_s: last - self.lost_at_s,
+            px4_left_offboard_after_s: self.left_offboard_at_s.map(|t| t - last),
+            px4_mode_after: modes::name(self.mode_after),
+            px4_said: self.said,
+            setpoints_before_rearm: during(self.back_at_s, self.rearmed_at_s).count(),
+            waited_before_rearm_s: self.rearmed_at_s - self.back_at_s,
+            offboard_before_rearm: self.offboard_before_rearm,
+            offboard_after_rearm_s: self.offboard_after_rearm_at_s.map(|t| t - self.rearmed_at_s),
+        })
+    }
+}
