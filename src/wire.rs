@@ -129,7 +129,9 @@ impl StreamDecoder {
                 break;
             }
             let decoded = decode(&rest[..frame_len]);
-            if decoded.frames.is_empty() && decoded.malformed == 0 {
+            // One whole frame from the first byte, or this was not its start.
+            let whole = decoded.garbage_bytes == 0 && decoded.frames.len() + decoded.malformed == 1;
+            if !whole {
                 // Not a frame after all (a bad CRC, a magic byte in noise): resynchronise.
                 start += 1;
                 self.garbage_bytes += 1;

@@ -80,11 +80,10 @@ pub struct Airframe {
 /// (Gazebo's model: 1.5 kg, J = 0.029, 0.029, 0.055 kg m^2, 7.07 N per rotor at full speed, arms of
 /// 0.216 m across roll and 0.1515 m across pitch, KM 0.05).
 mod iris {
-    pub const INERTIA_KGM2: [f64; 3] = [0.029125, 0.029125, 0.055225];
-    pub const ROTOR_MAX_THRUST_N: f64 = 7.07;
-    pub const ROLL_ARM_M: f64 = 0.216;
-    pub const PITCH_ARM_M: f64 = 0.1515;
-    pub const KM_M: f64 = 0.05;
+    /// Angular acceleration per unit of PX4's normalized torque setpoint, rad/s^2: roll and pitch
+    /// 3.0 N m / 0.029 kg m^2 (PX4 gives both the pitch axis' scale, its arm being the shorter), yaw
+    /// about 4 x 0.05 m x 7.07 N / sqrt(2) / 0.055 kg m^2.
+    pub const PER_UNIT_ACCEL_RADPS2: [f64; 3] = [104.0, 104.0, 18.2];
 }
 
 /// PX4's default rate gains (MC_*RATE_P, _I, _D) for roll, pitch and yaw.
@@ -102,10 +101,10 @@ const DEFAULT_RATE_GAINS: [[f64; 3]; 3] = [[0.15, 0.2, 0.003], [0.15, 0.2, 0.003
 /// - **Hover**: MPC_THR_HOVER is what vehicle and load need, `(m_V + m_L) g / (4 T_max)`; PX4's hover
 ///   thrust estimator adapts it in flight.
 /// - **Rate loop**: PX4 normalizes its torque setpoint to the mixer, so a gain means the same
-///   angular acceleration on two airframes only if each axis' inertia over its authority (rotor
-///   thrust times lever arm; for yaw, times KM) is the same. Each axis' default gains are scaled by
-///   that ratio, ours over the Iris' whose tune they are: roll 0.49, pitch 0.88, yaw 2.2 here
-///   (the paper's airframe pitches 2.5 times heavier than it rolls).
+///   angular acceleration on two airframes only if a unit of torque setpoint accelerates each the
+///   same. Each axis' default gains are scaled by the Iris' acceleration per unit (whose tune they
+///   are) over ours: roll 0.35, pitch 0.88, yaw 2.2 here (the paper's airframe pitches 2.5 times
+///   heavier than it rolls).
 /// - **Logging**: SDLOG_BACKEND 0 (no ULog) unless `log` (then PX4's default: a ULog in the
 ///   firmware's folder from boot until disarm).
 pub fn parameters(airframe: &Airframe, log: bool) -> Vec<(String, f64)> {
@@ -123,19 +122,19 @@ pub fn parameters(airframe: &Airframe, log: bool) -> Vec<(String, f64)> {
     set("THR_MDL_FAC", 0.0);
     let hover = airframe.hover_mass_kg * airframe.gravity_mps2 / (4.0 * q.rotor_max_thrust_n);
     set("MPC_THR_HOVER", round6(hover));
+    // Angular acceleration per unit of PX4's normalized torque setpoint. PX4 scales roll and pitch
+    // alike so that a unit setpoint drives the rotors' outputs by up to 1/sqrt(2) each on a square X
+    // (ControlAllocationPseudoInverse: one scale for roll and pitch, the larger of the two); so a
+    // unit roll or pitch torque is 4 arm T_max / sqrt(2) on ours, and yaw 4 KM T_max / sqrt(2).
     let arm = q.arm_length_m * std::f64::consts::FRAC_1_SQRT_2;
+    let per_unit = 4.0 * q.rotor_max_thrust_n * std::f64::consts::FRAC_1_SQRT_2;
     let ours = [
-        airframe.inertia_kgm2[0] / (q.rotor_max_thrust_n * arm),
-        airframe.inertia_kgm2[1] / (q.rotor_max_thrust_n * arm),
-        airframe.inertia_kgm2[2] / (q.rotor_max_thrust_n * q.drag_torque_per_thrust_m.max(1e-3)),
-    ];
-    let reference = [
-        iris::INERTIA_KGM2[0] / (iris::ROTOR_MAX_THRUST_N * iris::ROLL_ARM_M),
-        iris::INERTIA_KGM2[1] / (iris::ROTOR_MAX_THRUST_N * iris::PITCH_ARM_M),
-        iris::INERTIA_KGM2[2] / (iris::ROTOR_MAX_THRUST_N * iris::KM_M),
+        per_unit * arm / airframe.inertia_kgm2[0],
+        per_unit * arm / airframe.inertia_kgm2[1],
+        per_unit * q.drag_torque_per_thrust_m / airframe.inertia_kgm2[2],
     ];
     for (axis, name) in ["ROLL", "PITCH", "YAW"].iter().enumerate() {
-        let scale = ours[axis] / reference[axis];
+        let scale = iris::PER_UNIT_ACCEL_RADPS2[axis] / ours[axis];
         let [p, i, d] = DEFAULT_RATE_GAINS[axis];
         set(&format!("MC_{name}RATE_P"), round6(p * scale));
         set(&format!("MC_{name}RATE_I"), round6(i * scale));
@@ -306,7 +305,7 @@ mod tests {
         let roll = value(&p, "MC_ROLLRATE_P");
         let pitch = value(&p, "MC_PITCHRATE_P");
         assert!(roll > 0.05 && roll < 0.15 && pitch > roll && pitch < 0.3, "{roll} {pitch}");
-        assert!((pitch / roll - (0.0636 / 0.025) / (0.216 / 0.1515)).abs() < 1e-3);
+        assert!((pitch / roll - 0.0636 / 0.025).abs() < 1e-3);
     }
 
     #[test]
