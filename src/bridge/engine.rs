@@ -1211,6 +1211,36 @@ mod tests {
             }
         }
 
+        /// `seconds` of the vehicle's samples and heartbeat alone: the load tracker is lost.
+        fn fly_without_load(&mut self, seconds: f64) {
+            let steps = (seconds * 100.0).round() as usize;
+            for k in 0..steps {
+                self.t_s += 0.01;
+                if k % 10 == 0 {
+                    self.frame(1, crate::loadgen::px4_offboard_heartbeat());
+                }
+                let vehicle = MavMessage::ODOMETRY(ODOMETRY_DATA {
+                    time_usec: (self.t_s * 1e6) as u64,
+                    z: -4.2,
+                    q: [1.0, 0.0, 0.0, 0.0],
+                    frame_id: MavFrame::MAV_FRAME_LOCAL_NED,
+                    child_frame_id: MavFrame::MAV_FRAME_BODY_FRD,
+                    ..Default::default()
+                });
+                self.frame(1, vehicle);
+                self.engine.tick(self.t_s);
+            }
+        }
+
+        /// Setpoints the engine has sent since the last call.
+        fn setpoints(&mut self) -> usize {
+            self.engine
+                .take_outbox()
+                .iter()
+                .filter(|(_, m)| matches!(m, MavMessage::SET_ATTITUDE_TARGET(_)))
+                .count()
+        }
+
         fn target(&mut self, frame: MavFrame, x: f32, y: f32, z: f32) {
             self.frame(
                 190,
@@ -1351,5 +1381,30 @@ mod tests {
             (at_second - Vec3::new(1.0, -1.0, -3.5)).norm() < 1e-6,
             "{at_second:?}"
         );
+    }
+
+    /// Engaged in OFFBOARD, the load tracker is lost: the bridge holds for `hold_s`, then stops.
+    /// When the tracker comes back it stays silent (PX4 would take OFFBOARD back by itself from a
+    /// new stream) until the operator re-arms it with MAV_CMD_USER_2.
+    #[test]
+    fn a_stream_stopped_in_flight_stays_stopped_until_the_operator_rearms_it() {
+        let mut rig = Rig::new(|_| {});
+        rig.fly(1.0);
+        assert!(rig.setpoints() > 50, "engaged: it streams");
+        rig.fly_without_load(1.0);
+        assert!(rig.setpoints() > 50, "the hold streams");
+        rig.fly_without_load(2.0);
+        let _ = rig.setpoints();
+        rig.fly_without_load(0.5);
+        assert_eq!(rig.setpoints(), 0, "after the hold, silent");
+        assert_eq!(rig.engine.report().stream_stops, 1);
+        rig.fly(2.0);
+        assert_eq!(rig.setpoints(), 0, "the tracker is back, and the bridge stays silent");
+        rig.frame(
+            255,
+            crate::wire::command_long(1, 191, REARM_AUTO_ENGAGE, [0.0; 7]),
+        );
+        rig.fly(1.0);
+        assert!(rig.setpoints() > 50, "re-armed by the operator: it streams again");
     }
 }
