@@ -305,7 +305,8 @@ impl Pilot {
         for _ in 0..5 {
             let before = self.acks.len();
             let target = self.target_system;
-            self.send(&wire::command_long(target, 1, command, p)).await?;
+            self.send(&wire::command_long(target, 1, command, p))
+                .await?;
             // No ack within the wait is not an error yet: the command protocol resends.
             let _ = self
                 .until("ack", Duration::from_millis(500), |s| {

@@ -375,7 +375,10 @@ impl Tracker {
         let started = Instant::now();
         let mut waited = false;
         while behind(self) && !stop.load(Ordering::Relaxed) {
-            if self.answered_at.is_none_or(|at| at.elapsed() > COMPANION_GONE) {
+            if self
+                .answered_at
+                .is_none_or(|at| at.elapsed() > COMPANION_GONE)
+            {
                 break;
             }
             waited = true;
@@ -535,10 +538,8 @@ impl FirmwareProcess {
             .duration_since(std::time::UNIX_EPOCH)
             .map(|d| d.as_nanos())
             .unwrap_or(0);
-        let folder = std::env::temp_dir().join(format!(
-            "slungload-{what}-{}-{stamp}",
-            std::process::id()
-        ));
+        let folder =
+            std::env::temp_dir().join(format!("slungload-{what}-{}-{stamp}", std::process::id()));
         std::fs::create_dir_all(&folder).map_err(|e| (folder.display().to_string(), e))?;
         Ok(folder)
     }

@@ -159,7 +159,11 @@ impl QuadRotors {
     /// thrust beyond the range.
     pub fn step_controls(&mut self, controls: &[f64; 4], model_factor: f64, dt_s: f64) {
         let targets = controls.map(|u| {
-            let u = if u.is_finite() { u.clamp(0.0, 1.0) } else { 0.0 };
+            let u = if u.is_finite() {
+                u.clamp(0.0, 1.0)
+            } else {
+                0.0
+            };
             self.params.rotor_max_thrust_n * ((1.0 - model_factor) * u + model_factor * u * u)
         });
         self.approach(targets, dt_s);
@@ -283,6 +287,9 @@ mod tests {
         r.step_controls(&[0.5; 4], 1.0, 1e-3);
         assert!((r.collective_n() - p.rotor_max_thrust_n).abs() < 1e-9);
         r.step_controls(&[f64::NAN, 2.0, -1.0, 1.0], 0.0, 1e-3);
-        assert_eq!(r.rotor_thrust_n(), [0.0, p.rotor_max_thrust_n, 0.0, p.rotor_max_thrust_n]);
+        assert_eq!(
+            r.rotor_thrust_n(),
+            [0.0, p.rotor_max_thrust_n, 0.0, p.rotor_max_thrust_n]
+        );
     }
 }

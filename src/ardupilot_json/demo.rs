@@ -12,11 +12,12 @@
 
 use super::firmware::{self, Firmware, FirmwareOptions};
 use super::{JSON_PORT, MAVLINK_TCP_PORT};
-use crate::lockstep::PhysicsReport;
 use crate::bridge::{self, BridgeReport};
 use crate::demo::{
-    default_configs, measure_clock_offset, measure_flight, measure_hover, DemoError, Pilot, PilotLink,
+    default_configs, measure_clock_offset, measure_flight, measure_hover, DemoError, Pilot,
+    PilotLink,
 };
+use crate::lockstep::PhysicsReport;
 use crate::sitl_server::config::ForceStart;
 use crate::summary::HoldFigures;
 use crate::wire::dialect::*;

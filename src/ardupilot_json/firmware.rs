@@ -6,10 +6,10 @@
 //! [`FirmwareProcess::stop`] asks first (SIGTERM, with the physics still answering) and kills only
 //! after a grace period.
 
+use crate::lockstep::{FirmwareProcess, Spawned};
 use crate::sitl_server::config::Home;
 use slungload_sitl::QuadParams;
 use std::path::{Path, PathBuf};
-use crate::lockstep::{FirmwareProcess, Spawned};
 use std::process::Command;
 use thiserror::Error;
 
@@ -126,9 +126,8 @@ pub type Firmware = FirmwareProcess;
 impl FirmwareProcess {
     /// Starts ArduCopter in a fresh temporary folder with `-w` (wipe saved parameters).
     pub fn start(options: &FirmwareOptions) -> Result<Self, FirmwareError> {
-        let folder = FirmwareProcess::fresh_folder("arducopter").map_err(|(path, source)| {
-            FirmwareError::Folder { path, source }
-        })?;
+        let folder = FirmwareProcess::fresh_folder("arducopter")
+            .map_err(|(path, source)| FirmwareError::Folder { path, source })?;
         let folder_error = |source| FirmwareError::Folder {
             path: folder.display().to_string(),
             source,

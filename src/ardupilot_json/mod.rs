@@ -19,14 +19,14 @@ pub mod firmware;
 pub mod protocol;
 
 use crate::lockstep::{
-    finish_report, specific_force_frd, Physics, PhysicsError, PhysicsOptions, PhysicsReport, Shared,
-    Tracker, TruthLog,
+    finish_report, specific_force_frd, Physics, PhysicsError, PhysicsOptions, PhysicsReport,
+    Shared, Tracker, TruthLog,
 };
 use crate::scenario::Scenario;
 use crate::sitl_server::config::SitlConfig;
 use crate::sitl_server::vehicle::SimVehicle;
-use protocol::ServoPacket;
 use protocol::SensorFrame;
+use protocol::ServoPacket;
 use slungload_sitl::QuadRotors;
 use std::net::{SocketAddr, UdpSocket};
 use std::sync::atomic::Ordering;

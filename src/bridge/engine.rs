@@ -1399,12 +1399,19 @@ mod tests {
         assert_eq!(rig.setpoints(), 0, "after the hold, silent");
         assert_eq!(rig.engine.report().stream_stops, 1);
         rig.fly(2.0);
-        assert_eq!(rig.setpoints(), 0, "the tracker is back, and the bridge stays silent");
+        assert_eq!(
+            rig.setpoints(),
+            0,
+            "the tracker is back, and the bridge stays silent"
+        );
         rig.frame(
             255,
             crate::wire::command_long(1, 191, REARM_AUTO_ENGAGE, [0.0; 7]),
         );
         rig.fly(1.0);
-        assert!(rig.setpoints() > 50, "re-armed by the operator: it streams again");
+        assert!(
+            rig.setpoints() > 50,
+            "re-armed by the operator: it streams again"
+        );
     }
 }

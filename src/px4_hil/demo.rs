@@ -228,12 +228,17 @@ pub async fn run(options: Px4DemoOptions) -> Result<Px4DemoSummary, DemoError> {
             .await?;
         let clock_offset_s = measure_clock_offset(&mut pilot, &physics, wall(1.0)).await?;
         physics.set_clock_offset_s(clock_offset_s);
-        tracing::info!(clock_offset_s, "pilot: PX4's clock minus the physics time (TIMESYNC)");
+        tracing::info!(
+            clock_offset_s,
+            "pilot: PX4's clock minus the physics time (TIMESYNC)"
+        );
         let arm_deadline = Instant::now() + wall(60.0);
         loop {
             pilot.hello().await?;
             let arm = [1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0];
-            if pilot.command(MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, arm).await?
+            if pilot
+                .command(MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, arm)
+                .await?
                 == MavResult::MAV_RESULT_ACCEPTED
             {
                 break;
@@ -243,7 +248,10 @@ pub async fn run(options: Px4DemoOptions) -> Result<Px4DemoSummary, DemoError> {
             }
             pilot.wait_sim(1.0, wall(1.0)).await?;
         }
-        tracing::info!(t = pilot.time_ms as f64 * 1e-3, "pilot: armed; AUTO.TAKEOFF to 5 m");
+        tracing::info!(
+            t = pilot.time_ms as f64 * 1e-3,
+            "pilot: armed; AUTO.TAKEOFF to 5 m"
+        );
         // Latitude, longitude and yaw NaN: here, as it is. (0 would be a place: 0 N, 0 E.)
         let nan = f32::NAN;
         let takeoff = [0.0, 0.0, 0.0, nan, nan, nan, (home_altitude_m + 5.0) as f32];
@@ -255,12 +263,21 @@ pub async fn run(options: Px4DemoOptions) -> Result<Px4DemoSummary, DemoError> {
                 p.altitude_m > 4.5 && p.custom_mode == modes::HOLD
             })
             .await?;
-        tracing::info!(t = pilot.time_ms as f64 * 1e-3, "pilot: hovering in AUTO.LOITER to measure the hover thrust");
+        tracing::info!(
+            t = pilot.time_ms as f64 * 1e-3,
+            "pilot: hovering in AUTO.LOITER to measure the hover thrust"
+        );
         let (hover_thrust, mpc_thr_hover) =
             measure_hover(&mut pilot, "MPC_THR_HOVER", wall(15.0)).await?;
         let system_params = scenario.controller.system;
-        let max_thrust_n = system_params.total_mass_kg() * system_params.gravity_mps2 / hover_thrust;
-        tracing::info!(hover_thrust, mpc_thr_hover, max_thrust_n, "pilot: the bridge's thrust curve from PX4's hover thrust");
+        let max_thrust_n =
+            system_params.total_mass_kg() * system_params.gravity_mps2 / hover_thrust;
+        tracing::info!(
+            hover_thrust,
+            mpc_thr_hover,
+            max_thrust_n,
+            "pilot: the bridge's thrust curve from PX4's hover thrust"
+        );
 
         let bridge_component = bridge_config.component_id;
         bridge_config.link = format!("udpin:127.0.0.1:{}", ONBOARD_REMOTE_PORT + instance);
@@ -315,12 +332,14 @@ pub async fn run(options: Px4DemoOptions) -> Result<Px4DemoSummary, DemoError> {
             // A faulty tracker's NaN sample: the bridge must drop it; PX4 must never see it.
             pilot.wait_sim(8.0, wall(8.0)).await?;
             physics.send_nan_load_sample();
-            pilot.wait_sim(options.fly_s - 8.0, wall(options.fly_s)).await?;
+            pilot
+                .wait_sim(options.fly_s - 8.0, wall(options.fly_s))
+                .await?;
             let lost = match options.ending {
                 Ending::HandBack => None,
-                Ending::TrackerLost => Some(
-                    lose_the_tracker(&mut pilot, &physics, bridge_component, wall).await?,
-                ),
+                Ending::TrackerLost => {
+                    Some(lose_the_tracker(&mut pilot, &physics, bridge_component, wall).await?)
+                }
             };
             if pilot.custom_mode == modes::OFFBOARD {
                 tracing::info!("pilot: hand back (AUTO.LOITER: the bridge goes passive)");
@@ -335,7 +354,11 @@ pub async fn run(options: Px4DemoOptions) -> Result<Px4DemoSummary, DemoError> {
             }
             tracing::info!("pilot: land");
             pilot
-                .require(MavCmd::MAV_CMD_NAV_LAND, [0.0, 0.0, 0.0, nan, nan, nan, nan], "land")
+                .require(
+                    MavCmd::MAV_CMD_NAV_LAND,
+                    [0.0, 0.0, 0.0, nan, nan, nan, nan],
+                    "land",
+                )
                 .await?;
             pilot
                 .until("landed and disarmed", wall(60.0), |p| p.landed && !p.armed)
@@ -541,7 +564,9 @@ impl LossEvents {
             setpoints_before_rearm: during(self.back_at_s, self.rearmed_at_s).count(),
             waited_before_rearm_s: self.rearmed_at_s - self.back_at_s,
             offboard_before_rearm: self.offboard_before_rearm,
-            offboard_after_rearm_s: self.offboard_after_rearm_at_s.map(|t| t - self.rearmed_at_s),
+            offboard_after_rearm_s: self
+                .offboard_after_rearm_at_s
+                .map(|t| t - self.rearmed_at_s),
         })
     }
 }

@@ -291,7 +291,10 @@ mod tests {
             let mut r = rotors;
             r.step_controls(&one, 0.0, 1e-3);
             let ours = r.torque_frd_nm() / r.collective_n();
-            assert!((ours - px4).norm() < 1e-5, "rotor {i}: ours {ours}, PX4 {px4}");
+            assert!(
+                (ours - px4).norm() < 1e-5,
+                "rotor {i}: ours {ours}, PX4 {px4}"
+            );
         }
     }
 
@@ -304,7 +307,10 @@ mod tests {
         // The heavier pitch axis gets the higher gain, each within reason of PX4's default.
         let roll = value(&p, "MC_ROLLRATE_P");
         let pitch = value(&p, "MC_PITCHRATE_P");
-        assert!(roll > 0.05 && roll < 0.15 && pitch > roll && pitch < 0.3, "{roll} {pitch}");
+        assert!(
+            roll > 0.05 && roll < 0.15 && pitch > roll && pitch < 0.3,
+            "{roll} {pitch}"
+        );
         assert!((pitch / roll - 0.0636 / 0.025).abs() < 1e-3);
     }
 

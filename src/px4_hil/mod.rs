@@ -17,8 +17,8 @@ pub mod firmware;
 pub mod sensors;
 
 use crate::lockstep::{
-    finish_report, specific_force_frd, Physics, PhysicsError, PhysicsOptions, PhysicsReport, Shared,
-    Tracker, TruthLog,
+    finish_report, specific_force_frd, Physics, PhysicsError, PhysicsOptions, PhysicsReport,
+    Shared, Tracker, TruthLog,
 };
 use crate::scenario::Scenario;
 use crate::sitl_server::config::SitlConfig;

@@ -274,7 +274,11 @@ mod tests {
     }
 
     fn sensors() -> Sensors<rand_chacha::ChaCha8Rng> {
-        Sensors::new(home(), SensorNoise::default(), rand_chacha::ChaCha8Rng::seed_from_u64(1))
+        Sensors::new(
+            home(),
+            SensorNoise::default(),
+            rand_chacha::ChaCha8Rng::seed_from_u64(1),
+        )
     }
 
     /// The field points north and down at this latitude, and a vehicle turned east sees its north
@@ -310,7 +314,10 @@ mod tests {
         assert!((pa_per_m - 11.3).abs() < 0.5, "{pa_per_m} Pa/m at 500 m");
         assert!((f64::from(low.pressure_alt) - 498.0).abs() < 1e-3);
         assert_eq!(low.fields_updated.bits(), 0x1BFF);
-        assert_eq!(s.hil_sensor(&at_rest(0.0), 2).fields_updated.bits(), IMU_FIELDS);
+        assert_eq!(
+            s.hil_sensor(&at_rest(0.0), 2).fields_updated.bits(),
+            IMU_FIELDS
+        );
     }
 
     /// Noise on every sample, so that PX4's validator never sees 100 identical values.
