@@ -76,18 +76,11 @@ pub struct Airframe {
     pub gravity_mps2: f64,
 }
 
-/// The airframe whose default rate gains PX4's tune is for: the 3DR Iris of 10016/10015
-/// (Gazebo's model: 1.5 kg, J = 0.029, 0.029, 0.055 kg m^2, 7.07 N per rotor at full speed, arms of
-/// 0.216 m across roll and 0.1515 m across pitch, KM 0.05).
-mod iris {
-    /// Angular acceleration per unit of PX4's normalized torque setpoint, rad/s^2: roll and pitch
-    /// 3.0 N m / 0.029 kg m^2 (PX4 gives both the pitch axis' scale, its arm being the shorter), yaw
-    /// about 4 x 0.05 m x 7.07 N / sqrt(2) / 0.055 kg m^2.
-    pub const PER_UNIT_ACCEL_RADPS2: [f64; 3] = [104.0, 104.0, 18.2];
-}
-
 /// PX4's default rate gains (MC_*RATE_P, _I, _D) for roll, pitch and yaw.
 const DEFAULT_RATE_GAINS: [[f64; 3]; 3] = [[0.15, 0.2, 0.003], [0.15, 0.2, 0.003], [0.2, 0.1, 0.0]];
+
+/// MC_ROLL_P and MC_PITCH_P: the attitude loop's gain, 1/s (PX4's default is 6.5).
+pub const ATTITUDE_P: f64 = 12.0;
 
 /// The parameters the firmware needs to fly our plant, as (name, value), set through PX4's
 /// `PX4_PARAM_<NAME>` environment after the airframe has loaded.
@@ -100,11 +93,14 @@ const DEFAULT_RATE_GAINS: [[f64; 3]; 3] = [[0.15, 0.2, 0.003], [0.15, 0.2, 0.003
 ///   thrust PX4 asks for is linear, and SET_ATTITUDE_TARGET's normalized thrust is `T / (4 T_max)`.
 /// - **Hover**: MPC_THR_HOVER is what vehicle and load need, `(m_V + m_L) g / (4 T_max)`; PX4's hover
 ///   thrust estimator adapts it in flight.
-/// - **Rate loop**: PX4 normalizes its torque setpoint to the mixer, so a gain means the same
-///   angular acceleration on two airframes only if a unit of torque setpoint accelerates each the
-///   same. Each axis' default gains are scaled by the Iris' acceleration per unit (whose tune they
-///   are) over ours: roll 0.35, pitch 0.88, yaw 2.2 here (the paper's airframe pitches 2.5 times
-///   heavier than it rolls).
+/// - **Rate loop**: PX4's default gains on roll, the light axis; pitch's scaled by J_y / J_x (the
+///   paper's airframe pitches 2.5 times heavier than it rolls, with the same arms), as the ArduPilot
+///   set does; yaw's by J_z / J_x. Measured with a 5 deg attitude step in OFFBOARD (README): with
+///   rate gains scaled down for roll's lighter inertia the step overshot by 21 %, with these by 5-10 %.
+/// - **Attitude loop**: MC_ROLL_P = MC_PITCH_P = 12. With PX4's 6.5 a 5 deg step reached 63 % in
+///   0.26-0.28 s on this airframe, and the bridge's cable loop (6 rad/s, README's gains) went unstable
+///   within seconds of OFFBOARD; 12 reaches it in 0.12 s, the lag ArduCopter's attitude loop shows on
+///   the same airframe (120 ms).
 /// - **Logging**: SDLOG_BACKEND 0 (no ULog) unless `log` (then PX4's default: a ULog in the
 ///   firmware's folder from boot until disarm).
 pub fn parameters(airframe: &Airframe, log: bool) -> Vec<(String, f64)> {
@@ -122,24 +118,16 @@ pub fn parameters(airframe: &Airframe, log: bool) -> Vec<(String, f64)> {
     set("THR_MDL_FAC", 0.0);
     let hover = airframe.hover_mass_kg * airframe.gravity_mps2 / (4.0 * q.rotor_max_thrust_n);
     set("MPC_THR_HOVER", round6(hover));
-    // Angular acceleration per unit of PX4's normalized torque setpoint. PX4 scales roll and pitch
-    // alike so that a unit setpoint drives the rotors' outputs by up to 1/sqrt(2) each on a square X
-    // (ControlAllocationPseudoInverse: one scale for roll and pitch, the larger of the two); so a
-    // unit roll or pitch torque is 4 arm T_max / sqrt(2) on ours, and yaw 4 KM T_max / sqrt(2).
-    let arm = q.arm_length_m * std::f64::consts::FRAC_1_SQRT_2;
-    let per_unit = 4.0 * q.rotor_max_thrust_n * std::f64::consts::FRAC_1_SQRT_2;
-    let ours = [
-        per_unit * arm / airframe.inertia_kgm2[0],
-        per_unit * arm / airframe.inertia_kgm2[1],
-        per_unit * q.drag_torque_per_thrust_m / airframe.inertia_kgm2[2],
-    ];
+    let inertia = airframe.inertia_kgm2;
     for (axis, name) in ["ROLL", "PITCH", "YAW"].iter().enumerate() {
-        let scale = iris::PER_UNIT_ACCEL_RADPS2[axis] / ours[axis];
+        let scale = inertia[axis] / inertia[0];
         let [p, i, d] = DEFAULT_RATE_GAINS[axis];
         set(&format!("MC_{name}RATE_P"), round6(p * scale));
         set(&format!("MC_{name}RATE_I"), round6(i * scale));
         set(&format!("MC_{name}RATE_D"), round6(d * scale));
     }
+    set("MC_ROLL_P", ATTITUDE_P);
+    set("MC_PITCH_P", ATTITUDE_P);
     if !log {
         set("SDLOG_BACKEND", 0.0);
     }
@@ -208,7 +196,11 @@ pub fn start(options: &FirmwareOptions) -> Result<FirmwareProcess, FirmwareError
         // No speed factor: in lockstep PX4's clock is the physics', and its timeouts are in it.
         .env_remove("PX4_SIM_SPEED_FACTOR");
     for (name, value) in &options.parameters {
-        command.env(format!("PX4_PARAM_{name}"), format!("{value}"));
+        // A PX4_PARAM_<NAME> in our own environment is the user's, and wins (PX4 inherits it).
+        let key = format!("PX4_PARAM_{name}");
+        if std::env::var_os(&key).is_none() {
+            command.env(key, format!("{value}"));
+        }
     }
     let process = FirmwareProcess::spawn("PX4 SITL", command, folder, options.console_log.clone())
         .map_err(|(what, source)| match what {
