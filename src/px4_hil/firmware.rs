@@ -296,14 +296,12 @@ mod tests {
         assert!((value(&p, "MPC_THR_HOVER") - 3.0 * 9.80665 / 60.0).abs() < 1e-6);
         assert_eq!(value(&p, "THR_MDL_FAC"), 0.0);
         assert_eq!(value(&p, "SDLOG_BACKEND"), 0.0);
-        // The heavier pitch axis gets the higher gain, each within reason of PX4's default.
+        // Roll at PX4's default, the heavier pitch axis higher by its inertia.
         let roll = value(&p, "MC_ROLLRATE_P");
         let pitch = value(&p, "MC_PITCHRATE_P");
-        assert!(
-            roll > 0.05 && roll < 0.15 && pitch > roll && pitch < 0.3,
-            "{roll} {pitch}"
-        );
-        assert!((pitch / roll - 0.0636 / 0.025).abs() < 1e-3);
+        assert_eq!(roll, 0.15);
+        assert!((pitch / roll - 0.0636 / 0.025).abs() < 1e-3, "{roll} {pitch}");
+        assert_eq!(value(&p, "MC_ROLL_P"), ATTITUDE_P);
     }
 
     #[test]
