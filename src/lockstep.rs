@@ -143,6 +143,8 @@ pub(crate) struct Shared {
     tracker_silent: AtomicBool,
     /// The load tracker's next sample is NaN (a faulty tracker).
     tracker_nan_once: AtomicBool,
+    /// The firmware is being stopped: an answer it no longer sends is not a missed frame.
+    pub(crate) firmware_stopping: AtomicBool,
 }
 
 impl Shared {
@@ -221,6 +223,12 @@ impl Physics {
     /// Makes the load tracker's next sample NaN, as a faulty tracker would send.
     pub fn send_nan_load_sample(&self) {
         self.shared.tracker_nan_once.store(true, Ordering::Relaxed);
+    }
+
+    /// Says that the firmware is being stopped: the physics keeps answering it, and no longer counts
+    /// the steps it leaves unanswered as missed.
+    pub fn firmware_stopping(&self) {
+        self.shared.firmware_stopping.store(true, Ordering::Relaxed);
     }
 
     /// Whether the physics thread has ended (an error, or the firmware went away).

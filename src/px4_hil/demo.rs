@@ -391,6 +391,7 @@ pub async fn run(options: Px4DemoOptions) -> Result<Px4DemoSummary, DemoError> {
     }
     .await;
     // PX4 stops on its lockstep clock: the physics answers until it has gone.
+    physics.firmware_stopping();
     tokio::task::block_in_place(|| fw.stop(Duration::from_secs(5)));
     let physics_report = physics.stop()?;
     let flight = flight?;
@@ -462,8 +463,10 @@ struct LossEvents {
     offboard_after_rearm_at_s: Option<f64>,
 }
 
-/// Loses the load tracker in OFFBOARD for 6 s, brings it back, waits 4 s, then re-arms the bridge
-/// as an operator would (MAV_CMD_USER_2 to it, through PX4's forwarding) and watches for 3 s.
+/// Loses the load tracker in OFFBOARD for 4.5 s (the bridge's hold and PX4's failsafe both come
+/// within it), brings it back, waits 2 s, then re-arms the bridge as an operator would
+/// (MAV_CMD_USER_2 to it, through PX4's forwarding) and watches for 2 s. Short, so that PX4's
+/// failsafe (RTL, which lands when it is this near home) has not landed the vehicle by then.
 async fn lose_the_tracker(
     pilot: &mut Pilot,
     physics: &crate::lockstep::Physics,
@@ -476,7 +479,7 @@ async fn lose_the_tracker(
     let lost_at_s = t(pilot);
     let texts_before = pilot.statustexts.len();
     let mut left_offboard_at_s = None;
-    while t(pilot) < lost_at_s + 6.0 {
+    while t(pilot) < lost_at_s + 4.5 {
         pilot.wait_sim(0.05, wall(0.05)).await?;
         if left_offboard_at_s.is_none() && pilot.custom_mode != modes::OFFBOARD {
             left_offboard_at_s = Some(t(pilot));
@@ -487,7 +490,7 @@ async fn lose_the_tracker(
     physics.silence_load_tracker(false);
     let back_at_s = t(pilot);
     let mut offboard_before_rearm = false;
-    while t(pilot) < back_at_s + 4.0 {
+    while t(pilot) < back_at_s + 2.0 {
         pilot.wait_sim(0.05, wall(0.05)).await?;
         offboard_before_rearm |= pilot.custom_mode == modes::OFFBOARD;
     }
@@ -503,7 +506,7 @@ async fn lose_the_tracker(
         ))
         .await?;
     let mut offboard_after_rearm_at_s = None;
-    while t(pilot) < rearmed_at_s + 3.0 {
+    while t(pilot) < rearmed_at_s + 2.0 {
         pilot.wait_sim(0.05, wall(0.05)).await?;
         if offboard_after_rearm_at_s.is_none() && pilot.custom_mode == modes::OFFBOARD {
             offboard_after_rearm_at_s = Some(t(pilot));

@@ -300,7 +300,10 @@ mod tests {
         let roll = value(&p, "MC_ROLLRATE_P");
         let pitch = value(&p, "MC_PITCHRATE_P");
         assert_eq!(roll, 0.15);
-        assert!((pitch / roll - 0.0636 / 0.025).abs() < 1e-3, "{roll} {pitch}");
+        assert!(
+            (pitch / roll - 0.0636 / 0.025).abs() < 1e-3,
+            "{roll} {pitch}"
+        );
         assert_eq!(value(&p, "MC_ROLL_P"), ATTITUDE_P);
     }
 

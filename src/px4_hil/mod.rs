@@ -141,6 +141,7 @@ pub async fn run_standalone(
         }
     }
     // PX4's modules stop on its lockstep clock: the physics answers until it has gone.
+    physics.firmware_stopping();
     fw.stop(Duration::from_secs(5));
     Ok(physics.stop()?)
 }
@@ -185,7 +186,7 @@ struct Firmware {
 impl Firmware {
     /// Reads what PX4 sent. With `until_us`, waits (up to [`ANSWER_TIMEOUT`]) for the
     /// HIL_ACTUATOR_CONTROLS that answers the sensors stamped `until_us`; returns whether it came.
-    fn read(&mut self, until_us: Option<u64>, report: &mut PhysicsReport) -> bool {
+    fn read(&mut self, until_us: Option<u64>, shared: &Shared, report: &mut PhysicsReport) -> bool {
         let deadline = Instant::now() + ANSWER_TIMEOUT;
         let mut buf = [0u8; 4096];
         loop {
@@ -241,7 +242,13 @@ impl Firmware {
                         return false;
                     }
                     if Instant::now() >= deadline {
-                        report.missed_frames += 1;
+                        if !shared.firmware_stopping.load(Ordering::Relaxed) {
+                            report.missed_frames += 1;
+                            tracing::warn!(
+                                t_us = until_us,
+                                "PX4 did not answer the sensors in time"
+                            );
+                        }
                         return false;
                     }
                 }
@@ -352,7 +359,7 @@ fn lockstep(
         report.steps += 1;
         shared.set_sim_time_s(vehicle.time_s());
         // Lockstep: PX4's answer to these sensors drives the rotors over the next period.
-        px4.read(px4.in_lockstep.then_some(now_us), &mut report);
+        px4.read(px4.in_lockstep.then_some(now_us), shared, &mut report);
         // At most `speedup` times real time.
         let ahead = vehicle.time_s() / config.speedup.max(1e-3) - started.elapsed().as_secs_f64();
         if ahead > 0.0 {

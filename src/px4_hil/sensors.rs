@@ -41,17 +41,21 @@ pub struct SensorNoise {
 
 impl Default for SensorNoise {
     /// An ICM-42688-class IMU sampled at 250 Hz (accelerometer 0.02 m/s^2, gyroscope 0.002 rad/s),
-    /// a magnetometer at 1 mG, a barometer at 5 cm, and a GPS whose fix jitters by 2 cm and 5 cm and
-    /// 2 cm/s from sample to sample (PX4 is told eph 0.3 m and epv 0.4 m, a u-blox M8's accuracy).
+    /// a magnetometer at 1 mG, a barometer at 5 cm, and a position fix that jitters by 5 mm (1 cm
+    /// vertically, 5 mm/s): the load tracker is motion capture in the EKF's frame, and a vehicle
+    /// flown in such a room has its own fix from it at the millimetre level. (With 2 cm of GPS jitter
+    /// the bridge's force estimate, which rests on the EKF's velocity, was off by 0.15-0.41 N at the
+    /// end of a push over three flights, against 0.07-0.19 N with these.) PX4 is told eph 0.3 m and
+    /// epv 0.4 m, as a u-blox M8 reports.
     fn default() -> Self {
         Self {
             accel_mps2: 0.02,
             gyro_radps: 0.002,
             mag_gauss: 0.001,
             baro_m: 0.05,
-            gps_horizontal_m: 0.02,
-            gps_vertical_m: 0.05,
-            gps_velocity_mps: 0.02,
+            gps_horizontal_m: 0.005,
+            gps_vertical_m: 0.01,
+            gps_velocity_mps: 0.005,
         }
     }
 }

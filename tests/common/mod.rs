@@ -258,3 +258,38 @@ impl Client {
 
 /// Hover thrust, normalized, for the paper's 2 kg vehicle with its 1 kg load on a 60 N linear curve.
 pub const HOVER_THRUST: f32 = (3.0 * 9.80665 / 60.0) as f32;
+
+/// Threads that spin on the CPU until dropped: a machine loaded as by a compile running beside.
+pub struct BusyLoops {
+    stop: Arc<std::sync::atomic::AtomicBool>,
+    threads: Vec<std::thread::JoinHandle<u64>>,
+}
+
+impl BusyLoops {
+    /// `n` busy loops.
+    pub fn start(n: usize) -> Self {
+        let stop = Arc::new(std::sync::atomic::AtomicBool::new(false));
+        let threads = (0..n)
+            .map(|_| {
+                let stop = stop.clone();
+                std::thread::spawn(move || {
+                    let mut spins = 0u64;
+                    while !stop.load(std::sync::atomic::Ordering::Relaxed) {
+                        spins = std::hint::black_box(spins.wrapping_add(1));
+                    }
+                    spins
+                })
+            })
+            .collect();
+        Self { stop, threads }
+    }
+}
+
+impl Drop for BusyLoops {
+    fn drop(&mut self) {
+        self.stop.store(true, std::sync::atomic::Ordering::Relaxed);
+        for t in self.threads.drain(..) {
+            let _ = t.join();
+        }
+    }
+}

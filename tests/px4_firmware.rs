@@ -1,0 +1,160 @@
+//! The bridge flies the real PX4 SITL firmware, which flies our plant through MAVLink HIL in
+//! lockstep: the whole demo flight (arm, AUTO.TAKEOFF, hover-thrust measurement, OFFBOARD, the paper
+//! scenario with its pushes, a parameter tuned over PX4's forwarding, a NaN load sample, hand-back,
+//! AUTO.LAND), measured on the plant's ground truth; the same flight with two busy loops beside it;
+//! and the load tracker lost in OFFBOARD, against PX4's own failsafe.
+//!
+//! It needs the firmware at ../shared/px4 (README, "The real PX4 firmware"); without it each test
+//! says so and passes.
+
+mod common;
+
+use slungload::px4_hil::demo::{self, Ending, Px4DemoOptions, Px4DemoSummary};
+use slungload::px4_hil::firmware;
+use std::time::Instant;
+use tokio::sync::Mutex;
+
+/// One firmware at a time: each takes a core, and the flights are timed in sim time.
+static FIRMWARE: Mutex<()> = Mutex::const_new(());
+
+async fn fly(name: &str, fly_s: f64, ending: Ending) -> Option<Px4DemoSummary> {
+    let firmware = match firmware::resolve(None) {
+        Ok(path) => path,
+        Err(e) => {
+            eprintln!("SKIPPED {name}: {e}");
+            return None;
+        }
+    };
+    let out = tempfile::tempdir().unwrap();
+    let started = Instant::now();
+    let s = demo::run(Px4DemoOptions {
+        firmware,
+        speedup: 10.0,
+        out: out.path().to_path_buf(),
+        fly_s,
+        ending,
+    })
+    .await
+    .unwrap();
+    eprintln!(
+        "{name}: tracking {:.4} m, holds {:?}, hover thrust {:.4}, RTF {:.1}, {} missed frames, {} companion waits ({:.2} s), {:.1} s wall",
+        s.tracking_rms_m,
+        s.holds
+            .iter()
+            .map(|h| (h.estimation_error_n, h.compliance_error_ratio))
+            .collect::<Vec<_>>(),
+        s.hover_thrust,
+        s.physics.real_time_factor,
+        s.physics.missed_frames,
+        s.physics.companion_waits,
+        s.physics.companion_wait_s,
+        started.elapsed().as_secs_f64()
+    );
+    Some(s)
+}
+
+/// The paper's figures on the firmware, with the bounds issue #5 gave the ArduCopter flight:
+/// tracking within 2x the control core's bound, estimation and compliance within 1.5x.
+fn assert_the_paper_flight(s: &Px4DemoSummary) {
+    assert!(
+        s.tracking_rms_m <= 2.0 * 0.10,
+        "tracking RMS {} m",
+        s.tracking_rms_m
+    );
+    assert_eq!(s.holds.len(), 2);
+    for h in &s.holds {
+        assert!(
+            h.compliance_error_ratio <= 1.5 * 0.10,
+            "compliance off by {}",
+            h.compliance_error_ratio
+        );
+        let e = h.estimation_error_n.unwrap();
+        assert!(e <= 1.5 * 0.2, "estimation error {e} N");
+        assert!(h.load_displacement_m > 0.35, "the load yields");
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_bridge_flies_the_paper_scenario_on_the_px4_firmware() {
+    let _one = FIRMWARE.lock().await;
+    let Some(s) = fly("px4 paper flight", 30.0, Ending::HandBack).await else {
+        return;
+    };
+    assert_the_paper_flight(&s);
+    // The hover thrust PX4 commands is what the plant needs: 29.42 N of 60 N.
+    assert!(
+        (s.hover_thrust - 29.41995 / 60.0).abs() < 0.01,
+        "{}",
+        s.hover_thrust
+    );
+    assert!((s.calibrated_max_thrust_n / 60.0 - 1.0).abs() < 0.03);
+    // Lockstep: every sensor frame answered, nothing foreign on the simulator link.
+    assert_eq!(s.physics.missed_frames, 0);
+    assert_eq!(s.physics.bad_packets, 0);
+    assert!(s.physics.real_time_factor > 1.0);
+    assert!(
+        s.clock_offset_s.abs() < 0.05,
+        "clock offset {}",
+        s.clock_offset_s
+    );
+    // A parameter set on PX4's GCS link reached the bridge through PX4, and its answer came back.
+    assert_eq!(s.tuned_over_px4, Some(4.0));
+    // The NaN load sample was dropped, and no bad setpoint reached PX4.
+    assert!(s.bridge.rejected_states >= 1);
+    assert!(s.attitude_targets > 100);
+    assert_eq!(s.bad_attitude_targets, 0);
+    // OFFBOARD once, handed back once: the bridge went passive at once.
+    assert!(s.bridge.engaged_once);
+    assert_eq!(s.bridge.disengagements, 1);
+    assert_eq!(s.bridge.rejected_steps, 0);
+    assert_eq!(s.bridge.stream_stops, 0);
+    let modes: Vec<&str> = s.px4_modes.iter().map(|(_, m)| m.as_str()).collect();
+    for m in ["AUTO.TAKEOFF", "OFFBOARD", "AUTO.LAND"] {
+        assert!(modes.contains(&m), "{modes:?}");
+    }
+}
+
+/// The same flight with two busy loops on this 2-core machine: the lockstep waits for the bridge
+/// (the companion gate), so the verdict is the idle machine's.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_px4_paper_flight_holds_on_a_loaded_machine() {
+    let _one = FIRMWARE.lock().await;
+    let _load = common::BusyLoops::start(2);
+    let Some(s) = fly("px4 paper flight, loaded", 30.0, Ending::HandBack).await else {
+        return;
+    };
+    assert_the_paper_flight(&s);
+    assert_eq!(s.bad_attitude_targets, 0);
+}
+
+/// The load tracker is lost in OFFBOARD. The bridge holds (level, hover) for `hold_s`, then stops
+/// streaming; PX4's own failsafe takes over after COM_OF_LOSS_T. When the tracker comes back the
+/// bridge stays silent, so PX4 does not go back to OFFBOARD, until the operator re-arms it; then PX4
+/// does, by itself.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn when_the_tracker_is_lost_px4s_failsafe_flies_and_the_bridge_waits_for_the_operator() {
+    let _one = FIRMWARE.lock().await;
+    let Some(s) = fly("px4 tracker lost", 10.0, Ending::TrackerLost).await else {
+        return;
+    };
+    let lost = s.tracker_lost.clone().unwrap();
+    eprintln!("tracker lost: {lost:#?}");
+    // The hold: level at hover thrust for hold_s (2 s), starting when the load is 0.2 s stale.
+    assert!(lost.hold_setpoints > 50, "{lost:?}");
+    assert!((lost.hold_s - 2.0).abs() < 0.3, "{lost:?}");
+    assert!(
+        lost.stream_stopped_after_s > 2.0 && lost.stream_stopped_after_s < 2.6,
+        "{lost:?}"
+    );
+    // PX4's failsafe, COM_OF_LOSS_T (1 s) after the last setpoint.
+    let left = lost.px4_left_offboard_after_s.unwrap();
+    assert!(left > 0.8 && left < 2.5, "{lost:?}");
+    assert_eq!(lost.px4_mode_after, "AUTO.RTL", "{lost:?}");
+    // The promise: nothing flies until the operator acts.
+    assert_eq!(lost.setpoints_before_rearm, 0, "{lost:?}");
+    assert!(!lost.offboard_before_rearm, "{lost:?}");
+    assert_eq!(s.bridge.stream_stops, 1);
+    // And what PX4 does then: back to OFFBOARD by itself once the stream runs.
+    assert!(lost.offboard_after_rearm_s.is_some(), "{lost:?}");
+    assert_eq!(s.bad_attitude_targets, 0);
+}
