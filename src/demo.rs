@@ -333,6 +333,30 @@ impl Pilot {
         }
     }
 
+    /// Arms, asking again every second of sim time while the autopilot refuses (its EKF is not
+    /// ready yet), for at most `wall_limit`.
+    pub(crate) async fn arm_when_ready(&mut self, wall_limit: Duration) -> Result<(), DemoError> {
+        let deadline = tokio::time::Instant::now() + wall_limit;
+        loop {
+            // A GCS says it is there at 1 Hz; an autopilot that hears none may not arm.
+            self.hello().await?;
+            let arm = [1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0];
+            if self
+                .command(MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, arm)
+                .await?
+                == MavResult::MAV_RESULT_ACCEPTED
+            {
+                return Ok(());
+            }
+            if tokio::time::Instant::now() > deadline {
+                return Err(DemoError::Flight(
+                    "the autopilot never accepted arming".into(),
+                ));
+            }
+            self.wait_sim(1.0, Duration::from_secs(20)).await?;
+        }
+    }
+
     pub(crate) async fn set_param(&mut self, name: &str, value: f32) -> Result<(), DemoError> {
         self.send(&MavMessage::PARAM_SET(PARAM_SET_DATA {
             param_value: value,
@@ -431,6 +455,34 @@ pub(crate) async fn measure_hover(
         .until(hover_param, wall, |p| p.params.contains_key(hover_param))
         .await?;
     Ok((mean, f64::from(pilot.params[hover_param])))
+}
+
+/// The bridge of a firmware flight: `link` to the autopilot, its own link for the load tracker on
+/// loopback `tracker_port`, its logs in `out/bridge`, no tuning file (a flight flies only its own
+/// config), and a linear thrust curve with `max_thrust_n` at full thrust (from the hover measured).
+pub(crate) fn firmware_bridge(
+    mut config: BridgeConfig,
+    link: String,
+    tracker_port: u16,
+    out: &Path,
+    max_thrust_n: f64,
+) -> BridgeConfig {
+    config.link = link;
+    config.load_link = Some(format!("udpin:127.0.0.1:{tracker_port}"));
+    config.log_dir = Some(out.join("bridge"));
+    config.tuning_file = None;
+    config.thrust_curve = slungload_core::thrust::ThrustCurve {
+        max_thrust_n,
+        model_factor: 0.0,
+    };
+    config
+}
+
+/// A UDP port free on loopback now (for a link that must be named before it is bound).
+pub(crate) fn free_udp_port() -> Result<u16, DemoError> {
+    Ok(std::net::UdpSocket::bind("127.0.0.1:0")?
+        .local_addr()?
+        .port())
 }
 
 /// The configs the demo uses: the built-in SITL config in `flavor`, and the matching bridge config.

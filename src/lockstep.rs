@@ -443,10 +443,7 @@ impl Tracker {
 
 /// The ground truth at `truth_rate_hz` to `state.csv`, by a thread of its own.
 pub(crate) struct TruthLog {
-    log: Option<(
-        std::sync::mpsc::SyncSender<crate::record::Row>,
-        JoinHandle<Result<(), String>>,
-    )>,
+    log: Option<crate::sitl_server::server::TruthLog>,
     next_s: f64,
     period_s: f64,
 }

@@ -431,6 +431,42 @@ fn print_flight_figures(
     }
 }
 
+/// A firmware flight's attitude comparison, lockstep and bridge figures.
+fn print_lockstep_flight(
+    firmware: &str,
+    attitude: Option<&slungload::ardupilot_json::attitude::AttitudeComparison>,
+    physics: &slungload::lockstep::PhysicsReport,
+    wall_time_s: f64,
+    bridge: &slungload::bridge::BridgeReport,
+) {
+    if let Some(a) = attitude {
+        println!(
+            "  attitude tracking, same setpoints: {firmware} tilt error {:.2} deg RMS, lag {:.0} ms; our model {:.2} deg, {:.0} ms",
+            a.firmware.tilt_error_rms_rad.to_degrees(),
+            a.firmware.lag_s * 1e3,
+            a.model.tilt_error_rms_rad.to_degrees(),
+            a.model.lag_s * 1e3
+        );
+    }
+    println!(
+        "  lockstep: {} steps, {:.1} s of sim time, real-time factor {:.1}, {} waits for the bridge ({:.2} s); run {:.1} s wall",
+        physics.steps,
+        physics.sim_time_s,
+        physics.real_time_factor,
+        physics.companion_waits,
+        physics.companion_wait_s,
+        wall_time_s
+    );
+    println!(
+        "  setpoints sent {} (logged {}), holds {}, rejected states {}, disengagements {}",
+        bridge.setpoints_sent,
+        bridge.setpoint_rows,
+        bridge.hold_setpoints,
+        bridge.rejected_states,
+        bridge.disengagements
+    );
+}
+
 fn firmware_demo_command(args: &DemoArgs, speedup: f64) -> Result<()> {
     use slungload::ardupilot_json::{demo, firmware};
     let options = demo::FirmwareDemoOptions {
@@ -456,26 +492,12 @@ fn firmware_demo_command(args: &DemoArgs, speedup: f64) -> Result<()> {
         s.hover_thrust, s.mot_thst_hover, s.calibrated_max_thrust_n
     );
     print_flight_figures(args.fly, s.tracking_rms_m, &s.holds);
-    if let Some(a) = &s.attitude {
-        println!(
-            "  attitude tracking, same setpoints: firmware tilt error {:.2} deg RMS, lag {:.0} ms; our model {:.2} deg, {:.0} ms",
-            a.firmware.tilt_error_rms_rad.to_degrees(),
-            a.firmware.lag_s * 1e3,
-            a.model.tilt_error_rms_rad.to_degrees(),
-            a.model.lag_s * 1e3
-        );
-    }
-    println!(
-        "  lockstep: {} steps, {:.1} s of sim time, real-time factor {:.1}; run {:.1} s wall",
-        s.physics.steps, s.physics.sim_time_s, s.physics.real_time_factor, s.wall_time_s
-    );
-    println!(
-        "  setpoints sent {} (logged {}), holds {}, rejected states {}, disengagements {}",
-        s.bridge.setpoints_sent,
-        s.bridge.setpoint_rows,
-        s.bridge.hold_setpoints,
-        s.bridge.rejected_states,
-        s.bridge.disengagements
+    print_lockstep_flight(
+        "ArduCopter",
+        s.attitude.as_ref(),
+        &s.physics,
+        s.wall_time_s,
+        &s.bridge,
     );
     println!(
         "  wrote {} and {}/firmware.log",
@@ -776,33 +798,16 @@ fn px4_demo_command(args: &DemoArgs, speedup: f64) -> Result<()> {
         s.hover_thrust, s.mpc_thr_hover, s.calibrated_max_thrust_n
     );
     print_flight_figures(args.fly, s.tracking_rms_m, &s.holds);
-    if let Some(a) = &s.attitude {
-        println!(
-            "  attitude tracking, same setpoints: PX4 tilt error {:.2} deg RMS, lag {:.0} ms; our model {:.2} deg, {:.0} ms",
-            a.firmware.tilt_error_rms_rad.to_degrees(),
-            a.firmware.lag_s * 1e3,
-            a.model.tilt_error_rms_rad.to_degrees(),
-            a.model.lag_s * 1e3
-        );
-    }
-    println!(
-        "  lockstep: {} steps, {:.1} s of sim time, real-time factor {:.1}, {} waits for the bridge ({:.2} s); run {:.1} s wall",
-        s.physics.steps,
-        s.physics.sim_time_s,
-        s.physics.real_time_factor,
-        s.physics.companion_waits,
-        s.physics.companion_wait_s,
-        s.wall_time_s
+    print_lockstep_flight(
+        "PX4",
+        s.attitude.as_ref(),
+        &s.physics,
+        s.wall_time_s,
+        &s.bridge,
     );
     println!(
-        "  setpoints sent {} (logged {}), holds {}, rejected states {}, disengagements {}; PX4's ATTITUDE_TARGET {} ({} bad)",
-        s.bridge.setpoints_sent,
-        s.bridge.setpoint_rows,
-        s.bridge.hold_setpoints,
-        s.bridge.rejected_states,
-        s.bridge.disengagements,
-        s.attitude_targets,
-        s.bad_attitude_targets
+        "  PX4 reported {} ATTITUDE_TARGETs, {} of them bad; SL_ADM_K through PX4's forwarding: {:?}",
+        s.attitude_targets, s.bad_attitude_targets, s.tuned_over_px4
     );
     println!(
         "  wrote {} and {}/px4.log",

@@ -14,15 +14,14 @@ use super::firmware::{self, Firmware, FirmwareOptions};
 use super::{JSON_PORT, MAVLINK_TCP_PORT};
 use crate::bridge::{self, BridgeReport};
 use crate::demo::{
-    default_configs, measure_clock_offset, measure_flight, measure_hover, DemoError, Pilot,
-    PilotLink,
+    default_configs, free_udp_port, measure_clock_offset, measure_flight, measure_hover, DemoError,
+    Pilot, PilotLink,
 };
 use crate::lockstep::PhysicsReport;
 use crate::sitl_server::config::ForceStart;
 use crate::summary::HoldFigures;
 use crate::wire::dialect::*;
 use serde::Serialize;
-use slungload_core::thrust::ThrustCurve;
 use slungload_sitl::stock::Flavor;
 use std::net::{SocketAddr, TcpListener, UdpSocket};
 use std::path::PathBuf;
@@ -119,15 +118,11 @@ fn free_instance() -> Result<u16, DemoError> {
         .ok_or_else(|| DemoError::Flight("no free firmware instance (ports 5760+10i)".into()))
 }
 
-fn free_udp_port() -> Result<u16, DemoError> {
-    Ok(UdpSocket::bind("127.0.0.1:0")?.local_addr()?.port())
-}
-
 /// Runs the demo flight on the firmware; writes `out/sitl/state.csv` (truth), `out/bridge/*.csv`,
 /// `out/firmware.log`, the plots and `out/summary.json`.
 pub async fn run(options: FirmwareDemoOptions) -> Result<FirmwareDemoSummary, DemoError> {
     let started = Instant::now();
-    let (mut sitl, mut bridge_config) = default_configs(Flavor::Ardupilot)?;
+    let (mut sitl, bridge_config) = default_configs(Flavor::Ardupilot)?;
     sitl.instance = free_instance()?;
     sitl.external_force_start = ForceStart::External;
     sitl.log_dir = Some(options.out.join("sitl"));
@@ -183,21 +178,7 @@ pub async fn run(options: FirmwareDemoOptions) -> Result<FirmwareDemoSummary, De
         tracing::info!(clock_offset_s, "pilot: the firmware's clock minus the physics time (TIMESYNC); the load tracker stamps on the firmware's clock");
         tracing::info!("pilot: GUIDED; arm once the EKF has a position (it refuses until then)");
         pilot.set_mode(GUIDED, "GUIDED").await?;
-        let arm_deadline = Instant::now() + wall(120.0);
-        loop {
-            let arm = [1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0];
-            if pilot.command(MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, arm).await?
-                == MavResult::MAV_RESULT_ACCEPTED
-            {
-                break;
-            }
-            if Instant::now() > arm_deadline {
-                return Err(DemoError::Flight(
-                    "the firmware never accepted arming".into(),
-                ));
-            }
-            pilot.wait_sim(1.0, wall(1.0)).await?;
-        }
+        pilot.arm_when_ready(wall(120.0)).await?;
         tracing::info!(t = pilot.time_ms as f64 * 1e-3, "pilot: armed; take off to 5 m");
         pilot
             .require(
@@ -225,14 +206,13 @@ pub async fn run(options: FirmwareDemoOptions) -> Result<FirmwareDemoSummary, De
             "pilot: the bridge's thrust curve from the firmware's hover thrust"
         );
 
-        bridge_config.link = format!("tcpout:127.0.0.1:{}", base + 3);
-        bridge_config.load_link = Some(format!("udpin:127.0.0.1:{tracker_port}"));
-        bridge_config.log_dir = Some(options.out.join("bridge"));
-        bridge_config.tuning_file = None;
-        bridge_config.thrust_curve = ThrustCurve {
+        let bridge_config = crate::demo::firmware_bridge(
+            bridge_config,
+            format!("tcpout:127.0.0.1:{}", base + 3),
+            tracker_port,
+            &options.out,
             max_thrust_n,
-            model_factor: 0.0,
-        };
+        );
         let (stop_bridge, bridge_stopped) = tokio::sync::oneshot::channel::<()>();
         let mut stop_bridge = Some(stop_bridge);
         let bridge_task = tokio::spawn(bridge::run(bridge_config, async {

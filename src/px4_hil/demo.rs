@@ -14,15 +14,14 @@
 use super::{firmware, Px4Error, GCS_PORT, ONBOARD_PORT, ONBOARD_REMOTE_PORT, SIMULATOR_PORT};
 use crate::bridge::{self, BridgeReport};
 use crate::demo::{
-    default_configs, measure_clock_offset, measure_flight, measure_hover, DemoError, Pilot,
-    PilotLink,
+    default_configs, free_udp_port, measure_clock_offset, measure_flight, measure_hover, DemoError,
+    Pilot, PilotLink,
 };
 use crate::lockstep::PhysicsReport;
 use crate::sitl_server::config::ForceStart;
 use crate::summary::HoldFigures;
 use crate::wire::{self, dialect::*, MavMessage};
 use serde::Serialize;
-use slungload_core::thrust::ThrustCurve;
 use slungload_sitl::stock::Flavor;
 use std::net::{SocketAddr, TcpListener, UdpSocket};
 use std::path::PathBuf;
@@ -172,15 +171,11 @@ fn free_instance() -> Result<u16, DemoError> {
         .ok_or_else(|| DemoError::Flight("no free PX4 instance (ports 4560+i, 18570+i)".into()))
 }
 
-fn free_udp_port() -> Result<u16, DemoError> {
-    Ok(UdpSocket::bind("127.0.0.1:0")?.local_addr()?.port())
-}
-
 /// Runs the demo flight on PX4; writes `out/sitl/state.csv` (truth), `out/bridge/*.csv`,
 /// `out/px4.log` (PX4's console), the plots and `out/summary.json`.
 pub async fn run(options: Px4DemoOptions) -> Result<Px4DemoSummary, DemoError> {
     let started = Instant::now();
-    let (mut sitl, mut bridge_config) = default_configs(Flavor::Px4)?;
+    let (mut sitl, bridge_config) = default_configs(Flavor::Px4)?;
     sitl.instance = free_instance()?;
     sitl.external_force_start = ForceStart::External;
     sitl.log_dir = Some(options.out.join("sitl"));
@@ -232,22 +227,7 @@ pub async fn run(options: Px4DemoOptions) -> Result<Px4DemoSummary, DemoError> {
             clock_offset_s,
             "pilot: PX4's clock minus the physics time (TIMESYNC)"
         );
-        let arm_deadline = Instant::now() + wall(60.0);
-        loop {
-            pilot.hello().await?;
-            let arm = [1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0];
-            if pilot
-                .command(MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, arm)
-                .await?
-                == MavResult::MAV_RESULT_ACCEPTED
-            {
-                break;
-            }
-            if Instant::now() > arm_deadline {
-                return Err(DemoError::Flight("PX4 never accepted arming".into()));
-            }
-            pilot.wait_sim(1.0, wall(1.0)).await?;
-        }
+        pilot.arm_when_ready(wall(60.0)).await?;
         tracing::info!(
             t = pilot.time_ms as f64 * 1e-3,
             "pilot: armed; AUTO.TAKEOFF to 5 m"
@@ -280,15 +260,14 @@ pub async fn run(options: Px4DemoOptions) -> Result<Px4DemoSummary, DemoError> {
         );
 
         let bridge_component = bridge_config.component_id;
-        bridge_config.link = format!("udpin:127.0.0.1:{}", ONBOARD_REMOTE_PORT + instance);
-        bridge_config.load_link = Some(format!("udpin:127.0.0.1:{tracker_port}"));
-        bridge_config.autopilot_system = system;
-        bridge_config.log_dir = Some(options.out.join("bridge"));
-        bridge_config.tuning_file = None;
-        bridge_config.thrust_curve = ThrustCurve {
+        let mut bridge_config = crate::demo::firmware_bridge(
+            bridge_config,
+            format!("udpin:127.0.0.1:{}", ONBOARD_REMOTE_PORT + instance),
+            tracker_port,
+            &options.out,
             max_thrust_n,
-            model_factor: 0.0,
-        };
+        );
+        bridge_config.autopilot_system = system;
         let (stop_bridge, bridge_stopped) = tokio::sync::oneshot::channel::<()>();
         let bridge_task = tokio::spawn(bridge::run(bridge_config, async {
             let _ = bridge_stopped.await;
@@ -312,7 +291,6 @@ pub async fn run(options: Px4DemoOptions) -> Result<Px4DemoSummary, DemoError> {
             // Tuning through PX4: the pilot sets a bridge parameter on PX4's GCS link, PX4 forwards
             // it to its onboard link, and the bridge's answer comes back the same way.
             pilot.params.remove("SL_ADM_K");
-            let bridge_component = bridge_component;
             let stiffness = scenario.controller.admittance.stiffness_npm[0] as f32;
             pilot
                 .send(&MavMessage::PARAM_SET(PARAM_SET_DATA {
@@ -550,7 +528,7 @@ impl LossEvents {
             .filter(|r| r.mode.starts_with("hold"))
             .collect();
         let last = during(self.lost_at_s - 1.0, self.back_at_s)
-            .last()
+            .next_back()
             .map_or(self.lost_at_s, |r| r.autopilot_time_s);
         let hold_s = match (holds.first(), holds.last()) {
             (Some(a), Some(b)) => b.autopilot_time_s - a.autopilot_time_s,

@@ -349,10 +349,10 @@ fn lockstep(
         for id in [1, 2, 0] {
             put(MavMessage::HIL_SENSOR(sensors.hil_sensor(&seen, id)));
         }
-        if frame % 25 == 0 {
+        if frame.is_multiple_of(25) {
             put(MavMessage::HIL_GPS(sensors.hil_gps(&seen))); // 10 Hz
         }
-        if frame % 5 == 0 {
+        if frame.is_multiple_of(5) {
             put(MavMessage::HIL_STATE_QUATERNION(sensors.hil_state(&seen))); // 50 Hz
         }
         px4.send(&bytes);
