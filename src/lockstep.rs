@@ -113,9 +113,12 @@ pub struct PhysicsOptions {
     pub max_companion_lead_s: Option<f64>,
 }
 
-/// The companion's default lead: two load-tracker periods at 100 Hz, about the loop's own delay
-/// (the vehicle's ODOMETRY and the load's arrive 10 ms apart at most).
-pub const DEFAULT_COMPANION_LEAD_S: f64 = 0.02;
+/// The companion's default lead: none. The physics steps past a load sample only once the
+/// companion has answered it, so the setpoint that answers a sample is with the firmware before the
+/// firmware's next step, whatever the machine's load. (A lead of 20 ms, two samples, let a starved
+/// bridge's setpoints act up to 20 ms later on a loaded machine than on an idle one, and the force
+/// estimate of the ArduCopter flight went from 0.16-0.25 N to 0.56-0.58 N off in two flights of three.)
+pub const DEFAULT_COMPANION_LEAD_S: f64 = 0.0;
 
 impl PhysicsOptions {
     /// `sitl` with the default rotors, the tracker sending to 127.0.0.1:`tracker_port` and
@@ -266,9 +269,10 @@ pub(crate) struct Tracker {
     period_s: f64,
     sent: u64,
     max_lead_s: Option<f64>,
-    /// Stamp of the newest sample sent, and of the newest the companion answered (tracker clock), s.
-    last_sent_s: Option<f64>,
-    answered_s: Option<f64>,
+    /// Stamp of the newest sample sent, and of the newest the companion answered (tracker clock),
+    /// ns as the TIMESYNC carries it.
+    last_sent_ns: Option<i64>,
+    answered_ns: Option<i64>,
     /// When the companion last answered.
     answered_at: Option<Instant>,
     waits: u64,
@@ -294,8 +298,8 @@ impl Tracker {
             period_s: 1.0 / options.sitl.load_tracker_rate_hz,
             sent: 0,
             max_lead_s: options.max_companion_lead_s,
-            last_sent_s: None,
-            answered_s: None,
+            last_sent_ns: None,
+            answered_ns: None,
             answered_at: None,
             waits: 0,
             wait_s: 0.0,
@@ -353,14 +357,15 @@ impl Tracker {
                 self.sent += 1;
                 if self.max_lead_s.is_some() {
                     // Answered once the companion has read the sample before it.
+                    let stamp_ns = (stamp_s * 1e9) as i64;
                     let request = TIMESYNC_DATA {
                         tc1: 0,
-                        ts1: (stamp_s * 1e9) as i64,
+                        ts1: stamp_ns,
                         target_system: self.system,
                         target_component: 0,
                     };
                     self.send(self.to, &MavMessage::TIMESYNC(request));
-                    self.last_sent_s = Some(stamp_s);
+                    self.last_sent_ns = Some(stamp_ns);
                 }
             }
         }
@@ -373,8 +378,9 @@ impl Tracker {
         let Some(lead) = self.max_lead_s else {
             return;
         };
-        let behind = |t: &Self| match (t.last_sent_s, t.answered_s) {
-            (Some(sent), Some(answered)) => sent - answered > lead,
+        let lead_ns = (lead * 1e9) as i64;
+        let behind = |t: &Self| match (t.last_sent_ns, t.answered_ns) {
+            (Some(sent), Some(answered)) => sent - answered > lead_ns,
             _ => false,
         };
         if !behind(self) {
@@ -406,9 +412,8 @@ impl Tracker {
             for frame in wire::decode(&buf[..n]).frames {
                 match frame.message {
                     MavMessage::TIMESYNC(t) if t.tc1 != 0 => {
-                        let stamp_s = t.ts1 as f64 * 1e-9;
-                        if self.answered_s.is_none_or(|a| stamp_s > a) {
-                            self.answered_s = Some(stamp_s);
+                        if self.answered_ns.is_none_or(|a| t.ts1 > a) {
+                            self.answered_ns = Some(t.ts1);
                         }
                         self.answered_at = Some(Instant::now());
                     }

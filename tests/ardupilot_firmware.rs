@@ -5,7 +5,9 @@
 //! It needs the firmware at ../shared/ardupilot/arducopter (README, "ArduPilot firmware", says how
 //! to build it); without it the test says so and passes.
 
-use slungload::ardupilot_json::demo::{self, Ending, FirmwareDemoOptions};
+mod common;
+
+use slungload::ardupilot_json::demo::{self, Ending, FirmwareDemoOptions, FirmwareDemoSummary};
 use slungload::ardupilot_json::firmware;
 use std::time::Instant;
 use tokio::sync::Mutex;
@@ -22,16 +24,15 @@ struct SetpointRow {
     thrust_normalized: f64,
 }
 
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn the_bridge_flies_the_paper_scenario_on_the_ardupilot_firmware() {
+/// The paper flight on the firmware, or `None` (and why) without the firmware.
+async fn paper_flight(name: &str) -> Option<(FirmwareDemoSummary, tempfile::TempDir)> {
     let firmware = match firmware::resolve(None) {
         Ok(path) => path,
         Err(e) => {
-            eprintln!("SKIPPED the_bridge_flies_the_paper_scenario_on_the_ardupilot_firmware: {e}");
-            return;
+            eprintln!("SKIPPED {name}: {e}");
+            return None;
         }
     };
-    let _one = FIRMWARE.lock().await;
     let out = tempfile::tempdir().unwrap();
     let started = Instant::now();
     let s = demo::run(FirmwareDemoOptions {
@@ -44,7 +45,7 @@ async fn the_bridge_flies_the_paper_scenario_on_the_ardupilot_firmware() {
     .await
     .unwrap();
     eprintln!(
-        "firmware flight: tracking {:.4} m, holds {:?}, hover thrust {:.4}, RTF {:.1}, {:.1} s wall",
+        "{name}: tracking {:.4} m, holds {:?}, hover thrust {:.4}, RTF {:.1}, {} companion waits ({:.2} s), {:.1} s wall",
         s.tracking_rms_m,
         s.holds
             .iter()
@@ -52,10 +53,16 @@ async fn the_bridge_flies_the_paper_scenario_on_the_ardupilot_firmware() {
             .collect::<Vec<_>>(),
         s.hover_thrust,
         s.physics.real_time_factor,
+        s.physics.companion_waits,
+        s.physics.companion_wait_s,
         started.elapsed().as_secs_f64()
     );
-    // The paper's figures on the firmware: tracking within 2x of its bound, compliance and
-    // estimation within 1.5x of theirs.
+    Some((s, out))
+}
+
+/// The paper's figures on the firmware: tracking within 2x of its bound, compliance and
+/// estimation within 1.5x of theirs.
+fn assert_the_paper_flight(s: &FirmwareDemoSummary) {
     assert!(
         s.tracking_rms_m <= 2.0 * 0.10,
         "tracking RMS {} m",
@@ -72,6 +79,15 @@ async fn the_bridge_flies_the_paper_scenario_on_the_ardupilot_firmware() {
         assert!(e <= 1.5 * 0.2, "estimation error {e} N");
         assert!(h.load_displacement_m > 0.35, "the load yields");
     }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_bridge_flies_the_paper_scenario_on_the_ardupilot_firmware() {
+    let _one = FIRMWARE.lock().await;
+    let Some((s, out)) = paper_flight("ardupilot paper flight").await else {
+        return;
+    };
+    assert_the_paper_flight(&s);
     // The thrust calibration from the firmware's own hover: the plant's rotors make 60 N in all, and
     // the firmware scales its command by its air-density compensation (a few per cent at 488 m).
     assert!(
@@ -103,6 +119,25 @@ async fn the_bridge_flies_the_paper_scenario_on_the_ardupilot_firmware() {
     assert!(s.bridge.engaged_once);
     assert_eq!(s.bridge.disengagements, 1);
     assert_eq!(s.bridge.rejected_steps, 0);
+}
+
+/// The same flight with two busy loops on this 2-core machine: the lockstep waits for the bridge
+/// (the companion gate), so the verdict should be the idle machine's. It is not yet, so it is not
+/// run by default (`cargo test --release --test ardupilot_firmware -- --ignored`): in three flights
+/// the force estimate at the end of push 2 was 0.37, 0.11 and 0.23 N off (bound 0.3), where the
+/// PX4 flight passes loaded. The bridge stamps its commands on the autopilot's clock extrapolated by
+/// the wall clock, and a bridge preempted between taking the vehicle's state and the load's counts
+/// the preemption as autopilot time that the gated lockstep never ran.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+#[ignore = "the loaded ArduCopter flight's force estimate still depends on the load (see the doc comment)"]
+async fn the_ardupilot_paper_flight_holds_on_a_loaded_machine() {
+    let _one = FIRMWARE.lock().await;
+    let _load = common::BusyLoops::start(2);
+    let Some((s, _out)) = paper_flight("ardupilot paper flight, loaded").await else {
+        return;
+    };
+    assert_the_paper_flight(&s);
+    assert_eq!(s.physics.bad_packets, 0);
 }
 
 /// The companion is lost in GUIDED: after GUID_TIMEOUT (3 s) the firmware levels the vehicle and
