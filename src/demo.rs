@@ -566,7 +566,16 @@ pub async fn run_and_measure(
                 pilot
                     .require(
                         MavCmd::MAV_CMD_NAV_TAKEOFF,
-                        [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, (home_altitude + 5.0) as f32],
+                        // Yaw, latitude and longitude NaN: here. PX4 takes 0, 0 as a place.
+                        [
+                            0.0,
+                            0.0,
+                            0.0,
+                            f32::NAN,
+                            f32::NAN,
+                            f32::NAN,
+                            (home_altitude + 5.0) as f32,
+                        ],
                         "takeoff",
                     )
                     .await?;

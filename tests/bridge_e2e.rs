@@ -181,12 +181,12 @@ async fn load_tracker_loss_holds_then_hands_to_the_autopilot() {
         })
         .count();
     assert_eq!(after, 0, "the bridge must stop streaming after the hold");
-    // And PX4's failsafe took over.
+    // And PX4's failsafe took over: AUTO.RTL, as the real PX4 with no RC.
     let truth = output::read_state_csv(&out.path().join("sitl/state.csv")).unwrap();
     let failsafe = truth
         .iter()
-        .find(|r| r.t > first_hold.autopilot_time_s && r.mode == "hold")
-        .expect("AUTO.LOITER after the loss")
+        .find(|r| r.t > first_hold.autopilot_time_s && r.mode == "return")
+        .expect("AUTO.RTL after the loss")
         .t;
     assert!(
         failsafe < first_hold.autopilot_time_s + 2.0 + 1.0 + 0.3,

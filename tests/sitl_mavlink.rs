@@ -94,28 +94,46 @@ async fn px4_flight_arm_takeoff_offboard_failsafe_land() {
         "hover thrust on a level attitude keeps it up: {altitude} m"
     );
 
-    // Stop streaming: Hold within COM_OF_LOSS_T + 0.2 s, said in a STATUSTEXT.
+    // Stop streaming: as the real PX4, "Failsafe activated" after COM_OF_LOSS_T (+ 0.2 s), then
+    // AUTO.RTL (Position needs RC) with the system status CRITICAL.
     let stopped = c.heard.time_boot_ms;
     c.until("offboard-loss failsafe", WAIT, |h| {
-        h.texts.iter().any(|(_, t)| t.contains("offboard lost"))
+        h.texts
+            .iter()
+            .any(|(_, t)| t.contains("Failsafe activated"))
     })
     .await;
     let (failsafe_at, _) = c
         .heard
         .texts
         .iter()
-        .find(|(_, t)| t.contains("offboard lost"))
+        .find(|(_, t)| t.contains("Failsafe activated"))
         .cloned()
         .unwrap();
     let delay_s = (failsafe_at - stopped) as f64 / 1e3;
     assert!(delay_s <= 1.0 + 0.2, "failsafe after {delay_s} s");
     assert!(delay_s >= 0.9, "failsafe too early: {delay_s} s");
-    c.until("AUTO.LOITER after the failsafe", WAIT, |h| {
-        h.heartbeat
-            .as_ref()
-            .is_some_and(|hb| hb.custom_mode == px4_custom_mode(4, 3))
+    c.until("AUTO.RTL after the failsafe", WAIT, |h| {
+        h.heartbeat.as_ref().is_some_and(|hb| {
+            hb.custom_mode == px4_custom_mode(4, 5)
+                && hb.system_status == MavState::MAV_STATE_CRITICAL
+        })
     })
     .await;
+    // The stream comes back, and PX4 flies OFFBOARD again by itself: it kept OFFBOARD as the mode
+    // the operator chose.
+    c.stream_until(HOVER_THRUST, 20, WAIT, |h| {
+        h.heartbeat
+            .as_ref()
+            .is_some_and(|hb| hb.custom_mode == custom_mode(Flavor::Px4, Mode::External))
+    })
+    .await;
+    // The operator hands back; then the stream may stop with no failsafe.
+    let hold = [1.0, 4.0, 3.0, 0.0, 0.0, 0.0, 0.0];
+    assert_eq!(
+        c.command(1, MavCmd::MAV_CMD_DO_SET_MODE, hold).await,
+        MavResult::MAV_RESULT_ACCEPTED
+    );
 
     // Land: on the ground and disarmed.
     assert_eq!(
@@ -199,7 +217,7 @@ async fn px4_throttle_ignore_does_not_keep_offboard_alive() {
         .heard
         .texts
         .iter()
-        .any(|(_, t)| t.contains("offboard lost"))
+        .any(|(_, t)| t.contains("Failsafe activated"))
     {
         assert!(
             c.heard.time_boot_ms < switched + 3000,

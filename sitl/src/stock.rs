@@ -35,6 +35,9 @@ pub enum Mode {
     Land,
     /// PX4 OFFBOARD, ArduPilot GUIDED: follow the companion's setpoints.
     External,
+    /// PX4 AUTO.RTL, ArduPilot RTL: back over home at the current height, then land there. PX4's
+    /// offboard-loss failsafe with no RC (COM_OBL_RC_ACT 0, Position, needs sticks).
+    Return,
 }
 
 /// MAVLink's landed states.
@@ -137,6 +140,13 @@ pub struct StockAutopilot {
     gravity_mps2: f64,
     ground_down_m: f64,
     mode: Mode,
+    /// The mode the operator chose last. PX4 flies a failsafe over it and keeps it: when the cause
+    /// goes (the stream comes back), it returns to it by itself, and after landing it reads it again.
+    intended: Mode,
+    /// PX4: a failsafe is flying over the intended mode.
+    failsafe: bool,
+    /// Where the vehicle was armed, NED, m: what RTL returns to.
+    home_ned_m: Vec3,
     armed: bool,
     landed: LandedState,
     hold_position_ned_m: Vec3,
@@ -176,6 +186,12 @@ impl StockAutopilot {
                 Flavor::Px4 => Mode::Hold,
                 Flavor::Ardupilot => Mode::Manual,
             },
+            intended: match flavor {
+                Flavor::Px4 => Mode::Hold,
+                Flavor::Ardupilot => Mode::Manual,
+            },
+            failsafe: false,
+            home_ned_m: Vec3::new(0.0, 0.0, ground_down_m),
             armed: false,
             landed: LandedState::OnGround,
             hold_position_ned_m: Vec3::new(0.0, 0.0, ground_down_m),
@@ -198,6 +214,11 @@ impl StockAutopilot {
     /// The current mode.
     pub fn mode(&self) -> Mode {
         self.mode
+    }
+
+    /// Whether a failsafe flies over the operator's mode now (PX4's system status is CRITICAL then).
+    pub fn failsafe(&self) -> bool {
+        self.failsafe
     }
     /// Whether the motors are armed.
     pub fn armed(&self) -> bool {
@@ -253,6 +274,7 @@ impl StockAutopilot {
             self.armed = true;
             self.velocity_integral = Vec3::zeros();
             self.hold_here(plant);
+            self.home_ned_m = self.hold_position_ned_m;
             self.notice(false, "Armed");
         } else {
             if self.landed != LandedState::OnGround && !force {
@@ -277,6 +299,18 @@ impl StockAutopilot {
             (Flavor::Ardupilot, Mode::Takeoff) => return Err("Mode not available"),
             _ => {}
         }
+        self.switch(mode, now_s, plant);
+        if mode == Mode::Takeoff {
+            self.takeoff_down_m = self.ground_down_m - self.params.takeoff_altitude_m;
+        }
+        // The operator's choice: it ends a failsafe, and it is what PX4 returns to.
+        self.intended = mode;
+        self.failsafe = false;
+        Ok(())
+    }
+
+    /// Flies `mode` from here on, without changing what the operator intends.
+    fn switch(&mut self, mode: Mode, now_s: f64, plant: &Plant) {
         if mode != self.mode {
             self.hold_here(plant);
             self.rate_reference = None;
@@ -285,11 +319,7 @@ impl StockAutopilot {
                 self.last_target = self.last_target.filter(|(t, _)| now_s - t < 0.5);
             }
         }
-        if mode == Mode::Takeoff {
-            self.takeoff_down_m = self.ground_down_m - self.params.takeoff_altitude_m;
-        }
         self.mode = mode;
-        Ok(())
     }
 
     /// MAV_CMD_NAV_TAKEOFF to `altitude_m` above home (`None`: the default). PX4 flies it in
@@ -324,9 +354,16 @@ impl StockAutopilot {
         Ok(())
     }
 
-    /// MAV_CMD_NAV_LAND.
+    /// MAV_CMD_NAV_LAND. PX4 lands without changing the intended mode (after the disarm it reads it
+    /// again); ArduPilot switches to LAND.
     pub fn land(&mut self, now_s: f64, plant: &Plant) -> Result<(), Refusal> {
-        self.set_mode(Mode::Land, now_s, plant)
+        match self.flavor {
+            Flavor::Px4 => {
+                self.switch(Mode::Land, now_s, plant);
+                Ok(())
+            }
+            Flavor::Ardupilot => self.set_mode(Mode::Land, now_s, plant),
+        }
     }
 
     fn stream_alive(&self, now_s: f64) -> bool {
@@ -378,6 +415,11 @@ impl StockAutopilot {
     /// target for the attitude loop.
     pub fn update(&mut self, now_s: f64, dt_s: f64, plant: &Plant) -> AttitudeTarget {
         self.update_landed(now_s, plant);
+        // PX4: the offboard-loss failsafe ends by itself once setpoints stream again.
+        if self.failsafe && self.intended == Mode::External && self.stream_alive(now_s) {
+            self.failsafe = false;
+            self.switch(Mode::External, now_s, plant);
+        }
         if self.mode == Mode::External {
             if let Some(target) = self.external_attitude(now_s, dt_s, plant) {
                 return target;
@@ -398,10 +440,11 @@ impl StockAutopilot {
                 self.landed = LandedState::InAir;
                 if self.mode == Mode::Takeoff {
                     self.mode = Mode::Hold;
+                    self.intended = Mode::Hold;
                     self.notice(false, "Takeoff complete, holding");
                 }
             }
-            LandedState::InAir | LandedState::Landing if self.mode == Mode::Land => {
+            LandedState::InAir | LandedState::Landing if self.descending() => {
                 self.landed = LandedState::Landing
             }
             _ => {}
@@ -410,15 +453,17 @@ impl StockAutopilot {
         let still = height < 0.05 && s.vehicle_velocity_ned_mps.norm() < 0.2;
         if still
             && matches!(self.landed, LandedState::Landing | LandedState::InAir)
-            && self.mode == Mode::Land
+            && self.descending()
         {
             let since = *self.touchdown_since_s.get_or_insert(now_s);
             if now_s - since > 1.0 {
                 self.landed = LandedState::OnGround;
                 self.armed = false;
                 self.touchdown_since_s = None;
+                self.failsafe = false;
+                // PX4 reads the intended mode again; ArduPilot stays in LAND.
                 self.mode = match self.flavor {
-                    Flavor::Px4 => Mode::Hold,
+                    Flavor::Px4 => self.intended,
                     Flavor::Ardupilot => Mode::Land,
                 };
                 self.notice(false, "Landing detected, disarmed");
@@ -439,9 +484,10 @@ impl StockAutopilot {
         let age = now_s - received_s;
         match self.flavor {
             Flavor::Px4 if age > self.params.com_of_loss_t_s => {
-                self.hold_here(plant);
-                self.mode = Mode::Hold;
-                self.notice(true, "Failsafe: offboard lost, holding");
+                // COM_OBL_RC_ACT 0 (Position) needs RC; without it PX4 falls back to RTL.
+                self.switch(Mode::Return, now_s, plant);
+                self.failsafe = true;
+                self.notice(true, "Failsafe activated");
                 return None;
             }
             Flavor::Ardupilot if age > self.params.guid_timeout_s => {
@@ -499,6 +545,12 @@ impl StockAutopilot {
         }
     }
 
+    /// Whether the vehicle is coming down to land: LAND, or RTL over home.
+    fn descending(&self) -> bool {
+        self.mode == Mode::Land
+            || (self.mode == Mode::Return && self.landed == LandedState::Landing)
+    }
+
     /// The thrust that gives a climb rate (up positive), for the given attitude.
     fn vertical_thrust_for_climb(
         &mut self,
@@ -546,9 +598,20 @@ impl StockAutopilot {
         let s = plant.state();
         let p = s.vehicle_position_ned_m;
         let v = s.vehicle_velocity_ned_mps;
+        if self.mode == Mode::Return {
+            // Back over home at the height it has, then land there.
+            let home = Vec3::new(self.home_ned_m.x, self.home_ned_m.y, p.z);
+            self.hold_position_ned_m = home;
+            let over_home = (home - p).norm() < 0.5;
+            if over_home && self.landed == LandedState::InAir {
+                self.landed = LandedState::Landing;
+            }
+        }
         let mut target = self.hold_position_ned_m;
         let mut velocity_sp = (target - p) * 1.0;
-        if self.mode == Mode::Land {
+        if self.mode == Mode::Land
+            || (self.mode == Mode::Return && self.landed == LandedState::Landing)
+        {
             target = Vec3::new(self.hold_position_ned_m.x, self.hold_position_ned_m.y, p.z);
             velocity_sp = (target - p) * 1.0;
             velocity_sp.z = self.params.land_speed_mps;

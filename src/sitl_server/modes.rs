@@ -10,6 +10,7 @@ mod px4 {
     pub const MAIN_OFFBOARD: u32 = 6;
     pub const SUB_AUTO_TAKEOFF: u32 = 2;
     pub const SUB_AUTO_LOITER: u32 = 3;
+    pub const SUB_AUTO_RTL: u32 = 5;
     pub const SUB_AUTO_LAND: u32 = 6;
 }
 
@@ -19,6 +20,7 @@ mod copter {
     pub const GUIDED: u32 = 4;
     pub const LOITER: u32 = 5;
     pub const LAND: u32 = 9;
+    pub const RTL: u32 = 6;
 }
 
 /// PX4's custom mode word for a main and sub mode.
@@ -35,12 +37,14 @@ pub fn custom_mode(flavor: Flavor, mode: Mode) -> u32 {
             Mode::Takeoff => px4_custom_mode(px4::MAIN_AUTO, px4::SUB_AUTO_TAKEOFF),
             Mode::Land => px4_custom_mode(px4::MAIN_AUTO, px4::SUB_AUTO_LAND),
             Mode::External => px4_custom_mode(px4::MAIN_OFFBOARD, 0),
+            Mode::Return => px4_custom_mode(px4::MAIN_AUTO, px4::SUB_AUTO_RTL),
         },
         Flavor::Ardupilot => match mode {
             Mode::Manual => copter::STABILIZE,
             Mode::Hold => copter::LOITER,
             Mode::Takeoff | Mode::External => copter::GUIDED,
             Mode::Land => copter::LAND,
+            Mode::Return => copter::RTL,
         },
     }
 }
@@ -55,6 +59,7 @@ pub fn mode_from_request(flavor: Flavor, main_or_number: u32, sub: u32) -> Optio
             (px4::MAIN_AUTO, px4::SUB_AUTO_LOITER) => Some(Mode::Hold),
             (px4::MAIN_AUTO, px4::SUB_AUTO_TAKEOFF) => Some(Mode::Takeoff),
             (px4::MAIN_AUTO, px4::SUB_AUTO_LAND) => Some(Mode::Land),
+            (px4::MAIN_AUTO, px4::SUB_AUTO_RTL) => Some(Mode::Return),
             _ => None,
         },
         Flavor::Ardupilot => match main_or_number {
@@ -62,6 +67,7 @@ pub fn mode_from_request(flavor: Flavor, main_or_number: u32, sub: u32) -> Optio
             copter::GUIDED => Some(Mode::External),
             copter::LOITER => Some(Mode::Hold),
             copter::LAND => Some(Mode::Land),
+            copter::RTL => Some(Mode::Return),
             _ => None,
         },
     }
@@ -84,11 +90,18 @@ mod tests {
             Mode::Takeoff,
             Mode::Land,
             Mode::External,
+            Mode::Return,
         ] {
             let (main, sub) = px4_split(custom_mode(Flavor::Px4, mode));
             assert_eq!(mode_from_request(Flavor::Px4, main, sub), Some(mode));
         }
-        for mode in [Mode::Manual, Mode::Hold, Mode::Land, Mode::External] {
+        for mode in [
+            Mode::Manual,
+            Mode::Hold,
+            Mode::Land,
+            Mode::External,
+            Mode::Return,
+        ] {
             assert_eq!(
                 mode_from_request(Flavor::Ardupilot, custom_mode(Flavor::Ardupilot, mode), 0),
                 Some(mode)

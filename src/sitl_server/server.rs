@@ -1017,8 +1017,20 @@ impl Sitl {
                 if ap.armed() {
                     base |= MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED;
                 }
-                if ap.mode() == Mode::External {
-                    base |= MavModeFlag::MAV_MODE_FLAG_GUIDED_ENABLED;
+                let auto = matches!(
+                    ap.mode(),
+                    Mode::Hold | Mode::Takeoff | Mode::Land | Mode::Return
+                );
+                match self.config.flavor {
+                    // PX4 (HEARTBEAT.hpp) sets AUTO and GUIDED in its auto modes, neither in OFFBOARD.
+                    Flavor::Px4 if auto => {
+                        base |= MavModeFlag::MAV_MODE_FLAG_AUTO_ENABLED
+                            | MavModeFlag::MAV_MODE_FLAG_GUIDED_ENABLED
+                    }
+                    Flavor::Ardupilot if ap.mode() == Mode::External => {
+                        base |= MavModeFlag::MAV_MODE_FLAG_GUIDED_ENABLED
+                    }
+                    _ => {}
                 }
                 MavMessage::HEARTBEAT(HEARTBEAT_DATA {
                     custom_mode: modes::custom_mode(self.config.flavor, ap.mode()),
@@ -1028,7 +1040,9 @@ impl Sitl {
                         Flavor::Ardupilot => MavAutopilot::MAV_AUTOPILOT_ARDUPILOTMEGA,
                     },
                     base_mode: base,
-                    system_status: if ap.armed() {
+                    system_status: if ap.failsafe() {
+                        MavState::MAV_STATE_CRITICAL
+                    } else if ap.armed() {
                         MavState::MAV_STATE_ACTIVE
                     } else {
                         MavState::MAV_STATE_STANDBY
@@ -1123,22 +1137,22 @@ impl Sitl {
                 },
             }),
             331 => {
+                // As PX4's ODOMETRY stream: velocity in the local NED frame, rates in the body's.
                 let q = attitude.quaternion();
-                let v_body = attitude.inverse() * v;
                 MavMessage::ODOMETRY(ODOMETRY_DATA {
                     time_usec: (now * 1e6) as u64,
                     x: p.x as f32,
                     y: p.y as f32,
                     z: p.z as f32,
                     q: [q.w as f32, q.i as f32, q.j as f32, q.k as f32],
-                    vx: v_body.x as f32,
-                    vy: v_body.y as f32,
-                    vz: v_body.z as f32,
+                    vx: v.x as f32,
+                    vy: v.y as f32,
+                    vz: v.z as f32,
                     rollspeed: rates.x as f32,
                     pitchspeed: rates.y as f32,
                     yawspeed: rates.z as f32,
                     frame_id: MavFrame::MAV_FRAME_LOCAL_NED,
-                    child_frame_id: MavFrame::MAV_FRAME_BODY_FRD,
+                    child_frame_id: MavFrame::MAV_FRAME_LOCAL_NED,
                     estimator_type: MavEstimatorType::MAV_ESTIMATOR_TYPE_AUTOPILOT,
                     quality: 100,
                     ..Default::default()
