@@ -123,10 +123,21 @@ pub enum TargetRejection {
 /// A message for the ground station (STATUSTEXT).
 #[derive(Debug, Clone, PartialEq)]
 pub struct Notice {
-    /// True for warnings (MAV_SEVERITY_WARNING), false for information.
-    pub warning: bool,
+    /// How much it matters.
+    pub severity: Severity,
     /// The text (at most 50 characters on the wire).
     pub text: String,
+}
+
+/// A notice's severity, as MAVLink's MAV_SEVERITY has it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Severity {
+    /// MAV_SEVERITY_INFO.
+    Info,
+    /// MAV_SEVERITY_WARNING.
+    Warning,
+    /// MAV_SEVERITY_CRITICAL: PX4's failsafes.
+    Critical,
 }
 
 /// The simulated stock autopilot.
@@ -237,9 +248,9 @@ impl StockAutopilot {
         std::mem::take(&mut self.notices)
     }
 
-    fn notice(&mut self, warning: bool, text: impl Into<String>) {
+    fn notice(&mut self, severity: Severity, text: impl Into<String>) {
         self.notices.push(Notice {
-            warning,
+            severity,
             text: text.into(),
         });
     }
@@ -275,13 +286,13 @@ impl StockAutopilot {
             self.velocity_integral = Vec3::zeros();
             self.hold_here(plant);
             self.home_ned_m = self.hold_position_ned_m;
-            self.notice(false, "Armed");
+            self.notice(Severity::Info, "Armed");
         } else {
             if self.landed != LandedState::OnGround && !force {
                 return Err("Disarming denied: in air");
             }
             self.armed = false;
-            self.notice(false, "Disarmed");
+            self.notice(Severity::Info, "Disarmed");
         }
         Ok(())
     }
@@ -441,7 +452,7 @@ impl StockAutopilot {
                 if self.mode == Mode::Takeoff {
                     self.mode = Mode::Hold;
                     self.intended = Mode::Hold;
-                    self.notice(false, "Takeoff complete, holding");
+                    self.notice(Severity::Info, "Takeoff complete, holding");
                 }
             }
             LandedState::InAir | LandedState::Landing if self.descending() => {
@@ -466,7 +477,7 @@ impl StockAutopilot {
                     Flavor::Px4 => self.intended,
                     Flavor::Ardupilot => Mode::Land,
                 };
-                self.notice(false, "Landing detected, disarmed");
+                self.notice(Severity::Info, "Landing detected, disarmed");
             }
         } else {
             self.touchdown_since_s = None;
@@ -483,11 +494,12 @@ impl StockAutopilot {
         let (received_s, target) = self.last_target?;
         let age = now_s - received_s;
         match self.flavor {
-            Flavor::Px4 if age > self.params.com_of_loss_t_s => {
+            // Disarmed (after a landing PX4 reads OFFBOARD again) no failsafe flies.
+            Flavor::Px4 if self.armed && age > self.params.com_of_loss_t_s => {
                 // COM_OBL_RC_ACT 0 (Position) needs RC; without it PX4 falls back to RTL.
                 self.switch(Mode::Return, now_s, plant);
                 self.failsafe = true;
-                self.notice(true, "Failsafe activated");
+                self.notice(Severity::Critical, "Failsafe activated");
                 return None;
             }
             Flavor::Ardupilot if age > self.params.guid_timeout_s => {

@@ -11,7 +11,7 @@ use crate::scenario::Scenario;
 use crate::wire::{self, dialect::*, MavMessage};
 use mavlink::Message;
 use serde::Serialize;
-use slungload_sitl::stock::{ExternalTarget, Flavor, LandedState, Mode, TargetRejection};
+use slungload_sitl::stock::{ExternalTarget, Flavor, LandedState, Mode, Severity, TargetRejection};
 use slungload_sitl::{Quat, Vec3};
 use std::collections::HashMap;
 use std::future::Future;
@@ -477,6 +477,10 @@ impl Sitl {
         } else {
             MavSeverity::MAV_SEVERITY_INFO
         };
+        self.statustext(severity, text);
+    }
+
+    fn statustext(&mut self, severity: MavSeverity, text: &str) {
         let text: String = text.chars().take(50).collect();
         tracing::info!(%text, "STATUSTEXT");
         self.send(
@@ -924,7 +928,12 @@ impl Sitl {
         }
         self.vehicle.step();
         for n in self.vehicle.autopilot.take_notices() {
-            self.notice(n.warning, &n.text);
+            let severity = match n.severity {
+                Severity::Info => MavSeverity::MAV_SEVERITY_INFO,
+                Severity::Warning => MavSeverity::MAV_SEVERITY_WARNING,
+                Severity::Critical => MavSeverity::MAV_SEVERITY_CRITICAL,
+            };
+            self.statustext(severity, &n.text);
         }
         let now = self.vehicle.time_s();
         let due: Vec<u32> = self

@@ -1,6 +1,6 @@
 #!/usr/bin/env python3
 """PX4 conformance: one scripted MAVLink sequence against the real PX4 firmware (SIH quadrotor,
-/work/shared/px4) and against our bundled SITL (`slungload sitl --flavor px4`), one after the other.
+../shared/px4) and against our bundled SITL (`slungload sitl --flavor px4`), one after the other.
 Prints a Markdown table, rule by rule, with what each autopilot did and whether they agree.
 
 The script talks to each autopilot's onboard/offboard link as MAVSDK does: `udpin` on the port the
@@ -11,10 +11,12 @@ temporary directory (PX4 through a private bin/ of symlinks, see px4_bin_dir); n
 the source tree unless --out says so.
 
     python3 tests/conformance/px4_conformance.py [--instance 8] [--speedup 1] [--only px4|ours]
-                                                 [--out FILE.md] [--strict]
+                                                 [--out FILE.md] [--strict] [--known 1,2,...]
 
 Exit status: 0 when the run completed (differences are reported, not failures); 1 with --strict if
-any row differs; 2 if a side could not be run to the end (no HEARTBEAT, process gone, aborted).
+any row differs, or with --known if a row not in its list differs (CI runs it so, with the rows
+README lists as remaining differences); 2 if a side could not be run to the end (no HEARTBEAT,
+process gone, aborted).
 """
 import argparse
 import json
@@ -360,7 +362,7 @@ def px4_remote_port(n):
 def px4_bin_dir(px4_dir, workdir):
     """A bin directory of real symlinks: rcS runs every PX4 command as `px4-<module>`, found in PATH
     next to argv[0] (platforms/posix/src/px4/common/main.cpp get_absolute_binary_path), and the
-    client mode needs an executable named px4-<module>. In /work/shared/px4/bin those are 3-byte
+    client mode needs an executable named px4-<module>. In ../shared/px4/bin those are 3-byte
     text files ("px4", mode 0444: the symlinks were flattened by a copy), so rcS fails with
     "px4-param: Permission denied" unless it runs from a directory like this one."""
     src = Path(px4_dir) / "bin"
@@ -823,7 +825,7 @@ def table(results):
     head = {"px4": "real PX4 (SIH)", "ours": "ours (slungload sitl)"}
     lines = ["| # | rule | " + " | ".join(head[s] for s in sides) + " | verdict |",
              "|---|---|" + "---|" * len(sides) + "---|"]
-    differs = 0
+    differs = []
     for rid, title in RULES:
         obs = {s: results[s]["rules"].get(rid) for s in sides}
         cells = [cell(o["shown"]) if o else "not reached" for o in obs.values()]
@@ -831,12 +833,13 @@ def table(results):
             verdict = "n/a"
         elif not all(obs.values()):
             verdict = "differs (not reached)"
-            differs += 1
+            differs.append(rid)
         else:
             a, b = obs["px4"]["key"], obs["ours"]["key"]
             bad = [k for k in a if not same(a[k], b.get(k))]
             verdict = "same" if not bad else "differs: " + ", ".join(bad)
-            differs += bool(bad)
+            if bad:
+                differs.append(rid)
         lines.append(f"| {rid} | {cell(title)} | " + " | ".join(cells) + f" | {verdict} |")
     return "\n".join(lines), differs
 
@@ -848,8 +851,11 @@ def main():
                     help="PX4_SIM_SPEED_FACTOR for PX4, --speedup for ours (default 1)")
     ap.add_argument("--only", choices=["px4", "ours"], help="run one side only")
     ap.add_argument("--strict", action="store_true", help="exit 1 if any row differs")
+    ap.add_argument("--known", default="",
+                    help="comma-separated rows known to differ (README lists each with its reason): "
+                         "exit 1 if any other row differs")
     ap.add_argument("--out", help="write the table here (Markdown) and the raw observations beside it (.json)")
-    ap.add_argument("--px4-dir", default="/work/shared/px4")
+    ap.add_argument("--px4-dir", default=str(REPO.parent / "shared" / "px4"))
     ap.add_argument("--slungload", default=str(REPO / "target" / "release" / "slungload"))
     ap.add_argument("--ours-config", default=str(REPO / "config" / "sitl.toml"))
     ap.add_argument("--px4-hover", type=float, default=0.487,
@@ -873,7 +879,7 @@ def main():
         footer.append(f"- {s}: {r['wall_s']} s wall; `{r['command']}`; listened on udpin:0.0.0.0:{r['port']}; "
                       f"hover thrust {r['hover_thrust']}" + (f"; **{r['error']}**" if r["error"] else ""))
     if len(sides) == 2:
-        footer.append(f"- {differs} of {len(RULES)} rows differ")
+        footer.append(f"- {len(differs)} of {len(RULES)} rows differ: {', '.join(differs) or 'none'}")
     text = md + "\n\n" + "\n".join(footer) + "\n"
     print(text)
     if args.out:
@@ -885,6 +891,11 @@ def main():
     if any(results[s]["error"] for s in sides):
         return 2
     if args.strict and differs:
+        return 1
+    known = {k.strip() for k in args.known.split(",") if k.strip()}
+    unknown = [d for d in differs if d not in known] if known else []
+    if unknown:
+        progress(f"rows that differ and are not known to: {', '.join(unknown)}")
         return 1
     return 0
 
