@@ -7,6 +7,7 @@
 //! - [`Tracker`]: the load tracker, a device of its own on a UDP link to the companion: ODOMETRY of
 //!   the load, HEARTBEAT, pushes by MAV_CMD_USER_1, and the [companion gate](Tracker::wait_for_companion).
 //! - [`TruthLog`]: the ground truth to `state.csv`, written off the physics thread.
+//! - [`FirmwareProcess`]: a firmware as a child process, in a temporary folder of its own.
 //!
 //! **Why the gate.** A lockstep firmware runs as fast as its physics, and the physics as fast as the
 //! CPU allows; the companion runs on wall time. On a loaded machine the companion is starved while
