@@ -60,34 +60,13 @@ async fn paper_flight(name: &str) -> Option<(FirmwareDemoSummary, tempfile::Temp
     Some((s, out))
 }
 
-/// The paper's figures on the firmware: tracking within 2x of its bound, compliance and
-/// estimation within 1.5x of theirs.
-fn assert_the_paper_flight(s: &FirmwareDemoSummary) {
-    assert!(
-        s.tracking_rms_m <= 2.0 * 0.10,
-        "tracking RMS {} m",
-        s.tracking_rms_m
-    );
-    assert_eq!(s.holds.len(), 2);
-    for h in &s.holds {
-        assert!(
-            h.compliance_error_ratio <= 1.5 * 0.10,
-            "compliance off by {}",
-            h.compliance_error_ratio
-        );
-        let e = h.estimation_error_n.unwrap();
-        assert!(e <= 1.5 * 0.2, "estimation error {e} N");
-        assert!(h.load_displacement_m > 0.35, "the load yields");
-    }
-}
-
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn the_bridge_flies_the_paper_scenario_on_the_ardupilot_firmware() {
     let _one = FIRMWARE.lock().await;
     let Some((s, out)) = paper_flight("ardupilot paper flight").await else {
         return;
     };
-    assert_the_paper_flight(&s);
+    common::assert_firmware_paper_flight(s.tracking_rms_m, &s.holds);
     // The thrust calibration from the firmware's own hover: the plant's rotors make 60 N in all, and
     // the firmware scales its command by its air-density compensation (a few per cent at 488 m).
     assert!(
@@ -136,7 +115,7 @@ async fn the_ardupilot_paper_flight_holds_on_a_loaded_machine() {
     let Some((s, _out)) = paper_flight("ardupilot paper flight, loaded").await else {
         return;
     };
-    assert_the_paper_flight(&s);
+    common::assert_firmware_paper_flight(s.tracking_rms_m, &s.holds);
     assert_eq!(s.physics.bad_packets, 0);
 }
 

@@ -53,34 +53,13 @@ async fn fly(name: &str, fly_s: f64, ending: Ending) -> Option<Px4DemoSummary> {
     Some(s)
 }
 
-/// The paper's figures on the firmware, with the bounds issue #5 gave the ArduCopter flight:
-/// tracking within 2x the control core's bound, estimation and compliance within 1.5x.
-fn assert_the_paper_flight(s: &Px4DemoSummary) {
-    assert!(
-        s.tracking_rms_m <= 2.0 * 0.10,
-        "tracking RMS {} m",
-        s.tracking_rms_m
-    );
-    assert_eq!(s.holds.len(), 2);
-    for h in &s.holds {
-        assert!(
-            h.compliance_error_ratio <= 1.5 * 0.10,
-            "compliance off by {}",
-            h.compliance_error_ratio
-        );
-        let e = h.estimation_error_n.unwrap();
-        assert!(e <= 1.5 * 0.2, "estimation error {e} N");
-        assert!(h.load_displacement_m > 0.35, "the load yields");
-    }
-}
-
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn the_bridge_flies_the_paper_scenario_on_the_px4_firmware() {
     let _one = FIRMWARE.lock().await;
     let Some(s) = fly("px4 paper flight", 30.0, Ending::HandBack).await else {
         return;
     };
-    assert_the_paper_flight(&s);
+    common::assert_firmware_paper_flight(s.tracking_rms_m, &s.holds);
     // The hover thrust PX4 commands is what the plant needs: 29.42 N of 60 N.
     assert!(
         (s.hover_thrust - 29.41995 / 60.0).abs() < 0.01,
@@ -123,7 +102,7 @@ async fn the_px4_paper_flight_holds_on_a_loaded_machine() {
     let Some(s) = fly("px4 paper flight, loaded", 30.0, Ending::HandBack).await else {
         return;
     };
-    assert_the_paper_flight(&s);
+    common::assert_firmware_paper_flight(s.tracking_rms_m, &s.holds);
     assert_eq!(s.bad_attitude_targets, 0);
 }
 

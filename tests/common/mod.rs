@@ -293,3 +293,27 @@ impl Drop for BusyLoops {
         }
     }
 }
+
+/// The paper's figures on a real firmware, with the bounds issue #5 gave the ArduCopter flight:
+/// tracking within 2x the control core's bound (0.10 m), estimation (0.2 N) and compliance (10 %)
+/// within 1.5x, and the load yielding to each push.
+pub fn assert_firmware_paper_flight(
+    tracking_rms_m: f64,
+    holds: &[slungload::summary::HoldFigures],
+) {
+    assert!(
+        tracking_rms_m <= 2.0 * 0.10,
+        "tracking RMS {tracking_rms_m} m"
+    );
+    assert_eq!(holds.len(), 2);
+    for h in holds {
+        assert!(
+            h.compliance_error_ratio <= 1.5 * 0.10,
+            "compliance off by {}",
+            h.compliance_error_ratio
+        );
+        let e = h.estimation_error_n.unwrap();
+        assert!(e <= 1.5 * 0.2, "estimation error {e} N");
+        assert!(h.load_displacement_m > 0.35, "the load yields");
+    }
+}
