@@ -147,6 +147,8 @@ pub(crate) struct Shared {
     tracker_silent: AtomicBool,
     /// The load tracker's next sample is NaN (a faulty tracker).
     tracker_nan_once: AtomicBool,
+    /// The load tracker reports the load this far from where it is, NED, m (a tracker gone wrong).
+    tracker_offset_ned_m: std::sync::Mutex<Option<Vec3>>,
     /// The firmware is being stopped: an answer it no longer sends is not a missed frame.
     pub(crate) firmware_stopping: AtomicBool,
 }
@@ -222,6 +224,14 @@ impl Physics {
     /// Silences the load tracker (`true`) or lets it send again: a tracker lost and found.
     pub fn silence_load_tracker(&self, silent: bool) {
         self.shared.tracker_silent.store(silent, Ordering::Relaxed);
+    }
+
+    /// Makes the load tracker report the load `offset` (NED, m) from where it is (`None`: right
+    /// again), as a tracker that has lost its marker or its calibration would.
+    pub fn offset_load_tracker(&self, offset_ned_m: Option<Vec3>) {
+        if let Ok(mut o) = self.shared.tracker_offset_ned_m.lock() {
+            *o = offset_ned_m;
+        }
     }
 
     /// Makes the load tracker's next sample NaN, as a faulty tracker would send.
@@ -349,7 +359,10 @@ impl Tracker {
                     .any(|d| now >= d.start_s && now < d.end_s);
             if !dropped {
                 let stamp_s = now + clock_offset_s;
-                let load = vehicle.measured_load();
+                let mut load = vehicle.measured_load();
+                if let Some(offset) = shared.tracker_offset_ned_m.lock().ok().and_then(|o| *o) {
+                    load.position_ned_m += offset;
+                }
                 let mut odometry = load_odometry(stamp_s, &load, &config.noise);
                 if shared.tracker_nan_once.swap(false, Ordering::Relaxed) {
                     (odometry.x, odometry.vx) = (f32::NAN, f32::NAN);

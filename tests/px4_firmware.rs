@@ -9,7 +9,7 @@
 
 mod common;
 
-use slungload::px4_hil::demo::{self, Ending, Px4DemoOptions, Px4DemoSummary};
+use slungload::px4_hil::demo::{self, Ending, LoadFault, Px4DemoOptions, Px4DemoSummary};
 use slungload::px4_hil::firmware;
 use std::time::Instant;
 use tokio::sync::Mutex;
@@ -106,26 +106,27 @@ async fn the_px4_paper_flight_holds_on_a_loaded_machine() {
     assert_eq!(s.bad_attitude_targets, 0);
 }
 
-/// The load tracker is lost in OFFBOARD. The bridge holds (level, hover) for `hold_s`, then stops
-/// streaming; PX4's own failsafe takes over after COM_OF_LOSS_T. When the tracker comes back the
-/// bridge stays silent, so PX4 does not go back to OFFBOARD, until the operator re-arms it; then PX4
-/// does, by itself.
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn when_the_tracker_is_lost_px4s_failsafe_flies_and_the_bridge_waits_for_the_operator() {
+/// The load tracker is lost in OFFBOARD, or reports the load where it is not (0.5 m low: 1.7 m from
+/// the vehicle on a 1.2 m cable). Either way the bridge holds (level, hover) for `hold_s`, then
+/// stops streaming; PX4's own failsafe takes over after COM_OF_LOSS_T. When the state is good again
+/// the bridge stays silent, so PX4 does not go back to OFFBOARD, until the operator re-arms it; then
+/// PX4 does, by itself.
+async fn a_bad_load_state_hands_to_px4s_failsafe(name: &str, fault: LoadFault) {
     let _one = FIRMWARE.lock().await;
-    let Some(s) = fly("px4 tracker lost", 10.0, Ending::TrackerLost).await else {
+    let Some(s) = fly(name, 10.0, Ending::LoadFault(fault)).await else {
         return;
     };
     let lost = s.tracker_lost.clone().unwrap();
-    eprintln!("tracker lost: {lost:#?}");
-    // The hold: level at hover thrust for hold_s (2 s), starting when the load is 0.2 s stale.
+    eprintln!("{name}: {lost:#?}");
+    // The hold: level at hover thrust for hold_s (2 s), from when the state is bad (a stale load
+    // after 0.2 s, a wrong one at once).
     assert!(lost.hold_setpoints > 50, "{lost:?}");
     assert!((lost.hold_s - 2.0).abs() < 0.3, "{lost:?}");
     assert!(
-        lost.stream_stopped_after_s > 2.0 && lost.stream_stopped_after_s < 2.6,
+        lost.stream_stopped_after_s > 1.9 && lost.stream_stopped_after_s < 2.6,
         "{lost:?}"
     );
-    // PX4's failsafe, COM_OF_LOSS_T (1 s) after the last setpoint.
+    // PX4's failsafe, COM_OF_LOSS_T (1 s) after the last setpoint, seen at the GCS link's 1 Hz.
     let left = lost.px4_left_offboard_after_s.unwrap();
     assert!(left > 0.8 && left < 2.5, "{lost:?}");
     assert_eq!(lost.px4_mode_after, "AUTO.RTL", "{lost:?}");
@@ -136,4 +137,16 @@ async fn when_the_tracker_is_lost_px4s_failsafe_flies_and_the_bridge_waits_for_t
     // And what PX4 does then: back to OFFBOARD by itself once the stream runs.
     assert!(lost.offboard_after_rearm_s.is_some(), "{lost:?}");
     assert_eq!(s.bad_attitude_targets, 0);
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn when_the_tracker_is_lost_px4s_failsafe_flies_and_the_bridge_waits_for_the_operator() {
+    a_bad_load_state_hands_to_px4s_failsafe("px4 tracker lost", LoadFault::Lost).await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn when_the_load_is_not_a_cable_length_away_px4s_failsafe_flies() {
+    // Down: a sideways error of 0.5 m leaves the load 1.3 m away, within the 0.3 m tolerance.
+    let fault = LoadFault::Offset([0.0, 0.0, 0.5]);
+    a_bad_load_state_hands_to_px4s_failsafe("px4 load misplaced", fault).await;
 }

@@ -41,11 +41,18 @@ pub enum Decision {
     Silent(HoldReason),
 }
 
+/// A hold ends only once the state has stayed good this long, s. A state that flickers between good
+/// and bad (a tracker losing its marker now and then, a load swinging in and out of a plausible
+/// distance) would otherwise restart the hold at every good step and never let it run out.
+pub const RECOVERY_S: f64 = 0.5;
+
 /// The failsafe state.
 #[derive(Debug, Clone)]
 pub struct Supervisor {
     thresholds: Failsafe,
     hold_since_s: Option<(f64, HoldReason)>,
+    /// Since when the state has been good while a hold was still on.
+    good_since_s: Option<f64>,
     slack_since_s: Option<f64>,
 }
 
@@ -70,6 +77,7 @@ impl Supervisor {
         Self {
             thresholds,
             hold_since_s: None,
+            good_since_s: None,
             slack_since_s: None,
         }
     }
@@ -103,10 +111,15 @@ impl Supervisor {
         };
         match problem {
             None => {
-                self.hold_since_s = None;
+                // The hold is over once the state has stayed good for RECOVERY_S.
+                let good_since = *self.good_since_s.get_or_insert(now_s);
+                if now_s - good_since >= RECOVERY_S {
+                    self.hold_since_s = None;
+                }
                 Decision::Fly
             }
             Some(reason) => {
+                self.good_since_s = None;
                 let (since, _) = *self.hold_since_s.get_or_insert((now_s, reason));
                 if now_s - since < t.hold_s {
                     Decision::Hold(reason)
@@ -196,6 +209,44 @@ mod tests {
                 }
             ),
             Decision::Hold(HoldReason::BadStep)
+        );
+    }
+
+    /// A state bad for 0.3 s, good for 0.1 s, over and over, is a bad state: the hold runs out
+    /// `hold_s` after it began. A state good for longer than RECOVERY_S ends the hold, and the next
+    /// problem starts a hold of its own.
+    #[test]
+    fn a_flickering_state_does_not_restart_the_hold() {
+        let mut s = Supervisor::new(F);
+        let stale = Health {
+            load_age_s: Some(0.25),
+            ..healthy()
+        };
+        let mut silent_at = None;
+        for k in 0..40 {
+            let t = f64::from(k) * 0.1;
+            let health = if k % 4 == 3 { healthy() } else { stale };
+            if matches!(s.decide(t, &health), Decision::Silent(_)) {
+                silent_at.get_or_insert(t);
+            }
+        }
+        let silent_at = silent_at.expect("a flickering state must run the hold out");
+        assert!((silent_at - 2.0).abs() < 0.15, "silent at {silent_at} s");
+
+        let mut s = Supervisor::new(F);
+        assert_eq!(s.decide(0.0, &stale), Decision::Hold(HoldReason::StaleLoad));
+        for k in 1..=10 {
+            assert_eq!(
+                s.decide(1.0 + f64::from(k) * 0.1, &healthy()),
+                Decision::Fly
+            );
+        }
+        // Good for 1 s: the next problem holds afresh, 2 s from now.
+        assert_eq!(s.decide(2.5, &stale), Decision::Hold(HoldReason::StaleLoad));
+        assert_eq!(s.decide(4.4, &stale), Decision::Hold(HoldReason::StaleLoad));
+        assert_eq!(
+            s.decide(4.5, &stale),
+            Decision::Silent(HoldReason::StaleLoad)
         );
     }
 }

@@ -83,20 +83,30 @@ pub struct Px4DemoOptions {
 }
 
 /// How the bridge's flight ends.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, PartialEq)]
 pub enum Ending {
     /// The pilot hands back (AUTO.LOITER: the bridge goes passive at once) and lands.
     HandBack,
-    /// The load tracker is lost in OFFBOARD: the bridge holds, then stops streaming, and PX4's own
-    /// failsafe takes over. The tracker comes back; the bridge must not fly again until the operator
+    /// The load's state goes bad in OFFBOARD: the bridge holds, then stops streaming, and PX4's own
+    /// failsafe takes over. The state comes back; the bridge must not fly again until the operator
     /// re-arms it (MAV_CMD_USER_2). Then the pilot lands.
-    TrackerLost,
+    LoadFault(LoadFault),
 }
 
-/// What PX4 and the bridge did when the load tracker was lost in OFFBOARD.
+/// How the load's state goes bad.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum LoadFault {
+    /// The load tracker falls silent: the load's state goes stale.
+    Lost,
+    /// The load tracker reports the load this far (NED, m) from where it is: no longer a cable
+    /// length from the vehicle.
+    Offset([f64; 3]),
+}
+
+/// What PX4 and the bridge did when the load's state went bad in OFFBOARD.
 #[derive(Debug, Clone, Serialize)]
 pub struct TrackerLost {
-    /// When the tracker went silent, PX4's clock, s.
+    /// When the state went bad, PX4's clock, s.
     pub lost_at_s: f64,
     /// Setpoints the bridge sent as a hold after the last good one, and for how long, s.
     pub hold_setpoints: usize,
@@ -155,7 +165,7 @@ pub struct Px4DemoSummary {
     pub bridge: BridgeReport,
     /// The physics' report (steps, real-time factor, companion waits).
     pub physics: PhysicsReport,
-    /// With [`Ending::TrackerLost`]: what happened.
+    /// With [`Ending::LoadFault`]: what happened.
     pub tracker_lost: Option<TrackerLost>,
 }
 
@@ -315,9 +325,10 @@ pub async fn run(options: Px4DemoOptions) -> Result<Px4DemoSummary, DemoError> {
                 .await?;
             let lost = match options.ending {
                 Ending::HandBack => None,
-                Ending::TrackerLost => {
-                    Some(lose_the_tracker(&mut pilot, &physics, bridge_component, wall).await?)
-                }
+                Ending::LoadFault(fault) => Some(
+                    spoil_the_load_state(&mut pilot, &physics, fault, bridge_component, wall)
+                        .await?,
+                ),
             };
             if pilot.custom_mode == modes::OFFBOARD {
                 tracing::info!("pilot: hand back (AUTO.LOITER: the bridge goes passive)");
@@ -441,19 +452,26 @@ struct LossEvents {
     offboard_after_rearm_at_s: Option<f64>,
 }
 
-/// Loses the load tracker in OFFBOARD for 4.5 s (the bridge's hold and PX4's failsafe both come
-/// within it), brings it back, waits 2 s, then re-arms the bridge as an operator would
+/// Spoils the load's state in OFFBOARD with `fault` for 4.5 s (the bridge's hold and PX4's failsafe
+/// both come within it), brings it back, waits 2 s, then re-arms the bridge as an operator would
 /// (MAV_CMD_USER_2 to it, through PX4's forwarding) and watches for 2 s. Short, so that PX4's
 /// failsafe (RTL, which lands when it is this near home) has not landed the vehicle by then.
-async fn lose_the_tracker(
+async fn spoil_the_load_state(
     pilot: &mut Pilot,
     physics: &crate::lockstep::Physics,
+    fault: LoadFault,
     bridge_component: u8,
     wall: impl Fn(f64) -> Duration,
 ) -> Result<LossEvents, DemoError> {
     let t = |p: &Pilot| f64::from(p.time_ms) * 1e-3;
-    tracing::info!("the load tracker is lost");
-    physics.silence_load_tracker(true);
+    let set = |on: bool| match fault {
+        LoadFault::Lost => physics.silence_load_tracker(on),
+        LoadFault::Offset(d) => {
+            physics.offset_load_tracker(on.then(|| slungload_sitl::Vec3::new(d[0], d[1], d[2])))
+        }
+    };
+    tracing::info!(?fault, "the load's state goes bad");
+    set(true);
     let lost_at_s = t(pilot);
     let texts_before = pilot.statustexts.len();
     let mut left_offboard_at_s = None;
@@ -464,8 +482,11 @@ async fn lose_the_tracker(
         }
     }
     let mode_after = pilot.custom_mode;
-    tracing::info!(mode = modes::name(mode_after), "the load tracker is back");
-    physics.silence_load_tracker(false);
+    tracing::info!(
+        mode = modes::name(mode_after),
+        "the load's state is good again"
+    );
+    set(false);
     let back_at_s = t(pilot);
     let mut offboard_before_rearm = false;
     while t(pilot) < back_at_s + 2.0 {
