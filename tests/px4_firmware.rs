@@ -78,6 +78,10 @@ async fn the_bridge_flies_the_paper_scenario_on_the_px4_firmware() {
     );
     // A parameter set on PX4's GCS link reached the bridge through PX4, and its answer came back.
     assert_eq!(s.tuned_over_px4, Some(4.0));
+    // A position target sent through PX4's forwarding reached the bridge, which refused it: this
+    // flight's reference is the scenario.
+    assert_eq!(s.bridge.targets_refused, 1);
+    assert_eq!(s.bridge.targets_taken, 0);
     // The NaN load sample was dropped, and no bad setpoint reached PX4.
     assert!(s.bridge.rejected_states >= 1);
     assert!(s.attitude_targets > 100);

@@ -317,6 +317,22 @@ pub async fn run(options: Px4DemoOptions) -> Result<Px4DemoSummary, DemoError> {
                 })
                 .await;
             let tuned = pilot.params.get("SL_ADM_K").copied();
+            // A position target for the load through PX4's forwarding: this flight's reference is
+            // the scenario, so the bridge must refuse it (and count it), and fly on.
+            pilot
+                .send(&MavMessage::SET_POSITION_TARGET_LOCAL_NED(
+                    SET_POSITION_TARGET_LOCAL_NED_DATA {
+                        target_system: system,
+                        target_component: bridge_component,
+                        coordinate_frame: MavFrame::MAV_FRAME_LOCAL_OFFSET_NED,
+                        x: 0.5,
+                        type_mask: PositionTargetTypemask::POSITION_TARGET_TYPEMASK_VX_IGNORE
+                            | PositionTargetTypemask::POSITION_TARGET_TYPEMASK_VY_IGNORE
+                            | PositionTargetTypemask::POSITION_TARGET_TYPEMASK_VZ_IGNORE,
+                        ..Default::default()
+                    },
+                ))
+                .await?;
             // A faulty tracker's NaN sample: the bridge must drop it; PX4 must never see it.
             pilot.wait_sim(8.0, wall(8.0)).await?;
             physics.send_nan_load_sample();
