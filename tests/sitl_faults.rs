@@ -6,7 +6,7 @@ use common::{Client, Sitl};
 use slungload::faults::LinkFaults;
 use slungload::sitl_server::config::Dropout;
 use slungload::wire::dialect::*;
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 const WAIT: Duration = Duration::from_secs(30);
 
@@ -91,21 +91,26 @@ async fn inbound_latency_delays_what_the_sitl_hears() {
     sitl.stop().await;
 }
 
-/// At --speedup 1 the sim clock follows the wall clock: no drift beyond a few ms over 3 s.
+/// At --speedup 1 the sim clock follows the wall clock, and what a loaded machine could not keep up
+/// with is counted as slipped, not burst: sim time = wall time - slipped, to within the lag the
+/// pacer still catches up. Two busy loops beside it make the machine slip; the account holds.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn speedup_one_keeps_real_time() {
+async fn speedup_one_follows_the_wall_clock_and_counts_what_slips() {
+    let busy = common::BusyLoops::start(2);
     let sitl = Sitl::start(|c| c.speedup = 1.0).await;
     let mut c = Client::connect(sitl.offboard).await;
-    c.until("first attitude", WAIT, |h| h.time_boot_ms > 0)
+    c.until("1 s of sim time", WAIT, |h| h.time_boot_ms >= 1000)
         .await;
-    let (wall0, sim0) = (Instant::now(), c.heard.time_boot_ms);
-    c.until("3 s of sim time", WAIT, |h| h.time_boot_ms >= sim0 + 3000)
-        .await;
-    let wall = wall0.elapsed().as_secs_f64();
-    let sim = f64::from(c.heard.time_boot_ms - sim0) / 1e3;
+    let report = sitl.stop().await;
+    drop(busy);
+    let accounted = report.wall_time_s - report.slipped_wall_s;
+    // The pacer's lag bound at speedup 1 (10 ms), and one physics step.
+    let tolerance = 0.01 + 0.002;
     assert!(
-        (wall - sim).abs() < 0.05,
-        "sim {sim:.3} s in {wall:.3} s of wall time"
+        report.sim_time_s >= 1.0 && (accounted - report.sim_time_s).abs() <= tolerance,
+        "sim {:.4} s, wall {:.4} s, slipped {:.4} s",
+        report.sim_time_s,
+        report.wall_time_s,
+        report.slipped_wall_s
     );
-    sitl.stop().await;
 }

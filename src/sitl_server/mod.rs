@@ -7,6 +7,7 @@
 
 pub mod config;
 pub mod modes;
+pub mod pacer;
 pub mod server;
 pub mod vehicle;
 

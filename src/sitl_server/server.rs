@@ -4,6 +4,7 @@
 
 use super::config::{SensorNoise, SitlConfig};
 use super::modes;
+use super::pacer::Pacer;
 use super::vehicle::{BodyEstimate, SimVehicle};
 use crate::faults::{DelayLine, FaultCounts};
 use crate::record::Row;
@@ -90,8 +91,11 @@ pub struct Counters {
 pub struct SitlReport {
     /// Sim time reached, s.
     pub sim_time_s: f64,
-    /// Wall time, s.
+    /// Wall time at the sim clock's last look at it, s.
     pub wall_time_s: f64,
+    /// Wall time that the sim clock let slip because the machine could not keep up, s: sim time
+    /// is `(wall_time_s - slipped_wall_s) × speedup`, less the lag still to catch up.
+    pub slipped_wall_s: f64,
     /// Datagrams received.
     pub datagrams: u64,
     /// Frames parsed.
@@ -296,9 +300,11 @@ pub async fn run(
     let sockets = [links.gcs, links.offboard];
     let mut buffers = [vec![0u8; 65_536], vec![0u8; 65_536]];
     let started = Instant::now();
-    let mut clock_origin = started;
     // A tick's worth of sim time, with margin, may be caught up; more is let slip.
-    let max_lag_s = MIN_LAG_S.max(3.0 * TICK_S * sitl.config.speedup);
+    let mut pacer = Pacer::new(
+        sitl.config.speedup,
+        MIN_LAG_S.max(3.0 * TICK_S * sitl.config.speedup),
+    );
     let mut tick = tokio::time::interval(Duration::from_secs_f64(TICK_S));
     tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
     let mut next_report_s = 10.0;
@@ -307,14 +313,7 @@ pub async fn run(
         let [b0, b1] = &mut buffers;
         // Where the wall clock says the sim should be; behind it, the sim runs a chunk at a time, as
         // fast as it can, and the sockets are read between chunks.
-        let mut target = clock_origin.elapsed().as_secs_f64() * sitl.config.speedup;
-        let lag = target - sitl.vehicle.time_s();
-        if lag > max_lag_s {
-            // The machine could not keep up. Rather than race to catch up (a burst of sim time in
-            // which no companion could answer), let the sim clock slip by the excess.
-            clock_origin += Duration::from_secs_f64((lag - max_lag_s) / sitl.config.speedup);
-            target = sitl.vehicle.time_s() + max_lag_s;
-        }
+        let target = pacer.target_s(started.elapsed().as_secs_f64(), sitl.vehicle.time_s());
         let behind = target > sitl.vehicle.time_s() + 0.5 * sitl.vehicle.dt_s();
         tokio::select! {
             biased;
@@ -345,7 +344,8 @@ pub async fn run(
     }
     let mut report = counters.report();
     report.sim_time_s = sitl.vehicle.time_s();
-    report.wall_time_s = started.elapsed().as_secs_f64();
+    report.wall_time_s = pacer.last_wall_s();
+    report.slipped_wall_s = pacer.slipped_wall_s();
     for l in &sitl.links {
         report
             .faults
