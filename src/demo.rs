@@ -3,7 +3,7 @@
 //! OFFBOARD, lets the bridge fly the paper scenario (the SITL applies its pushes), hands back and
 //! lands. The figures are measured on the SITL's ground truth.
 
-use crate::bridge::config::ReferenceKind;
+use crate::bridge::config::{AutopilotClock, ReferenceKind};
 use crate::bridge::{self, BridgeConfig, BridgeReport};
 use crate::output;
 use crate::record::Row;
@@ -471,6 +471,8 @@ pub(crate) fn firmware_bridge(
     config.load_link = Some(format!("udpin:127.0.0.1:{tracker_port}"));
     config.log_dir = Some(out.join("bridge"));
     config.tuning_file = None;
+    // The firmware steps only when our lockstep physics does, and that waits for the bridge.
+    config.autopilot_clock = AutopilotClock::Lockstep;
     config.thrust_curve = slungload_core::thrust::ThrustCurve {
         max_thrust_n,
         model_factor: 0.0,
@@ -747,12 +749,10 @@ pub(crate) fn measure_flight(
         .iter()
         .filter(|p| p.release_s < fly_s)
         .filter_map(|push| {
-            let t = origin + push.release_s;
-            let row = rows
-                .iter()
-                .rev()
-                .find(|r| r.t <= t && r.mode == "engaged")?;
-            HoldFigures::at(row, &truth_at(&truth, row.t)?.load_position(), &stiffness)
+            let engaged = rows.iter().filter(|r| r.mode == "engaged");
+            let with_truth =
+                engaged.filter_map(|r| Some((r, truth_at(&truth, r.t)?.load_position())));
+            HoldFigures::over(with_truth, origin + push.release_s, &stiffness)
         })
         .collect();
     let engaged: Vec<Row> = rows

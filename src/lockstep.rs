@@ -149,14 +149,24 @@ pub(crate) struct Shared {
     tracker_nan_once: AtomicBool,
     /// The load tracker reports the load this far from where it is, NED, m (a tracker gone wrong).
     tracker_offset_ned_m: std::sync::Mutex<Option<Vec3>>,
+    /// A push on the load to apply at the next step: force NED, N, and for how long, s.
+    push: std::sync::Mutex<Option<(Vec3, f64)>>,
     /// The firmware is being stopped: an answer it no longer sends is not a missed frame.
     pub(crate) firmware_stopping: AtomicBool,
 }
 
 impl Shared {
-    /// Whether the owner asked for the pushes to start (once).
-    pub(crate) fn take_start_forces(&self) -> bool {
-        self.start_forces.swap(false, Ordering::Relaxed)
+    /// Does to `vehicle` what the owner asked for since the last step: start the scenario's pushes,
+    /// push the load.
+    pub(crate) fn apply_requests(&self, vehicle: &mut SimVehicle) {
+        if self.start_forces.swap(false, Ordering::Relaxed) {
+            vehicle.start_force_profile();
+            tracing::info!(t = vehicle.time_s(), "the scenario's pushes start");
+        }
+        if let Some((force, duration)) = self.push.lock().ok().and_then(|mut p| p.take()) {
+            vehicle.push_load(force, duration);
+            tracing::info!(t = vehicle.time_s(), ?force, duration, "a push on the load");
+        }
     }
 
     /// Publishes the sim time.
@@ -219,6 +229,14 @@ impl Physics {
         self.shared
             .clock_offset_us
             .store((offset_s * 1e6).round() as i64, Ordering::Relaxed);
+    }
+
+    /// Pushes the load with `force_ned_n` (N) for `duration_s` (s of sim time), from the next step,
+    /// as a hand or an obstacle would.
+    pub fn push_load(&self, force_ned_n: Vec3, duration_s: f64) {
+        if let Ok(mut p) = self.shared.push.lock() {
+            *p = Some((force_ned_n, duration_s));
+        }
     }
 
     /// Silences the load tracker (`true`) or lets it send again: a tracker lost and found.

@@ -5,7 +5,12 @@ use crate::scenario::Scenario;
 use serde::{Deserialize, Serialize};
 use slungload_core::Vec3;
 
-/// Figures at the end of one constant-force hold.
+/// How much of the end of a hold its figures average over, s: the estimate and the desired position
+/// are noisy sample to sample (the estimator sees every disturbance draw), and a figure read off a
+/// single sample would measure that noise, not how well the hold converged.
+pub const HOLD_AVERAGE_S: f64 = 0.5;
+
+/// Figures at the end of one constant-force hold, averaged over its last [`HOLD_AVERAGE_S`].
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct HoldFigures {
     /// Time of the end of the hold, s.
@@ -27,23 +32,42 @@ pub struct HoldFigures {
 }
 
 impl HoldFigures {
-    /// The figures of `row` (which must hold the true force, the reference and the desired position),
-    /// with the load's true position `load_position` and the admittance stiffness `K` per axis.
-    pub fn at(row: &Row, load_position: &Vec3, stiffness: &Vec3) -> Option<Self> {
-        let f = row.force_true()?;
-        let f_hat = row.force_estimate();
-        let reference = row.reference()?;
-        let offset = row.desired()? - reference;
+    /// The figures of the hold that ends at `release_s`, from `rows` (time-ordered, holding the
+    /// true force, the reference and the desired position), each with the load's true position,
+    /// and the admittance stiffness `K` per axis. `None` when no row falls in the window or a row
+    /// lacks a field.
+    pub fn over<'a>(
+        rows: impl IntoIterator<Item = (&'a Row, Vec3)>,
+        release_s: f64,
+        stiffness: &Vec3,
+    ) -> Option<Self> {
+        let window = (release_s - HOLD_AVERAGE_S - 1e-9)..=(release_s + 1e-9);
+        let mut n = 0.0;
+        let (mut f, mut offset, mut displacement) = (Vec3::zeros(), Vec3::zeros(), Vec3::zeros());
+        let mut f_hat = Some(Vec3::zeros());
+        let mut t_s = None;
+        for (row, load_position) in rows.into_iter().filter(|(r, _)| window.contains(&r.t)) {
+            let reference = row.reference()?;
+            f += row.force_true()?;
+            offset += row.desired()? - reference;
+            displacement += load_position - reference;
+            f_hat = f_hat.zip(row.force_estimate()).map(|(sum, e)| sum + e);
+            n += 1.0;
+            t_s = Some(row.t);
+        }
+        let t_s = t_s?;
+        let (f, offset, displacement) = (f / n, offset / n, displacement / n);
+        let f_hat = f_hat.map(|sum| sum / n);
         let expected = f.component_div(stiffness);
         Some(HoldFigures {
-            t_s: row.t,
+            t_s,
             f_ext_n: arr(&f),
             f_hat_n: f_hat.as_ref().map(arr),
             estimation_error_n: f_hat.map(|e| (e - f).norm()),
             compliant_offset_m: arr(&offset),
             expected_offset_m: arr(&expected),
             compliance_error_ratio: (offset - expected).norm() / expected.norm().max(1e-12),
-            load_displacement_m: (load_position - reference).norm(),
+            load_displacement_m: displacement.norm(),
         })
     }
 }
@@ -122,8 +146,8 @@ impl Summary {
             .pushes
             .iter()
             .filter_map(|push| {
-                let row = rows.iter().rev().find(|r| r.t <= push.release_s + 1e-9)?;
-                HoldFigures::at(row, &row.load_position(), &stiffness)
+                let rows = rows.iter().map(|r| (r, r.load_position()));
+                HoldFigures::over(rows, push.release_s, &stiffness)
             })
             .collect();
         let max_tilt_deg = rows

@@ -101,14 +101,9 @@ async fn the_bridge_flies_the_paper_scenario_on_the_ardupilot_firmware() {
 }
 
 /// The same flight with two busy loops on this 2-core machine: the lockstep waits for the bridge
-/// (the companion gate), so the verdict should be the idle machine's. It is not yet, so it is not
-/// run by default (`cargo test --release --test ardupilot_firmware -- --ignored`): in three flights
-/// the force estimate at the end of push 2 was 0.37, 0.11 and 0.23 N off (bound 0.3), where the
-/// PX4 flight passes loaded. The bridge stamps its commands on the autopilot's clock extrapolated by
-/// the wall clock, and a bridge preempted between taking the vehicle's state and the load's counts
-/// the preemption as autopilot time that the gated lockstep never ran.
+/// (the companion gate), and the bridge takes the firmware's time from its stamps, not from its
+/// wall clock (`autopilot_clock = "lockstep"`), so the verdict is the idle machine's.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-#[ignore = "the loaded ArduCopter flight's force estimate still depends on the load (see the doc comment)"]
 async fn the_ardupilot_paper_flight_holds_on_a_loaded_machine() {
     let _one = FIRMWARE.lock().await;
     let _load = common::BusyLoops::start(2);

@@ -177,10 +177,7 @@ fn lockstep(
         }
         last_count = Some(packet.frame_count);
         started.get_or_insert_with(Instant::now);
-        if shared.take_start_forces() {
-            vehicle.start_force_profile();
-            tracing::info!(t = vehicle.time_s(), "the scenario's pushes start");
-        }
+        shared.apply_requests(&mut vehicle);
         tracker.wait_for_companion(&mut vehicle, &shared.stop);
         let dt = (1.0 / f64::from(packet.frame_rate_hz)).clamp(1e-4, 0.01);
         let pwm = [

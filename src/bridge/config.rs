@@ -115,6 +115,20 @@ pub enum LoadClock {
     Own,
 }
 
+/// How the autopilot's clock moves against the bridge's wall clock.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum AutopilotClock {
+    /// With the wall clock, at the rate its stamps show (1 on a vehicle, the speedup of a paced
+    /// SITL): between samples, autopilot time is extrapolated by the wall clock (default).
+    #[default]
+    Wall,
+    /// Only when a lockstep simulation steps it, and the simulation waits for the bridge's answers
+    /// (PX4 HIL or ArduPilot JSON on our plant): autopilot time is the newest stamp heard. Wall time
+    /// the bridge spends preempted is no autopilot time, as ROS's `use_sim_time` has it.
+    Lockstep,
+}
+
 /// The failsafe thresholds.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -205,6 +219,9 @@ pub struct BridgeConfig {
     /// Whose clock stamps the load tracker's samples.
     #[serde(default)]
     pub load_clock: LoadClock,
+    /// How the autopilot's clock moves against the wall clock.
+    #[serde(default)]
+    pub autopilot_clock: AutopilotClock,
     /// This bridge's component id (MAV_COMP_ID_ONBOARD_COMPUTER).
     pub component_id: u8,
     /// Scenario with the control core's config and the reference.

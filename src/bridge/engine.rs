@@ -61,6 +61,8 @@ pub struct BridgeReport {
     pub targets_taken: u64,
     /// Position targets refused (frame, mask, distance, not engaged, NaN).
     pub targets_refused: u64,
+    /// Times the force estimate passed its bound and froze the admittance filter.
+    pub admittance_freezes: u64,
 }
 
 /// One row of `setpoints.csv`.
@@ -188,7 +190,7 @@ impl Engine {
             supervisor: Supervisor::new(config.failsafe),
             scenario,
             controller,
-            tracker: StateTracker::new(config.load_clock),
+            tracker: StateTracker::new(config.load_clock, config.autopilot_clock),
             autopilot: Autopilot::default(),
             wall_s: 0.0,
             sequence: 0,
@@ -942,6 +944,7 @@ impl Engine {
                         force.is_some_and(|f| f.norm() > self.config.failsafe.max_force_estimate_n);
                     if too_big != self.frozen {
                         self.frozen = too_big;
+                        self.report.admittance_freezes += u64::from(too_big);
                         self.controller.set_admittance_frozen(too_big);
                         tracing::warn!(
                             frozen = too_big,

@@ -2,7 +2,7 @@
 //! on the autopilot's clock. Pure: wall time comes in as an argument.
 
 use super::clock::ClockSync;
-use super::config::LoadClock;
+use super::config::{AutopilotClock, LoadClock};
 use slungload_core::{Measurement, Quat, Vec3};
 
 /// A sample this much older than the last one (s) means the sender's clock was reset (a reboot):
@@ -67,6 +67,8 @@ pub struct StateTracker {
     load_clock_offset_s: Option<f64>,
     /// How old the last vehicle sample was when it arrived, by TIMESYNC, s (the downlink's latency).
     vehicle_latency_s: Option<f64>,
+    /// Whether the autopilot's clock is a lockstep simulation's, which does not move by itself.
+    lockstep: bool,
 }
 
 /// Which peer a TIMESYNC reply came from.
@@ -86,10 +88,12 @@ fn finite(v: &Vec3) -> bool {
 }
 
 impl StateTracker {
-    /// A tracker whose load samples are stamped on `load_clock`.
-    pub fn new(load_clock: LoadClock) -> Self {
+    /// A tracker whose load samples are stamped on `load_clock`, of an autopilot whose clock moves
+    /// as `autopilot_clock` says.
+    pub fn new(load_clock: LoadClock, autopilot_clock: AutopilotClock) -> Self {
         Self {
             load_tracker_clock: (load_clock == LoadClock::Own).then(ClockSync::default),
+            lockstep: autopilot_clock == AutopilotClock::Lockstep,
             ..Self::default()
         }
     }
@@ -120,6 +124,7 @@ impl StateTracker {
             // The autopilot rebooted: everything known on its old clock is void.
             *self = StateTracker {
                 load_tracker_clock: self.load_tracker_clock.take().map(|_| ClockSync::default()),
+                lockstep: self.lockstep,
                 ..StateTracker::default()
             };
         }
@@ -237,8 +242,14 @@ impl StateTracker {
     /// Not by TIMESYNC: a SITL that stalls stops its clock, which no wall-clock model foresees, and
     /// the staleness failsafes must not fire on the model's error. The latency this leaves out is
     /// measured by TIMESYNC and reported apart ([`Self::vehicle_latency_s`]).
+    ///
+    /// Under [`AutopilotClock::Lockstep`], the newest stamp heard: the simulation waits for the
+    /// bridge, so its clock is where its last sample left it, however long the bridge took.
     pub fn now_s(&self, wall_s: f64) -> Option<f64> {
         let v = self.vehicle?;
+        if self.lockstep {
+            return Some(self.load.map_or(v.t_s, |l| l.t_s.max(v.t_s)));
+        }
         Some(v.t_s + (wall_s - self.wall_at_vehicle_s).max(0.0) * self.clock_rate.unwrap_or(1.0))
     }
 
@@ -356,8 +367,30 @@ mod tests {
     }
 
     #[test]
+    fn a_lockstep_clock_stands_while_the_bridge_is_preempted() {
+        let mut s = StateTracker::new(LoadClock::Autopilot, AutopilotClock::Lockstep);
+        for k in 0..20 {
+            s.vehicle(
+                k as f64 * 0.1,
+                Vec3::zeros(),
+                Vec3::zeros(),
+                Quat::identity(),
+                k as f64 * 0.01,
+            )
+            .unwrap();
+        }
+        s.load(1.92, Vec3::new(0.0, 0.0, 1.0), Vec3::zeros())
+            .unwrap();
+        // The bridge then sleeps 50 ms of wall time (5 s at the stamps' rate): the simulation
+        // waited for it, so its clock is the newest stamp still.
+        let now = s.now_s(0.19 + 0.05).unwrap();
+        assert_eq!(now, 1.92);
+        assert_eq!(s.ages(now).load_s, Some(0.0));
+    }
+
+    #[test]
     fn an_own_clock_tracker_is_mapped_through_both_timesyncs() {
-        let mut s = StateTracker::new(LoadClock::Own);
+        let mut s = StateTracker::new(LoadClock::Own, AutopilotClock::Wall);
         assert!(s.timesync_request(Peer::LoadTracker, 0.0).is_some());
         assert_eq!(
             s.load(5.0, Vec3::zeros(), Vec3::zeros()),

@@ -11,6 +11,7 @@
 //! (ATTITUDE_TARGET thrust), start the bridge with its thrust curve calibrated from that, let it
 //! stream, switch to OFFBOARD, start the pushes, fly the paper scenario; then the [`Ending`].
 
+use super::shoves::{shove_the_load, ShoveEvents, Shoved};
 use super::{firmware, Px4Error, GCS_PORT, ONBOARD_PORT, ONBOARD_REMOTE_PORT, SIMULATOR_PORT};
 use crate::bridge::{self, BridgeReport};
 use crate::demo::{
@@ -91,6 +92,9 @@ pub enum Ending {
     /// failsafe takes over. The state comes back; the bridge must not fly again until the operator
     /// re-arms it (MAV_CMD_USER_2). Then the pilot lands.
     LoadFault(LoadFault),
+    /// The load is lifted until its cable goes slack, then shoved beyond the force estimate's
+    /// bound, in OFFBOARD ([`super::shoves`]); then the pilot hands back and lands.
+    Shoved,
 }
 
 /// How the load's state goes bad.
@@ -167,6 +171,8 @@ pub struct Px4DemoSummary {
     pub physics: PhysicsReport,
     /// With [`Ending::LoadFault`]: what happened.
     pub tracker_lost: Option<TrackerLost>,
+    /// With [`Ending::Shoved`]: what happened.
+    pub shoved: Option<Shoved>,
 }
 
 /// The first instance whose PX4 ports (TCP 4560, UDP 18570, 14580 and 14540, + i) are free.
@@ -186,6 +192,7 @@ fn free_instance() -> Result<u16, DemoError> {
 pub async fn run(options: Px4DemoOptions) -> Result<Px4DemoSummary, DemoError> {
     let started = Instant::now();
     let (mut sitl, bridge_config) = default_configs(Flavor::Px4)?;
+    let max_force_estimate_n = bridge_config.failsafe.max_force_estimate_n;
     sitl.instance = free_instance()?;
     sitl.external_force_start = ForceStart::External;
     sitl.log_dir = Some(options.out.join("sitl"));
@@ -339,13 +346,17 @@ pub async fn run(options: Px4DemoOptions) -> Result<Px4DemoSummary, DemoError> {
             pilot
                 .wait_sim(options.fly_s - 8.0, wall(options.fly_s))
                 .await?;
-            let lost = match options.ending {
-                Ending::HandBack => None,
-                Ending::LoadFault(fault) => Some(
-                    spoil_the_load_state(&mut pilot, &physics, fault, bridge_component, wall)
-                        .await?,
-                ),
-            };
+            let (mut lost, mut shoves) = (None, None);
+            match options.ending {
+                Ending::HandBack => {}
+                Ending::LoadFault(fault) => {
+                    lost = Some(
+                        spoil_the_load_state(&mut pilot, &physics, fault, bridge_component, wall)
+                            .await?,
+                    )
+                }
+                Ending::Shoved => shoves = Some(shove_the_load(&mut pilot, &physics, wall).await?),
+            }
             if pilot.custom_mode == modes::OFFBOARD {
                 tracing::info!("pilot: hand back (AUTO.LOITER: the bridge goes passive)");
                 pilot
@@ -368,14 +379,14 @@ pub async fn run(options: Px4DemoOptions) -> Result<Px4DemoSummary, DemoError> {
             pilot
                 .until("landed and disarmed", wall(60.0), |p| p.landed && !p.armed)
                 .await?;
-            Ok::<_, DemoError>((tuned, lost))
+            Ok::<_, DemoError>((tuned, lost, shoves))
         }
         .await;
         let _ = stop_bridge.send(());
         let bridge_report = bridge_task
             .await
             .map_err(|e| DemoError::Flight(e.to_string()))??;
-        let (tuned, lost) = flown?;
+        let (tuned, lost, shoves) = flown?;
         let px4_modes = pilot
             .mode_changes
             .iter()
@@ -389,6 +400,7 @@ pub async fn run(options: Px4DemoOptions) -> Result<Px4DemoSummary, DemoError> {
             bridge: bridge_report,
             tuned,
             lost,
+            shoves,
             px4_modes,
             attitude_targets: pilot.attitude_targets,
             bad_attitude_targets: pilot.bad_attitude_targets,
@@ -416,6 +428,10 @@ pub async fn run(options: Px4DemoOptions) -> Result<Px4DemoSummary, DemoError> {
         Some(events) => Some(events.measure(&options.out)?),
         None => None,
     };
+    let shoved = match flight.shoves {
+        Some(events) => Some(events.measure(&options.out, max_force_estimate_n)?),
+        None => None,
+    };
     let summary = Px4DemoSummary {
         engaged_at_s: figures.engaged_at_s,
         force_origin_s,
@@ -434,6 +450,7 @@ pub async fn run(options: Px4DemoOptions) -> Result<Px4DemoSummary, DemoError> {
         bridge: flight.bridge,
         physics: physics_report,
         tracker_lost,
+        shoved,
     };
     std::fs::write(
         options.out.join("summary.json"),
@@ -451,6 +468,7 @@ struct FlightOutcome {
     bridge: BridgeReport,
     tuned: Option<f32>,
     lost: Option<LossEvents>,
+    shoves: Option<ShoveEvents>,
     px4_modes: Vec<(f64, String)>,
     attitude_targets: u64,
     bad_attitude_targets: u64,
@@ -543,10 +561,11 @@ async fn spoil_the_load_state(
     })
 }
 
+/// A row of the bridge's setpoints.csv, as the flights' measurements read it.
 #[derive(serde::Deserialize)]
-struct SetpointRow {
-    autopilot_time_s: f64,
-    mode: String,
+pub(super) struct SetpointRow {
+    pub(super) autopilot_time_s: f64,
+    pub(super) mode: String,
 }
 
 impl LossEvents {

@@ -15,6 +15,7 @@
 pub mod demo;
 pub mod firmware;
 pub mod sensors;
+pub mod shoves;
 
 use crate::lockstep::{
     finish_report, specific_force_frd, Physics, PhysicsError, PhysicsOptions, PhysicsReport,
@@ -308,10 +309,7 @@ fn lockstep(
     let started = Instant::now();
     let mut frame = 0u64;
     while !shared.stop.load(Ordering::Relaxed) && !px4.closed {
-        if shared.take_start_forces() {
-            vehicle.start_force_profile();
-            tracing::info!(t = vehicle.time_s(), "the scenario's pushes start");
-        }
+        shared.apply_requests(&mut vehicle);
         tracker.wait_for_companion(&mut vehicle, &shared.stop);
         let before = vehicle.plant.state().vehicle_velocity_ned_mps;
         for _ in 0..substeps {

@@ -1,0 +1,214 @@
+//! Two shoves on the load in OFFBOARD, harder than the pushes the bridge complies with, for the rows
+//! of the safety table that the load's own physics trips: the load lifted until its cable goes
+//! slack (the bridge holds the vehicle, then flies again), and a shove beyond the force estimate's
+//! bound (the admittance filter freezes, so the compliant target cannot run away). PX4 must stay in
+//! OFFBOARD through both: neither is a lost stream.
+
+use super::demo::{modes, SetpointRow};
+use crate::demo::{DemoError, Pilot};
+use crate::lockstep::Physics;
+use crate::output;
+use serde::Serialize;
+use slungload_sitl::Vec3;
+use std::path::Path;
+use std::time::Duration;
+
+/// The lift: up, NED, N. More than the 1 kg load's weight less the 2 N slack threshold.
+const LIFT_NED_N: [f64; 3] = [0.0, 0.0, -9.0];
+/// How long the lift lasts, s: short of the 2 s a hold may run before the stream stops.
+const LIFT_S: f64 = 1.0;
+/// The shove: north, N, beyond the 10 N bound on the force estimate.
+const SHOVE_NED_N: [f64; 3] = [12.0, 0.0, 0.0];
+/// How long the shove lasts, s.
+const SHOVE_S: f64 = 2.0;
+/// How long each is watched from its start, s.
+const WATCH_S: f64 = 4.0;
+
+/// When the shoves came, on PX4's clock, s, and whether PX4 stayed in OFFBOARD through them.
+pub(super) struct ShoveEvents {
+    lift_at_s: f64,
+    shove_at_s: f64,
+    end_s: f64,
+    px4_modes_seen: Vec<u32>,
+}
+
+/// What the bridge and PX4 did when the load was lifted and shoved.
+#[derive(Debug, Clone, Serialize)]
+pub struct Shoved {
+    /// The lift: force NED, N, and for how long, s.
+    pub lift_ned_n: [f64; 3],
+    pub lift_s: f64,
+    /// The first setpoint held for a slack cable, after the lift began, s (none: no hold).
+    pub slack_hold_after_s: Option<f64>,
+    /// Setpoints held for a slack cable, and from the first to the last, s.
+    pub slack_hold_setpoints: usize,
+    pub slack_hold_s: f64,
+    /// The first engaged setpoint after the last slack hold, after the lift ended, s.
+    pub flew_again_after_lift_s: Option<f64>,
+    /// The longest gap between two setpoints while the shoves were watched, s (a stopped stream
+    /// would show as one as long as the rest of the watch).
+    pub longest_setpoint_gap_s: f64,
+    /// The shove: force NED, N, and for how long, s.
+    pub shove_ned_n: [f64; 3],
+    pub shove_s: f64,
+    /// The bridge's steps with `|f_hat|` above its bound during the shove, and from the first to
+    /// the last, s.
+    pub frozen_steps: usize,
+    pub frozen_s: f64,
+    /// How far `p_des` moved while frozen, m, and how far it had moved from `p_ref` when the freeze
+    /// began, m.
+    pub p_des_moved_while_frozen_m: f64,
+    pub compliant_offset_at_freeze_m: f64,
+    /// The vehicle's largest tilt during the shove, deg (the core's limit is 35°).
+    pub max_tilt_deg: f64,
+    /// PX4's modes seen through both, by name.
+    pub px4_modes: Vec<String>,
+}
+
+/// Lifts the load, watches, then shoves it, watches: all in OFFBOARD.
+pub(super) async fn shove_the_load(
+    pilot: &mut Pilot,
+    physics: &Physics,
+    wall: impl Fn(f64) -> Duration,
+) -> Result<ShoveEvents, DemoError> {
+    let mut px4_modes_seen = vec![pilot.custom_mode];
+    let lift_at_s = push_and_watch(
+        pilot,
+        physics,
+        LIFT_NED_N,
+        LIFT_S,
+        &wall,
+        &mut px4_modes_seen,
+    )
+    .await?;
+    let shove_at_s = push_and_watch(
+        pilot,
+        physics,
+        SHOVE_NED_N,
+        SHOVE_S,
+        &wall,
+        &mut px4_modes_seen,
+    )
+    .await?;
+    Ok(ShoveEvents {
+        lift_at_s,
+        shove_at_s,
+        end_s: pilot_time_s(pilot),
+        px4_modes_seen,
+    })
+}
+
+fn pilot_time_s(pilot: &Pilot) -> f64 {
+    f64::from(pilot.time_ms) * 1e-3
+}
+
+/// Pushes the load with `force` for `duration_s` and watches PX4's mode for [`WATCH_S`]; returns
+/// when the push began, PX4's clock, s.
+async fn push_and_watch(
+    pilot: &mut Pilot,
+    physics: &Physics,
+    force: [f64; 3],
+    duration_s: f64,
+    wall: &impl Fn(f64) -> Duration,
+    modes_seen: &mut Vec<u32>,
+) -> Result<f64, DemoError> {
+    tracing::info!(?force, duration_s, "a shove on the load");
+    physics.push_load(Vec3::new(force[0], force[1], force[2]), duration_s);
+    let at = pilot_time_s(pilot);
+    while pilot_time_s(pilot) < at + WATCH_S {
+        pilot.wait_sim(0.05, wall(0.05)).await?;
+        if modes_seen.last() != Some(&pilot.custom_mode) {
+            modes_seen.push(pilot.custom_mode);
+        }
+    }
+    Ok(at)
+}
+
+impl ShoveEvents {
+    /// The bridge's side, from its setpoints.csv and state.csv in `out/bridge`, with its freeze
+    /// bound `max_force_estimate_n`.
+    pub(super) fn measure(
+        self,
+        out: &Path,
+        max_force_estimate_n: f64,
+    ) -> Result<Shoved, DemoError> {
+        let failed = |e: String| DemoError::Flight(e);
+        let setpoints: Vec<SetpointRow> = csv::Reader::from_path(out.join("bridge/setpoints.csv"))
+            .map_err(|e| failed(e.to_string()))?
+            .deserialize()
+            .collect::<Result<_, _>>()
+            .map_err(|e| failed(e.to_string()))?;
+        let during = |from: f64, to: f64| {
+            setpoints
+                .iter()
+                .filter(move |r| r.autopilot_time_s >= from && r.autopilot_time_s < to)
+        };
+        let lifted = (self.lift_at_s, self.shove_at_s);
+        let slack: Vec<f64> = during(lifted.0, lifted.1)
+            .filter(|r| r.mode.contains("slack"))
+            .map(|r| r.autopilot_time_s)
+            .collect();
+        let lift_end_s = self.lift_at_s + LIFT_S;
+        let flew_again_after_lift_s = slack.last().and_then(|&last| {
+            during(last, lifted.1)
+                .find(|r| r.mode == "engaged")
+                .map(|r| r.autopilot_time_s - lift_end_s)
+        });
+        let times: Vec<f64> = during(self.lift_at_s, self.end_s)
+            .map(|r| r.autopilot_time_s)
+            .collect();
+        let longest_setpoint_gap_s = times.windows(2).map(|w| w[1] - w[0]).fold(0.0, f64::max);
+
+        let rows = output::read_state_csv(&out.join("bridge/state.csv"))?;
+        let shoved: Vec<_> = rows
+            .iter()
+            .filter(|r| r.t >= self.shove_at_s && r.t < self.end_s)
+            .collect();
+        let frozen: Vec<_> = shoved
+            .iter()
+            .filter(|r| {
+                r.force_estimate()
+                    .is_some_and(|f| f.norm() > max_force_estimate_n)
+            })
+            .collect();
+        let (mut moved, mut offset_at_freeze, mut frozen_s) = (0.0, 0.0, 0.0);
+        if let (Some(first), Some(last)) = (frozen.first(), frozen.last()) {
+            frozen_s = last.t - first.t;
+            if let (Some(p0), Some(r0)) = (first.desired(), first.reference()) {
+                offset_at_freeze = (p0 - r0).norm();
+                moved = frozen
+                    .iter()
+                    .filter_map(|r| r.desired())
+                    .map(|p| (p - p0).norm())
+                    .fold(0.0, f64::max);
+            }
+        }
+        let max_tilt_deg = shoved
+            .iter()
+            .map(|r| {
+                (r.attitude() * Vec3::z())
+                    .z
+                    .clamp(-1.0, 1.0)
+                    .acos()
+                    .to_degrees()
+            })
+            .fold(0.0, f64::max);
+        Ok(Shoved {
+            lift_ned_n: LIFT_NED_N,
+            lift_s: LIFT_S,
+            slack_hold_after_s: slack.first().map(|t| t - self.lift_at_s),
+            slack_hold_setpoints: slack.len(),
+            slack_hold_s: slack.last().zip(slack.first()).map_or(0.0, |(b, a)| b - a),
+            flew_again_after_lift_s,
+            longest_setpoint_gap_s,
+            shove_ned_n: SHOVE_NED_N,
+            shove_s: SHOVE_S,
+            frozen_steps: frozen.len(),
+            frozen_s,
+            p_des_moved_while_frozen_m: moved,
+            compliant_offset_at_freeze_m: offset_at_freeze,
+            max_tilt_deg,
+            px4_modes: self.px4_modes_seen.into_iter().map(modes::name).collect(),
+        })
+    }
+}
