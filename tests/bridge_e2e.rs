@@ -170,9 +170,21 @@ async fn load_tracker_loss_holds_then_hands_to_the_autopilot() {
         "hold began at {}",
         first_hold.autopilot_time_s
     );
-    // Level at hover thrust (2 + 1 kg on a 60 N curve).
+    // Level at hover thrust (2 + 1 kg on a 60 N curve), damped by the vehicle's vertical speed
+    // (2 m/s^2 per m/s; the bridge's speed is the SITL's noisy EKF estimate, within 5 cm/s).
     assert!(first_hold.q_x.abs() < 1e-9 && first_hold.q_y.abs() < 1e-9);
-    assert!((first_hold.thrust_normalized - 3.0 * 9.80665 / 60.0).abs() < 1e-6);
+    let truth = output::read_state_csv(&out.path().join("sitl/state.csv")).unwrap();
+    let sinking_mps = truth
+        .iter()
+        .find(|r| r.t >= first_hold.autopilot_time_s)
+        .expect("truth at the hold")
+        .v_v_z;
+    let damped = 3.0 * (9.80665 + 2.0 * sinking_mps) / 60.0;
+    assert!(
+        (first_hold.thrust_normalized - damped).abs() < 3.0 * 2.0 * 0.05 / 60.0,
+        "hold thrust {} against {damped} for {sinking_mps} m/s down",
+        first_hold.thrust_normalized
+    );
     // Then silence after hold_s (2 s): nothing is sent while the state stays bad.
     let after = rows
         .iter()
@@ -182,7 +194,6 @@ async fn load_tracker_loss_holds_then_hands_to_the_autopilot() {
         .count();
     assert_eq!(after, 0, "the bridge must stop streaming after the hold");
     // And PX4's failsafe took over: AUTO.RTL, as the real PX4 with no RC.
-    let truth = output::read_state_csv(&out.path().join("sitl/state.csv")).unwrap();
     let failsafe = truth
         .iter()
         .find(|r| r.t > first_hold.autopilot_time_s && r.mode == "return")

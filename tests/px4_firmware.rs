@@ -154,3 +154,48 @@ async fn when_the_load_is_not_a_cable_length_away_px4s_failsafe_flies() {
     let fault = LoadFault::Offset([0.0, 0.0, 0.5]);
     a_bad_load_state_hands_to_px4s_failsafe("px4 load misplaced", fault).await;
 }
+
+/// The load lifted by more than its weight, then shoved beyond the force estimate's bound, in
+/// OFFBOARD. The lift slackens the cable and swings the load up over the vehicle: the bridge holds
+/// the vehicle (the cable far from vertical, slack, or the load nearer than a cable length) and
+/// flies again once the load hangs; the vehicle keeps its height. The shove freezes the admittance
+/// filter (its bound lowered to 6 N for this flight), so the compliant target stands. PX4 stays in
+/// OFFBOARD through both, since the stream never stops. (Without the cable-angle hold, this lift
+/// had the bridge pull the vehicle down after the load: it lost 4.3 m and the load hit the ground.)
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn when_the_load_is_lifted_and_shoved_the_bridge_holds_then_freezes_and_px4_stays_offboard() {
+    let _one = FIRMWARE.lock().await;
+    let Some(s) = fly("px4 load shoved", 12.0, Ending::Shoved).await else {
+        return;
+    };
+    let shoved = s.shoved.expect("the shoves' figures");
+    eprintln!("{shoved:#?}");
+    let (_, first_hold_s, _) = shoved.lift_holds.first().expect("a hold for the lift");
+    assert!(
+        *first_hold_s < 1.0,
+        "held {first_hold_s:.2} s after the lift"
+    );
+    let again = shoved.flew_again_after_lift_s.expect("flying again");
+    assert!(again < 2.5, "flew again {again:.2} s after the lift");
+    // The engaged controller pulls the vehicle down after the rising load until the cable passes
+    // 60° from vertical; the hold, damped, then stops the descent.
+    assert!(
+        shoved.height_lost_m < 1.5,
+        "lost {:.2} m",
+        shoved.height_lost_m
+    );
+    assert!(
+        shoved.longest_setpoint_gap_s < 0.1,
+        "the stream never stopped"
+    );
+    assert!(s.bridge.admittance_freezes >= 1);
+    assert!(shoved.frozen_steps > 10 && shoved.frozen_s > 0.5);
+    assert!(
+        shoved.offset_moved_while_frozen_m < 1e-3,
+        "p_des - p_ref moved {:.4} m while frozen",
+        shoved.offset_moved_while_frozen_m
+    );
+    assert!(shoved.max_setpoint_tilt_deg <= 35.0 + 1e-6);
+    assert_eq!(shoved.px4_modes, ["OFFBOARD"]);
+    assert_eq!(s.bad_attitude_targets, 0);
+}

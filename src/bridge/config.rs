@@ -147,6 +147,16 @@ pub struct Failsafe {
     pub max_force_estimate_n: f64,
     /// `| |p_L - p_V| - l |` beyond this is an implausible load state, m.
     pub cable_length_tolerance_m: f64,
+    /// The cable further than this from straight down holds the vehicle, deg. The transferred
+    /// controller flies the cable as a multirotor flies its thrust axis, and no multirotor is
+    /// flown with its thrust axis near the horizontal: a load shoved up beside or over the vehicle
+    /// would have it pull the vehicle down after the load (measured on PX4: 4 m of height lost).
+    #[serde(default = "default_max_cable_angle_deg")]
+    pub max_cable_angle_deg: f64,
+}
+
+fn default_max_cable_angle_deg() -> f64 {
+    60.0
 }
 
 /// MAVLink 2 signing (https://mavlink.io/en/guide/message_signing.html): the bridge signs what it
@@ -343,10 +353,12 @@ impl BridgeConfig {
             f.slack_s,
             f.max_force_estimate_n,
             f.cable_length_tolerance_m,
+            f.max_cable_angle_deg,
             c.vehicle_odometry_hz,
             c.heartbeat_hz,
         ];
         if !positive.iter().all(|x| x.is_finite() && *x > 0.0)
+            || f.max_cable_angle_deg >= 180.0
             || f.slack_tension_n.is_nan()
             || f.slack_tension_n < 0.0
         {

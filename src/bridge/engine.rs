@@ -167,6 +167,21 @@ struct StreamWatch {
 /// A requested stream silent for this long (wall s, after the autopilot was found) is reported.
 const STREAM_MISSING_S: f64 = 3.0;
 
+/// The hold's vertical damping, (m/s^2) per (m/s) of the vehicle's vertical speed.
+const HOLD_DAMPING_PER_S: f64 = 2.0;
+
+/// The hold's thrust, N: the hover thrust of vehicle and load (`total_mass_kg`), plus a damping of
+/// the vehicle's vertical speed `down_mps` (NED, `None` when its state is not fresh), bounded to
+/// half a g either way. A hold flies attitude and thrust only, and open-loop hover thrust would let
+/// a vehicle that was sinking when it began go on sinking: measured on PX4, a load lifted by hand
+/// had the engaged controller pull the vehicle down after it, and the plain hover hold that
+/// followed lost another 0.6 m before the descent stopped.
+fn hold_thrust_n(total_mass_kg: f64, gravity_mps2: f64, down_mps: Option<f64>) -> f64 {
+    let bound = 0.5 * gravity_mps2;
+    let damping = down_mps.map_or(0.0, |v| (HOLD_DAMPING_PER_S * v).clamp(-bound, bound));
+    total_mass_kg * (gravity_mps2 + damping)
+}
+
 /// What the health line reports, since the last one.
 #[derive(Debug, Default, Clone, Copy)]
 pub struct LinkHealth {
@@ -733,12 +748,13 @@ impl Engine {
             tension_n: None,
             step_ok: true,
             cable_plausible: true,
+            cable_angle_rad: None,
         };
         match self.supervisor.decide(now, &health) {
             Decision::Fly => {}
             Decision::Hold(reason) if self.may_send() => {
                 self.report.hold_setpoints += 1;
-                let sp = self.hold_setpoint();
+                let sp = self.hold_setpoint(now);
                 self.send_setpoint(now, &sp, &format!("hold: {}", reason.text()));
             }
             Decision::Hold(_) => {}
@@ -921,6 +937,7 @@ impl Engine {
         let params = self.scenario.controller.system;
         let mut step = None;
         let mut cable_plausible = true;
+        let mut cable_angle_rad = None;
         let mut tension = None;
         let mut reference_position = None;
         let mut acted_on = None;
@@ -928,6 +945,9 @@ impl Engine {
             let distance = (m.load_position_ned_m - m.vehicle_position_ned_m).norm();
             cable_plausible = (distance - params.cable_length_m).abs()
                 <= self.config.failsafe.cable_length_tolerance_m;
+            // q, vehicle to load, NED: straight down is +z.
+            let q = (m.load_position_ned_m - m.vehicle_position_ned_m) / distance.max(1e-6);
+            cable_angle_rad = Some(q.z.clamp(-1.0, 1.0).acos());
             let (result, ahead, for_s, reference) = self.step_ahead(m, now, dt, fresh_load_dt);
             reference_position = Some(reference);
             acted_on = Some((ahead, for_s));
@@ -966,6 +986,7 @@ impl Engine {
             tension_n: tension,
             step_ok: step.is_some(),
             cable_plausible,
+            cable_angle_rad,
         };
         let decision = self.supervisor.decide(now, &health);
         if !self.may_send() {
@@ -984,10 +1005,10 @@ impl Engine {
                 if reason == HoldReason::BadStep {
                     match self.last_safe {
                         Some(sp) => (sp, format!("hold: {}", reason.text())),
-                        None => (self.hold_setpoint(), format!("hold: {}", reason.text())),
+                        None => (self.hold_setpoint(now), format!("hold: {}", reason.text())),
                     }
                 } else {
-                    (self.hold_setpoint(), format!("hold: {}", reason.text()))
+                    (self.hold_setpoint(now), format!("hold: {}", reason.text()))
                 }
             }
             Decision::Silent(reason) => {
@@ -1065,10 +1086,22 @@ impl Engine {
         (result, ahead, for_s, reference.position_ned_m)
     }
 
-    /// Level at the current heading, hover thrust for vehicle and load.
-    fn hold_setpoint(&self) -> AttitudeSetpoint {
+    /// Level at the current heading, hover thrust for vehicle and load, damped by the vehicle's
+    /// vertical speed while its state is fresh at `now` (autopilot time, s).
+    fn hold_setpoint(&self, now: f64) -> AttitudeSetpoint {
         let p = self.scenario.controller.system;
-        AttitudeSetpoint::level(self.tracker.yaw_rad(), p.total_mass_kg() * p.gravity_mps2)
+        let fresh = self
+            .tracker
+            .ages(now)
+            .vehicle_s
+            .is_some_and(|age| age <= self.config.failsafe.vehicle_stale_s);
+        let down_mps = self
+            .tracker
+            .vehicle_velocity_ned_mps()
+            .filter(|_| fresh)
+            .map(|v| v.z);
+        let thrust = hold_thrust_n(p.total_mass_kg(), p.gravity_mps2, down_mps);
+        AttitudeSetpoint::level(self.tracker.yaw_rad(), thrust)
     }
 
     fn send_setpoint(&mut self, now: f64, sp: &AttitudeSetpoint, mode: &str) {
@@ -1271,6 +1304,17 @@ mod tests {
                 })
                 .collect()
         }
+    }
+
+    #[test]
+    fn the_hold_damps_a_vertical_speed_and_is_plain_hover_without_a_fresh_state() {
+        let hover = hold_thrust_n(3.0, 9.81, None);
+        assert!((hover - 3.0 * 9.81).abs() < 1e-12);
+        assert!((hold_thrust_n(3.0, 9.81, Some(0.0)) - hover).abs() < 1e-12);
+        // Sinking at 1 m/s: 2 m/s^2 more; climbing: less; never beyond half a g.
+        assert!((hold_thrust_n(3.0, 9.81, Some(1.0)) - 3.0 * 11.81).abs() < 1e-9);
+        assert!((hold_thrust_n(3.0, 9.81, Some(-1.0)) - 3.0 * 7.81).abs() < 1e-9);
+        assert!((hold_thrust_n(3.0, 9.81, Some(10.0)) - 3.0 * 1.5 * 9.81).abs() < 1e-9);
     }
 
     #[test]

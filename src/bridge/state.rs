@@ -290,6 +290,11 @@ impl StateTracker {
         })
     }
 
+    /// The vehicle's velocity at its last sample, NED, m/s.
+    pub fn vehicle_velocity_ned_mps(&self) -> Option<Vec3> {
+        self.vehicle.map(|v| v.velocity)
+    }
+
     /// The vehicle's heading, rad.
     pub fn yaw_rad(&self) -> f64 {
         self.vehicle.map_or(0.0, |v| v.attitude.euler_angles().2)

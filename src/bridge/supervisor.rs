@@ -15,6 +15,8 @@ pub enum HoldReason {
     BadStep,
     /// Vehicle and load are not a cable length apart: one of the two states is wrong.
     ImplausibleCable,
+    /// The cable is too far from straight down for the transferred controller's model.
+    CableFarFromVertical,
 }
 
 impl HoldReason {
@@ -26,6 +28,7 @@ impl HoldReason {
             HoldReason::SlackCable => "cable slack",
             HoldReason::BadStep => "control step rejected",
             HoldReason::ImplausibleCable => "load not a cable length away",
+            HoldReason::CableFarFromVertical => "cable far from vertical",
         }
     }
 }
@@ -69,6 +72,8 @@ pub struct Health {
     pub step_ok: bool,
     /// `|p_L - p_V|` is within tolerance of the cable length.
     pub cable_plausible: bool,
+    /// The cable's angle from straight down, rad (`None` if unknown).
+    pub cable_angle_rad: Option<f64>,
 }
 
 impl Supervisor {
@@ -104,6 +109,11 @@ impl Supervisor {
             Some(HoldReason::SlackCable)
         } else if !health.cable_plausible {
             Some(HoldReason::ImplausibleCable)
+        } else if health
+            .cable_angle_rad
+            .is_some_and(|a| a > t.max_cable_angle_deg.to_radians())
+        {
+            Some(HoldReason::CableFarFromVertical)
         } else if !health.step_ok {
             Some(HoldReason::BadStep)
         } else {
@@ -143,6 +153,7 @@ mod tests {
         slack_s: 0.3,
         max_force_estimate_n: 10.0,
         cable_length_tolerance_m: 0.3,
+        max_cable_angle_deg: 60.0,
     };
 
     fn healthy() -> Health {
@@ -152,7 +163,37 @@ mod tests {
             tension_n: Some(9.8),
             step_ok: true,
             cable_plausible: true,
+            cable_angle_rad: Some(0.1),
         }
+    }
+
+    #[test]
+    fn a_cable_swung_out_holds_at_once_and_flies_again_once_it_hangs() {
+        let mut s = Supervisor::new(F);
+        let swung = |deg: f64| Health {
+            cable_angle_rad: Some(deg.to_radians()),
+            ..healthy()
+        };
+        assert_eq!(s.decide(0.0, &swung(59.0)), Decision::Fly);
+        assert_eq!(
+            s.decide(0.01, &swung(61.0)),
+            Decision::Hold(HoldReason::CableFarFromVertical)
+        );
+        // Over the top of the vehicle: still held.
+        assert_eq!(
+            s.decide(0.5, &swung(120.0)),
+            Decision::Hold(HoldReason::CableFarFromVertical)
+        );
+        assert_eq!(s.decide(0.6, &swung(20.0)), Decision::Fly);
+        // A swing that keeps coming back runs the same hold out: the stream stops.
+        assert_eq!(
+            s.decide(0.9, &swung(70.0)),
+            Decision::Hold(HoldReason::CableFarFromVertical)
+        );
+        assert_eq!(
+            s.decide(2.1, &swung(70.0)),
+            Decision::Silent(HoldReason::CableFarFromVertical)
+        );
     }
 
     #[test]

@@ -191,7 +191,10 @@ fn free_instance() -> Result<u16, DemoError> {
 /// `out/px4.log` (PX4's console), the plots and `out/summary.json`.
 pub async fn run(options: Px4DemoOptions) -> Result<Px4DemoSummary, DemoError> {
     let started = Instant::now();
-    let (mut sitl, bridge_config) = default_configs(Flavor::Px4)?;
+    let (mut sitl, mut bridge_config) = default_configs(Flavor::Px4)?;
+    if options.ending == Ending::Shoved {
+        bridge_config.failsafe.max_force_estimate_n = super::shoves::FREEZE_BOUND_N;
+    }
     let max_force_estimate_n = bridge_config.failsafe.max_force_estimate_n;
     sitl.instance = free_instance()?;
     sitl.external_force_start = ForceStart::External;
@@ -429,7 +432,9 @@ pub async fn run(options: Px4DemoOptions) -> Result<Px4DemoSummary, DemoError> {
         None => None,
     };
     let shoved = match flight.shoves {
-        Some(events) => Some(events.measure(&options.out, max_force_estimate_n)?),
+        Some(events) => {
+            Some(events.measure(&options.out, max_force_estimate_n, flight.clock_offset_s)?)
+        }
         None => None,
     };
     let summary = Px4DemoSummary {

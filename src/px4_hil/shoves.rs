@@ -1,15 +1,20 @@
 //! Two shoves on the load in OFFBOARD, harder than the pushes the bridge complies with, for the rows
-//! of the safety table that the load's own physics trips: the load lifted until its cable goes
-//! slack (the bridge holds the vehicle, then flies again), and a shove beyond the force estimate's
-//! bound (the admittance filter freezes, so the compliant target cannot run away). PX4 must stay in
-//! OFFBOARD through both: neither is a lost stream.
+//! of the safety table that the load's own physics trips:
+//! - the load lifted by more than its weight: its cable goes slack, and it swings up beside and over
+//!   the vehicle. The bridge holds the vehicle (for a slack cable, a cable far from vertical, a load
+//!   nearer than a cable length: whichever comes first), then flies again;
+//! - a shove beyond the force estimate's bound ([`FREEZE_BOUND_N`] in this flight): the admittance
+//!   filter freezes, so the compliant target cannot run away.
+//!
+//! PX4 must stay in OFFBOARD through both: neither stops the stream.
 
 use super::demo::{modes, SetpointRow};
 use crate::demo::{DemoError, Pilot};
 use crate::lockstep::Physics;
 use crate::output;
+use crate::record::Row;
 use serde::Serialize;
-use slungload_sitl::Vec3;
+use slungload_sitl::{Quat, Vec3};
 use std::path::Path;
 use std::time::Duration;
 
@@ -17,8 +22,12 @@ use std::time::Duration;
 const LIFT_NED_N: [f64; 3] = [0.0, 0.0, -9.0];
 /// How long the lift lasts, s: short of the 2 s a hold may run before the stream stops.
 const LIFT_S: f64 = 1.0;
-/// The shove: north, N, beyond the 10 N bound on the force estimate.
-const SHOVE_NED_N: [f64; 3] = [12.0, 0.0, 0.0];
+/// The bound on the force estimate in this flight, N: lower than the configs' 10 N, so that a shove
+/// beyond it leaves the cable within the bridge's 60° of vertical. (11 N on the 1 kg load swings the
+/// cable out to 90°: the bridge holds for the cable's angle, and the freeze is not what is seen.)
+pub const FREEZE_BOUND_N: f64 = 6.0;
+/// The shove: north, N, beyond [`FREEZE_BOUND_N`] (a static cable angle of 37°).
+const SHOVE_NED_N: [f64; 3] = [7.5, 0.0, 0.0];
 /// How long the shove lasts, s.
 const SHOVE_S: f64 = 2.0;
 /// How long each is watched from its start, s.
@@ -38,13 +47,13 @@ pub struct Shoved {
     /// The lift: force NED, N, and for how long, s.
     pub lift_ned_n: [f64; 3],
     pub lift_s: f64,
-    /// The first setpoint held for a slack cable, after the lift began, s (none: no hold).
-    pub slack_hold_after_s: Option<f64>,
-    /// Setpoints held for a slack cable, and from the first to the last, s.
-    pub slack_hold_setpoints: usize,
-    pub slack_hold_s: f64,
-    /// The first engaged setpoint after the last slack hold, after the lift ended, s.
+    /// The holds while the lift was watched, in the order they began: reason, its first setpoint
+    /// after the lift began, s, and its setpoints.
+    pub lift_holds: Vec<(String, f64, usize)>,
+    /// The first engaged setpoint after the last hold, after the lift ended, s.
     pub flew_again_after_lift_s: Option<f64>,
+    /// The vehicle's largest loss of height while the lift was watched, m (truth).
+    pub height_lost_m: f64,
     /// The longest gap between two setpoints while the shoves were watched, s (a stopped stream
     /// would show as one as long as the rest of the watch).
     pub longest_setpoint_gap_s: f64,
@@ -55,11 +64,14 @@ pub struct Shoved {
     /// the last, s.
     pub frozen_steps: usize,
     pub frozen_s: f64,
-    /// How far `p_des` moved while frozen, m, and how far it had moved from `p_ref` when the freeze
-    /// began, m.
-    pub p_des_moved_while_frozen_m: f64,
+    /// How far the compliant offset `p_des - p_ref` moved while frozen, m (the reference itself
+    /// moves on; the step that saw the bound first ran unfrozen, so it is left out), and how far it
+    /// was from zero when the freeze began, m.
+    pub offset_moved_while_frozen_m: f64,
     pub compliant_offset_at_freeze_m: f64,
-    /// The vehicle's largest tilt during the shove, deg (the core's limit is 35°).
+    /// The largest tilt of the bridge's setpoints, and of the vehicle, during the shove, deg (the
+    /// core's limit is 35°).
+    pub max_setpoint_tilt_deg: f64,
     pub max_tilt_deg: f64,
     /// PX4's modes seen through both, by name.
     pub px4_modes: Vec<String>,
@@ -125,12 +137,14 @@ async fn push_and_watch(
 }
 
 impl ShoveEvents {
-    /// The bridge's side, from its setpoints.csv and state.csv in `out/bridge`, with its freeze
-    /// bound `max_force_estimate_n`.
+    /// The bridge's side, from its setpoints.csv and state.csv in `out/bridge`, and the vehicle's
+    /// height from the truth in `out/sitl`, with the bridge's freeze bound `max_force_estimate_n`;
+    /// PX4's clock is the physics' plus `clock_offset_s`.
     pub(super) fn measure(
         self,
         out: &Path,
         max_force_estimate_n: f64,
+        clock_offset_s: f64,
     ) -> Result<Shoved, DemoError> {
         let failed = |e: String| DemoError::Flight(e);
         let setpoints: Vec<SetpointRow> = csv::Reader::from_path(out.join("bridge/setpoints.csv"))
@@ -144,12 +158,20 @@ impl ShoveEvents {
                 .filter(move |r| r.autopilot_time_s >= from && r.autopilot_time_s < to)
         };
         let lifted = (self.lift_at_s, self.shove_at_s);
-        let slack: Vec<f64> = during(lifted.0, lifted.1)
-            .filter(|r| r.mode.contains("slack"))
-            .map(|r| r.autopilot_time_s)
-            .collect();
+        let mut lift_holds: Vec<(String, f64, usize)> = Vec::new();
+        for r in during(lifted.0, lifted.1).filter(|r| r.mode.starts_with("hold")) {
+            let reason = r.mode.trim_start_matches("hold: ");
+            match lift_holds.iter_mut().find(|(name, ..)| name == reason) {
+                Some((_, _, n)) => *n += 1,
+                None => lift_holds.push((reason.into(), r.autopilot_time_s - self.lift_at_s, 1)),
+            }
+        }
         let lift_end_s = self.lift_at_s + LIFT_S;
-        let flew_again_after_lift_s = slack.last().and_then(|&last| {
+        let last_hold = during(lifted.0, lifted.1)
+            .filter(|r| r.mode.starts_with("hold"))
+            .last()
+            .map(|r| r.autopilot_time_s);
+        let flew_again_after_lift_s = last_hold.and_then(|last| {
             during(last, lifted.1)
                 .find(|r| r.mode == "engaged")
                 .map(|r| r.autopilot_time_s - lift_end_s)
@@ -159,13 +181,23 @@ impl ShoveEvents {
             .collect();
         let longest_setpoint_gap_s = times.windows(2).map(|w| w[1] - w[0]).fold(0.0, f64::max);
 
+        // Truth is on the physics' clock; the bridge's rows on PX4's.
+        let truth = output::read_state_csv(&out.join("sitl/state.csv"))?;
+        let in_lift =
+            |r: &&Row| r.t + clock_offset_s >= lifted.0 && r.t + clock_offset_s < lifted.1;
+        let heights: Vec<f64> = truth.iter().filter(in_lift).map(|r| r.p_v_z).collect();
+        let height_lost_m = heights
+            .first()
+            .map_or(0.0, |z0| heights.iter().map(|z| z - z0).fold(0.0, f64::max));
+
         let rows = output::read_state_csv(&out.join("bridge/state.csv"))?;
-        let shoved: Vec<_> = rows
+        let shoved: Vec<&Row> = rows
             .iter()
             .filter(|r| r.t >= self.shove_at_s && r.t < self.end_s)
             .collect();
-        let frozen: Vec<_> = shoved
+        let frozen: Vec<&Row> = shoved
             .iter()
+            .copied()
             .filter(|r| {
                 r.force_estimate()
                     .is_some_and(|f| f.norm() > max_force_estimate_n)
@@ -174,40 +206,35 @@ impl ShoveEvents {
         let (mut moved, mut offset_at_freeze, mut frozen_s) = (0.0, 0.0, 0.0);
         if let (Some(first), Some(last)) = (frozen.first(), frozen.last()) {
             frozen_s = last.t - first.t;
-            if let (Some(p0), Some(r0)) = (first.desired(), first.reference()) {
-                offset_at_freeze = (p0 - r0).norm();
-                moved = frozen
+            let offset = |r: &Row| Some(r.desired()? - r.reference()?);
+            if let Some(o0) = offset(first) {
+                offset_at_freeze = o0.norm();
+            }
+            if let Some(o1) = frozen.get(1).and_then(|r| offset(r)) {
+                moved = frozen[1..]
                     .iter()
-                    .filter_map(|r| r.desired())
-                    .map(|p| (p - p0).norm())
+                    .filter_map(|r| offset(r))
+                    .map(|o| (o - o1).norm())
                     .fold(0.0, f64::max);
             }
         }
-        let max_tilt_deg = shoved
-            .iter()
-            .map(|r| {
-                (r.attitude() * Vec3::z())
-                    .z
-                    .clamp(-1.0, 1.0)
-                    .acos()
-                    .to_degrees()
-            })
-            .fold(0.0, f64::max);
+        let tilt_deg = |q: Quat| (q * Vec3::z()).z.clamp(-1.0, 1.0).acos().to_degrees();
+        let max_of = |f: &dyn Fn(&Row) -> f64| shoved.iter().map(|r| f(r)).fold(0.0, f64::max);
         Ok(Shoved {
             lift_ned_n: LIFT_NED_N,
             lift_s: LIFT_S,
-            slack_hold_after_s: slack.first().map(|t| t - self.lift_at_s),
-            slack_hold_setpoints: slack.len(),
-            slack_hold_s: slack.last().zip(slack.first()).map_or(0.0, |(b, a)| b - a),
+            lift_holds,
             flew_again_after_lift_s,
+            height_lost_m,
             longest_setpoint_gap_s,
             shove_ned_n: SHOVE_NED_N,
             shove_s: SHOVE_S,
             frozen_steps: frozen.len(),
             frozen_s,
-            p_des_moved_while_frozen_m: moved,
+            offset_moved_while_frozen_m: moved,
             compliant_offset_at_freeze_m: offset_at_freeze,
-            max_tilt_deg,
+            max_setpoint_tilt_deg: max_of(&|r| tilt_deg(r.setpoint_attitude())),
+            max_tilt_deg: max_of(&|r| tilt_deg(r.attitude())),
             px4_modes: self.px4_modes_seen.into_iter().map(modes::name).collect(),
         })
     }
