@@ -168,8 +168,7 @@ impl ShoveEvents {
         }
         let lift_end_s = self.lift_at_s + LIFT_S;
         let last_hold = during(lifted.0, lifted.1)
-            .filter(|r| r.mode.starts_with("hold"))
-            .last()
+            .rfind(|r| r.mode.starts_with("hold"))
             .map(|r| r.autopilot_time_s);
         let flew_again_after_lift_s = last_hold.and_then(|last| {
             during(last, lifted.1)
