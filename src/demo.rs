@@ -137,6 +137,8 @@ pub(crate) struct Pilot {
     /// 0..1: what the autopilot took as its setpoint.
     pub(crate) attitude_targets: u64,
     pub(crate) bad_attitude_targets: u64,
+    /// A MAVLink 2 signing key: when set, what the pilot sends on a UDP link is signed.
+    pub(crate) signing: Option<mavlink::SigningData>,
 }
 
 impl Pilot {
@@ -160,6 +162,7 @@ impl Pilot {
             mode_changes: Vec::new(),
             attitude_targets: 0,
             bad_attitude_targets: 0,
+            signing: None,
         }
     }
 
@@ -168,7 +171,11 @@ impl Pilot {
         let header = wire::header(255, 190, self.sequence);
         match &self.link {
             PilotLink::Udp(socket, to) => {
-                socket.send_to(&wire::encode(&header, m), to).await?;
+                let bytes = match &self.signing {
+                    Some(key) => wire::encode_signed(&header, m, key),
+                    None => wire::encode(&header, m),
+                };
+                socket.send_to(&bytes, to).await?;
             }
             PilotLink::Connection(c, _) => {
                 c.send(&header, m)

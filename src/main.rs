@@ -781,6 +781,7 @@ fn px4_demo_command(args: &DemoArgs, speedup: f64) -> Result<()> {
         out: args.out.clone(),
         fly_s: args.fly,
         ending: demo::Ending::HandBack,
+        signing: None,
     };
     // Ctrl-C or SIGTERM: the demo's future is dropped, which stops PX4 and its physics.
     let s = runtime()?.block_on(async {

@@ -9,6 +9,7 @@
 
 mod common;
 
+use slungload::bridge::config::Signing;
 use slungload::px4_hil::demo::{self, Ending, LoadFault, Px4DemoOptions, Px4DemoSummary};
 use slungload::px4_hil::firmware;
 use std::time::Instant;
@@ -18,6 +19,15 @@ use tokio::sync::Mutex;
 static FIRMWARE: Mutex<()> = Mutex::const_new(());
 
 async fn fly(name: &str, fly_s: f64, ending: Ending) -> Option<Px4DemoSummary> {
+    fly_with(name, fly_s, ending, None).await
+}
+
+async fn fly_with(
+    name: &str,
+    fly_s: f64,
+    ending: Ending,
+    signing: Option<Signing>,
+) -> Option<Px4DemoSummary> {
     let firmware = match firmware::resolve(None) {
         Ok(path) => path,
         Err(e) => {
@@ -33,6 +43,7 @@ async fn fly(name: &str, fly_s: f64, ending: Ending) -> Option<Px4DemoSummary> {
         out: out.path().to_path_buf(),
         fly_s,
         ending,
+        signing,
     })
     .await
     .unwrap();
@@ -198,4 +209,41 @@ async fn when_the_load_is_lifted_and_shoved_the_bridge_holds_then_freezes_and_px
     assert!(shoved.max_setpoint_tilt_deg <= 35.0 + 1e-6);
     assert_eq!(shoved.px4_modes, ["OFFBOARD"]);
     assert_eq!(s.bad_attitude_targets, 0);
+}
+
+/// With signing on, the bridge's setpoints go to PX4 signed, and PX4 (which has no signing code in
+/// this build) flies them. The pilot's unsigned PARAM_SET, forwarded by PX4, is refused without an
+/// answer. The same PARAM_SET signed with the bridge's key is not taken either: PX4 forwards a
+/// signed frame with its signed flag but not its signature (`pass_message` copies the header and
+/// payload only, mavlink_main.cpp:1251-1254), so the bridge drops it as badly signed. Signed tuning
+/// needs a link to the bridge that does not pass through PX4.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn with_signing_px4_flies_the_signed_setpoints_and_no_tuning_gets_through_px4() {
+    let _one = FIRMWARE.lock().await;
+    let signing = Signing {
+        key_hex: None,
+        passphrase: Some("slungload px4".into()),
+        link_id: 3,
+    };
+    let Some(s) = fly_with("px4 signed", 10.0, Ending::HandBack, Some(signing)).await else {
+        return;
+    };
+    assert_eq!(s.unsigned_tuning_answered, Some(None));
+    // The unsigned PARAM_SET and the unsigned position target.
+    assert_eq!(s.bridge.unsigned_refused, 2, "{:?}", s.bridge);
+    assert_eq!(s.bridge.targets_refused, 0);
+    assert_eq!(
+        s.tuned_over_px4, None,
+        "a signature survived PX4's forwarding"
+    );
+    assert!(s.bridge.engaged_once);
+    assert!(s.tracking_rms_m < 0.2, "tracking {}", s.tracking_rms_m);
+    assert_eq!(s.bad_attitude_targets, 0);
+    let offboard_s: f64 = s
+        .px4_modes
+        .windows(2)
+        .filter(|w| w[0].1 == "OFFBOARD")
+        .map(|w| w[1].0 - w[0].0)
+        .sum();
+    assert!(offboard_s > 10.0, "{:?}", s.px4_modes);
 }

@@ -81,6 +81,11 @@ pub struct Px4DemoOptions {
     pub fly_s: f64,
     /// How the bridge's flight ends.
     pub ending: Ending,
+    /// MAVLink 2 signing for the bridge: it signs its setpoints to PX4, and the pilot's tuning
+    /// through PX4's forwarding is sent unsigned first (the bridge must refuse it), then signed
+    /// with the bridge's key (PX4 forwards the signed flag without the signature, so the bridge
+    /// drops that too: README, "signing through PX4").
+    pub signing: Option<crate::bridge::config::Signing>,
 }
 
 /// How the bridge's flight ends.
@@ -153,8 +158,11 @@ pub struct Px4DemoSummary {
     /// PX4's clock minus the physics time, s (zero: PX4's clock is the HIL_SENSOR time).
     pub clock_offset_s: f64,
     /// SL_ADM_K as the bridge reported it to the pilot through PX4's forwarding of the GCS link,
-    /// after the pilot set it there.
+    /// after the pilot set it there (signed, with signing on).
     pub tuned_over_px4: Option<f32>,
+    /// With signing on: what the bridge answered to the pilot's unsigned PARAM_SET through PX4
+    /// (`Some(None)`: nothing, as it must).
+    pub unsigned_tuning_answered: Option<Option<f32>>,
     /// ATTITUDE_TARGETs PX4 reported to the pilot, and those with a non-finite or non-unit
     /// quaternion or a thrust outside 0..1.
     pub attitude_targets: u64,
@@ -288,6 +296,7 @@ pub async fn run(options: Px4DemoOptions) -> Result<Px4DemoSummary, DemoError> {
             max_thrust_n,
         );
         bridge_config.autopilot_system = system;
+        bridge_config.signing = options.signing.clone();
         let (stop_bridge, bridge_stopped) = tokio::sync::oneshot::channel::<()>();
         let bridge_task = tokio::spawn(bridge::run(bridge_config, async {
             let _ = bridge_stopped.await;
@@ -312,18 +321,36 @@ pub async fn run(options: Px4DemoOptions) -> Result<Px4DemoSummary, DemoError> {
             // it to its onboard link, and the bridge's answer comes back the same way.
             pilot.params.remove("SL_ADM_K");
             let stiffness = scenario.controller.admittance.stiffness_npm[0] as f32;
-            pilot
-                .send(&MavMessage::PARAM_SET(PARAM_SET_DATA {
-                    param_value: stiffness,
+            let set_stiffness = |value: f32| {
+                MavMessage::PARAM_SET(PARAM_SET_DATA {
+                    param_value: value,
                     target_system: system,
                     target_component: bridge_component,
                     param_id: "SL_ADM_K".into(),
                     param_type: MavParamType::MAV_PARAM_TYPE_REAL32,
-                }))
-                .await?;
+                })
+            };
+            let mut unsigned_answered = None;
+            if let Some(key) = &options.signing {
+                // Unsigned, with signing on: the bridge must refuse it, and say nothing.
+                pilot.send(&set_stiffness(stiffness + 1.0)).await?;
+                pilot.wait_sim(1.0, wall(1.0)).await?;
+                unsigned_answered = Some(pilot.params.remove("SL_ADM_K"));
+                // Then signed with the bridge's key; PX4 itself has none, and the pilot's other
+                // messages to it stay unsigned.
+                let key = key.key().map_err(DemoError::Config)?;
+                let link_id = 7;
+                pilot.signing = Some(mavlink::SigningData::from_config(
+                    mavlink::SigningConfig::new(key, link_id, true, false),
+                ));
+            }
+            pilot.send(&set_stiffness(stiffness)).await?;
+            pilot.signing = None;
+            // 2 s of sim time for the answer: a refused or lost one must not hold the flight.
+            let asked_ms = pilot.time_ms;
             let _ = pilot
                 .until("SL_ADM_K through PX4", wall(2.0), |p| {
-                    p.params.contains_key("SL_ADM_K")
+                    p.params.contains_key("SL_ADM_K") || p.time_ms > asked_ms + 2000
                 })
                 .await;
             let tuned = pilot.params.get("SL_ADM_K").copied();
@@ -382,14 +409,14 @@ pub async fn run(options: Px4DemoOptions) -> Result<Px4DemoSummary, DemoError> {
             pilot
                 .until("landed and disarmed", wall(60.0), |p| p.landed && !p.armed)
                 .await?;
-            Ok::<_, DemoError>((tuned, lost, shoves))
+            Ok::<_, DemoError>((tuned, lost, shoves, unsigned_answered))
         }
         .await;
         let _ = stop_bridge.send(());
         let bridge_report = bridge_task
             .await
             .map_err(|e| DemoError::Flight(e.to_string()))??;
-        let (tuned, lost, shoves) = flown?;
+        let (tuned, lost, shoves, unsigned_answered) = flown?;
         let px4_modes = pilot
             .mode_changes
             .iter()
@@ -402,6 +429,7 @@ pub async fn run(options: Px4DemoOptions) -> Result<Px4DemoSummary, DemoError> {
             clock_offset_s,
             bridge: bridge_report,
             tuned,
+            unsigned_answered,
             lost,
             shoves,
             px4_modes,
@@ -447,6 +475,7 @@ pub async fn run(options: Px4DemoOptions) -> Result<Px4DemoSummary, DemoError> {
         calibrated_max_thrust_n: flight.max_thrust_n,
         clock_offset_s: flight.clock_offset_s,
         tuned_over_px4: flight.tuned,
+        unsigned_tuning_answered: flight.unsigned_answered,
         attitude_targets: flight.attitude_targets,
         bad_attitude_targets: flight.bad_attitude_targets,
         px4_modes: flight.px4_modes,
@@ -472,6 +501,7 @@ struct FlightOutcome {
     clock_offset_s: f64,
     bridge: BridgeReport,
     tuned: Option<f32>,
+    unsigned_answered: Option<Option<f32>>,
     lost: Option<LossEvents>,
     shoves: Option<ShoveEvents>,
     px4_modes: Vec<(f64, String)>,

@@ -64,9 +64,9 @@ pub struct Shoved {
     /// the last, s.
     pub frozen_steps: usize,
     pub frozen_s: f64,
-    /// How far the compliant offset `p_des - p_ref` moved while frozen, m (the reference itself
-    /// moves on; the step that saw the bound first ran unfrozen, so it is left out), and how far it
-    /// was from zero when the freeze began, m.
+    /// The largest move of the compliant offset `p_des - p_ref` from one frozen step to the next,
+    /// m (the reference itself moves on), and how far the offset was from zero when the freeze
+    /// began, m.
     pub offset_moved_while_frozen_m: f64,
     pub compliant_offset_at_freeze_m: f64,
     /// The largest tilt of the bridge's setpoints, and of the vehicle, during the shove, deg (the
@@ -194,29 +194,24 @@ impl ShoveEvents {
             .iter()
             .filter(|r| r.t >= self.shove_at_s && r.t < self.end_s)
             .collect();
-        let frozen: Vec<&Row> = shoved
-            .iter()
-            .copied()
-            .filter(|r| {
-                r.force_estimate()
-                    .is_some_and(|f| f.norm() > max_force_estimate_n)
-            })
-            .collect();
-        let (mut moved, mut offset_at_freeze, mut frozen_s) = (0.0, 0.0, 0.0);
+        let frozen_at = |r: &Row| {
+            r.force_estimate()
+                .is_some_and(|f| f.norm() > max_force_estimate_n)
+        };
+        let offset = |r: &Row| Some(r.desired()? - r.reference()?);
+        let frozen: Vec<&Row> = shoved.iter().copied().filter(|r| frozen_at(r)).collect();
+        let (mut offset_at_freeze, mut frozen_s) = (0.0, 0.0);
         if let (Some(first), Some(last)) = (frozen.first(), frozen.last()) {
             frozen_s = last.t - first.t;
-            let offset = |r: &Row| Some(r.desired()? - r.reference()?);
-            if let Some(o0) = offset(first) {
-                offset_at_freeze = o0.norm();
-            }
-            if let Some(o1) = frozen.get(1).and_then(|r| offset(r)) {
-                moved = frozen[1..]
-                    .iter()
-                    .filter_map(|r| offset(r))
-                    .map(|o| (o - o1).norm())
-                    .fold(0.0, f64::max);
-            }
+            offset_at_freeze = offset(first).map_or(0.0, |o| o.norm());
         }
+        // The step that sees the bound first still runs unfrozen (the freeze acts from the next),
+        // so the offset must stand between two steps that both saw it beyond the bound.
+        let moved = shoved
+            .windows(2)
+            .filter(|w| frozen_at(w[0]) && frozen_at(w[1]))
+            .filter_map(|w| Some((offset(w[1])? - offset(w[0])?).norm()))
+            .fold(0.0, f64::max);
         let tilt_deg = |q: Quat| (q * Vec3::z()).z.clamp(-1.0, 1.0).acos().to_degrees();
         let max_of = |f: &dyn Fn(&Row) -> f64| shoved.iter().map(|r| f(r)).fold(0.0, f64::max);
         Ok(Shoved {
