@@ -401,12 +401,13 @@ impl Tracker {
                 }
             }
         }
-        self.take_incoming(vehicle);
+        self.take_incoming(vehicle, shared);
     }
 
     /// Holds the physics while the companion has not answered the samples sent more than the lead
     /// ago: returns once it has, or once it is gone ([`COMPANION_GONE`]), or when `stop` is set.
-    pub(crate) fn wait_for_companion(&mut self, vehicle: &mut SimVehicle, stop: &AtomicBool) {
+    pub(crate) fn wait_for_companion(&mut self, vehicle: &mut SimVehicle, shared: &Shared) {
+        let stop = &shared.stop;
         let Some(lead) = self.max_lead_s else {
             return;
         };
@@ -429,7 +430,7 @@ impl Tracker {
             }
             waited = true;
             std::thread::sleep(Duration::from_micros(100));
-            self.take_incoming(vehicle);
+            self.take_incoming(vehicle, shared);
         }
         if waited {
             self.waits += 1;
@@ -438,12 +439,23 @@ impl Tracker {
     }
 
     /// Pushes (answered with COMMAND_ACK) and the companion's TIMESYNC answers.
-    fn take_incoming(&mut self, vehicle: &mut SimVehicle) {
+    fn take_incoming(&mut self, vehicle: &mut SimVehicle, shared: &Shared) {
         let mut buf = [0u8; 2048];
         while let Ok((n, from)) = self.socket.recv_from(&mut buf) {
             for frame in wire::decode(&buf[..n]).frames {
                 match frame.message {
-                    MavMessage::TIMESYNC(t) if t.tc1 != 0 => {
+                    // A request: the tracker's clock now, as a motion-capture PC answers.
+                    MavMessage::TIMESYNC(t) if t.tc1 == 0 => {
+                        let now_s = vehicle.time_s() + shared.clock_offset_s();
+                        let answer = TIMESYNC_DATA {
+                            tc1: (now_s * 1e9).round() as i64,
+                            ts1: t.ts1,
+                            target_system: u8::try_from(frame.header.system_id).unwrap_or(0),
+                            target_component: u8::try_from(frame.header.component_id).unwrap_or(0),
+                        };
+                        self.send(from, &MavMessage::TIMESYNC(answer));
+                    }
+                    MavMessage::TIMESYNC(t) => {
                         if self.answered_ns.is_none_or(|a| t.ts1 > a) {
                             self.answered_ns = Some(t.ts1);
                         }

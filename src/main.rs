@@ -782,6 +782,7 @@ fn px4_demo_command(args: &DemoArgs, speedup: f64) -> Result<()> {
         fly_s: args.fly,
         ending: demo::Ending::HandBack,
         signing: None,
+        tracker_own_clock_s: None,
     };
     // Ctrl-C or SIGTERM: the demo's future is dropped, which stops PX4 and its physics.
     let s = runtime()?.block_on(async {

@@ -19,14 +19,14 @@ use tokio::sync::Mutex;
 static FIRMWARE: Mutex<()> = Mutex::const_new(());
 
 async fn fly(name: &str, fly_s: f64, ending: Ending) -> Option<Px4DemoSummary> {
-    fly_with(name, fly_s, ending, None).await
+    fly_with(name, fly_s, ending, |_| {}).await
 }
 
 async fn fly_with(
     name: &str,
     fly_s: f64,
     ending: Ending,
-    signing: Option<Signing>,
+    edit: impl FnOnce(&mut Px4DemoOptions),
 ) -> Option<Px4DemoSummary> {
     let firmware = match firmware::resolve(None) {
         Ok(path) => path,
@@ -37,16 +37,17 @@ async fn fly_with(
     };
     let out = tempfile::tempdir().unwrap();
     let started = Instant::now();
-    let s = demo::run(Px4DemoOptions {
+    let mut options = Px4DemoOptions {
         firmware,
         speedup: 10.0,
         out: out.path().to_path_buf(),
         fly_s,
         ending,
-        signing,
-    })
-    .await
-    .unwrap();
+        signing: None,
+        tracker_own_clock_s: None,
+    };
+    edit(&mut options);
+    let s = demo::run(options).await.unwrap();
     eprintln!(
         "{name}: tracking {:.4} m, holds {:?}, hover thrust {:.4}, RTF {:.1}, {} missed frames, {} companion waits ({:.2} s), {:.1} s wall",
         s.tracking_rms_m,
@@ -225,7 +226,8 @@ async fn with_signing_px4_flies_the_signed_setpoints_and_no_tuning_gets_through_
         passphrase: Some("slungload px4".into()),
         link_id: 3,
     };
-    let Some(s) = fly_with("px4 signed", 10.0, Ending::HandBack, Some(signing)).await else {
+    let sign = |o: &mut Px4DemoOptions| o.signing = Some(signing);
+    let Some(s) = fly_with("px4 signed", 10.0, Ending::HandBack, sign).await else {
         return;
     };
     assert_eq!(s.unsigned_tuning_answered, Some(None));
@@ -246,4 +248,25 @@ async fn with_signing_px4_flies_the_signed_setpoints_and_no_tuning_gets_through_
         .map(|w| w[1].0 - w[0].0)
         .sum();
     assert!(offboard_s > 10.0, "{:?}", s.px4_modes);
+}
+
+/// A load tracker on a clock of its own (a motion-capture PC whose clock is 1000 s ahead of PX4's),
+/// on a link of its own: the bridge synchronizes with both by TIMESYNC, refuses the tracker's
+/// samples until it has, and then flies the paper flight within its bounds on the mapped stamps.
+/// (This flight found that the bridge sent its TIMESYNC requests for the tracker to the autopilot's
+/// link, so a tracker on a link of its own was never synchronized and never flew.)
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_tracker_on_its_own_clock_is_mapped_onto_px4s_and_the_flight_holds() {
+    let _one = FIRMWARE.lock().await;
+    let own = |o: &mut Px4DemoOptions| o.tracker_own_clock_s = Some(1000.0);
+    let Some(s) = fly_with("px4 own-clock tracker", 30.0, Ending::HandBack, own).await else {
+        return;
+    };
+    common::assert_firmware_paper_flight(s.tracking_rms_m, &s.holds);
+    // The samples before both clocks were measured were refused (the bridge, passive then, held
+    // the vehicle for want of a load state), and the NaN one.
+    assert!(s.bridge.rejected_states > 1, "{:?}", s.bridge);
+    assert!(s.bridge.engaged_once);
+    assert_eq!(s.bridge.stream_stops, 0);
+    assert_eq!(s.bad_attitude_targets, 0);
 }

@@ -178,7 +178,7 @@ fn lockstep(
         last_count = Some(packet.frame_count);
         started.get_or_insert_with(Instant::now);
         shared.apply_requests(&mut vehicle);
-        tracker.wait_for_companion(&mut vehicle, &shared.stop);
+        tracker.wait_for_companion(&mut vehicle, shared);
         let dt = (1.0 / f64::from(packet.frame_rate_hz)).clamp(1e-4, 0.01);
         let pwm = [
             packet.pwm_us[0],

@@ -140,6 +140,8 @@ pub struct Engine {
     report: BridgeReport,
     logs: Vec<LogLine>,
     outbox: Vec<MavMessage>,
+    /// What goes to the load tracker (its TIMESYNC requests), on its own link where it has one.
+    to_tracker: Vec<MavMessage>,
     replies: Vec<MavMessage>,
     next_heartbeat_s: f64,
     next_request_s: f64,
@@ -222,6 +224,7 @@ impl Engine {
             report: BridgeReport::default(),
             logs: Vec::new(),
             outbox: Vec::new(),
+            to_tracker: Vec::new(),
             replies: Vec::new(),
             next_heartbeat_s: 0.0,
             next_request_s: 0.0,
@@ -261,6 +264,15 @@ impl Engine {
     /// The messages to send, each with its header, in order; the queue is emptied.
     pub fn take_outbox(&mut self) -> Vec<(MavHeader, MavMessage)> {
         std::mem::take(&mut self.outbox)
+            .into_iter()
+            .map(|m| (self.header(), m))
+            .collect()
+    }
+
+    /// The messages for the load tracker, each with its header; the queue is emptied. They go on
+    /// the tracker's own link (`load_link`), or with the outbox where it shares the autopilot's.
+    pub fn take_tracker_outbox(&mut self) -> Vec<(MavHeader, MavMessage)> {
+        std::mem::take(&mut self.to_tracker)
             .into_iter()
             .map(|m| (self.header(), m))
             .collect()
@@ -306,7 +318,11 @@ impl Engine {
                 (Peer::LoadTracker, self.config.load_tracker_component),
             ] {
                 if let Some(ts1) = self.tracker.timesync_request(peer, wall_s) {
-                    self.timesync(ts1, component);
+                    let request = self.timesync(ts1, component);
+                    match peer {
+                        Peer::Autopilot => self.outbox.push(request),
+                        Peer::LoadTracker => self.to_tracker.push(request),
+                    }
                 }
             }
         }
@@ -358,13 +374,13 @@ impl Engine {
     }
 
     /// A TIMESYNC request (`tc1 = 0`) to a component of the autopilot's system.
-    fn timesync(&mut self, ts1: i64, component: u8) {
-        self.outbox.push(MavMessage::TIMESYNC(TIMESYNC_DATA {
+    fn timesync(&self, ts1: i64, component: u8) -> MavMessage {
+        MavMessage::TIMESYNC(TIMESYNC_DATA {
             tc1: 0,
             ts1,
             target_system: self.config.autopilot_system,
             target_component: component,
-        }));
+        })
     }
 
     /// TIMESYNC: a request from anyone is answered with the bridge's clock, as every MAVLink

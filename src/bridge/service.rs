@@ -376,6 +376,16 @@ pub async fn run(
                 tracing::warn!("send failed: {e}");
             }
         }
+        for (header, message) in engine.take_tracker_outbox() {
+            if let Err(e) = load_link
+                .as_ref()
+                .unwrap_or(&main)
+                .send(&header, &message)
+                .await
+            {
+                tracing::warn!("send to the load tracker failed: {e}");
+            }
+        }
         for (header, message) in engine.take_replies() {
             if let Some(link) = reply_on {
                 if let Err(e) = link.send(&header, &message).await {

@@ -86,6 +86,10 @@ pub struct Px4DemoOptions {
     /// with the bridge's key (PX4 forwards the signed flag without the signature, so the bridge
     /// drops that too: README, "signing through PX4").
     pub signing: Option<crate::bridge::config::Signing>,
+    /// The load tracker stamps on a clock of its own, this far ahead of PX4's, s (a motion-capture
+    /// PC): it answers TIMESYNC on it, and the bridge runs with `load_clock = "own"`. `None`: it
+    /// stamps on PX4's clock.
+    pub tracker_own_clock_s: Option<f64>,
 }
 
 /// How the bridge's flight ends.
@@ -250,7 +254,7 @@ pub async fn run(options: Px4DemoOptions) -> Result<Px4DemoSummary, DemoError> {
             .until("PX4's clock", wall(5.0), |p| p.time_ms > 1000)
             .await?;
         let clock_offset_s = measure_clock_offset(&mut pilot, &physics, wall(1.0)).await?;
-        physics.set_clock_offset_s(clock_offset_s);
+        physics.set_clock_offset_s(clock_offset_s + options.tracker_own_clock_s.unwrap_or(0.0));
         tracing::info!(
             clock_offset_s,
             "pilot: PX4's clock minus the physics time (TIMESYNC)"
@@ -297,6 +301,9 @@ pub async fn run(options: Px4DemoOptions) -> Result<Px4DemoSummary, DemoError> {
         );
         bridge_config.autopilot_system = system;
         bridge_config.signing = options.signing.clone();
+        if options.tracker_own_clock_s.is_some() {
+            bridge_config.load_clock = crate::bridge::config::LoadClock::Own;
+        }
         let (stop_bridge, bridge_stopped) = tokio::sync::oneshot::channel::<()>();
         let bridge_task = tokio::spawn(bridge::run(bridge_config, async {
             let _ = bridge_stopped.await;
@@ -305,16 +312,7 @@ pub async fn run(options: Px4DemoOptions) -> Result<Px4DemoSummary, DemoError> {
             // PX4 takes OFFBOARD only once the stream has run (more than 1 s at 2 Hz or faster).
             pilot.wait_sim(3.0, wall(3.0)).await?;
             tracing::info!(t = pilot.time_ms as f64 * 1e-3, "pilot: OFFBOARD");
-            pilot
-                .require(
-                    MavCmd::MAV_CMD_DO_SET_MODE,
-                    [1.0, 6.0, 0.0, 0.0, 0.0, 0.0, 0.0],
-                    "OFFBOARD",
-                )
-                .await?;
-            pilot
-                .until("OFFBOARD", wall(2.0), |p| p.custom_mode == modes::OFFBOARD)
-                .await?;
+            enter_offboard(&mut pilot, &wall).await?;
             physics.start_force_profile();
             tracing::info!(t = pilot.time_ms as f64 * 1e-3, "pilot: the pushes start");
             // Tuning through PX4: the pilot sets a bridge parameter on PX4's GCS link, PX4 forwards
@@ -507,6 +505,34 @@ struct FlightOutcome {
     px4_modes: Vec<(f64, String)>,
     attitude_targets: u64,
     bad_attitude_targets: u64,
+}
+
+/// Asks PX4 for OFFBOARD, and again each second of sim time while it stays out, for at most 10 s:
+/// PX4 accepts the command but stays out of OFFBOARD until the bridge's stream has run for a while,
+/// and a bridge still synchronizing a load tracker's clock sends no setpoints yet.
+async fn enter_offboard(
+    pilot: &mut Pilot,
+    wall: &impl Fn(f64) -> Duration,
+) -> Result<(), DemoError> {
+    let give_up_ms = pilot.time_ms + 10_000;
+    while pilot.custom_mode != modes::OFFBOARD {
+        if pilot.time_ms > give_up_ms {
+            return Err(DemoError::Flight("PX4 never took OFFBOARD".into()));
+        }
+        let _ = pilot
+            .command(
+                MavCmd::MAV_CMD_DO_SET_MODE,
+                [1.0, 6.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+            )
+            .await?;
+        let asked_ms = pilot.time_ms;
+        let _ = pilot
+            .until("OFFBOARD", wall(1.0), |p| {
+                p.custom_mode == modes::OFFBOARD || p.time_ms > asked_ms + 1000
+            })
+            .await;
+    }
+    Ok(())
 }
 
 /// The moments of the tracker's loss, on PX4's clock, s.

@@ -310,7 +310,7 @@ fn lockstep(
     let mut frame = 0u64;
     while !shared.stop.load(Ordering::Relaxed) && !px4.closed {
         shared.apply_requests(&mut vehicle);
-        tracker.wait_for_companion(&mut vehicle, &shared.stop);
+        tracker.wait_for_companion(&mut vehicle, shared);
         let before = vehicle.plant.state().vehicle_velocity_ned_mps;
         for _ in 0..substeps {
             rotors.step_controls(&px4.controls, THR_MDL_FAC, dt);
