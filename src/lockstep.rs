@@ -451,7 +451,7 @@ impl Tracker {
                             tc1: (now_s * 1e9).round() as i64,
                             ts1: t.ts1,
                             target_system: u8::try_from(frame.header.system_id).unwrap_or(0),
-                            target_component: u8::try_from(frame.header.component_id).unwrap_or(0),
+                            target_component: frame.header.component_id,
                         };
                         self.send(from, &MavMessage::TIMESYNC(answer));
                     }
