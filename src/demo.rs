@@ -129,7 +129,8 @@ pub(crate) struct Pilot {
     pub(crate) params: std::collections::HashMap<String, f32>,
     /// The autopilot's system id (1 + its instance).
     pub(crate) target_system: u8,
-    /// The autopilot's STATUSTEXTs: (its time, ms; the text).
+    /// The STATUSTEXTs on the link, the autopilot's and those of a companion it forwards: (the
+    /// autopilot's time, ms; the text).
     pub(crate) statustexts: Vec<(u32, String)>,
     /// Every change of the autopilot's custom mode: (its time, ms; the new mode).
     pub(crate) mode_changes: Vec<(u32, u32)>,
@@ -243,6 +244,12 @@ impl Pilot {
             // The autopilot's and, forwarded by it, the companion's.
             self.params.insert(wire::text(&p.param_id), p.param_value);
         }
+        if let MavMessage::STATUSTEXT(t) = &message {
+            // The autopilot's and, forwarded by it, the companion's ("SL: ...").
+            let text = wire::text(&t.text);
+            tracing::info!(text, component = header.component_id, "pilot told");
+            self.statustexts.push((self.time_ms, text));
+        }
         if header.component_id != 1 {
             return;
         }
@@ -279,11 +286,6 @@ impl Pilot {
                 self.thrust_samples.push(a.thrust)
             }
             MavMessage::TIMESYNC(t) if t.tc1 != 0 => self.timesync.push((t.ts1, t.tc1)),
-            MavMessage::STATUSTEXT(t) => {
-                let text = wire::text(&t.text);
-                tracing::info!(text, "autopilot says");
-                self.statustexts.push((self.time_ms, text));
-            }
             _ => {}
         }
     }

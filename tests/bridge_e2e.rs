@@ -203,6 +203,48 @@ async fn load_tracker_loss_holds_then_hands_to_the_autopilot() {
         failsafe < first_hold.autopilot_time_s + 2.0 + 1.0 + 0.3,
         "failsafe at {failsafe}"
     );
+
+    // The operator was told each change once, within 100 ms of it: engaged, the hold and its
+    // reason, the stream stopped. (events.csv holds the STATUSTEXTs the bridge sent.)
+    let events: Vec<EventRow> = csv::Reader::from_path(out.path().join("bridge/events.csv"))
+        .unwrap()
+        .deserialize()
+        .collect::<Result<_, _>>()
+        .unwrap();
+    let said = |text: &str| -> Vec<&EventRow> { events.iter().filter(|e| e.text == text).collect() };
+    let engaged_at = rows
+        .iter()
+        .find(|r| r.mode == "engaged")
+        .expect("an engaged setpoint")
+        .autopilot_time_s;
+    let last_setpoint = rows
+        .iter()
+        .filter(|r| r.autopilot_time_s < 30.0)
+        .next_back()
+        .unwrap()
+        .autopilot_time_s;
+    for (text, at, severity) in [
+        ("SL: engaged, flying the load", engaged_at, "INFO"),
+        ("SL: hold: load state stale", first_hold.autopilot_time_s, "WARNING"),
+        ("SL: stream stopped: load state stale", last_setpoint, "CRITICAL"),
+    ] {
+        let e = said(text);
+        assert_eq!(e.len(), 1, "{text} said {} times: {events:?}", e.len());
+        assert!(
+            (e[0].autopilot_time_s - at).abs() <= 0.1,
+            "{text} at {} for a change at {at}",
+            e[0].autopilot_time_s
+        );
+        assert_eq!(e[0].severity, severity);
+    }
+    assert!(events.iter().all(|e| e.text.len() <= 50));
+}
+
+#[derive(Debug, serde::Deserialize)]
+struct EventRow {
+    autopilot_time_s: f64,
+    severity: String,
+    text: String,
 }
 
 /// A fake autopilot feeds the bridge garbage, NaN states and a stranger's messages: every

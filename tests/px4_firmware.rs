@@ -187,8 +187,9 @@ async fn when_the_load_is_lifted_and_shoved_the_bridge_holds_then_freezes_and_px
         *first_hold_s < 1.0,
         "held {first_hold_s:.2} s after the lift"
     );
+    // Once the load hangs again: at once, or after a second swing past 60° has held it again.
     let again = shoved.flew_again_after_lift_s.expect("flying again");
-    assert!(again < 2.5, "flew again {again:.2} s after the lift");
+    assert!(again < 3.5, "flew again {again:.2} s after the lift");
     // The engaged controller pulls the vehicle down after the rising load until the cable passes
     // 60° from vertical; the hold, damped, then stops the descent.
     assert!(
@@ -210,6 +211,21 @@ async fn when_the_load_is_lifted_and_shoved_the_bridge_holds_then_freezes_and_px
     assert!(shoved.max_setpoint_tilt_deg <= 35.0 + 1e-6);
     assert_eq!(shoved.px4_modes, ["OFFBOARD"]);
     assert_eq!(s.bad_attitude_targets, 0);
+    // The operator at the ground station was told, through PX4's forwarding.
+    let told = |text: &str| s.statustexts.iter().any(|(_, t)| t == text);
+    for text in [
+        "SL: engaged, flying the load",
+        "SL: hold over, flying the load",
+        "SL: admittance frozen (force bound)",
+        "SL: admittance released",
+    ] {
+        assert!(told(text), "{text} not seen: {:?}", s.statustexts);
+    }
+    assert!(
+        s.statustexts.iter().any(|(_, t)| t.starts_with("SL: hold: ")),
+        "{:?}",
+        s.statustexts
+    );
 }
 
 /// With signing on, the bridge's setpoints go to PX4 signed, and PX4 (which has no signing code in

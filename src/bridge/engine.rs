@@ -4,6 +4,7 @@
 
 use super::config::{BridgeConfig, Engage, ReferenceKind};
 use super::state::{Peer, StateTracker};
+use super::announce::{Activity, Announcer};
 use super::supervisor::{Decision, Health, HoldReason, Supervisor};
 use super::tuning;
 use crate::record::{Row, RowParts};
@@ -65,6 +66,33 @@ pub struct BridgeReport {
     pub admittance_freezes: u64,
 }
 
+/// One row of `events.csv`: what the bridge told the operator.
+#[derive(Debug, Clone, Serialize)]
+pub struct EventRow {
+    /// Wall time since the bridge started, s.
+    pub wall_time_s: f64,
+    /// The autopilot's time of the step that made the change, s.
+    pub autopilot_time_s: f64,
+    /// MAVLink severity, as its name without the prefix (`WARNING`).
+    pub severity: &'static str,
+    /// The STATUSTEXT sent.
+    pub text: String,
+}
+
+/// A MAVLink severity's name without the `MAV_SEVERITY_` prefix.
+fn severity_name(severity: MavSeverity) -> &'static str {
+    match severity {
+        MavSeverity::MAV_SEVERITY_EMERGENCY => "EMERGENCY",
+        MavSeverity::MAV_SEVERITY_ALERT => "ALERT",
+        MavSeverity::MAV_SEVERITY_CRITICAL => "CRITICAL",
+        MavSeverity::MAV_SEVERITY_ERROR => "ERROR",
+        MavSeverity::MAV_SEVERITY_WARNING => "WARNING",
+        MavSeverity::MAV_SEVERITY_NOTICE => "NOTICE",
+        MavSeverity::MAV_SEVERITY_INFO => "INFO",
+        MavSeverity::MAV_SEVERITY_DEBUG => "DEBUG",
+    }
+}
+
 /// One row of `setpoints.csv`.
 #[derive(Debug, Clone, Serialize)]
 pub struct SetpointRow {
@@ -90,6 +118,8 @@ pub struct SetpointRow {
 pub enum LogLine {
     /// A row of `setpoints.csv`.
     Setpoint(SetpointRow),
+    /// A row of `events.csv`.
+    Event(EventRow),
     /// A row of `state.csv`.
     State(Box<Row>),
 }
@@ -136,7 +166,10 @@ pub struct Engine {
     /// stream comes again, and ArduPilot's GUIDED flies any new target: without this, the state
     /// coming back would fly the vehicle again with no one asking.
     stream_stopped: bool,
+    /// Why the stream stopped, while it is stopped.
+    stopped_for: Option<HoldReason>,
     frozen: bool,
+    announcer: Announcer,
     report: BridgeReport,
     logs: Vec<LogLine>,
     outbox: Vec<MavMessage>,
@@ -220,6 +253,8 @@ impl Engine {
             attitude: None,
             auto_engage_spent: false,
             stream_stopped: false,
+            stopped_for: None,
+            announcer: Announcer::default(),
             frozen: false,
             report: BridgeReport::default(),
             logs: Vec::new(),
@@ -700,12 +735,44 @@ impl Engine {
     }
 
     fn statustext(&mut self, text: &str) {
+        self.statustext_at(MavSeverity::MAV_SEVERITY_WARNING, text);
+    }
+
+    fn statustext_at(&mut self, severity: MavSeverity, text: &str) {
         let text: String = text.chars().take(50).collect();
         self.outbox.push(MavMessage::STATUSTEXT(STATUSTEXT_DATA {
-            severity: MavSeverity::MAV_SEVERITY_WARNING,
+            severity,
             text: text.as_str().into(),
             ..Default::default()
         }));
+    }
+
+    /// Tells the operator what changed in what the bridge does, after the supervisor's `decision`
+    /// at autopilot time `now`: in a STATUSTEXT, in the log, and in events.csv.
+    fn announce(&mut self, now: f64, decision: Decision) {
+        let activity = if !self.engaged() {
+            Activity::Passive
+        } else if let (true, Some(reason)) = (self.stream_stopped, self.stopped_for) {
+            Activity::Stopped(reason)
+        } else if let Some(reason) = self.supervisor.hold() {
+            Activity::Holding(reason)
+        } else if let Decision::Hold(reason) = decision {
+            Activity::Holding(reason)
+        } else {
+            Activity::Engaged
+        };
+        for said in self.announcer.update(activity, self.frozen) {
+            tracing::info!(severity = ?said.severity, "{}", said.text);
+            self.statustext_at(said.severity, &said.text);
+            if self.config.log_dir.is_some() {
+                self.logs.push(LogLine::Event(EventRow {
+                    wall_time_s: self.wall_s,
+                    autopilot_time_s: now,
+                    severity: severity_name(said.severity),
+                    text: said.text,
+                }));
+            }
+        }
     }
 
     fn heartbeat(&mut self, hb: &HEARTBEAT_DATA) {
@@ -766,7 +833,12 @@ impl Engine {
             cable_plausible: true,
             cable_angle_rad: None,
         };
-        match self.supervisor.decide(now, &health) {
+        let decision = self.supervisor.decide(now, &health);
+        if let Decision::Silent(reason) = decision {
+            self.silent(reason);
+        }
+        self.announce(now, decision);
+        match decision {
             Decision::Fly => {}
             Decision::Hold(reason) if self.may_send() => {
                 self.report.hold_setpoints += 1;
@@ -783,12 +855,12 @@ impl Engine {
     fn silent(&mut self, reason: HoldReason) {
         if self.engaged() && !self.stream_stopped {
             self.stream_stopped = true;
+            self.stopped_for = Some(reason);
             self.report.stream_stops += 1;
             tracing::error!(
                 "{} for the whole hold: stream stopped, the autopilot's failsafe flies; it stays stopped until MAV_CMD_USER_2 to the bridge or a disarm",
                 reason.text()
             );
-            self.statustext(&format!("SL: stopped ({}), USER_2 re-arms", reason.text()));
         } else {
             tracing::debug!("silent: {}", reason.text());
         }
@@ -1005,6 +1077,10 @@ impl Engine {
             cable_angle_rad,
         };
         let decision = self.supervisor.decide(now, &health);
+        if let Decision::Silent(reason) = decision {
+            self.silent(reason);
+        }
+        self.announce(now, decision);
         if !self.may_send() {
             return;
         }
@@ -1316,7 +1392,7 @@ mod tests {
                 .into_iter()
                 .filter_map(|line| match line {
                     LogLine::State(r) => Some((r.t, Vec3::new(r.p_ref_x?, r.p_ref_y?, r.p_ref_z?))),
-                    LogLine::Setpoint(_) => None,
+                    LogLine::Setpoint(_) | LogLine::Event(_) => None,
                 })
                 .collect()
         }

@@ -10,6 +10,7 @@
 //! - `host`: what it asks of the host's kernel: CPU affinity, and drops at its UDP socket.
 //! - `service`: the MAVLink service around the engine, `run(config, shutdown)`.
 
+pub mod announce;
 pub mod clock;
 pub mod config;
 pub mod engine;

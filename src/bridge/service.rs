@@ -117,6 +117,7 @@ fn spawn_logs(config: &BridgeConfig) -> Result<Option<Logs>, BridgeError> {
         RowFile::create(&dir.join(name)).map_err(|e| BridgeError::Log(format!("{name}: {e}")))
     };
     let (mut setpoints, mut states) = (open("setpoints.csv")?, open("state.csv")?);
+    let mut events = open("events.csv")?;
     let (tx, rx) = std::sync::mpsc::channel::<Vec<LogLine>>();
     let control_cpu = config.control_cpu;
     let handle = std::thread::spawn(move || {
@@ -145,16 +146,19 @@ fn spawn_logs(config: &BridgeConfig) -> Result<Option<Logs>, BridgeError> {
                         rows += 1;
                     }
                     LogLine::State(r) => states.write(*r)?,
+                    LogLine::Event(r) => events.write(r)?,
                 }
             }
             if last_flush.elapsed() >= flush_every {
                 last_flush = Instant::now();
                 setpoints.flush()?;
                 states.flush()?;
+                events.flush()?;
             }
         }
         setpoints.flush()?;
         states.flush()?;
+        events.flush()?;
         Ok(rows)
     });
     Ok(Some((tx, handle)))

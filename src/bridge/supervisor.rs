@@ -87,6 +87,12 @@ impl Supervisor {
         }
     }
 
+    /// The hold under way, by the reason it began with: from the first bad state until the state
+    /// has stayed good for [`RECOVERY_S`] (the bridge may fly again before then).
+    pub fn hold(&self) -> Option<HoldReason> {
+        self.hold_since_s.map(|(_, reason)| reason)
+    }
+
     /// The decision for autopilot time `now_s`.
     pub fn decide(&mut self, now_s: f64, health: &Health) -> Decision {
         let t = &self.thresholds;

@@ -129,7 +129,7 @@ pub struct TrackerLost {
     /// When PX4 left OFFBOARD, after the last setpoint, s; and the mode it went to.
     pub px4_left_offboard_after_s: Option<f64>,
     pub px4_mode_after: String,
-    /// PX4's STATUSTEXTs from the loss on.
+    /// The STATUSTEXTs on PX4's GCS link from the loss on: PX4's, and the bridge's it forwards.
     pub px4_said: Vec<String>,
     /// Setpoints the bridge sent between the tracker's return and the operator's re-arm (none: it
     /// keeps its promise), over how long, s.
@@ -173,6 +173,9 @@ pub struct Px4DemoSummary {
     pub bad_attitude_targets: u64,
     /// PX4's mode changes, (PX4's clock s, mode).
     pub px4_modes: Vec<(f64, String)>,
+    /// Every STATUSTEXT the pilot saw on PX4's GCS link, PX4's and the bridge's (forwarded by
+    /// PX4): (PX4's clock when it came, s; text).
+    pub statustexts: Vec<(f64, String)>,
     /// Wall time of the whole run, s.
     pub wall_time_s: f64,
     /// Attitude tracking of PX4 against our SITL's autopilot model, same setpoints.
@@ -431,6 +434,11 @@ pub async fn run(options: Px4DemoOptions) -> Result<Px4DemoSummary, DemoError> {
             lost,
             shoves,
             px4_modes,
+            statustexts: pilot
+                .statustexts
+                .iter()
+                .map(|(ms, text)| (f64::from(*ms) * 1e-3, text.clone()))
+                .collect(),
             attitude_targets: pilot.attitude_targets,
             bad_attitude_targets: pilot.bad_attitude_targets,
         })
@@ -477,6 +485,7 @@ pub async fn run(options: Px4DemoOptions) -> Result<Px4DemoSummary, DemoError> {
         attitude_targets: flight.attitude_targets,
         bad_attitude_targets: flight.bad_attitude_targets,
         px4_modes: flight.px4_modes,
+        statustexts: flight.statustexts,
         wall_time_s: started.elapsed().as_secs_f64(),
         attitude,
         bridge: flight.bridge,
@@ -503,6 +512,7 @@ struct FlightOutcome {
     lost: Option<LossEvents>,
     shoves: Option<ShoveEvents>,
     px4_modes: Vec<(f64, String)>,
+    statustexts: Vec<(f64, String)>,
     attitude_targets: u64,
     bad_attitude_targets: u64,
 }
