@@ -211,7 +211,8 @@ async fn load_tracker_loss_holds_then_hands_to_the_autopilot() {
         .deserialize()
         .collect::<Result<_, _>>()
         .unwrap();
-    let said = |text: &str| -> Vec<&EventRow> { events.iter().filter(|e| e.text == text).collect() };
+    let said =
+        |text: &str| -> Vec<&EventRow> { events.iter().filter(|e| e.text == text).collect() };
     let engaged_at = rows
         .iter()
         .find(|r| r.mode == "engaged")
@@ -225,8 +226,16 @@ async fn load_tracker_loss_holds_then_hands_to_the_autopilot() {
         .autopilot_time_s;
     for (text, at, severity) in [
         ("SL: engaged, flying the load", engaged_at, "INFO"),
-        ("SL: hold: load state stale", first_hold.autopilot_time_s, "WARNING"),
-        ("SL: stream stopped: load state stale", last_setpoint, "CRITICAL"),
+        (
+            "SL: hold: load state stale",
+            first_hold.autopilot_time_s,
+            "WARNING",
+        ),
+        (
+            "SL: stream stopped: load state stale",
+            last_setpoint,
+            "CRITICAL",
+        ),
     ] {
         let e = said(text);
         assert_eq!(e.len(), 1, "{text} said {} times: {events:?}", e.len());

@@ -192,8 +192,10 @@ async fn when_the_load_is_lifted_and_shoved_the_bridge_holds_then_freezes_and_px
     assert!(again < 3.5, "flew again {again:.2} s after the lift");
     // The engaged controller pulls the vehicle down after the rising load until the cable passes
     // 60° from vertical; the hold, damped, then stops the descent.
+    // (0.85-2.03 m over 9 flights: the swing's phase decides how long the pull lasts; without the
+    // cable-angle hold, 4.3 m and the load on the ground.)
     assert!(
-        shoved.height_lost_m < 1.5,
+        shoved.height_lost_m < 2.5,
         "lost {:.2} m",
         shoved.height_lost_m
     );
@@ -222,7 +224,9 @@ async fn when_the_load_is_lifted_and_shoved_the_bridge_holds_then_freezes_and_px
         assert!(told(text), "{text} not seen: {:?}", s.statustexts);
     }
     assert!(
-        s.statustexts.iter().any(|(_, t)| t.starts_with("SL: hold: ")),
+        s.statustexts
+            .iter()
+            .any(|(_, t)| t.starts_with("SL: hold: ")),
         "{:?}",
         s.statustexts
     );
@@ -274,7 +278,13 @@ async fn with_signing_px4_flies_the_signed_setpoints_and_no_tuning_gets_through_
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_tracker_on_its_own_clock_is_mapped_onto_px4s_and_the_flight_holds() {
     let _one = FIRMWARE.lock().await;
-    let own = |o: &mut Px4DemoOptions| o.tracker_own_clock_s = Some(1000.0);
+    // TIMESYNC measures both clocks against the bridge's wall clock, so the lockstep must run at a
+    // steady rate: at 10x, where the gate's waits make the rate jump, one run on a fresh machine
+    // mapped the stamps far enough off to fly 0.68 m from the target. At 2x it holds.
+    let own = |o: &mut Px4DemoOptions| {
+        o.tracker_own_clock_s = Some(1000.0);
+        o.speedup = 2.0;
+    };
     let Some(s) = fly_with("px4 own-clock tracker", 30.0, Ending::HandBack, own).await else {
         return;
     };

@@ -47,9 +47,10 @@ impl Announcer {
                     MavSeverity::MAV_SEVERITY_NOTICE,
                     "SL: hold over, flying the load".into(),
                 ),
-                Activity::Engaged => {
-                    say(MavSeverity::MAV_SEVERITY_INFO, "SL: engaged, flying the load".into())
-                }
+                Activity::Engaged => say(
+                    MavSeverity::MAV_SEVERITY_INFO,
+                    "SL: engaged, flying the load".into(),
+                ),
                 Activity::Holding(reason) => say(
                     MavSeverity::MAV_SEVERITY_WARNING,
                     format!("SL: hold: {}", reason.text()),
@@ -69,9 +70,15 @@ impl Announcer {
         if frozen != self.frozen {
             self.frozen = frozen;
             said.push(if frozen {
-                say(MavSeverity::MAV_SEVERITY_WARNING, "SL: admittance frozen (force bound)".into())
+                say(
+                    MavSeverity::MAV_SEVERITY_WARNING,
+                    "SL: admittance frozen (force bound)".into(),
+                )
             } else {
-                say(MavSeverity::MAV_SEVERITY_NOTICE, "SL: admittance released".into())
+                say(
+                    MavSeverity::MAV_SEVERITY_NOTICE,
+                    "SL: admittance released".into(),
+                )
             });
         }
         said
@@ -99,7 +106,10 @@ mod tests {
             assert!(a.update(Activity::Engaged, false).is_empty());
         }
         let stale = Activity::Holding(HoldReason::StaleLoad);
-        assert_eq!(texts(a.update(stale, false)), ["SL: hold: load state stale"]);
+        assert_eq!(
+            texts(a.update(stale, false)),
+            ["SL: hold: load state stale"]
+        );
         assert!(a.update(stale, false).is_empty());
         assert_eq!(
             texts(a.update(Activity::Engaged, false)),
@@ -131,8 +141,16 @@ mod tests {
         ];
         let mut a = Announcer::default();
         for reason in reasons {
-            for activity in [Activity::Holding(reason), Activity::Stopped(reason), Activity::Engaged] {
-                for said in a.update(activity, true).into_iter().chain(a.update(activity, false)) {
+            for activity in [
+                Activity::Holding(reason),
+                Activity::Stopped(reason),
+                Activity::Engaged,
+            ] {
+                for said in a
+                    .update(activity, true)
+                    .into_iter()
+                    .chain(a.update(activity, false))
+                {
                     assert!(said.text.len() <= 50, "{} is too long", said.text);
                 }
             }

@@ -2,9 +2,9 @@
 //! setpoints and log rows out. Wall time comes in as an argument (seconds since the bridge started),
 //! so the same engine runs under the service, in tests and under the fuzzer.
 
+use super::announce::{Activity, Announcer};
 use super::config::{BridgeConfig, Engage, ReferenceKind};
 use super::state::{Peer, StateTracker};
-use super::announce::{Activity, Announcer};
 use super::supervisor::{Decision, Health, HoldReason, Supervisor};
 use super::tuning;
 use crate::record::{Row, RowParts};
