@@ -220,8 +220,7 @@ async fn load_tracker_loss_holds_then_hands_to_the_autopilot() {
         .autopilot_time_s;
     let last_setpoint = rows
         .iter()
-        .filter(|r| r.autopilot_time_s < 30.0)
-        .next_back()
+        .rfind(|r| r.autopilot_time_s < 30.0)
         .unwrap()
         .autopilot_time_s;
     for (text, at, severity) in [
