@@ -352,11 +352,10 @@ mod tests {
         assert!(s.measurement().is_some());
     }
 
-    #[test]
-    fn clock_follows_the_autopilot_at_its_rate() {
-        let mut s = StateTracker::default();
+    /// 20 vehicle samples whose stamps run 10x the wall (a SITL at --speedup 10): 0.1 s apart on
+    /// the autopilot's clock, 10 ms apart on the wall.
+    fn at_ten_times_the_wall(s: &mut StateTracker) {
         for k in 0..20 {
-            // The autopilot's clock runs 10x the wall (SITL at --speedup 10).
             s.vehicle(
                 k as f64 * 0.1,
                 Vec3::zeros(),
@@ -366,6 +365,12 @@ mod tests {
             )
             .unwrap();
         }
+    }
+
+    #[test]
+    fn clock_follows_the_autopilot_at_its_rate() {
+        let mut s = StateTracker::default();
+        at_ten_times_the_wall(&mut s);
         let now = s.now_s(0.19 + 0.005).unwrap();
         assert!((now - 1.95).abs() < 1e-6, "{now}");
         assert_eq!(s.ages(now).load_s, None);
@@ -374,16 +379,7 @@ mod tests {
     #[test]
     fn a_lockstep_clock_stands_while_the_bridge_is_preempted() {
         let mut s = StateTracker::new(LoadClock::Autopilot, AutopilotClock::Lockstep);
-        for k in 0..20 {
-            s.vehicle(
-                k as f64 * 0.1,
-                Vec3::zeros(),
-                Vec3::zeros(),
-                Quat::identity(),
-                k as f64 * 0.01,
-            )
-            .unwrap();
-        }
+        at_ten_times_the_wall(&mut s);
         s.load(1.92, Vec3::new(0.0, 0.0, 1.0), Vec3::zeros())
             .unwrap();
         // The bridge then sleeps 50 ms of wall time (5 s at the stamps' rate): the simulation
