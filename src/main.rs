@@ -106,6 +106,10 @@ struct DemoArgs {
     /// PX4 folder with bin/px4 and etc/ (default: ../shared/px4).
     #[arg(long)]
     firmware: Option<PathBuf>,
+    /// The frame of the bundled SITL's load tracker: absolute in the EKF's frame (motion capture),
+    /// or relative to the vehicle in its body frame (a sensor on the vehicle).
+    #[arg(long, value_enum, default_value = "local-ned")]
+    load_frame: slungload::sitl_server::config::LoadTrackerFrame,
 }
 
 #[derive(Clone, Copy, PartialEq, Eq, ValueEnum)]
@@ -396,7 +400,9 @@ fn demo_command(args: DemoArgs) -> Result<()> {
         fly_s: args.fly,
         flavor,
     };
-    let summary = runtime()?.block_on(slungload::demo::run(options))?;
+    let (mut sitl, bridge) = slungload::demo::default_configs(flavor)?;
+    sitl.load_tracker_frame = args.load_frame;
+    let summary = runtime()?.block_on(slungload::demo::run_with(options, sitl, bridge))?;
     println!(
         "demo: the bridge flew the paper scenario on the SITL ({flavor:?} flavour) from t = {:.2} s",
         summary.engaged_at_s

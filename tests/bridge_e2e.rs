@@ -6,7 +6,7 @@ use slungload::bridge::config::LoadClock;
 use slungload::bridge::{self, BridgeConfig};
 use slungload::demo::{self, DemoOptions};
 use slungload::output;
-use slungload::sitl_server::config::{Dropout, SitlConfig};
+use slungload::sitl_server::config::{Dropout, LoadTrackerFrame, SitlConfig};
 use slungload::wire::{self, dialect::*, MavMessage};
 use slungload_sitl::stock::Flavor;
 use std::time::Duration;
@@ -107,6 +107,17 @@ async fn fly_and_check_the_paper_flight(
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn paper_flight_through_the_wire_px4() {
     fly_and_check_the_paper_flight(Flavor::Px4, 10.0, |_, _| {}).await;
+}
+
+/// The same flight with the load sensed from the vehicle: the tracker's ODOMETRY is the load's
+/// offset from the vehicle and its velocity relative to it, in body FRD (an encoder at the hook, a
+/// camera looking down), and the bridge makes it absolute with the vehicle's state.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn paper_flight_with_the_load_sensed_from_the_vehicle() {
+    fly_and_check_the_paper_flight(Flavor::Px4, 10.0, |sitl, _| {
+        sitl.load_tracker_frame = LoadTrackerFrame::BodyFrd;
+    })
+    .await;
 }
 
 /// The same flight with the control loop at a fixed 100 Hz of the autopilot's clock instead of on

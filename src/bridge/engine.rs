@@ -4,7 +4,7 @@
 
 use super::announce::{Activity, Announcer};
 use super::config::{BridgeConfig, Engage, ReferenceKind};
-use super::state::{Peer, StateTracker};
+use super::state::{Peer, Rejected, StateTracker};
 use super::supervisor::{Decision, Health, HoldReason, Supervisor};
 use super::tuning;
 use crate::record::{Row, RowParts};
@@ -170,6 +170,8 @@ pub struct Engine {
     stopped_for: Option<HoldReason>,
     frozen: bool,
     announcer: Announcer,
+    /// Whether the log has said once that the load came in a frame the bridge does not take.
+    said_unknown_load_frame: bool,
     report: BridgeReport,
     logs: Vec<LogLine>,
     outbox: Vec<MavMessage>,
@@ -255,6 +257,7 @@ impl Engine {
             stream_stopped: false,
             stopped_for: None,
             announcer: Announcer::default(),
+            said_unknown_load_frame: false,
             frozen: false,
             report: BridgeReport::default(),
             logs: Vec::new(),
@@ -544,10 +547,14 @@ impl Engine {
                     q.inverse() * v
                 };
                 let p = Vec3::new(o.x.into(), o.y.into(), o.z.into());
+                let rates = Vec3::new(o.rollspeed.into(), o.pitchspeed.into(), o.yawspeed.into());
+                self.tracker.body_rates(rates);
                 self.vehicle_sample(o.time_usec as f64 * 1e-6, p, velocity_body, q, wall);
             }
             // ArduPilot sends no ODOMETRY: its EKF's attitude and local position make the sample.
             MavMessage::ATTITUDE_QUATERNION(a) if from_autopilot && self.autopilot.ardupilot => {
+                let rates = Vec3::new(a.rollspeed.into(), a.pitchspeed.into(), a.yawspeed.into());
+                self.tracker.body_rates(rates);
                 self.attitude = Some(Quat::from_quaternion(nalgebra::Quaternion::new(
                     a.q1.into(),
                     a.q2.into(),
@@ -566,7 +573,23 @@ impl Engine {
             MavMessage::ODOMETRY(o) if from_tracker => {
                 let p = Vec3::new(o.x.into(), o.y.into(), o.z.into());
                 let v = Vec3::new(o.vx.into(), o.vy.into(), o.vz.into());
-                match self.tracker.load(o.time_usec as f64 * 1e-6, p, v) {
+                let stamp_s = o.time_usec as f64 * 1e-6;
+                // Absolute in the EKF's local frame (motion capture), or relative to the vehicle in
+                // its body frame (a sensor on the vehicle). Any other frame is not understood.
+                let taken = match o.frame_id {
+                    MavFrame::MAV_FRAME_LOCAL_NED => self.tracker.load(stamp_s, p, v),
+                    MavFrame::MAV_FRAME_BODY_FRD => self.tracker.load_relative(stamp_s, p, v),
+                    other => {
+                        if !std::mem::replace(&mut self.said_unknown_load_frame, true) {
+                            tracing::warn!(
+                                frame = ?other,
+                                "load ODOMETRY in a frame the bridge does not take: only LOCAL_NED (absolute) or BODY_FRD (relative to the vehicle)"
+                            );
+                        }
+                        Err(Rejected::UnknownFrame)
+                    }
+                };
+                match taken {
                     Ok(()) => {
                         self.health.load_samples += 1;
                         self.streams.load_s = Some(wall);

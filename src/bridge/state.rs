@@ -21,6 +21,10 @@ pub enum Rejected {
     OutOfOrder,
     /// Stamped on a clock not yet synchronized (TIMESYNC) with the autopilot's.
     Unsynced,
+    /// Relative to the vehicle, before any vehicle state has come to make it absolute.
+    NoVehicle,
+    /// In a frame the bridge does not take.
+    UnknownFrame,
 }
 
 #[derive(Debug, Clone, Copy)]
@@ -31,6 +35,9 @@ struct VehicleSample {
     attitude: Quat,
     /// Finite-difference acceleration from the previous sample, NED, m/s^2.
     acceleration: Vec3,
+    /// Body rates, FRD, rad/s, and their finite-difference derivative, rad/s^2.
+    rates_frd: Vec3,
+    angular_acceleration_frd: Vec3,
 }
 
 #[derive(Debug, Clone, Copy)]
@@ -69,6 +76,9 @@ pub struct StateTracker {
     vehicle_latency_s: Option<f64>,
     /// Whether the autopilot's clock is a lockstep simulation's, which does not move by itself.
     lockstep: bool,
+    /// The vehicle's body rates, FRD, rad/s, from its latest attitude message: they go with the
+    /// next vehicle sample.
+    body_rates_frd: Vec3,
 }
 
 /// Which peer a TIMESYNC reply came from.
@@ -117,6 +127,7 @@ impl StateTracker {
         }
         let velocity = attitude * velocity_body;
         let mut acceleration = Vec3::zeros();
+        let mut angular_acceleration_frd = Vec3::zeros();
         if self
             .vehicle
             .is_some_and(|last| t_s < last.t_s - CLOCK_RESET_S)
@@ -133,6 +144,7 @@ impl StateTracker {
                 return Err(Rejected::OutOfOrder);
             }
             acceleration = (velocity - last.velocity) / (t_s - last.t_s);
+            angular_acceleration_frd = (self.body_rates_frd - last.rates_frd) / (t_s - last.t_s);
             let wall = wall_s - self.wall_at_vehicle_s;
             if wall > 1e-4 {
                 let rate = ((t_s - last.t_s) / wall).clamp(0.1, 10_000.0);
@@ -149,6 +161,8 @@ impl StateTracker {
             velocity,
             attitude,
             acceleration,
+            rates_frd: self.body_rates_frd,
+            angular_acceleration_frd,
         });
         Ok(())
     }
@@ -159,11 +173,56 @@ impl StateTracker {
         if !(stamp_s.is_finite() && finite(&position) && finite(&velocity)) {
             return Err(Rejected::NonFinite);
         }
-        let t_s = match (&self.load_tracker_clock, self.load_clock_offset_s) {
-            (None, _) => stamp_s,
-            (Some(_), Some(offset)) => stamp_s + offset,
-            (Some(_), None) => return Err(Rejected::Unsynced),
-        };
+        let t_s = self.load_time_on_autopilot_clock(stamp_s)?;
+        self.take_load(t_s, position, velocity)
+    }
+
+    /// A load sample relative to the vehicle, from a sensor on it (an encoder at the hook, a camera
+    /// looking down): `offset_body_m` from the vehicle's body origin to the load and
+    /// `velocity_rel_body_mps` the load's velocity relative to the vehicle, both in body FRD,
+    /// stamped as [`Self::load`]'s. Made absolute with the vehicle's state brought to the sample's
+    /// instant: `p_L = p_V + R r`, `v_L = v_V + R (v_rel + w x r)`, with `w` the body rates.
+    pub fn load_relative(
+        &mut self,
+        stamp_s: f64,
+        offset_body_m: Vec3,
+        velocity_rel_body_mps: Vec3,
+    ) -> Result<(), Rejected> {
+        if !(stamp_s.is_finite() && finite(&offset_body_m) && finite(&velocity_rel_body_mps)) {
+            return Err(Rejected::NonFinite);
+        }
+        let t_s = self.load_time_on_autopilot_clock(stamp_s)?;
+        let v = self.vehicle.ok_or(Rejected::NoVehicle)?;
+        let dt = (t_s - v.t_s).clamp(-MAX_EXTRAPOLATION_S, MAX_EXTRAPOLATION_S);
+        let vehicle_position = v.position + v.velocity * dt + v.acceleration * (0.5 * dt * dt);
+        let vehicle_velocity = v.velocity + v.acceleration * dt;
+        // The attitude and the rates at the sample's instant: the rates change as fast as the
+        // attitude loop moves, and at 1.2 m below the body a rate 0.1 rad/s off is 0.12 m/s.
+        let rates = v.rates_frd + v.angular_acceleration_frd * dt;
+        let attitude = v.attitude * Quat::from_scaled_axis((v.rates_frd + rates) * (0.5 * dt));
+        let position = vehicle_position + attitude * offset_body_m;
+        let relative = velocity_rel_body_mps + rates.cross(&offset_body_m);
+        self.take_load(t_s, position, vehicle_velocity + attitude * relative)
+    }
+
+    /// The vehicle's body rates, FRD, rad/s, as its attitude message gives them: they go with the
+    /// vehicle sample that comes next (PX4's ODOMETRY carries both; ArduPilot's
+    /// ATTITUDE_QUATERNION comes before its LOCAL_POSITION_NED).
+    pub fn body_rates(&mut self, rates_frd: Vec3) {
+        if finite(&rates_frd) {
+            self.body_rates_frd = rates_frd;
+        }
+    }
+
+    fn load_time_on_autopilot_clock(&self, stamp_s: f64) -> Result<f64, Rejected> {
+        match (&self.load_tracker_clock, self.load_clock_offset_s) {
+            (None, _) => Ok(stamp_s),
+            (Some(_), Some(offset)) => Ok(stamp_s + offset),
+            (Some(_), None) => Err(Rejected::Unsynced),
+        }
+    }
+
+    fn take_load(&mut self, t_s: f64, position: Vec3, velocity: Vec3) -> Result<(), Rejected> {
         if self.load.is_some_and(|l| t_s < l.t_s - CLOCK_RESET_S) {
             self.load = None;
         }
@@ -365,6 +424,42 @@ mod tests {
             )
             .unwrap();
         }
+    }
+
+    #[test]
+    fn a_load_relative_to_the_turning_vehicle_is_made_absolute() {
+        let mut s = StateTracker::default();
+        // Heading east (90° yaw), turning at 1 rad/s, moving north at 2 m/s.
+        let yawed = Quat::from_euler_angles(0.0, 0.0, std::f64::consts::FRAC_PI_2);
+        s.body_rates(Vec3::new(0.0, 0.0, 1.0));
+        let body_velocity = yawed.inverse() * Vec3::new(2.0, 0.0, 0.0);
+        s.vehicle(1.0, Vec3::new(1.0, 2.0, -5.0), body_velocity, yawed, 0.0)
+            .unwrap();
+        // The load 0.5 m ahead of the vehicle and 1.1 m below, still relative to it.
+        s.load_relative(1.0, Vec3::new(0.5, 0.0, 1.1), Vec3::zeros())
+            .unwrap();
+        let m = s.measurement().unwrap();
+        // Ahead is east; the turn carries the load toward the north-west: w x r = (0, 0.5, 0)
+        // in body, which is (-0.5, 0, 0) in NED.
+        assert!((m.load_position_ned_m - Vec3::new(1.0, 2.5, -3.9)).norm() < 1e-9);
+        assert!((m.load_velocity_ned_mps - Vec3::new(1.5, 0.0, 0.0)).norm() < 1e-9);
+        // Straight below the turning vehicle, it moves with it.
+        s.load_relative(1.01, Vec3::new(0.0, 0.0, 1.2), Vec3::zeros())
+            .unwrap();
+        assert!(
+            (s.measurement_at(1.01).unwrap().load_velocity_ned_mps - Vec3::new(2.0, 0.0, 0.0))
+                .norm()
+                < 1e-9
+        );
+    }
+
+    #[test]
+    fn a_relative_load_needs_a_vehicle_state() {
+        let mut s = StateTracker::default();
+        assert_eq!(
+            s.load_relative(1.0, Vec3::new(0.0, 0.0, 1.2), Vec3::zeros()),
+            Err(Rejected::NoVehicle)
+        );
     }
 
     #[test]

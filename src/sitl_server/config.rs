@@ -103,6 +103,11 @@ pub struct SitlConfig {
     /// shares the autopilot's; else it answers TIMESYNC for its own, as a motion-capture PC would).
     #[serde(default)]
     pub load_tracker_clock_offset_s: f64,
+    /// The frame of the load tracker's ODOMETRY: absolute in the EKF's local frame, as motion
+    /// capture gives it, or relative to the vehicle in its body frame, as a sensor on the vehicle
+    /// (an encoder at the hook, a camera looking down) gives it.
+    #[serde(default)]
+    pub load_tracker_frame: LoadTrackerFrame,
     /// Where the load lies at boot, relative to the vehicle (north, east; down is the ground), m.
     pub load_start_offset_ned_m: [f64; 3],
     /// When the scenario's pushes start.
@@ -128,6 +133,18 @@ pub struct SitlConfig {
     /// Load-tracker dropouts.
     #[serde(default)]
     pub load_tracker_dropouts: Vec<Dropout>,
+}
+
+/// The frame of the load tracker's ODOMETRY.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "kebab-case")]
+pub enum LoadTrackerFrame {
+    /// MAV_FRAME_LOCAL_NED: the load's position and velocity in the EKF's frame (default).
+    #[default]
+    LocalNed,
+    /// MAV_FRAME_BODY_FRD: the load's position from the vehicle's body origin and its velocity
+    /// relative to the vehicle, in body FRD.
+    BodyFrd,
 }
 
 /// A bad SITL config.

@@ -2,7 +2,7 @@
 //! simulated time at `speedup`, and streams telemetry. Parsing lives in [`crate::wire`]; this module
 //! routes frames to the vehicle and builds the replies.
 
-use super::config::{SensorNoise, SitlConfig};
+use super::config::{LoadTrackerFrame, SensorNoise, SitlConfig};
 use super::modes;
 use super::pacer::Pacer;
 use super::vehicle::{BodyEstimate, SimVehicle};
@@ -378,7 +378,27 @@ pub async fn run(
 
 /// The load tracker's ODOMETRY of `load` at sim time `now_s`: local NED position and velocity, with
 /// the variances of `noise`; the attitude of a point mass is not measured.
+/// The load tracker's ODOMETRY of the load at `now_s`, absolute in the EKF's local frame (NED).
 pub(crate) fn load_odometry(now_s: f64, load: &BodyEstimate, noise: &SensorNoise) -> ODOMETRY_DATA {
+    let frame = MavFrame::MAV_FRAME_LOCAL_NED;
+    odometry_of_a_point(
+        now_s,
+        &load.position_ned_m,
+        &load.velocity_ned_mps,
+        frame,
+        noise,
+    )
+}
+
+/// A point mass's ODOMETRY: `position_m` and `velocity_mps` in `frame`, with the tracker's noise as
+/// their covariance and the attitude unmeasured.
+fn odometry_of_a_point(
+    now_s: f64,
+    position_m: &Vec3,
+    velocity_mps: &Vec3,
+    frame: MavFrame,
+    noise: &SensorNoise,
+) -> ODOMETRY_DATA {
     let mut pose_covariance = [0.0f32; 21];
     // Upper triangle of the 6x6 pose covariance, row-major: x, y, z variances; the attitude of a
     // point mass is not measured (a very large variance).
@@ -393,17 +413,17 @@ pub(crate) fn load_odometry(now_s: f64, load: &BodyEstimate, noise: &SensorNoise
     }
     ODOMETRY_DATA {
         time_usec: (now_s * 1e6) as u64,
-        x: load.position_ned_m.x as f32,
-        y: load.position_ned_m.y as f32,
-        z: load.position_ned_m.z as f32,
+        x: position_m.x as f32,
+        y: position_m.y as f32,
+        z: position_m.z as f32,
         q: [1.0, 0.0, 0.0, 0.0],
-        vx: load.velocity_ned_mps.x as f32,
-        vy: load.velocity_ned_mps.y as f32,
-        vz: load.velocity_ned_mps.z as f32,
+        vx: velocity_mps.x as f32,
+        vy: velocity_mps.y as f32,
+        vz: velocity_mps.z as f32,
         pose_covariance,
         velocity_covariance,
-        frame_id: MavFrame::MAV_FRAME_LOCAL_NED,
-        child_frame_id: MavFrame::MAV_FRAME_LOCAL_NED,
+        frame_id: frame,
+        child_frame_id: frame,
         estimator_type: MavEstimatorType::MAV_ESTIMATOR_TYPE_MOCAP,
         quality: 100,
         ..Default::default()
@@ -999,8 +1019,17 @@ impl Sitl {
         {
             return;
         }
-        let load = self.vehicle.measured_load();
-        let odometry = load_odometry(self.tracker_time_s(now), &load, &self.config.noise);
+        let stamp_s = self.tracker_time_s(now);
+        let odometry = match self.config.load_tracker_frame {
+            LoadTrackerFrame::LocalNed => {
+                load_odometry(stamp_s, &self.vehicle.measured_load(), &self.config.noise)
+            }
+            LoadTrackerFrame::BodyFrd => {
+                let (offset, velocity) = self.vehicle.measured_load_relative();
+                let frame = MavFrame::MAV_FRAME_BODY_FRD;
+                odometry_of_a_point(stamp_s, &offset, &velocity, frame, &self.config.noise)
+            }
+        };
         self.send(None, component, &MavMessage::ODOMETRY(odometry));
     }
 

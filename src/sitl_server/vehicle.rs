@@ -244,6 +244,22 @@ impl SimVehicle {
         )
     }
 
+    /// The load as a sensor on the vehicle measures it, with the tracker's noise: its offset from the
+    /// vehicle's body origin, body FRD, m, and its velocity relative to the vehicle as the body sees
+    /// it, body FRD, m/s: `R^T (v_L - v_V) - w x r`.
+    pub fn measured_load_relative(&mut self) -> (Vec3, Vec3) {
+        let s = *self.plant.state();
+        let n = self.noise;
+        let to_body = s.vehicle_attitude.inverse();
+        let offset = to_body * (s.load_position_ned_m - s.vehicle_position_ned_m);
+        let relative = to_body * (s.load_velocity_ned_mps - s.vehicle_velocity_ned_mps)
+            - s.vehicle_rate_frd_radps.cross(&offset);
+        (
+            offset + self.gaussian(n.load_position_m),
+            relative + self.gaussian(n.load_velocity_mps),
+        )
+    }
+
     /// The load as the tracker measures it.
     pub fn measured_load(&mut self) -> BodyEstimate {
         let s = *self.plant.state();
