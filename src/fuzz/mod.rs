@@ -575,6 +575,7 @@ fn drain(
     report: &mut FuzzReport,
 ) -> Result<(), oracle::Violation> {
     let mut out = engine.take_outbox();
+    out.extend(engine.take_tracker_outbox());
     out.extend(engine.take_replies());
     for (_, message) in out {
         report.messages_out += 1;
