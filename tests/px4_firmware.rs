@@ -153,6 +153,20 @@ async fn a_bad_load_state_hands_to_px4s_failsafe(name: &str, fault: LoadFault) {
     // And what PX4 does then: back to OFFBOARD by itself once the stream runs.
     assert!(lost.offboard_after_rearm_s.is_some(), "{lost:?}");
     assert_eq!(s.bad_attitude_targets, 0);
+    // The operator at PX4's GCS link was told why, and that the stream stopped.
+    let told = |start: &str| lost.px4_said.iter().any(|t| t.contains(start));
+    let reason = match fault {
+        LoadFault::Lost => "SL: hold: load state stale",
+        // With what was measured: 1.7 m on a 1.2 m cable.
+        LoadFault::Offset(_) => "SL: load 1.7",
+    };
+    for text in [
+        reason,
+        "SL: stream stopped: ",
+        "SL: MAV_CMD_USER_2 re-arms the bridge",
+    ] {
+        assert!(told(text), "{text} not told: {:?}", lost.px4_said);
+    }
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]

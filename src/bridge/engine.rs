@@ -2,7 +2,7 @@
 //! setpoints and log rows out. Wall time comes in as an argument (seconds since the bridge started),
 //! so the same engine runs under the service, in tests and under the fuzzer.
 
-use super::announce::{Activity, Announcer};
+use super::announce::{Activity, Announcement, Announcer};
 use super::config::{BridgeConfig, Engage, ReferenceKind};
 use super::state::{Peer, Rejected, StateTracker};
 use super::supervisor::{Decision, Health, HoldReason, Supervisor};
@@ -172,6 +172,8 @@ pub struct Engine {
     announcer: Announcer,
     /// Whether the log has said once that the load came in a frame the bridge does not take.
     said_unknown_load_frame: bool,
+    /// At the last step: vehicle to load, m, NED (what the cable-length check measured).
+    cable_vector_ned_m: Option<Vec3>,
     report: BridgeReport,
     logs: Vec<LogLine>,
     outbox: Vec<MavMessage>,
@@ -258,6 +260,7 @@ impl Engine {
             stopped_for: None,
             announcer: Announcer::default(),
             said_unknown_load_frame: false,
+            cable_vector_ned_m: None,
             frozen: false,
             report: BridgeReport::default(),
             logs: Vec::new(),
@@ -784,7 +787,28 @@ impl Engine {
         } else {
             Activity::Engaged
         };
-        for said in self.announcer.update(activity, self.frozen) {
+        let mut said = self.announcer.update(activity, self.frozen);
+        if let (Activity::Holding(HoldReason::ImplausibleCable), false, Some(cable)) =
+            (activity, said.is_empty(), self.cable_vector_ned_m)
+        {
+            // Name what was measured: a tracker whose frame is not the EKF's (an origin moved, a
+            // yaw between them) puts the load off where it hangs, by this much.
+            let length = self.scenario.controller.system.cable_length_m;
+            let off = cable - Vec3::new(0.0, 0.0, length);
+            tracing::error!(
+                distance_m = cable.norm(),
+                cable_length_m = length,
+                "the load is {:.2} m N, {:.2} m E, {:.2} m D of where it would hang: the load tracker's frame and the EKF's may disagree",
+                off.x,
+                off.y,
+                off.z
+            );
+            said.push(Announcement {
+                severity: MavSeverity::MAV_SEVERITY_WARNING,
+                text: format!("SL: load {:.2} m away, cable {length:.2} m", cable.norm()),
+            });
+        }
+        for said in said {
             tracing::info!(severity = ?said.severity, "{}", said.text);
             self.statustext_at(said.severity, &said.text);
             if self.config.log_dir.is_some() {
@@ -1053,7 +1077,9 @@ impl Engine {
         let mut reference_position = None;
         let mut acted_on = None;
         if let Some(m) = &measurement {
-            let distance = (m.load_position_ned_m - m.vehicle_position_ned_m).norm();
+            let cable = m.load_position_ned_m - m.vehicle_position_ned_m;
+            self.cable_vector_ned_m = Some(cable);
+            let distance = cable.norm();
             cable_plausible = (distance - params.cable_length_m).abs()
                 <= self.config.failsafe.cable_length_tolerance_m;
             // q, vehicle to load, NED: straight down is +z.
