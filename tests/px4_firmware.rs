@@ -157,8 +157,7 @@ async fn a_bad_load_state_hands_to_px4s_failsafe(name: &str, fault: LoadFault) {
     let told = |start: &str| lost.px4_said.iter().any(|t| t.contains(start));
     let reason = match fault {
         LoadFault::Lost => "SL: hold: load state stale",
-        // With what was measured: 1.7 m on a 1.2 m cable.
-        LoadFault::Offset(_) => "SL: load 1.7",
+        LoadFault::Offset(_) => "SL: hold: load not a cable length away",
     };
     for text in [
         reason,
@@ -166,6 +165,20 @@ async fn a_bad_load_state_hands_to_px4s_failsafe(name: &str, fault: LoadFault) {
         "SL: MAV_CMD_USER_2 re-arms the bridge",
     ] {
         assert!(told(text), "{text} not told: {:?}", lost.px4_said);
+    }
+    if let LoadFault::Offset(_) = fault {
+        // With what was measured: about 1.7 m (the load swings) on the 1.2 m cable.
+        let measured = lost
+            .px4_said
+            .iter()
+            .find_map(|t| {
+                let (_, rest) = t.split_once("SL: load ")?;
+                rest.strip_suffix(" m away, cable 1.20 m")?
+                    .parse::<f64>()
+                    .ok()
+            })
+            .unwrap_or_else(|| panic!("no measured distance told: {:?}", lost.px4_said));
+        assert!(measured > 1.5 && measured < 1.9, "told {measured} m");
     }
 }
 
