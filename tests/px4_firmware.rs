@@ -300,8 +300,8 @@ async fn with_signing_px4_flies_the_signed_setpoints_and_no_tuning_gets_through_
 /// A load tracker on a clock of its own (a motion-capture PC whose clock is 1000 s ahead of PX4's),
 /// on a link of its own: the bridge synchronizes with both by TIMESYNC, refuses the tracker's
 /// samples until it has, and then flies the paper flight within its bounds on the mapped stamps.
-/// (This flight found that the bridge sent its TIMESYNC requests for the tracker to the autopilot's
-/// link, so a tracker on a link of its own was never synchronized and never flew.)
+/// (The bridge's TIMESYNC requests for the tracker must go on the tracker's link: sent on the
+/// autopilot's, they never reach it, and it never synchronizes.)
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_tracker_on_its_own_clock_is_mapped_onto_px4s_and_the_flight_holds() {
     let _one = FIRMWARE.lock().await;
