@@ -40,6 +40,16 @@ struct VehicleSample {
     angular_acceleration_frd: Vec3,
 }
 
+impl VehicleSample {
+    /// The span from this sample to `t_s`, s, within [`MAX_EXTRAPOLATION_S`], and the position and
+    /// velocity (NED) brought over it with the finite-difference acceleration.
+    fn at(&self, t_s: f64) -> (f64, Vec3, Vec3) {
+        let dt = (t_s - self.t_s).clamp(-MAX_EXTRAPOLATION_S, MAX_EXTRAPOLATION_S);
+        let position = self.position + self.velocity * dt + self.acceleration * (0.5 * dt * dt);
+        (dt, position, self.velocity + self.acceleration * dt)
+    }
+}
+
 #[derive(Debug, Clone, Copy)]
 struct LoadSample {
     t_s: f64,
@@ -193,9 +203,7 @@ impl StateTracker {
         }
         let t_s = self.load_time_on_autopilot_clock(stamp_s)?;
         let v = self.vehicle.ok_or(Rejected::NoVehicle)?;
-        let dt = (t_s - v.t_s).clamp(-MAX_EXTRAPOLATION_S, MAX_EXTRAPOLATION_S);
-        let vehicle_position = v.position + v.velocity * dt + v.acceleration * (0.5 * dt * dt);
-        let vehicle_velocity = v.velocity + v.acceleration * dt;
+        let (dt, vehicle_position, vehicle_velocity) = v.at(t_s);
         // The attitude and the rates at the sample's instant: the rates change as fast as the
         // attitude loop moves, and at 1.2 m below the body a rate 0.1 rad/s off is 0.12 m/s.
         let rates = v.rates_frd + v.angular_acceleration_frd * dt;
@@ -338,11 +346,11 @@ impl StateTracker {
     /// velocity, over at most [`MAX_EXTRAPOLATION_S`] (beyond that, the staleness failsafes act).
     pub fn measurement_at(&self, t_s: f64) -> Option<Measurement> {
         let (v, l) = (self.vehicle?, self.load?);
-        let span = |from: f64| (t_s - from).clamp(-MAX_EXTRAPOLATION_S, MAX_EXTRAPOLATION_S);
-        let (dv, dl) = (span(v.t_s), span(l.t_s));
+        let (_, vehicle_position, vehicle_velocity) = v.at(t_s);
+        let dl = (t_s - l.t_s).clamp(-MAX_EXTRAPOLATION_S, MAX_EXTRAPOLATION_S);
         Some(Measurement {
-            vehicle_position_ned_m: v.position + v.velocity * dv + v.acceleration * (0.5 * dv * dv),
-            vehicle_velocity_ned_mps: v.velocity + v.acceleration * dv,
+            vehicle_position_ned_m: vehicle_position,
+            vehicle_velocity_ned_mps: vehicle_velocity,
             vehicle_attitude: v.attitude,
             load_position_ned_m: l.position + l.velocity * dl,
             load_velocity_ned_mps: l.velocity,
