@@ -164,10 +164,8 @@ pub struct Engine {
     /// stays silent until the operator re-arms it (MAV_CMD_USER_2) or the vehicle is disarmed. PX4
     /// keeps OFFBOARD as the intended mode under its failsafe and goes back to it by itself when a
     /// stream comes again, and ArduPilot's GUIDED flies any new target: without this, the state
-    /// coming back would fly the vehicle again with no one asking.
-    stream_stopped: bool,
-    /// Why the stream stopped, while it is stopped.
-    stopped_for: Option<HoldReason>,
+    /// coming back would fly the vehicle again with no one asking. Holds the reason the hold had.
+    stream_stopped: Option<HoldReason>,
     frozen: bool,
     announcer: Announcer,
     /// Whether the log has said once that the load came in a frame the bridge does not take.
@@ -256,8 +254,7 @@ impl Engine {
             last_safe: None,
             attitude: None,
             auto_engage_spent: false,
-            stream_stopped: false,
-            stopped_for: None,
+            stream_stopped: None,
             announcer: Announcer::default(),
             said_unknown_load_frame: false,
             cable_vector_ned_m: None,
@@ -635,7 +632,7 @@ impl Engine {
                     && c.command == REARM_AUTO_ENGAGE =>
             {
                 self.auto_engage_spent = false;
-                if std::mem::take(&mut self.stream_stopped) {
+                if self.stream_stopped.take().is_some() {
                     tracing::warn!("stream re-armed by the operator: setpoints flow again");
                     self.statustext("SL: re-armed, streaming");
                 } else {
@@ -778,7 +775,7 @@ impl Engine {
     fn announce(&mut self, now: f64, decision: Decision) {
         let activity = if !self.engaged() {
             Activity::Passive
-        } else if let (true, Some(reason)) = (self.stream_stopped, self.stopped_for) {
+        } else if let Some(reason) = self.stream_stopped {
             Activity::Stopped(reason)
         } else if let Some(reason) = self.supervisor.hold() {
             Activity::Holding(reason)
@@ -829,7 +826,7 @@ impl Engine {
         let armed = hb
             .base_mode
             .contains(MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED);
-        if self.autopilot.armed && !armed && std::mem::take(&mut self.stream_stopped) {
+        if self.autopilot.armed && !armed && self.stream_stopped.take().is_some() {
             tracing::info!("vehicle disarmed: the stopped stream may run again");
         }
         self.autopilot.armed = armed;
@@ -900,9 +897,8 @@ impl Engine {
     /// The hold ran out: no more setpoints, so the autopilot's own failsafe takes over. Stopped
     /// while the autopilot flew them, the stream stays stopped until the operator re-arms it.
     fn silent(&mut self, reason: HoldReason) {
-        if self.engaged() && !self.stream_stopped {
-            self.stream_stopped = true;
-            self.stopped_for = Some(reason);
+        if self.engaged() && self.stream_stopped.is_none() {
+            self.stream_stopped = Some(reason);
             self.report.stream_stops += 1;
             tracing::error!(
                 "{} for the whole hold: stream stopped, the autopilot's failsafe flies; it stays stopped until MAV_CMD_USER_2 to the bridge or a disarm",
@@ -925,7 +921,7 @@ impl Engine {
     /// none until engaged, and none at all unless GUID_OPTIONS makes thrust a thrust.
     fn may_send(&mut self) -> bool {
         // Nothing before the autopilot has said who it is: its flavour decides what a setpoint means.
-        if !self.autopilot.seen || self.stream_stopped {
+        if !self.autopilot.seen || self.stream_stopped.is_some() {
             return false;
         }
         if !self.autopilot.ardupilot {
