@@ -48,19 +48,14 @@ async fn fly_with(
     };
     edit(&mut options);
     let s = demo::run(options).await.unwrap();
-    eprintln!(
-        "{name}: tracking {:.4} m, holds {:?}, hover thrust {:.4}, RTF {:.1}, {} missed frames, {} companion waits ({:.2} s), {:.1} s wall",
+    let wall_s = started.elapsed().as_secs_f64();
+    common::describe_firmware_flight(
+        name,
         s.tracking_rms_m,
-        s.holds
-            .iter()
-            .map(|h| (h.estimation_error_n, h.compliance_error_ratio))
-            .collect::<Vec<_>>(),
+        &s.holds,
         s.hover_thrust,
-        s.physics.real_time_factor,
-        s.physics.missed_frames,
-        s.physics.companion_waits,
-        s.physics.companion_wait_s,
-        started.elapsed().as_secs_f64()
+        &s.physics,
+        wall_s,
     );
     Some(s)
 }

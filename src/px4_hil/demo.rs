@@ -632,6 +632,16 @@ async fn spoil_the_load_state(
     })
 }
 
+/// The bridge's `out/bridge/setpoints.csv`.
+pub(super) fn read_setpoints(out: &std::path::Path) -> Result<Vec<SetpointRow>, DemoError> {
+    let failed = |e: csv::Error| DemoError::Flight(e.to_string());
+    csv::Reader::from_path(out.join("bridge/setpoints.csv"))
+        .map_err(failed)?
+        .deserialize()
+        .collect::<Result<_, _>>()
+        .map_err(failed)
+}
+
 /// A row of the bridge's setpoints.csv, as the flights' measurements read it.
 #[derive(serde::Deserialize)]
 pub(super) struct SetpointRow {
@@ -642,11 +652,7 @@ pub(super) struct SetpointRow {
 impl LossEvents {
     /// The bridge's side, from its setpoints.csv.
     fn measure(self, out: &std::path::Path) -> Result<TrackerLost, DemoError> {
-        let rows: Vec<SetpointRow> = csv::Reader::from_path(out.join("bridge/setpoints.csv"))
-            .map_err(|e| DemoError::Flight(e.to_string()))?
-            .deserialize()
-            .collect::<Result<_, _>>()
-            .map_err(|e| DemoError::Flight(e.to_string()))?;
+        let rows = read_setpoints(out)?;
         let during = |from: f64, to: f64| {
             rows.iter()
                 .filter(move |r| r.autopilot_time_s >= from && r.autopilot_time_s < to)

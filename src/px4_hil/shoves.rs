@@ -8,7 +8,7 @@
 //!
 //! PX4 must stay in OFFBOARD through both: neither stops the stream.
 
-use super::demo::{modes, SetpointRow};
+use super::demo::{modes, read_setpoints};
 use crate::demo::{DemoError, Pilot};
 use crate::lockstep::Physics;
 use crate::output;
@@ -146,12 +146,7 @@ impl ShoveEvents {
         max_force_estimate_n: f64,
         clock_offset_s: f64,
     ) -> Result<Shoved, DemoError> {
-        let failed = |e: String| DemoError::Flight(e);
-        let setpoints: Vec<SetpointRow> = csv::Reader::from_path(out.join("bridge/setpoints.csv"))
-            .map_err(|e| failed(e.to_string()))?
-            .deserialize()
-            .collect::<Result<_, _>>()
-            .map_err(|e| failed(e.to_string()))?;
+        let setpoints = read_setpoints(out)?;
         let during = |from: f64, to: f64| {
             setpoints
                 .iter()

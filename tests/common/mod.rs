@@ -294,6 +294,28 @@ impl Drop for BusyLoops {
     }
 }
 
+/// One line on a firmware flight, for the test's output: its figures and how the lockstep ran.
+pub fn describe_firmware_flight(
+    name: &str,
+    tracking_rms_m: f64,
+    holds: &[slungload::summary::HoldFigures],
+    hover_thrust: f64,
+    physics: &slungload::lockstep::PhysicsReport,
+    wall_s: f64,
+) {
+    let holds: Vec<_> = holds
+        .iter()
+        .map(|h| (h.estimation_error_n, h.compliance_error_ratio))
+        .collect();
+    eprintln!(
+        "{name}: tracking {tracking_rms_m:.4} m, holds {holds:?}, hover thrust {hover_thrust:.4}, RTF {:.1}, {} missed frames, {} companion waits ({:.2} s), {wall_s:.1} s wall",
+        physics.real_time_factor,
+        physics.missed_frames,
+        physics.companion_waits,
+        physics.companion_wait_s,
+    );
+}
+
 /// The paper's figures on a real firmware, with the bounds issue #5 gave the ArduCopter flight:
 /// tracking within 2x the control core's bound (0.10 m), estimation (0.2 N) and compliance (10 %)
 /// within 1.5x, and the load yielding to each push.
