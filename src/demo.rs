@@ -3,7 +3,7 @@
 //! OFFBOARD, lets the bridge fly the paper scenario (the SITL applies its pushes), hands back and
 //! lands. The figures are measured on the SITL's ground truth.
 
-use crate::bridge::config::{AutopilotClock, ReferenceKind};
+use crate::bridge::config::AutopilotClock;
 use crate::bridge::{self, BridgeConfig, BridgeReport};
 use crate::output;
 use crate::record::Row;
@@ -498,12 +498,55 @@ pub(crate) fn free_udp_port() -> Result<u16, DemoError> {
 
 /// The configs the demo uses: the built-in SITL config in `flavor`, and the matching bridge config.
 pub fn default_configs(flavor: Flavor) -> Result<(SitlConfig, BridgeConfig), DemoError> {
+    airframe_configs(flavor, None, None)
+}
+
+/// The configs of a demo of an airframe of one's own: the SITL simulating `scenario` (a name under
+/// `config/` or a path; none: the built-in SITL config's), and the bridge flying with `bridge_file`
+/// (none: the built-in bridge config of `flavor`, the paper's airframe).
+pub fn airframe_configs(
+    flavor: Flavor,
+    scenario: Option<&str>,
+    bridge_file: Option<&Path>,
+) -> Result<(SitlConfig, BridgeConfig), DemoError> {
     let mut sitl = SitlConfig::load(None).map_err(|e| DemoError::Config(e.to_string()))?;
     sitl.flavor = flavor;
-    let mut bridge = BridgeConfig::built_in(flavor == Flavor::Ardupilot);
-    // The demo flies the paper's reference; a deployed bridge holds the load where it was engaged.
-    bridge.reference = ReferenceKind::Scenario;
+    if let Some(name) = scenario {
+        sitl.scenario = name.to_string();
+    }
+    let mut bridge = match bridge_file {
+        Some(path) => {
+            BridgeConfig::load(Some(path)).map_err(|e| DemoError::Config(e.to_string()))?
+        }
+        None => BridgeConfig::built_in(flavor == Flavor::Ardupilot),
+    };
+    // The demo flies the scenario's reference; a deployed bridge holds the load where it was
+    // engaged.
+    let flown = Scenario::load(&sitl.scenario).map_err(|e| DemoError::Config(e.to_string()))?;
+    bridge.fly_scenario_reference(&flown);
+    // The simulated autopilot maps normalized thrust onto the simulated airframe's full thrust.
+    sitl.thrust_curve.max_thrust_n = flown.plant.max_thrust_n;
     Ok((sitl, bridge))
+}
+
+/// What the figures of a flight are measured against: the pushes of the SITL's scenario, and the
+/// bridge's admittance.
+pub(crate) struct Yardstick {
+    /// The scenario the SITL flew.
+    pub scenario: Scenario,
+    /// The bridge's admittance stiffness `K`, N/m per axis.
+    pub stiffness_npm: [f64; 3],
+}
+
+impl Yardstick {
+    /// For a flight of `sitl` with `bridge`.
+    pub fn of(sitl: &SitlConfig, bridge: &BridgeConfig) -> Result<Self, DemoError> {
+        Ok(Self {
+            scenario: Scenario::load(&sitl.scenario)
+                .map_err(|e| DemoError::Config(e.to_string()))?,
+            stiffness_npm: bridge.controller.admittance.stiffness_npm,
+        })
+    }
 }
 
 /// Runs the demo flight with the default configs.
@@ -532,6 +575,7 @@ pub async fn run_and_measure(
     sitl_config: SitlConfig,
     mut bridge_config: BridgeConfig,
 ) -> Result<(Result<(), DemoError>, Result<DemoSummary, DemoError>), DemoError> {
+    let yardstick = Yardstick::of(&sitl_config, &bridge_config)?;
     let mut sitl_config = sitl_config.on_loopback();
     sitl_config.speedup = options.speedup;
     sitl_config.external_force_start = ForceStart::External;
@@ -665,7 +709,10 @@ pub async fn run_and_measure(
     let sitl_report = sitl_task
         .await
         .map_err(|e| DemoError::Flight(e.to_string()))??;
-    Ok((flown, measure(&options, bridge_report, sitl_report)))
+    Ok((
+        flown,
+        measure(&options, &yardstick, bridge_report, sitl_report),
+    ))
 }
 
 /// The truth row nearest in time to `t`.
@@ -680,10 +727,11 @@ fn truth_at(truth: &[Row], t: f64) -> Option<&Row> {
 
 fn measure(
     options: &DemoOptions,
+    yardstick: &Yardstick,
     bridge: BridgeReport,
     sitl: SitlReport,
 ) -> Result<DemoSummary, DemoError> {
-    let flight = measure_flight(&options.out, options.fly_s, None)?;
+    let flight = measure_flight(&options.out, options.fly_s, None, yardstick)?;
     let summary = DemoSummary {
         engaged_at_s: flight.engaged_at_s,
         tracking_rms_m: flight.tracking_rms_m,
@@ -714,6 +762,7 @@ pub(crate) fn measure_flight(
     out: &Path,
     fly_s: f64,
     origin_s: Option<f64>,
+    yardstick: &Yardstick,
 ) -> Result<FlightFigures, DemoError> {
     let truth = output::read_state_csv(&out.join("sitl/state.csv"))?;
     let mut rows = output::read_state_csv(&out.join("bridge/state.csv"))?;
@@ -722,7 +771,7 @@ pub(crate) fn measure_flight(
         .find(|r| r.mode == "engaged")
         .map(|r| r.t)
         .ok_or_else(|| DemoError::Flight("the bridge never flew engaged".into()))?;
-    let scenario = Scenario::load("paper").map_err(|e| DemoError::Config(e.to_string()))?;
+    let scenario = &yardstick.scenario;
     // The figures run on the SITL's push clock, which starts when it first flies OFFBOARD or GUIDED.
     // On a lossy or slow link the bridge logs its first engaged step later (up to 1 s at 20 % loss),
     // so the clock is read off the truth: the first push begins `start_s` after it.
@@ -751,7 +800,7 @@ pub(crate) fn measure_flight(
         .filter_map(|r| Some((truth_at(&truth, r.t)?.load_position() - r.desired()?).norm()))
         .collect();
     let tracking_rms_m = crate::summary::rms(&errors);
-    let stiffness = Vec3::from(scenario.controller.admittance.stiffness_npm);
+    let stiffness = Vec3::from(yardstick.stiffness_npm);
     let holds = scenario
         .external_force
         .pushes

@@ -12,8 +12,10 @@
 
 #![forbid(unsafe_code)]
 
+pub mod airframe;
 pub mod ardupilot_json;
 pub mod bridge;
+pub mod config_file;
 pub mod demo;
 pub mod faults;
 pub mod fuzz;

@@ -38,6 +38,11 @@ enum Command {
     /// The bridge: the companion service that flies a stock PX4 or ArduPilot autopilot with the
     /// transferred controller, over MAVLink.
     Bridge(BridgeArgs),
+    /// Read a bridge config and print what follows from it for its airframe: the hover thrust, the
+    /// pendulum beside the loops' bandwidths, the tilt of the largest push, the displacement per
+    /// newton. Warns where a choice is unsafe, and why. Exits 1 if the config is refused, 2 if
+    /// `--deny-warnings` and a warning was given.
+    Check(CheckArgs),
     /// The main job on the bundled SITL: SITL and bridge as MAVLink peers over loopback; arm, take
     /// off, OFFBOARD, the paper scenario with its pushes, hand back, land. Prints the figures.
     Demo(DemoArgs),
@@ -47,6 +52,15 @@ enum Command {
     /// Fuzz the bridge's intake (bytes, frames, state, control step) and the config parsers with
     /// mutations of recorded real traffic; every setpoint out is checked. Exits non-zero on a finding.
     Fuzz(FuzzArgs),
+}
+
+#[derive(clap::Args)]
+struct CheckArgs {
+    /// The bridge config (config/px4.toml, config/ardupilot.toml, or one's own).
+    file: PathBuf,
+    /// Exit 2 when a warning was given (for CI and scripts).
+    #[arg(long)]
+    deny_warnings: bool,
 }
 
 #[derive(clap::Args)]
@@ -110,6 +124,14 @@ struct DemoArgs {
     /// or relative to the vehicle in its body frame (a sensor on the vehicle).
     #[arg(long, value_enum, default_value = "local-ned")]
     load_frame: slungload::sitl_server::config::LoadTrackerFrame,
+    /// The airframe the SITL simulates, with its pushes: a scenario under config/ or a path
+    /// (default: the SITL config's, the paper's). With `--config`, fly your own airframe first here.
+    #[arg(long)]
+    scenario: Option<String>,
+    /// The bridge config the bridge flies with (default: the built-in config/px4.toml or
+    /// config/ardupilot.toml, the paper's airframe).
+    #[arg(long)]
+    config: Option<PathBuf>,
 }
 
 #[derive(Clone, Copy, PartialEq, Eq, ValueEnum)]
@@ -306,6 +328,7 @@ fn run(cli: Cli) -> Result<()> {
         Command::Push(args) => push_command(args),
         Command::Bridge(args) => bridge_command(args),
         Command::Demo(args) => demo_command(args),
+        Command::Check(args) => check_command(args),
         Command::Sweep(args) => Ok(slungload::sweep::run(args)?),
         Command::Fuzz(args) => fuzz_command(args),
     }
@@ -374,6 +397,41 @@ fn fuzz_command(args: FuzzArgs) -> Result<()> {
     Ok(())
 }
 
+fn check_command(args: CheckArgs) -> Result<()> {
+    use slungload::bridge::check;
+    let config = slungload::bridge::BridgeConfig::load(Some(&args.file)).unwrap_or_else(|e| {
+        eprintln!("error: {e}");
+        std::process::exit(1)
+    });
+    let found = check::check(&config);
+    println!(
+        "{}: vehicle {} kg, load {} kg, cable {} m",
+        args.file.display(),
+        config.vehicle.mass_kg,
+        config.load.mass_kg,
+        config.load.cable_length_m
+    );
+    let width = found
+        .figures
+        .iter()
+        .map(|f| f.name.len())
+        .max()
+        .unwrap_or(0);
+    for f in &found.figures {
+        println!("  {:width$}  {}", f.name, f.value);
+    }
+    if found.warnings.is_empty() {
+        println!("no warnings");
+    }
+    for w in &found.warnings {
+        println!("warning: {w}");
+    }
+    if args.deny_warnings && !found.warnings.is_empty() {
+        std::process::exit(2);
+    }
+    Ok(())
+}
+
 fn demo_command(args: DemoArgs) -> Result<()> {
     let default_speedup = match args.autopilot {
         AutopilotArg::Own => 5.0,
@@ -400,12 +458,17 @@ fn demo_command(args: DemoArgs) -> Result<()> {
         fly_s: args.fly,
         flavor,
     };
-    let (mut sitl, bridge) = slungload::demo::default_configs(flavor)?;
+    let (mut sitl, bridge) = slungload::demo::airframe_configs(
+        flavor,
+        args.scenario.as_deref(),
+        args.config.as_deref(),
+    )?;
     sitl.load_tracker_frame = args.load_frame;
+    let scenario_name = sitl.scenario.clone();
     let summary = runtime()?.block_on(slungload::demo::run_with(options, sitl, bridge))?;
     println!(
-        "demo: the bridge flew the paper scenario on the SITL ({flavor:?} flavour) from t = {:.2} s",
-        summary.engaged_at_s
+        "demo: the bridge flew scenario '{}' on the SITL ({flavor:?} flavour) from t = {:.2} s",
+        scenario_name, summary.engaged_at_s
     );
     print_flight_figures(args.fly, summary.tracking_rms_m, &summary.holds);
     println!(

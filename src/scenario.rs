@@ -1,5 +1,7 @@
 //! Scenario files: everything one simulated flight needs, read from TOML under `config/`.
 
+use crate::airframe::{self, LoadModel, VehicleModel};
+use crate::config_file::{ConfigError, ConfigFile};
 use crate::sim::Actuation;
 use serde::{Deserialize, Serialize};
 use slungload_core::trajectory::HoverThenCircle;
@@ -37,7 +39,11 @@ pub struct Scenario {
     /// How the airframe carries out setpoints beyond the plant's loops (thrust scale, attitude delay).
     #[serde(default)]
     pub actuation: Actuation,
-    /// The control core.
+    /// The vehicle, as the controller models it (the truth is `plant`).
+    pub vehicle: VehicleModel,
+    /// The load and its cable, as the controller models them.
+    pub load: LoadModel,
+    /// The control core, its masses and length those of `vehicle` and `load`.
     pub controller: ControllerConfig,
     /// Windows over which the figures are computed.
     pub metrics: Metrics,
@@ -68,14 +74,10 @@ pub enum ScenarioError {
         /// The IO error.
         source: std::io::Error,
     },
-    /// Not valid TOML, or fields missing, unknown or of the wrong type.
-    #[error("scenario {origin}: {source}")]
-    Parse {
-        /// File or built-in name.
-        origin: String,
-        /// The TOML error, with line and column.
-        source: Box<toml::de::Error>,
-    },
+    /// Not valid TOML, fields missing, unknown or of the wrong type, or a controller value out of
+    /// range: with file, line and field.
+    #[error("scenario {0}")]
+    Parse(#[from] ConfigError),
     /// Parsed, but a value is out of range.
     #[error("scenario {origin}: {reason}")]
     Invalid {
@@ -116,10 +118,11 @@ impl Scenario {
 
     /// Parses and validates a scenario's TOML text; `origin` names it in errors.
     pub fn parse(text: &str, origin: &str) -> Result<Self, ScenarioError> {
-        let scenario: Scenario = toml::from_str(text).map_err(|e| ScenarioError::Parse {
-            origin: origin.to_string(),
-            source: Box::new(e),
-        })?;
+        let file = ConfigFile::new(text, origin);
+        let mut scenario: Scenario = file.parse()?;
+        scenario.controller =
+            airframe::controller_config(&scenario.vehicle, &scenario.load, scenario.controller);
+        airframe::validate(&file, &scenario.controller)?;
         scenario
             .validate()
             .map_err(|reason| ScenarioError::Invalid {
@@ -198,6 +201,7 @@ mod tests {
         assert_eq!(s.name, "paper");
         assert_eq!(s.physics_steps_per_control(), 10);
         assert_eq!(s.controller.system.vehicle_mass_kg, 2.0);
+        assert_eq!(s.controller.system.cable_length_m, s.load.cable_length_m);
         assert_eq!(s.plant.vehicle_inertia_kgm2, [0.025, 0.0636, 0.0809]);
     }
 

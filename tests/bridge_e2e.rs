@@ -38,6 +38,13 @@ async fn fly_and_check_the_paper_flight(
     speedup: f64,
     edit: impl FnOnce(&mut SitlConfig, &mut BridgeConfig),
 ) {
+    let (mut sitl, mut bridge) = demo::default_configs(flavor).unwrap();
+    edit(&mut sitl, &mut bridge);
+    fly_and_check(flavor, speedup, sitl, bridge).await;
+}
+
+/// As [`fly_and_check_the_paper_flight`], for the airframe and bridge of `sitl` and `bridge`.
+async fn fly_and_check(flavor: Flavor, speedup: f64, sitl: SitlConfig, bridge: BridgeConfig) {
     let out = tempfile::tempdir().unwrap();
     let options = DemoOptions {
         speedup,
@@ -45,8 +52,6 @@ async fn fly_and_check_the_paper_flight(
         fly_s: 30.0,
         flavor,
     };
-    let (mut sitl, mut bridge) = demo::default_configs(flavor).unwrap();
-    edit(&mut sitl, &mut bridge);
     let summary = demo::run_with(options, sitl, bridge).await.unwrap();
     assert!(
         summary.tracking_rms_m <= 1.5 * 0.10,
@@ -107,6 +112,21 @@ async fn fly_and_check_the_paper_flight(
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn paper_flight_through_the_wire_px4() {
     fly_and_check_the_paper_flight(Flavor::Px4, 10.0, |_, _| {}).await;
+}
+
+/// An airframe of one's own (1.5 kg, a 0.5 kg load on 2.0 m of cable): its bridge config, flown on
+/// a SITL scenario of the same airframe, inside the paper flight's bounds.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn an_airframe_of_one_s_own_flies_inside_the_bounds() {
+    let (sitl, bridge) = demo::airframe_configs(
+        Flavor::Px4,
+        Some("long_cable"),
+        Some(std::path::Path::new("config/px4_long_cable.toml")),
+    )
+    .unwrap();
+    assert_eq!(bridge.controller.system.cable_length_m, 2.0);
+    assert_eq!(sitl.thrust_curve.max_thrust_n, 32.0);
+    fly_and_check(Flavor::Px4, 10.0, sitl, bridge).await;
 }
 
 /// The load sensed from the vehicle: the tracker's ODOMETRY is the load's offset from the vehicle

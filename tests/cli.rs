@@ -196,3 +196,72 @@ fn help_documents_the_subcommands() {
         assert!(text.contains(flag), "sim --help lacks {flag}");
     }
 }
+
+/// `slungload check` on a config of an airframe of one's own: its figures, and no warning; the same
+/// config with its cable loop tuned below the pendulum gets the warning; a bad value is refused
+/// with the file, the line and the field.
+#[test]
+fn check_prints_an_airframe_s_figures_and_warns_of_a_soft_cable_loop() {
+    let o = slungload(&["check", "config/px4_long_cable.toml"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    // 2.0 kg on 32 N of full thrust; sqrt(9.80665 / 2.0) = 2.214 rad/s; K = 4 N/m.
+    for expected in [
+        "hover thrust                      0.613",
+        "pendulum sqrt(g/l)                2.21 rad/s",
+        "cable loop                        6.00 rad/s, damping 1.00",
+        "tilt for the largest push         22.2 deg",
+        "0.250, 0.250, 0.250 m per N",
+        "no warnings",
+    ] {
+        assert!(stdout.contains(expected), "{expected:?} not in:\n{stdout}");
+    }
+
+    let dir = tempfile::tempdir().unwrap();
+    let text = std::fs::read_to_string("config/px4_long_cable.toml").unwrap();
+    // A cable loop of 2 rad/s, below the 2.21 rad/s pendulum (and the position loop slowed with it).
+    let soft = text
+        .replace("axis_angle = 36.0", "axis_angle = 4.0")
+        .replace("axis_rate = 12.0", "axis_rate = 4.0")
+        .replace(
+            "position = [4.0, 4.0, 4.0]",
+            "position = [0.25, 0.25, 0.25]",
+        )
+        .replace("velocity = [3.6, 3.6, 3.6]", "velocity = [1.0, 1.0, 1.0]");
+    let soft_path = dir.path().join("soft.toml");
+    std::fs::write(&soft_path, soft).unwrap();
+    let o = slungload(&["check", soft_path.to_str().unwrap(), "--deny-warnings"]);
+    assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    let warnings: Vec<&str> = stdout
+        .lines()
+        .filter(|l| l.starts_with("warning:"))
+        .collect();
+    assert_eq!(warnings.len(), 1, "{stdout}");
+    assert!(
+        warnings[0].contains("2.00 rad/s") && warnings[0].contains("pendulum"),
+        "{stdout}"
+    );
+
+    let bad_line = text
+        .lines()
+        .position(|l| l.starts_with("load_stale_s"))
+        .unwrap()
+        + 1;
+    let bad = text.replace("load_stale_s = 0.2", "load_stale_s = -0.2");
+    let bad_path = dir.path().join("bad.toml");
+    std::fs::write(&bad_path, bad).unwrap();
+    let o = slungload(&["check", bad_path.to_str().unwrap()]);
+    assert_eq!(o.status.code(), Some(1));
+    let expected = format!(
+        "{}:{bad_line}: failsafe.load_stale_s: must be a positive number of seconds, got -0.2",
+        bad_path.display()
+    );
+    assert!(stderr(&o).contains(&expected), "{}", stderr(&o));
+    // A field of the wrong type: named, with its line.
+    let typo = text.replace("mass_kg = 1.5 ", "mass_kg = \"1.5\" ");
+    std::fs::write(&bad_path, typo).unwrap();
+    let o = slungload(&["check", bad_path.to_str().unwrap()]);
+    let e = stderr(&o);
+    assert!(e.contains(": vehicle.mass_kg: invalid type"), "{e}");
+}

@@ -61,7 +61,11 @@ pub struct BaselineIntegral {
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct ControllerConfig {
-    /// Masses and cable length the controller believes in.
+    /// Masses and cable length the controller believes in. Not part of a config file's
+    /// `[controller]` table: the files give them in `[vehicle]` and `[load]`, where the airframe is
+    /// described once, and their loaders fill this in. Read alone, it is [`SystemParams::UNSET`],
+    /// which [`ControllerConfig::validate`] refuses.
+    #[serde(skip, default = "SystemParams::unset")]
     pub system: SystemParams,
     /// Transferred (compliant) or baseline.
     pub mode: Mode,

@@ -70,6 +70,19 @@ fn default_gravity() -> f64 {
 }
 
 impl SystemParams {
+    /// No airframe: zero masses and length, refused by [`SystemParams::validate`].
+    pub const UNSET: Self = Self {
+        vehicle_mass_kg: 0.0,
+        load_mass_kg: 0.0,
+        cable_length_m: 0.0,
+        gravity_mps2: STANDARD_GRAVITY,
+    };
+
+    /// [`SystemParams::UNSET`], for serde.
+    pub fn unset() -> Self {
+        Self::UNSET
+    }
+
     /// Checks that masses and length are positive and finite.
     pub fn validate(&self) -> Result<(), CoreError> {
         let positive = |name, x: f64| {

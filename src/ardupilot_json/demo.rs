@@ -15,7 +15,7 @@ use super::{JSON_PORT, MAVLINK_TCP_PORT};
 use crate::bridge::{self, BridgeReport};
 use crate::demo::{
     default_configs, free_udp_port, measure_clock_offset, measure_flight, measure_hover, DemoError,
-    Pilot, PilotLink,
+    Pilot, PilotLink, Yardstick,
 };
 use crate::lockstep::PhysicsReport;
 use crate::sitl_server::config::ForceStart;
@@ -127,10 +127,8 @@ pub async fn run(options: FirmwareDemoOptions) -> Result<FirmwareDemoSummary, De
     sitl.external_force_start = ForceStart::External;
     sitl.log_dir = Some(options.out.join("sitl"));
     sitl.speedup = options.speedup;
-    let scenario_system = crate::scenario::Scenario::load(&sitl.scenario)
-        .map_err(|e| DemoError::Config(e.to_string()))?
-        .controller
-        .system;
+    let yardstick = Yardstick::of(&sitl, &bridge_config)?;
+    let scenario_system = yardstick.scenario.controller.system;
     let tracker_port = free_udp_port()?;
     let mut physics_options = super::physics_options(sitl.clone());
     physics_options.tracker_to = SocketAddr::from(([127, 0, 0, 1], tracker_port));
@@ -280,7 +278,12 @@ pub async fn run(options: FirmwareDemoOptions) -> Result<FirmwareDemoSummary, De
     let force_origin_s = physics_report
         .force_profile_origin_s
         .ok_or_else(|| DemoError::Flight("the pushes never started".into()))?;
-    let figures = measure_flight(&options.out, options.fly_s, Some(force_origin_s))?;
+    let figures = measure_flight(
+        &options.out,
+        options.fly_s,
+        Some(force_origin_s),
+        &yardstick,
+    )?;
     if figures.engaged_at_s > force_origin_s {
         return Err(DemoError::Flight(format!(
             "the bridge engaged at {:.2} s, after the pushes started at {force_origin_s:.2} s",

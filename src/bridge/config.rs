@@ -1,10 +1,14 @@
-//! `config/px4.toml`, `config/ardupilot.toml`: the bridge's links, identity, failsafes and thrust model.
+//! `config/px4.toml`, `config/ardupilot.toml`: the bridge's links, identity, failsafes and thrust
+//! model, and the airframe it flies (`[vehicle]`, `[load]`, `[controller]`, as in [`crate::airframe`]).
 
+use crate::airframe::{self, LoadModel, VehicleModel};
+use crate::config_file::{ConfigError, ConfigFile};
 use serde::{Deserialize, Serialize};
 use slungload_core::prediction::PredictionConfig;
 use slungload_core::thrust::ThrustCurve;
+use slungload_core::trajectory::HoverThenCircle;
+use slungload_core::ControllerConfig;
 use std::path::{Path, PathBuf};
-use thiserror::Error;
 
 /// When the bridge requests OFFBOARD/GUIDED itself.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -23,8 +27,8 @@ pub enum ReferenceKind {
     /// Hold the load where it was at engagement, and go to the targets of
     /// SET_POSITION_TARGET_LOCAL_NED addressed to the bridge.
     Hold,
-    /// The scenario's reference (the paper's hover-then-circle), about the load's position at
-    /// engagement. Position targets are refused: they would fight it.
+    /// The reference of the sim scenario `scenario` (the paper's hover-then-circle), about the
+    /// load's position at engagement. Position targets are refused: they would fight it.
     Scenario,
     /// The waypoints of `trajectory_file`, then targets as in `hold` (a target ends the file's
     /// waypoints).
@@ -234,10 +238,22 @@ pub struct BridgeConfig {
     pub autopilot_clock: AutopilotClock,
     /// This bridge's component id (MAV_COMP_ID_ONBOARD_COMPUTER).
     pub component_id: u8,
-    /// Scenario with the control core's config and the reference.
-    pub scenario: String,
+    /// The vehicle, as the controller models it.
+    pub vehicle: VehicleModel,
+    /// The load and its cable.
+    pub load: LoadModel,
+    /// The control core: gains, estimator, admittance, limits, load identification (its masses and
+    /// length those of `vehicle` and `load`).
+    pub controller: ControllerConfig,
     /// What the load follows once engaged.
     pub reference: ReferenceKind,
+    /// The sim scenario whose reference `reference = "scenario"` flies (a name under `config/` or
+    /// a path); nothing else is taken from it.
+    #[serde(default)]
+    pub scenario: Option<String>,
+    /// That scenario's reference, read when the config was parsed.
+    #[serde(skip)]
+    pub scenario_reference: Option<HoverThenCircle>,
     /// The waypoints for `reference = "file"` (CSV `t,x,y,z`: s since engagement; m NED from the
     /// load's position then).
     #[serde(default)]
@@ -289,13 +305,8 @@ pub struct BridgeConfig {
     pub prediction: PredictionConfig,
 }
 
-/// A config that cannot be used.
-#[derive(Debug, Error)]
-#[error("{origin}: {message}")]
-pub struct BridgeConfigError {
-    origin: String,
-    message: String,
-}
+/// A config that cannot be used: the file, the line and the field, and what is allowed.
+pub type BridgeConfigError = ConfigError;
 
 const PX4: &str = include_str!("../../config/px4.toml");
 const ARDUPILOT: &str = include_str!("../../config/ardupilot.toml");
@@ -306,9 +317,11 @@ impl BridgeConfig {
         let default = Path::new("config/px4.toml");
         let (text, origin) = match path {
             Some(p) => (
-                std::fs::read_to_string(p).map_err(|e| BridgeConfigError {
-                    origin: p.display().to_string(),
-                    message: e.to_string(),
+                std::fs::read_to_string(p).map_err(|e| ConfigError {
+                    file: p.display().to_string(),
+                    line: None,
+                    field: None,
+                    problem: e.to_string(),
                 })?,
                 p.display().to_string(),
             ),
@@ -331,90 +344,155 @@ impl BridgeConfig {
 
     /// Parses and validates.
     pub fn parse(text: &str, origin: &str) -> Result<Self, BridgeConfigError> {
-        let err = |message: String| BridgeConfigError {
-            origin: origin.to_string(),
-            message,
-        };
-        let mut c: BridgeConfig = toml::from_str(text).map_err(|e| err(e.to_string()))?;
+        let file = ConfigFile::new(text, origin);
+        let mut c: BridgeConfig = file.parse()?;
+        c.controller = airframe::controller_config(&c.vehicle, &c.load, c.controller);
+        airframe::validate(&file, &c.controller)?;
         if let Some(h) = c.hover_calibration {
             c.thrust_curve = ThrustCurve::from_hover(
                 h.hover_thrust,
                 h.mass_kg * slungload_core::model::STANDARD_GRAVITY,
                 c.thrust_curve.model_factor,
             )
-            .map_err(|e| err(e.to_string()))?;
+            .map_err(|e| file.invalid("hover_calibration", e.to_string()))?;
         }
-        c.thrust_curve.validate().map_err(|e| err(e.to_string()))?;
+        c.thrust_curve
+            .validate()
+            .map_err(|e| file.invalid("thrust_curve", e.to_string()))?;
+        let positive = |field: &str, x: f64, what: &str| {
+            if x.is_finite() && x > 0.0 {
+                Ok(())
+            } else {
+                Err(file.invalid(field, format!("must be a positive {what}, got {x}")))
+            }
+        };
         let f = &c.failsafe;
-        let positive = [
-            f.vehicle_stale_s,
-            f.load_stale_s,
-            f.hold_s,
-            f.slack_s,
-            f.max_force_estimate_n,
-            f.cable_length_tolerance_m,
-            f.max_cable_angle_deg,
-            c.vehicle_odometry_hz,
-            c.heartbeat_hz,
-        ];
-        if !positive.iter().all(|x| x.is_finite() && *x > 0.0)
-            || f.max_cable_angle_deg >= 180.0
-            || f.slack_tension_n.is_nan()
-            || f.slack_tension_n < 0.0
-        {
-            return Err(err(
-                "failsafe thresholds and stream rates must be positive".into()
+        for (field, x, what) in [
+            (
+                "failsafe.vehicle_stale_s",
+                f.vehicle_stale_s,
+                "number of seconds",
+            ),
+            ("failsafe.load_stale_s", f.load_stale_s, "number of seconds"),
+            ("failsafe.hold_s", f.hold_s, "number of seconds"),
+            ("failsafe.slack_s", f.slack_s, "number of seconds"),
+            (
+                "failsafe.max_force_estimate_n",
+                f.max_force_estimate_n,
+                "force in N",
+            ),
+            (
+                "failsafe.cable_length_tolerance_m",
+                f.cable_length_tolerance_m,
+                "length in m",
+            ),
+            (
+                "failsafe.max_cable_angle_deg",
+                f.max_cable_angle_deg,
+                "angle in degrees",
+            ),
+            (
+                "targets.max_speed_mps",
+                c.targets.max_speed_mps,
+                "speed in m/s",
+            ),
+            (
+                "targets.max_acceleration_mps2",
+                c.targets.max_acceleration_mps2,
+                "acceleration in m/s^2",
+            ),
+            (
+                "targets.max_distance_m",
+                c.targets.max_distance_m,
+                "distance in m",
+            ),
+        ] {
+            positive(field, x, what)?;
+        }
+        if f.max_cable_angle_deg >= 180.0 {
+            return Err(file.invalid(
+                "failsafe.max_cable_angle_deg",
+                format!("must be below 180 degrees, got {}", f.max_cable_angle_deg),
             ));
         }
-        let t = &c.targets;
-        if ![t.max_speed_mps, t.max_acceleration_mps2, t.max_distance_m]
-            .iter()
-            .all(|x| x.is_finite() && *x > 0.0)
-        {
-            return Err(err("targets: limits must be positive".into()));
+        if !(f.slack_tension_n >= 0.0 && f.slack_tension_n.is_finite()) {
+            return Err(file.invalid(
+                "failsafe.slack_tension_n",
+                format!("must be a force of 0 N or more, got {}", f.slack_tension_n),
+            ));
         }
         match (&c.reference, &c.trajectory_file) {
             (ReferenceKind::File, None) => {
-                return Err(err("reference = \"file\" needs trajectory_file".into()))
+                return Err(file.invalid(
+                    "reference",
+                    "reference = \"file\" needs trajectory_file, a CSV of t,x,y,z",
+                ))
             }
             (ReferenceKind::File, Some(path)) => {
-                c.waypoints = read_trajectory(path).map_err(err)?
+                c.waypoints =
+                    read_trajectory(path).map_err(|e| file.invalid("trajectory_file", e))?
             }
             _ => {}
         }
+        if c.reference == ReferenceKind::Scenario {
+            let name = c.scenario.as_deref().ok_or_else(|| {
+                file.invalid(
+                    "reference",
+                    "reference = \"scenario\" needs scenario, the sim scenario whose reference it flies",
+                )
+            })?;
+            let scenario = crate::scenario::Scenario::load(name)
+                .map_err(|e| file.invalid("scenario", e.to_string()))?;
+            c.scenario_reference = Some(scenario.reference);
+        }
         if let Some(rate) = c.control_rate_hz {
             if !(50.0..=250.0).contains(&rate) {
-                return Err(err(format!(
-                    "control_rate_hz must be within 50..250, got {rate}"
-                )));
+                return Err(file.invalid(
+                    "control_rate_hz",
+                    format!("must be within 50..250 Hz, got {rate}"),
+                ));
             }
         }
         if let Some(cpu) = c.control_cpu {
             if !crate::bridge::host::may_run_on(cpu) {
-                return Err(err(format!(
-                    "control_cpu = {cpu} is not one of the CPUs this process may run on"
-                )));
+                return Err(file.invalid(
+                    "control_cpu",
+                    format!("{cpu} is not one of the CPUs this process may run on"),
+                ));
             }
         }
         if let Some(signing) = &c.signing {
-            signing.key().map_err(err)?;
+            signing.key().map_err(|e| file.invalid("signing", e))?;
         }
         if !c.prediction.is_valid() {
-            return Err(err("prediction: horizons and delays must be non-negative, the attitude time constant positive, delay_smoothing in (0, 1], the schedule's scale positive and min_ratio in (0, 1]".into()));
+            return Err(file.invalid("prediction", "horizons and delays must be non-negative, the attitude time constant positive, delay_smoothing in (0, 1], the schedule's scale positive and min_ratio in (0, 1]"));
         }
         // The autopilot gets each rate as an interval in microseconds, a float: 1e-320 Hz would be
         // an infinite one (found by `slungload fuzz`).
-        if ![c.vehicle_odometry_hz, c.heartbeat_hz]
-            .iter()
-            .all(|hz| STREAM_HZ.contains(hz))
-        {
-            return Err(err(format!(
-                "stream rates must be within {}..{} Hz",
-                STREAM_HZ.start(),
-                STREAM_HZ.end()
-            )));
+        for (field, hz) in [
+            ("vehicle_odometry_hz", c.vehicle_odometry_hz),
+            ("heartbeat_hz", c.heartbeat_hz),
+        ] {
+            if !STREAM_HZ.contains(&hz) {
+                return Err(file.invalid(
+                    field,
+                    format!(
+                        "stream rates must be within {}..{} Hz, got {hz}",
+                        STREAM_HZ.start(),
+                        STREAM_HZ.end()
+                    ),
+                ));
+            }
         }
         Ok(c)
+    }
+
+    /// Flies the reference of `scenario` (the demo's paper flight), about the load's position at
+    /// engagement.
+    pub fn fly_scenario_reference(&mut self, scenario: &crate::scenario::Scenario) {
+        self.reference = ReferenceKind::Scenario;
+        self.scenario = Some(scenario.name.clone());
+        self.scenario_reference = Some(scenario.reference);
     }
 }
 

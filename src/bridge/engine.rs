@@ -8,7 +8,6 @@ use super::state::{Peer, Rejected, StateTracker};
 use super::supervisor::{Decision, Health, HoldReason, Supervisor};
 use super::tuning;
 use crate::record::{Row, RowParts};
-use crate::scenario::Scenario;
 use crate::wire::{dialect::*, Frame, MavMessage};
 use mavlink::{MavHeader, Message};
 use serde::Serialize;
@@ -139,7 +138,6 @@ struct Autopilot {
 /// The bridge between one autopilot and one load tracker.
 pub struct Engine {
     config: BridgeConfig,
-    scenario: Scenario,
     controller: CompliantController,
     supervisor: Supervisor,
     tracker: StateTracker,
@@ -231,16 +229,15 @@ pub struct LinkHealth {
 }
 
 impl Engine {
-    /// An engine for `config`, flying `scenario` with `controller` (already tuned).
-    pub fn new(config: BridgeConfig, scenario: Scenario, controller: CompliantController) -> Self {
-        let core = &scenario.controller;
+    /// An engine for `config`, flying with `controller` (made from `config.controller`, and tuned).
+    pub fn new(config: BridgeConfig, controller: CompliantController) -> Self {
+        let core = &config.controller;
         let delay =
             DelayCompensation::new(config.prediction, core.system, core.rotor_time_constant_s);
         Self {
             delay,
             last_force: None,
             supervisor: Supervisor::new(config.failsafe),
-            scenario,
             controller,
             tracker: StateTracker::new(config.load_clock, config.autopilot_clock),
             autopilot: Autopilot::default(),
@@ -790,7 +787,7 @@ impl Engine {
         {
             // Name what was measured: a tracker whose frame is not the EKF's (an origin moved, a
             // yaw between them) puts the load off where it hangs, by this much.
-            let length = self.scenario.controller.system.cable_length_m;
+            let length = self.config.controller.system.cable_length_m;
             let off = cable - Vec3::new(0.0, 0.0, length);
             tracing::error!(
                 distance_m = cable.norm(),
@@ -946,8 +943,9 @@ impl Engine {
             max_speed_mps: self.config.targets.max_speed_mps,
             max_acceleration_mps2: self.config.targets.max_acceleration_mps2,
         };
-        if self.config.reference == ReferenceKind::Scenario {
-            let r = self.scenario.reference;
+        if let (ReferenceKind::Scenario, Some(r)) =
+            (self.config.reference, self.config.scenario_reference)
+        {
             let mut sample = r.sample(now - t0);
             sample.position_ned_m += origin - Vec3::from(r.center_ned_m);
             return sample;
@@ -1065,7 +1063,7 @@ impl Engine {
             self.next_waypoint = 0;
         }
         let measurement = self.tracker.measurement_at(now);
-        let params = self.scenario.controller.system;
+        let params = self.config.controller.system;
         let mut step = None;
         let mut cable_plausible = true;
         let mut cable_angle_rad = None;
@@ -1226,7 +1224,7 @@ impl Engine {
     /// Level at the current heading, hover thrust for vehicle and load, damped by the vehicle's
     /// vertical speed while its state is fresh at `now` (autopilot time, s).
     fn hold_setpoint(&self, now: f64) -> AttitudeSetpoint {
-        let p = self.scenario.controller.system;
+        let p = self.config.controller.system;
         let fresh = self
             .tracker
             .ages(now)
@@ -1342,10 +1340,9 @@ mod tests {
             config.log_dir = Some("unused: the engine only makes rows".into());
             config.tuning_file = None;
             edit(&mut config);
-            let scenario = Scenario::load(&config.scenario).unwrap();
-            let controller = CompliantController::new(scenario.controller).unwrap();
+            let controller = CompliantController::new(config.controller).unwrap();
             Rig {
-                engine: Engine::new(config, scenario, controller),
+                engine: Engine::new(config, controller),
                 t_s: 0.0,
             }
         }

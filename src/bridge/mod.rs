@@ -2,6 +2,7 @@
 //! transferred controller.
 //!
 //! - `config`: the TOML config.
+//! - `check`: what follows from a config for its airframe, and its unsafe choices (pure).
 //! - `clock`: TIMESYNC, a peer's clock against the bridge's (pure).
 //! - `state`: vehicle and load state from the wire, on the autopilot's clock (pure).
 //! - `supervisor`: engagement and failsafes (pure).
@@ -11,6 +12,7 @@
 //! - `service`: the MAVLink service around the engine, `run(config, shutdown)`.
 
 pub mod announce;
+pub mod check;
 pub mod clock;
 pub mod config;
 pub mod engine;

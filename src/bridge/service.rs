@@ -5,7 +5,6 @@
 use super::config::BridgeConfig;
 use super::engine::{BridgeReport, Engine, LogLine};
 use super::tuning;
-use crate::scenario::Scenario;
 use crate::wire::{Frame, MavMessage};
 use mavlink::AsyncMavConnection;
 use slungload_core::CompliantController;
@@ -222,12 +221,9 @@ async fn next_frame(link: Option<&Connection>, malformed: &AtomicU64) -> Frame {
     }
 }
 
-/// The control core for `scenario`, with the values tuned in flight before, if the config keeps them.
-pub fn tuned_controller(
-    config: &BridgeConfig,
-    scenario: &Scenario,
-) -> Result<CompliantController, BridgeError> {
-    let mut controller = CompliantController::new(scenario.controller)?;
+/// The control core of `config`, with the values tuned in flight before, if the config keeps them.
+pub fn tuned_controller(config: &BridgeConfig) -> Result<CompliantController, BridgeError> {
+    let mut controller = CompliantController::new(config.controller)?;
     if let Some(path) = &config.tuning_file {
         if let Ok(text) = std::fs::read_to_string(path) {
             match tuning::apply_toml(controller.config(), &text)
@@ -248,8 +244,7 @@ pub async fn run(
     config: BridgeConfig,
     shutdown: impl Future<Output = ()>,
 ) -> Result<BridgeReport, BridgeError> {
-    let scenario = Scenario::load(&config.scenario)?;
-    let controller = tuned_controller(&config, &scenario)?;
+    let controller = tuned_controller(&config)?;
     let link = |url: String| async move {
         mavlink::connect_async::<MavMessage>(&url)
             .await
@@ -292,7 +287,7 @@ pub async fn run(
     let kernel_drops = || drop_port.and_then(super::host::udp_drops);
     let started = Instant::now();
     let wall_s = || started.elapsed().as_secs_f64();
-    let mut engine = Engine::new(config, scenario, controller);
+    let mut engine = Engine::new(config, controller);
     tracing::info!(link = %engine.config().link, "bridge up, waiting for the autopilot's heartbeat");
     // Timers made once and reset, not remade on every turn of the loop: a timer made and dropped
     // per datagram is a trip through the runtime's timer wheel for each of them.

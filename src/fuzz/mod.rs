@@ -225,12 +225,12 @@ impl Fuzzer {
         }
         let scenario = Scenario::parse(PAPER_TOML, "paper.toml")
             .map_err(|e| FuzzError::Setup(e.to_string()))?;
-        let controller = CompliantController::new(scenario.controller)
-            .map_err(|e| FuzzError::Setup(e.to_string()))?;
         let config = Self::contained(
             BridgeConfig::parse(PX4_TOML, "px4.toml")
                 .map_err(|e| FuzzError::Setup(e.to_string()))?,
         );
+        let controller = CompliantController::new(config.controller)
+            .map_err(|e| FuzzError::Setup(e.to_string()))?;
         Ok(Fuzzer {
             recordings: recordings
                 .into_iter()
@@ -344,11 +344,7 @@ impl Fuzzer {
             report.traffic_inputs += 1;
             case.datagrams = self.window(rng, report);
             self.fly(
-                Engine::new(
-                    self.config.clone(),
-                    self.scenario.clone(),
-                    self.controller.clone(),
-                ),
+                Engine::new(self.config.clone(), self.controller.clone()),
                 &case.datagrams,
                 report,
             )
@@ -365,33 +361,34 @@ impl Fuzzer {
     ) -> Result<(), oracle::Violation> {
         let outcome = |ok: bool| format!("{} {}", kind.name(), if ok { "used" } else { "refused" });
         match kind {
-            ConfigKind::Bridge => match BridgeConfig::parse(text, "fuzz") {
-                Ok(config) => {
-                    FuzzReport::count(&mut report.configs, &outcome(true));
-                    case.datagrams = self.window(rng, report);
-                    let engine = Engine::new(
-                        Self::contained(config),
-                        self.scenario.clone(),
-                        self.controller.clone(),
-                    );
-                    self.fly(engine, &case.datagrams, report)
-                }
-                Err(_) => {
-                    FuzzReport::count(&mut report.configs, &outcome(false));
-                    Ok(())
-                }
-            },
-            ConfigKind::Scenario => {
+            ConfigKind::Bridge => {
                 // The controller as the service builds it (checks included).
-                let parsed = Scenario::parse(text, "fuzz").ok().and_then(|s| {
-                    Some((crate::bridge::tuned_controller(&self.config, &s).ok()?, s))
+                let parsed = BridgeConfig::parse(text, "fuzz").ok().and_then(|c| {
+                    let config = Self::contained(c);
+                    Some((crate::bridge::tuned_controller(&config).ok()?, config))
                 });
                 FuzzReport::count(&mut report.configs, &outcome(parsed.is_some()));
-                let Some((controller, scenario)) = parsed else {
+                let Some((controller, config)) = parsed else {
                     return Ok(());
                 };
                 case.datagrams = self.window(rng, report);
-                let engine = Engine::new(self.config.clone(), scenario, controller);
+                self.fly(Engine::new(config, controller), &case.datagrams, report)
+            }
+            ConfigKind::Scenario => {
+                // The controller as the service builds it (checks included).
+                let parsed = Scenario::parse(text, "fuzz").ok().and_then(|s| {
+                    let config = BridgeConfig {
+                        controller: s.controller,
+                        ..self.config.clone()
+                    };
+                    Some((crate::bridge::tuned_controller(&config).ok()?, config))
+                });
+                FuzzReport::count(&mut report.configs, &outcome(parsed.is_some()));
+                let Some((controller, config)) = parsed else {
+                    return Ok(());
+                };
+                case.datagrams = self.window(rng, report);
+                let engine = Engine::new(config, controller);
                 self.fly(engine, &case.datagrams, report)
             }
             ConfigKind::Sitl => {
@@ -515,11 +512,7 @@ impl Fuzzer {
 
     /// Feeds `datagrams` to a fresh engine with the built-in configs and checks what it sends.
     pub fn check(&self, datagrams: &[corpus::Datagram]) -> Result<(), oracle::Violation> {
-        let engine = Engine::new(
-            self.config.clone(),
-            self.scenario.clone(),
-            self.controller.clone(),
-        );
+        let engine = Engine::new(self.config.clone(), self.controller.clone());
         self.fly(engine, datagrams, &mut FuzzReport::default())
     }
 

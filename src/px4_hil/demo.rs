@@ -16,7 +16,7 @@ use super::{firmware, Px4Error, GCS_PORT, ONBOARD_PORT, ONBOARD_REMOTE_PORT, SIM
 use crate::bridge::{self, BridgeReport};
 use crate::demo::{
     default_configs, free_udp_port, measure_clock_offset, measure_flight, measure_hover, DemoError,
-    Pilot, PilotLink,
+    Pilot, PilotLink, Yardstick,
 };
 use crate::lockstep::PhysicsReport;
 use crate::sitl_server::config::ForceStart;
@@ -218,8 +218,8 @@ pub async fn run(options: Px4DemoOptions) -> Result<Px4DemoSummary, DemoError> {
     let instance = sitl.instance;
     let system = sitl.system_id();
     let home_altitude_m = sitl.home.altitude_m;
-    let scenario = crate::scenario::Scenario::load(&sitl.scenario)
-        .map_err(|e| DemoError::Config(e.to_string()))?;
+    let yardstick = Yardstick::of(&sitl, &bridge_config)?;
+    let scenario = &yardstick.scenario;
     let tracker_port = free_udp_port()?;
     let mut physics_options = super::physics_options(sitl.clone());
     physics_options.tracker_to = SocketAddr::from(([127, 0, 0, 1], tracker_port));
@@ -452,7 +452,12 @@ pub async fn run(options: Px4DemoOptions) -> Result<Px4DemoSummary, DemoError> {
     let force_origin_s = physics_report
         .force_profile_origin_s
         .ok_or_else(|| DemoError::Flight("the pushes never started".into()))?;
-    let figures = measure_flight(&options.out, options.fly_s, Some(force_origin_s))?;
+    let figures = measure_flight(
+        &options.out,
+        options.fly_s,
+        Some(force_origin_s),
+        &yardstick,
+    )?;
     let attitude =
         match crate::ardupilot_json::attitude::compare(&options.out, flight.clock_offset_s, None) {
             Ok(c) => Some(c),

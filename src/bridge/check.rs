@@ -1,0 +1,276 @@
+//! `slungload check FILE`: what follows from a bridge config for the airframe it describes, and
+//! where its choices are unsafe. Pure: a config in, figures and warnings out.
+//!
+//! The rules are those of a cascade of loops, each slower than the one it commands through
+//! (config/paper.toml says how the paper's gains were chosen by them):
+//! autopilot attitude > cable direction > load position, and the cable loop above the pendulum's
+//! own frequency, so that it damps the swing instead of riding on it.
+
+use super::config::BridgeConfig;
+
+/// The autopilot's attitude loop must be at least this many times faster than the cable loop. The
+/// paper's airframe flies at 1.67 (10 rad/s over 6); at damping 0.6 instead of 1 the same cable loop
+/// went unstable in the plant, its phase eaten by the autopilot's lag.
+pub const ATTITUDE_OVER_CABLE: f64 = 1.5;
+/// The cable loop must be at least this many times faster than the pendulum `sqrt(g/l)`.
+pub const CABLE_OVER_PENDULUM: f64 = 1.5;
+/// The cable loop must be at least this many times faster than the load's position loop.
+pub const CABLE_OVER_POSITION: f64 = 2.0;
+/// The cable loop's damping ratio must be at least this: it needs its full damping, the
+/// autopilot's attitude lag eats its phase.
+pub const MIN_CABLE_DAMPING: f64 = 0.8;
+/// Hover above this normalized thrust leaves too little to tilt, climb and resist a push.
+pub const MAX_HOVER_THRUST: f64 = 0.7;
+
+/// One figure: what it is, and its value with its unit.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Figure {
+    /// What it is.
+    pub name: &'static str,
+    /// Its value, with units, and what it is compared with.
+    pub value: String,
+}
+
+/// What `check` finds.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct Findings {
+    /// What follows from the config.
+    pub figures: Vec<Figure>,
+    /// Each unsafe choice, with the reason.
+    pub warnings: Vec<String>,
+}
+
+/// The loops' natural frequencies and damping ratios, rad/s and 1.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Loops {
+    /// The pendulum `sqrt(g/l)`, rad/s.
+    pub pendulum_radps: f64,
+    /// The autopilot's attitude loop, `1 / prediction.attitude_time_constant_s`, rad/s.
+    pub attitude_radps: f64,
+    /// The cable-direction loop, `sqrt(gains.axis_angle)`, rad/s.
+    pub cable_radps: f64,
+    /// Its damping ratio, `axis_rate / (2 sqrt(axis_angle))`.
+    pub cable_damping: f64,
+    /// The load's position loop on its softest axis, `sqrt(min gains.position)`, rad/s.
+    pub position_radps: f64,
+    /// Its damping ratio on that axis.
+    pub position_damping: f64,
+}
+
+impl Loops {
+    /// The loops of `config`.
+    pub fn of(config: &BridgeConfig) -> Self {
+        let c = &config.controller;
+        let g = c.system.gravity_mps2;
+        let (axis, k_p, k_v) = (c.gains.axis_angle, &c.gains.position, &c.gains.velocity);
+        let softest = (0..3)
+            .min_by(|&a, &b| k_p[a].total_cmp(&k_p[b]))
+            .unwrap_or(0);
+        Self {
+            pendulum_radps: (g / c.system.cable_length_m).sqrt(),
+            attitude_radps: 1.0 / config.prediction.attitude_time_constant_s,
+            cable_radps: axis.sqrt(),
+            cable_damping: c.gains.axis_rate / (2.0 * axis.sqrt()),
+            position_radps: k_p[softest].sqrt(),
+            position_damping: k_v[softest] / (2.0 * k_p[softest].sqrt()),
+        }
+    }
+}
+
+/// The figures and warnings of `config`.
+pub fn check(config: &BridgeConfig) -> Findings {
+    let c = &config.controller;
+    let s = c.system;
+    let mut found = Findings::default();
+    let mut figure = |name, value: String| found.figures.push(Figure { name, value });
+    let weight_n = (s.vehicle_mass_kg + s.load_mass_kg) * s.gravity_mps2;
+    let hover = config.thrust_curve.normalized(weight_n);
+    figure(
+        "hover thrust",
+        format!(
+            "{hover:.3} normalized ({weight_n:.2} N for {:.2} kg; compare MPC_THR_HOVER or MOT_THST_HOVER)",
+            s.vehicle_mass_kg + s.load_mass_kg
+        ),
+    );
+    let loops = Loops::of(config);
+    figure(
+        "pendulum sqrt(g/l)",
+        format!(
+            "{:.2} rad/s ({:.2} s period, cable {:.2} m)",
+            loops.pendulum_radps,
+            std::f64::consts::TAU / loops.pendulum_radps,
+            s.cable_length_m
+        ),
+    );
+    figure(
+        "autopilot attitude loop",
+        format!(
+            "{:.2} rad/s (1 / prediction.attitude_time_constant_s)",
+            loops.attitude_radps
+        ),
+    );
+    figure(
+        "cable loop",
+        format!(
+            "{:.2} rad/s, damping {:.2} ({:.2}x the pendulum, attitude {:.2}x it)",
+            loops.cable_radps,
+            loops.cable_damping,
+            loops.cable_radps / loops.pendulum_radps,
+            loops.attitude_radps / loops.cable_radps
+        ),
+    );
+    figure(
+        "load position loop",
+        format!(
+            "{:.2} rad/s, damping {:.2} (cable {:.2}x it)",
+            loops.position_radps,
+            loops.position_damping,
+            loops.cable_radps / loops.position_radps
+        ),
+    );
+    let stiffness = c
+        .admittance
+        .stiffness_npm
+        .iter()
+        .copied()
+        .fold(f64::INFINITY, f64::min);
+    let push_n = config.failsafe.max_force_estimate_n;
+    let push_tilt = (push_n / weight_n).atan();
+    figure(
+        "tilt for the largest push",
+        format!(
+            "{:.1} deg to hold {push_n:.1} N sideways (failsafe.max_force_estimate_n), limit {:.1} deg",
+            push_tilt.to_degrees(),
+            c.limits.max_tilt_rad.to_degrees()
+        ),
+    );
+    let per_newton: Vec<String> = c
+        .admittance
+        .stiffness_npm
+        .iter()
+        .map(|k| format!("{:.3}", 1.0 / k))
+        .collect();
+    figure(
+        "static displacement F/K",
+        format!("{} m per N (N, E, D)", per_newton.join(", ")),
+    );
+    figure(
+        "displacement at the largest push",
+        format!(
+            "{:.2} m, targets.max_distance_m {:.2} m",
+            push_n / stiffness,
+            config.targets.max_distance_m
+        ),
+    );
+
+    let mut warn = |text: String| found.warnings.push(text);
+    if loops.attitude_radps < ATTITUDE_OVER_CABLE * loops.cable_radps {
+        warn(format!(
+            "the cable loop ({:.2} rad/s) is within {ATTITUDE_OVER_CABLE}x of the autopilot's attitude loop ({:.2} rad/s): the autopilot's lag eats the cable loop's phase; lower controller.gains.axis_angle, or measure the autopilot's attitude time constant",
+            loops.cable_radps, loops.attitude_radps
+        ));
+    }
+    if loops.cable_radps < CABLE_OVER_PENDULUM * loops.pendulum_radps {
+        warn(format!(
+            "the cable loop ({:.2} rad/s) is not {CABLE_OVER_PENDULUM}x above the pendulum's sqrt(g/l) ({:.2} rad/s): it rides on the swing instead of damping it; raise controller.gains.axis_angle",
+            loops.cable_radps, loops.pendulum_radps
+        ));
+    }
+    if loops.cable_damping < MIN_CABLE_DAMPING {
+        warn(format!(
+            "the cable loop's damping ({:.2}) is below {MIN_CABLE_DAMPING}: the autopilot's attitude lag eats its phase; raise controller.gains.axis_rate to 2 sqrt(axis_angle)",
+            loops.cable_damping
+        ));
+    }
+    if loops.cable_radps < CABLE_OVER_POSITION * loops.position_radps {
+        warn(format!(
+            "the load's position loop ({:.2} rad/s) is not {CABLE_OVER_POSITION}x slower than the cable loop ({:.2} rad/s) it commands through; lower controller.gains.position",
+            loops.position_radps, loops.cable_radps
+        ));
+    }
+    if push_tilt > c.limits.max_tilt_rad {
+        warn(format!(
+            "holding the largest push ({push_n:.1} N) needs {:.1} deg of tilt, beyond controller.limits.max_tilt_rad ({:.1} deg): the load is pushed away from its compliant path",
+            push_tilt.to_degrees(),
+            c.limits.max_tilt_rad.to_degrees()
+        ));
+    }
+    if push_n / stiffness > config.targets.max_distance_m {
+        warn(format!(
+            "the admittance is so soft that the largest push ({push_n:.1} N) moves the load {:.2} m, beyond targets.max_distance_m ({:.2} m); raise controller.admittance.stiffness_npm",
+            push_n / stiffness,
+            config.targets.max_distance_m
+        ));
+    }
+    if hover > MAX_HOVER_THRUST {
+        warn(format!(
+            "hover takes {hover:.2} of full thrust, above {MAX_HOVER_THRUST}: too little is left to tilt, climb and resist a push; check thrust_curve or hover_calibration"
+        ));
+    }
+    found
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_shipped_configs_pass_without_a_warning() {
+        for ardupilot in [false, true] {
+            let found = check(&BridgeConfig::built_in(ardupilot));
+            assert!(found.warnings.is_empty(), "{:?}", found.warnings);
+            let loops = Loops::of(&BridgeConfig::built_in(ardupilot));
+            assert!((loops.cable_radps - 6.0).abs() < 1e-12);
+            assert!((loops.cable_damping - 1.0).abs() < 1e-12);
+            assert!((loops.pendulum_radps - (9.80665f64 / 1.2).sqrt()).abs() < 1e-12);
+        }
+    }
+
+    #[test]
+    fn each_unsafe_choice_is_warned_with_its_reason() {
+        let warned = |edit: fn(&mut BridgeConfig), expect: &str| {
+            let mut config = BridgeConfig::built_in(false);
+            edit(&mut config);
+            let found = check(&config);
+            assert_eq!(found.warnings.len(), 1, "{:?}", found.warnings);
+            assert!(found.warnings[0].contains(expect), "{:?}", found.warnings);
+        };
+        // A cable loop at 2 rad/s, critically damped: below the 2.86 rad/s pendulum.
+        warned(
+            |c| {
+                c.controller.gains.axis_angle = 4.0;
+                c.controller.gains.axis_rate = 4.0;
+                c.controller.gains.position = [0.25; 3];
+                c.controller.gains.velocity = [1.0; 3];
+            },
+            "pendulum",
+        );
+        warned(
+            |c| c.prediction.attitude_time_constant_s = 0.15,
+            "attitude loop",
+        );
+        warned(|c| c.controller.gains.axis_rate = 7.2, "damping");
+        warned(|c| c.controller.gains.position = [16.0; 3], "position loop");
+        warned(|c| c.failsafe.max_force_estimate_n = 25.0, "tilt");
+        warned(
+            |c| c.controller.admittance.stiffness_npm = [0.5; 3],
+            "so soft",
+        );
+        warned(|c| c.thrust_curve.max_thrust_n = 35.0, "hover takes");
+    }
+
+    #[test]
+    fn the_static_displacement_is_one_over_the_stiffness() {
+        let found = check(&BridgeConfig::built_in(false));
+        let f = found
+            .figures
+            .iter()
+            .find(|f| f.name == "static displacement F/K")
+            .unwrap();
+        assert!(
+            f.value.starts_with("0.250, 0.250, 0.250 m per N"),
+            "{}",
+            f.value
+        );
+    }
+}
