@@ -74,6 +74,8 @@ pub struct DemoSummary {
     pub engaged_at_s: f64,
     /// RMS of |p_L (truth) - p_des (bridge)| over [engaged + 5, engaged + fly] s, m.
     pub tracking_rms_m: f64,
+    /// The same with the bridge's own `p_L`, in the vehicle estimator's frame, m.
+    pub estimate_tracking_rms_m: f64,
     /// Per push: estimation and compliance at the end of its hold.
     pub holds: Vec<HoldFigures>,
     /// The bridge's report.
@@ -735,6 +737,7 @@ fn measure(
     let summary = DemoSummary {
         engaged_at_s: flight.engaged_at_s,
         tracking_rms_m: flight.tracking_rms_m,
+        estimate_tracking_rms_m: flight.estimate_tracking_rms_m,
         holds: flight.holds,
         bridge,
         sitl,
@@ -752,6 +755,8 @@ pub(crate) struct FlightFigures {
     pub engaged_at_s: f64,
     /// RMS of |p_L (truth) - p_des (bridge)| over [origin + 5, origin + fly] s, m.
     pub tracking_rms_m: f64,
+    /// The same with the bridge's own `p_L`: tracking in the vehicle estimator's frame, m.
+    pub estimate_tracking_rms_m: f64,
     /// Per push: estimation and compliance at the end of its hold.
     pub holds: Vec<HoldFigures>,
 }
@@ -800,6 +805,14 @@ pub(crate) fn measure_flight(
         .filter_map(|r| Some((truth_at(&truth, r.t)?.load_position() - r.desired()?).norm()))
         .collect();
     let tracking_rms_m = crate::summary::rms(&errors);
+    // In the frame the vehicle's estimator keeps: the load where the bridge had it. Apart from the
+    // truth by that estimator's own error (a GPS/EKF's drift), which no controller can see.
+    let in_estimate: Vec<f64> = rows
+        .iter()
+        .filter(|r| r.mode == "engaged" && r.t >= window.0 && r.t <= window.1)
+        .filter_map(|r| Some((r.load_position() - r.desired()?).norm()))
+        .collect();
+    let estimate_tracking_rms_m = crate::summary::rms(&in_estimate);
     let stiffness = Vec3::from(yardstick.stiffness_npm);
     let holds = scenario
         .external_force
@@ -821,6 +834,7 @@ pub(crate) fn measure_flight(
     Ok(FlightFigures {
         engaged_at_s: bridge_engaged_s,
         tracking_rms_m,
+        estimate_tracking_rms_m,
         holds,
     })
 }

@@ -124,6 +124,14 @@ struct DemoArgs {
     /// or relative to the vehicle in its body frame (a sensor on the vehicle).
     #[arg(long, value_enum, default_value = "local-ned")]
     load_frame: slungload::sitl_server::config::LoadTrackerFrame,
+    /// What senses the load in the bundled SITL: motion capture, or an encoder at the hook that
+    /// publishes the relative form (`[load_tracker.cable_angle]` in config/sitl.toml).
+    #[arg(long, value_enum, default_value = "mocap")]
+    load_sensor: slungload::sitl_server::config::LoadTrackerKind,
+    /// The vehicle's state estimate in the bundled SITL: exact, or an outdoor GPS/EKF's noise and
+    /// drift (`SensorNoise::OUTDOOR_GPS`).
+    #[arg(long, value_enum, default_value = "exact")]
+    vehicle_state: VehicleStateArg,
     /// The airframe the SITL simulates, with its pushes: a scenario under config/ or a path
     /// (default: the SITL config's, the paper's). With `--config`, fly your own airframe first here.
     #[arg(long)]
@@ -132,6 +140,14 @@ struct DemoArgs {
     /// config/ardupilot.toml, the paper's airframe).
     #[arg(long)]
     config: Option<PathBuf>,
+}
+
+#[derive(Clone, Copy, PartialEq, Eq, ValueEnum)]
+enum VehicleStateArg {
+    /// The config's `[noise]` (none in config/sitl.toml), as motion capture of the vehicle gives.
+    Exact,
+    /// A GPS/EKF vehicle outdoors: noise and a slow drift of position, noise of velocity and attitude.
+    OutdoorGps,
 }
 
 #[derive(Clone, Copy, PartialEq, Eq, ValueEnum)]
@@ -464,6 +480,14 @@ fn demo_command(args: DemoArgs) -> Result<()> {
         args.config.as_deref(),
     )?;
     sitl.load_tracker_frame = args.load_frame;
+    sitl.load_tracker.kind = args.load_sensor;
+    if args.vehicle_state == VehicleStateArg::OutdoorGps {
+        sitl.noise = slungload::sitl_server::config::SensorNoise {
+            load_position_m: sitl.noise.load_position_m,
+            load_velocity_mps: sitl.noise.load_velocity_mps,
+            ..slungload::sitl_server::config::SensorNoise::OUTDOOR_GPS
+        };
+    }
     let scenario_name = sitl.scenario.clone();
     let summary = runtime()?.block_on(slungload::demo::run_with(options, sitl, bridge))?;
     println!(
@@ -471,6 +495,10 @@ fn demo_command(args: DemoArgs) -> Result<()> {
         scenario_name, summary.engaged_at_s
     );
     print_flight_figures(args.fly, summary.tracking_rms_m, &summary.holds);
+    println!(
+        "  tracking RMS in the vehicle estimator's frame (the bridge's p_L - p_des): {:.4} m",
+        summary.estimate_tracking_rms_m
+    );
     println!(
         "  setpoints sent {} (logged {}), holds {}, rejected states {}",
         summary.bridge.setpoints_sent,

@@ -6,7 +6,7 @@ use slungload::bridge::config::LoadClock;
 use slungload::bridge::{self, BridgeConfig};
 use slungload::demo::{self, DemoOptions};
 use slungload::output;
-use slungload::sitl_server::config::{Dropout, LoadTrackerFrame, SitlConfig};
+use slungload::sitl_server::config::{Dropout, LoadTrackerFrame, LoadTrackerKind, SitlConfig};
 use slungload::wire::{self, dialect::*, MavMessage};
 use slungload_sitl::stock::Flavor;
 use std::time::Duration;
@@ -129,10 +129,20 @@ async fn an_airframe_of_one_s_own_flies_inside_the_bounds() {
     fly_and_check(Flavor::Px4, 10.0, sitl, bridge).await;
 }
 
+/// The load sensed from the vehicle, by a two-axis encoder at the hook (16384 counts a turn, 0.5 mrad
+/// of noise, 5 ms of latency, a 10 ms line fit for the velocity): the paper flight within its bounds.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn paper_flight_with_the_load_sensed_by_a_cable_angle_encoder() {
+    fly_and_check_the_paper_flight(Flavor::Px4, 10.0, |sitl, _| {
+        sitl.load_tracker.kind = LoadTrackerKind::CableAngle;
+    })
+    .await;
+}
+
 /// The load sensed from the vehicle: the tracker's ODOMETRY is the load's offset from the vehicle
 /// and its velocity relative to it, in body FRD (an encoder at the hook, a camera looking down).
 /// The bridge makes it absolute with the vehicle's state: the load where it is, within 1 cm, all
-/// flight long. (The flight itself is not yet within the paper's bounds this way: README.)
+/// flight long.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn the_load_sensed_from_the_vehicle_is_placed_where_it_is() {
     let out = tempfile::tempdir().unwrap();
@@ -626,4 +636,67 @@ async fn parameters_tune_the_core_and_persist() {
     assert_eq!(answer(&socket, to, &read, "SL_ADM_K").await.0, 8.0);
     let _ = stop.send(());
     task.await.unwrap().unwrap();
+}
+
+/// Motion capture whose origin is not the EKF's: the load comes in the absolute form, 0.5 m north
+/// of where it hangs, still a plausible distance away (1.30 m for a 1.20 m cable). The bridge names
+/// the offset it measures, within 100 ms of the hold it begins before engagement, and does not fly:
+/// after the hold it stops its stream, so OFFBOARD is refused.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_motion_capture_frame_off_the_ekf_s_is_named_and_not_flown() {
+    let out = tempfile::tempdir().unwrap();
+    let (mut sitl, bridge) = demo::default_configs(Flavor::Px4).unwrap();
+    // The room's origin 0.5 m south of the EKF's: the tracker puts everything 0.5 m north.
+    sitl.load_tracker.mocap_origin_ned_m = [-0.5, 0.0, 0.0];
+    let options = DemoOptions {
+        speedup: 10.0,
+        out: out.path().to_path_buf(),
+        fly_s: 10.0,
+        flavor: Flavor::Px4,
+    };
+    let flown = demo::run_with(options, sitl, bridge).await;
+    assert!(flown.is_err(), "OFFBOARD must be refused: {flown:?}");
+    let rows = setpoints(&out.path().join("bridge/setpoints.csv"));
+    assert!(rows.iter().all(|r| r.mode != "engaged"), "never flew");
+    let events: Vec<EventRow> = csv::Reader::from_path(out.path().join("bridge/events.csv"))
+        .unwrap()
+        .deserialize()
+        .collect::<Result<_, _>>()
+        .unwrap();
+    let hold = rows
+        .iter()
+        .find(|r| r.mode == "hold: load frame is not the EKF's")
+        .expect("a hold for the frames");
+    let told = |prefix: &str| -> &EventRow {
+        let said: Vec<&EventRow> = events
+            .iter()
+            .filter(|e| e.text.starts_with(prefix))
+            .collect();
+        assert_eq!(
+            said.len(),
+            1,
+            "{prefix} said {} times: {events:?}",
+            said.len()
+        );
+        said[0]
+    };
+    let hold_said = told("SL: hold: load frame is not the EKF's");
+    assert!((hold_said.autopilot_time_s - hold.autopilot_time_s).abs() <= 0.1);
+    let offset = told("SL: load frame off N");
+    assert_eq!(offset.severity, "ERROR");
+    // "SL: load frame off N0.50 E0.00 D0.00 m": the shift, measured.
+    let north: f64 = offset.text["SL: load frame off N".len()..]
+        .split(' ')
+        .next()
+        .unwrap()
+        .parse()
+        .unwrap();
+    assert!((north - 0.5).abs() < 0.05, "{}", offset.text);
+    // After hold_s (2 s) of it, nothing more is sent: PX4 refuses OFFBOARD without a stream.
+    let late = rows
+        .iter()
+        .filter(|r| r.autopilot_time_s > hold.autopilot_time_s + 2.1)
+        .count();
+    assert_eq!(late, 0, "the stream must stop");
+    assert!(events.iter().all(|e| e.text.len() <= 50));
 }

@@ -4,6 +4,14 @@
 //! `F^ = k_I (rho - rho(0) - int (model + F^) dt)` obeys `dF^/dt = k_I (F_e - F^)`: a first-order
 //! filter of the true force, whatever the motion, with no acceleration measurement.
 //!
+//! In discrete time each step takes the external force the momentum shows over it,
+//! `(Delta rho - int model dt) / dt` with the model integrated by the trapezoid, and moves the
+//! estimate toward it by `1 - exp(-k_I dt)`: the filter's exact response to a force constant over
+//! the step. For the 10 ms of a control period this is the continuous estimator; for a step
+//! across a gap in the load's samples (150 ms of a tracker's dropout, `k_I dt` = 1.5) it stays a
+//! filter, where a forward-Euler step overshoots, and the model's rate is not held from the gap's
+//! start.
+//!
 //! Two momenta are available ([`MomentumKind`]):
 //! - **Load** (the paper's eq. 20): `rho = m_L v_L`, `model = -T_L q + m_L g e3` with `T_L` from
 //!   eq. 7. Because eq. 7 has no `F_e` term while the real tension does
@@ -43,16 +51,16 @@ pub struct ForceEstimator {
     kind: MomentumKind,
     gain_per_s: Vec3,
     params: SystemParams,
-    /// `rho(0)` and the integral, once started.
+    /// The previous step's momentum and model rate, and the estimate, once started.
     running: Option<Running>,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq)]
 struct Running {
-    initial_momentum: Vec3,
-    integral: Vec3,
-    /// `model + F^` of the previous step: the rate that acted over the interval now ending.
-    last_rate: Vec3,
+    /// `rho` at the previous step.
+    momentum: Vec3,
+    /// `model` at the previous step: with this step's, the trapezoid over the interval between.
+    model_rate: Vec3,
     estimate: Vec3,
 }
 
@@ -107,17 +115,22 @@ impl ForceEstimator {
                 E3 * (p.total_mass_kg() * p.gravity_mps2) - input.thrust_vector_ned_n,
             ),
         };
-        let gain = self.gain_per_s;
-        let running = self.running.get_or_insert(Running {
-            initial_momentum: momentum,
-            integral: Vec3::zeros(),
-            last_rate: model_rate,
-            estimate: Vec3::zeros(),
-        });
-        running.integral += running.last_rate * dt_s;
-        running.estimate =
-            gain.component_mul(&(momentum - running.initial_momentum - running.integral));
-        running.last_rate = model_rate + running.estimate;
+        let Some(running) = self.running.as_mut() else {
+            self.running = Some(Running {
+                momentum,
+                model_rate,
+                estimate: Vec3::zeros(),
+            });
+            return Vec3::zeros();
+        };
+        if dt_s > 0.0 {
+            let impulse = (running.model_rate + model_rate) * (0.5 * dt_s);
+            let shown = (momentum - running.momentum - impulse) / dt_s;
+            let keep = self.gain_per_s.map(|k| (-k * dt_s).exp());
+            running.estimate = shown + (running.estimate - shown).component_mul(&keep);
+        }
+        running.momentum = momentum;
+        running.model_rate = model_rate;
         running.estimate
     }
 }
@@ -162,5 +175,50 @@ mod tests {
         // After 0.1 s = one time constant, 1 - e^-1 = 63 % of the force.
         let fraction = at_0_1.norm() / force.norm();
         assert!((fraction - 0.632).abs() < 0.03, "{fraction}");
+    }
+
+    /// A gap in the samples (a tracker's 150 ms dropout, `k_I dt` = 1.5) while the thrust ramps: the
+    /// estimate of a constant force stays on it. A forward-Euler step, which holds the thrust of the
+    /// gap's start, lands `k_I` times the impulse it missed off: 10/s x 0.011 N s = 0.11 N here.
+    #[test]
+    fn a_gap_in_the_samples_keeps_the_estimate_on_the_force() {
+        let force = Vec3::new(2.0, 0.0, 0.0);
+        let mut est = ForceEstimator::new(MomentumKind::Total, Vec3::repeat(10.0), P);
+        let hover = P.total_mass_kg() * P.gravity_mps2;
+        // The thrust ramps from hover by 1 N/s north, against the force (integrated exactly into the
+        // velocity).
+        let velocity_at =
+            |t: f64| (force * t - Vec3::new(0.5 * t * t, 0.0, 0.0)) / P.total_mass_kg();
+        let step = |est: &mut ForceEstimator, t: f64, dt: f64| {
+            let v = velocity_at(t);
+            let load = LoadState {
+                position_ned_m: Vec3::zeros(),
+                velocity_ned_mps: v,
+                cable_dir_ned: E3,
+                cable_rate_ned_radps: Vec3::zeros(),
+            };
+            let thrust = E3 * hover + Vec3::new(t, 0.0, 0.0);
+            est.update(
+                &EstimatorInput {
+                    load: &load,
+                    vehicle_velocity_ned_mps: &v,
+                    thrust_vector_ned_n: &thrust,
+                },
+                dt,
+            )
+        };
+        let mut t = 0.0;
+        step(&mut est, t, 0.01);
+        for _ in 0..200 {
+            t += 0.01;
+            step(&mut est, t, 0.01);
+        }
+        assert!((est.estimate() - force).norm() < 1e-6, "{}", est.estimate());
+        t += 0.15;
+        let after_gap = step(&mut est, t, 0.15);
+        assert!(
+            (after_gap - force).norm() < 1e-6,
+            "after the gap: {after_gap}"
+        );
     }
 }

@@ -4,6 +4,7 @@
 
 use super::announce::{Activity, Announcement, Announcer};
 use super::config::{BridgeConfig, Engage, ReferenceKind};
+use super::frames::FrameCheck;
 use super::state::{Peer, Rejected, StateTracker};
 use super::supervisor::{Decision, Health, HoldReason, Supervisor};
 use super::tuning;
@@ -170,6 +171,8 @@ pub struct Engine {
     said_unknown_load_frame: bool,
     /// At the last step: vehicle to load, m, NED (what the cable-length check measured).
     cable_vector_ned_m: Option<Vec3>,
+    /// Whether a motion-capture tracker's frame is the EKF's, judged before engagement.
+    frames: FrameCheck,
     report: BridgeReport,
     logs: Vec<LogLine>,
     outbox: Vec<MavMessage>,
@@ -255,6 +258,10 @@ impl Engine {
             announcer: Announcer::default(),
             said_unknown_load_frame: false,
             cable_vector_ned_m: None,
+            frames: FrameCheck::new(
+                core.system.cable_length_m,
+                config.failsafe.cable_length_tolerance_m,
+            ),
             frozen: false,
             report: BridgeReport::default(),
             logs: Vec::new(),
@@ -574,7 +581,21 @@ impl Engine {
                 // Absolute in the EKF's local frame (motion capture), or relative to the vehicle in
                 // its body frame (a sensor on the vehicle). Any other frame is not understood.
                 let taken = match o.frame_id {
-                    MavFrame::MAV_FRAME_LOCAL_NED => self.tracker.load(stamp_s, p, v),
+                    MavFrame::MAV_FRAME_LOCAL_NED => {
+                        let taken = self.tracker.load(stamp_s, p, v);
+                        if let (Ok(()), false, Some(m)) =
+                            (&taken, self.engaged(), self.tracker.measurement())
+                        {
+                            self.frames.sample(
+                                stamp_s,
+                                &m.vehicle_position_ned_m,
+                                &m.vehicle_velocity_ned_mps,
+                                &m.load_position_ned_m,
+                                &m.load_velocity_ned_mps,
+                            );
+                        }
+                        taken
+                    }
                     MavFrame::MAV_FRAME_BODY_FRD => self.tracker.load_relative(stamp_s, p, v),
                     other => {
                         if !std::mem::replace(&mut self.said_unknown_load_frame, true) {
@@ -770,7 +791,10 @@ impl Engine {
     /// Tells the operator what changed in what the bridge does, after the supervisor's `decision`
     /// at autopilot time `now`: in a STATUSTEXT, in the log, and in events.csv.
     fn announce(&mut self, now: f64, decision: Decision) {
-        let activity = if !self.engaged() {
+        // Before engagement a hold is the passive stream's business, and told as such; but frames
+        // that disagree are found only then, and are why the bridge will not fly.
+        let refusing = self.supervisor.hold() == Some(HoldReason::FramesDisagree);
+        let activity = if !self.engaged() && !refusing {
             Activity::Passive
         } else if let Some(reason) = self.stream_stopped {
             Activity::Stopped(reason)
@@ -800,6 +824,23 @@ impl Engine {
             said.push(Announcement {
                 severity: MavSeverity::MAV_SEVERITY_WARNING,
                 text: format!("SL: load {:.2} m away, cable {length:.2} m", cable.norm()),
+            });
+        }
+        if let (Activity::Holding(HoldReason::FramesDisagree), false, Some(off)) =
+            (activity, said.is_empty(), self.frames.disagreement())
+        {
+            tracing::error!(
+                "the load hangs still {:.2} m N, {:.2} m E, {:.2} m D of straight below the vehicle: the load tracker's frame is offset from the EKF's by that much (a shifted origin, or a yaw about an origin away from the vehicle); the bridge will not fly",
+                off.x,
+                off.y,
+                off.z
+            );
+            said.push(Announcement {
+                severity: MavSeverity::MAV_SEVERITY_ERROR,
+                text: format!(
+                    "SL: load frame off N{:.2} E{:.2} D{:.2} m",
+                    off.x, off.y, off.z
+                ),
             });
         }
         for said in said {
@@ -873,6 +914,7 @@ impl Engine {
             step_ok: true,
             cable_plausible: true,
             cable_angle_rad: None,
+            frames_disagree: self.frames.disagreement().is_some(),
         };
         let decision = self.supervisor.decide(now, &health);
         if let Decision::Silent(reason) = decision {
@@ -1118,6 +1160,7 @@ impl Engine {
             step_ok: step.is_some(),
             cable_plausible,
             cable_angle_rad,
+            frames_disagree: self.frames.disagreement().is_some(),
         };
         let decision = self.supervisor.decide(now, &health);
         if let Decision::Silent(reason) = decision {

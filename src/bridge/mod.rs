@@ -6,6 +6,7 @@
 //! - `clock`: TIMESYNC, a peer's clock against the bridge's (pure).
 //! - `state`: vehicle and load state from the wire, on the autopilot's clock (pure).
 //! - `supervisor`: engagement and failsafes (pure).
+//! - `frames`: whether a motion-capture tracker's frame is the EKF's (pure).
 //! - `tuning`: the core's gains as MAVLink parameters of the bridge (pure).
 //! - `engine`: frames in, setpoints and log rows out, with wall time as an argument (pure).
 //! - `host`: what it asks of the host's kernel: CPU affinity, and drops at its UDP socket.
@@ -16,6 +17,7 @@ pub mod check;
 pub mod clock;
 pub mod config;
 pub mod engine;
+pub mod frames;
 pub mod host;
 pub mod service;
 pub mod state;

@@ -17,6 +17,8 @@ pub enum HoldReason {
     ImplausibleCable,
     /// The cable is too far from straight down for the transferred controller's model.
     CableFarFromVertical,
+    /// The load tracker's frame is not the EKF's (`frames`): its load is where no load hangs.
+    FramesDisagree,
 }
 
 impl HoldReason {
@@ -29,6 +31,7 @@ impl HoldReason {
             HoldReason::BadStep => "control step rejected",
             HoldReason::ImplausibleCable => "load not a cable length away",
             HoldReason::CableFarFromVertical => "cable far from vertical",
+            HoldReason::FramesDisagree => "load frame is not the EKF's",
         }
     }
 }
@@ -74,6 +77,8 @@ pub struct Health {
     pub cable_plausible: bool,
     /// The cable's angle from straight down, rad (`None` if unknown).
     pub cable_angle_rad: Option<f64>,
+    /// The load tracker's frame and the EKF's disagree.
+    pub frames_disagree: bool,
 }
 
 impl Supervisor {
@@ -115,6 +120,8 @@ impl Supervisor {
             Some(HoldReason::SlackCable)
         } else if !health.cable_plausible {
             Some(HoldReason::ImplausibleCable)
+        } else if health.frames_disagree {
+            Some(HoldReason::FramesDisagree)
         } else if health
             .cable_angle_rad
             .is_some_and(|a| a > t.max_cable_angle_deg.to_radians())
@@ -170,6 +177,7 @@ mod tests {
             step_ok: true,
             cable_plausible: true,
             cable_angle_rad: Some(0.1),
+            frames_disagree: false,
         }
     }
 

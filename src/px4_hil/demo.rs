@@ -227,7 +227,7 @@ pub async fn run(options: Px4DemoOptions) -> Result<Px4DemoSummary, DemoError> {
     let firmware_options = firmware::FirmwareOptions {
         folder: options.firmware.clone(),
         instance,
-        parameters: firmware::parameters(&super::airframe(&physics_options, &scenario), false),
+        parameters: firmware::parameters(&super::airframe(&physics_options, scenario), false),
         console_log: Some(options.out.join("px4.log")),
         keep_folder: None,
     };

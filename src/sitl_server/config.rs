@@ -54,6 +54,28 @@ pub struct SensorNoise {
     pub load_position_m: f64,
     /// Load velocity, m/s.
     pub load_velocity_mps: f64,
+    /// The vehicle position's slow drift, as an EKF on GPS wanders: a first-order Gauss-Markov
+    /// process per axis with this standard deviation, m, starting from 0 at boot (0: none).
+    pub vehicle_position_drift_m: f64,
+    /// Its correlation time, s.
+    pub vehicle_position_drift_time_s: f64,
+}
+
+impl SensorNoise {
+    /// A vehicle outdoors on GPS (a u-blox M8/M9-class receiver, PX4's EKF2 or ArduPilot's EKF3):
+    /// the estimate wanders 0.3 m (1 sigma) over minutes (correlation time 100 s), the way GPS
+    /// errors do. The EKF's output is the IMU's integration, corrected slowly, so from sample to
+    /// sample it jitters only 1 cm and 2 cm/s; its attitude is good to 0.17 deg. The load's terms
+    /// are zero: they belong to the load's sensor.
+    pub const OUTDOOR_GPS: Self = Self {
+        vehicle_position_m: 0.01,
+        vehicle_velocity_mps: 0.02,
+        attitude_rad: 0.003,
+        load_position_m: 0.0,
+        load_velocity_mps: 0.0,
+        vehicle_position_drift_m: 0.3,
+        vehicle_position_drift_time_s: 100.0,
+    };
 }
 
 /// A period with no load-tracker output.
@@ -108,6 +130,9 @@ pub struct SitlConfig {
     /// (an encoder at the hook, a camera looking down) gives it.
     #[serde(default)]
     pub load_tracker_frame: LoadTrackerFrame,
+    /// What senses the load: motion capture, or an encoder at the hook.
+    #[serde(default)]
+    pub load_tracker: LoadTrackerConfig,
     /// Where the load lies at boot, relative to the vehicle (north, east; down is the ground), m.
     pub load_start_offset_ned_m: [f64; 3],
     /// When the scenario's pushes start.
@@ -133,6 +158,34 @@ pub struct SitlConfig {
     /// Load-tracker dropouts.
     #[serde(default)]
     pub load_tracker_dropouts: Vec<Dropout>,
+}
+
+/// What senses the load.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "kebab-case")]
+pub enum LoadTrackerKind {
+    /// Motion capture: the load's true state with `[noise]`'s load noise, in `load_tracker_frame`
+    /// (default).
+    #[default]
+    Mocap,
+    /// A two-axis encoder at the hook (`[load_tracker.cable_angle]`): the relative form, body FRD.
+    CableAngle,
+}
+
+/// `[load_tracker]`.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct LoadTrackerConfig {
+    /// What senses the load.
+    pub kind: LoadTrackerKind,
+    /// The encoder, for `kind = "cable-angle"`.
+    pub cable_angle: super::cable_angle::CableAngleConfig,
+    /// Motion capture's frame against the EKF's: its origin in the EKF's frame, NED, m (a room
+    /// whose origin was not put where the EKF's is)...
+    pub mocap_origin_ned_m: [f64; 3],
+    /// ... and its heading from the EKF's north, deg (positive clockwise seen from above). The
+    /// absolute form is reported in it, as a tracker that does not know would.
+    pub mocap_yaw_deg: f64,
 }
 
 /// The frame of the load tracker's ODOMETRY.
@@ -214,6 +267,11 @@ impl SitlConfig {
         {
             return Err("load_tracker_clock_offset_s must be finite and not negative".into());
         }
+        self.load_tracker.cable_angle.validate()?;
+        let t = &self.load_tracker;
+        if !(t.mocap_origin_ned_m.iter().all(|x| x.is_finite()) && t.mocap_yaw_deg.is_finite()) {
+            return Err("load_tracker: mocap_origin_ned_m and mocap_yaw_deg must be finite".into());
+        }
         if !(self.thrust_curve.max_thrust_n > 0.0
             && (0.0..=1.0).contains(&self.thrust_curve.model_factor))
         {
@@ -226,10 +284,17 @@ impl SitlConfig {
             n.attitude_rad,
             n.load_position_m,
             n.load_velocity_mps,
+            n.vehicle_position_drift_m,
         ];
         // A NaN deviation panicked the vehicle's noise source (found by `slungload fuzz`).
         if !sigmas.iter().all(|s| s.is_finite() && *s >= 0.0) {
             return Err("noise: standard deviations must be finite and >= 0".into());
+        }
+        if n.vehicle_position_drift_m > 0.0
+            && !(n.vehicle_position_drift_time_s.is_finite()
+                && n.vehicle_position_drift_time_s > 0.0)
+        {
+            return Err("noise: a drift needs a positive vehicle_position_drift_time_s".into());
         }
         for (name, link) in [("gcs", &self.gcs), ("offboard", &self.offboard)] {
             link.inbound

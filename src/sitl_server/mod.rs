@@ -2,9 +2,11 @@
 //!
 //! - `config`: `config/sitl.toml`.
 //! - `vehicle`: the simulated vehicle in simulated time (no IO).
+//! - `cable_angle`: an encoder at the hook that senses the load from the vehicle (no IO).
 //! - `modes`: flight modes on the wire.
 //! - `server`: the UDP service: `bind`, then `run(links, counters, shutdown)`.
 
+pub mod cable_angle;
 pub mod config;
 pub mod modes;
 pub mod pacer;

@@ -2,7 +2,7 @@
 //! simulated time at `speedup`, and streams telemetry. Parsing lives in [`crate::wire`]; this module
 //! routes frames to the vehicle and builds the replies.
 
-use super::config::{LoadTrackerFrame, SensorNoise, SitlConfig};
+use super::config::{LoadTrackerFrame, LoadTrackerKind, SensorNoise, SitlConfig};
 use super::modes;
 use super::pacer::Pacer;
 use super::vehicle::{BodyEstimate, SimVehicle};
@@ -1020,11 +1020,26 @@ impl Sitl {
             return;
         }
         let stamp_s = self.tracker_time_s(now);
-        let odometry = match self.config.load_tracker_frame {
-            LoadTrackerFrame::LocalNed => {
+        let odometry = match (
+            self.config.load_tracker.kind,
+            self.config.load_tracker_frame,
+        ) {
+            (LoadTrackerKind::CableAngle, _) => {
+                let Some(s) = self.vehicle.cable_angle_sample() else {
+                    return;
+                };
+                odometry_of_a_point(
+                    self.tracker_time_s(s.read_at_s),
+                    &s.offset_frd_m,
+                    &s.velocity_frd_mps,
+                    MavFrame::MAV_FRAME_BODY_FRD,
+                    &self.config.noise,
+                )
+            }
+            (LoadTrackerKind::Mocap, LoadTrackerFrame::LocalNed) => {
                 load_odometry(stamp_s, &self.vehicle.measured_load(), &self.config.noise)
             }
-            LoadTrackerFrame::BodyFrd => {
+            (LoadTrackerKind::Mocap, LoadTrackerFrame::BodyFrd) => {
                 let (offset, velocity) = self.vehicle.measured_load_relative();
                 let frame = MavFrame::MAV_FRAME_BODY_FRD;
                 odometry_of_a_point(stamp_s, &offset, &velocity, frame, &self.config.noise)

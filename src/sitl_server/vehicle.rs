@@ -1,7 +1,8 @@
 //! The simulated vehicle in simulated time: plant, stock autopilot, the scenario's forces and
 //! disturbances, a person's pushes, and noisy sensors. No IO.
 
-use super::config::{ForceStart, SensorNoise, SitlConfig};
+use super::cable_angle::{CableAngleSample, CableAngleSensor};
+use super::config::{ForceStart, LoadTrackerKind, SensorNoise, SitlConfig};
 use crate::record::{Row, RowParts};
 use crate::scenario::Scenario;
 use rand::SeedableRng;
@@ -40,6 +41,12 @@ pub struct SimVehicle {
     manual_push: Option<ManualPush>,
     noise: SensorNoise,
     rng: ChaCha8Rng,
+    /// The encoder at the hook, when it senses the load.
+    cable_angle: Option<CableAngleSensor>,
+    /// How far the vehicle's position estimate has drifted from the truth, NED, m.
+    drift_ned_m: Vec3,
+    /// Motion capture's frame: its origin in the EKF's (NED, m) and its rotation from it.
+    mocap_frame: (Vec3, Quat),
     time_s: f64,
     dt_s: f64,
     last_target: AttitudeTarget,
@@ -85,6 +92,18 @@ impl SimVehicle {
             manual_push: None,
             noise: config.noise,
             rng: ChaCha8Rng::seed_from_u64(config.seed ^ 0x5eed),
+            cable_angle: (config.load_tracker.kind == LoadTrackerKind::CableAngle).then(|| {
+                // Its driver is told the cable's length, measured right.
+                CableAngleSensor::new(config.load_tracker.cable_angle, params.cable_length_m)
+            }),
+            drift_ned_m: Vec3::zeros(),
+            mocap_frame: (
+                Vec3::from(config.load_tracker.mocap_origin_ned_m),
+                Quat::from_axis_angle(
+                    &Vec3::z_axis(),
+                    config.load_tracker.mocap_yaw_deg.to_radians(),
+                ),
+            ),
             time_s: 0.0,
             dt_s: 1.0 / scenario.physics_rate_hz,
             last_target: AttitudeTarget {
@@ -145,6 +164,7 @@ impl SimVehicle {
         self.plant.step(&target, &external, self.dt_s);
         self.last_target = target;
         self.time_s += self.dt_s;
+        self.read_sensors();
     }
 
     /// One physics step of `dt_s` with the rotors driven from outside (a real autopilot's motor
@@ -155,6 +175,37 @@ impl SimVehicle {
             .step_mechanics(thrust_n, torque_frd_nm, &external, dt_s);
         self.last_target.thrust_n = thrust_n;
         self.time_s += dt_s;
+        self.read_sensors();
+    }
+
+    /// The sensors that read at the physics rate, and the estimate's drift.
+    fn read_sensors(&mut self) {
+        let (sigma, tau) = (
+            self.noise.vehicle_position_drift_m,
+            self.noise.vehicle_position_drift_time_s,
+        );
+        if sigma > 0.0 {
+            // First-order Gauss-Markov, exact over the step: stationary deviation sigma.
+            let decay = (-self.dt_s / tau).exp();
+            let kick = sigma * (1.0 - decay * decay).sqrt();
+            self.drift_ned_m = self.drift_ned_m * decay + self.gaussian(kick);
+        }
+        let Some(mut sensor) = self.cable_angle.take() else {
+            return;
+        };
+        let s = *self.plant.state();
+        let offset =
+            s.vehicle_attitude.inverse() * (s.load_position_ned_m - s.vehicle_position_ned_m);
+        let sigma = sensor.config().angle_noise_rad;
+        let noise = [self.gaussian_scalar(sigma), self.gaussian_scalar(sigma)];
+        sensor.read(self.time_s, &offset, noise);
+        self.cable_angle = Some(sensor);
+    }
+
+    /// What the encoder at the hook publishes now (none without one, or before it has read a
+    /// window).
+    pub fn cable_angle_sample(&self) -> Option<CableAngleSample> {
+        self.cable_angle.as_ref()?.sample(self.time_s)
     }
 
     /// Starts the scenario's scheduled pushes now (their t = 0), unless they have started already.
@@ -216,6 +267,15 @@ impl SimVehicle {
         })
     }
 
+    fn gaussian_scalar(&mut self, sigma: f64) -> f64 {
+        if sigma <= 0.0 {
+            return 0.0;
+        }
+        Normal::new(0.0, sigma)
+            .expect("positive sigma")
+            .sample(&mut self.rng)
+    }
+
     fn gaussian(&mut self, sigma: f64) -> Vec3 {
         if sigma <= 0.0 {
             return Vec3::zeros();
@@ -233,7 +293,9 @@ impl SimVehicle {
         let s = *self.plant.state();
         let n = self.noise;
         let estimate = BodyEstimate {
-            position_ned_m: s.vehicle_position_ned_m + self.gaussian(n.vehicle_position_m),
+            position_ned_m: s.vehicle_position_ned_m
+                + self.drift_ned_m
+                + self.gaussian(n.vehicle_position_m),
             velocity_ned_mps: s.vehicle_velocity_ned_mps + self.gaussian(n.vehicle_velocity_mps),
         };
         let tilt = self.gaussian(n.attitude_rad);
@@ -260,13 +322,17 @@ impl SimVehicle {
         )
     }
 
-    /// The load as the tracker measures it.
+    /// The load as motion capture measures it, in its own frame.
     pub fn measured_load(&mut self) -> BodyEstimate {
         let s = *self.plant.state();
         let n = self.noise;
+        let (origin, rotation) = self.mocap_frame;
+        let to_mocap = rotation.inverse();
         BodyEstimate {
-            position_ned_m: s.load_position_ned_m + self.gaussian(n.load_position_m),
-            velocity_ned_mps: s.load_velocity_ned_mps + self.gaussian(n.load_velocity_mps),
+            position_ned_m: to_mocap * (s.load_position_ned_m - origin)
+                + self.gaussian(n.load_position_m),
+            velocity_ned_mps: to_mocap * s.load_velocity_ned_mps
+                + self.gaussian(n.load_velocity_mps),
         }
     }
 }

@@ -20,7 +20,7 @@ use crate::bridge::BridgeConfig;
 use crate::demo::{self, DemoError, DemoOptions, DemoSummary};
 use crate::faults::LinkFaults;
 use crate::output;
-use crate::sitl_server::config::Dropout;
+use crate::sitl_server::config::{Dropout, LoadTrackerKind};
 use plotters::prelude::*;
 use serde::{Deserialize, Serialize};
 use slungload_sitl::stock::Flavor;
@@ -125,6 +125,9 @@ pub struct SweepOptions {
     pub speedup: f64,
     /// Two cells and no margin scan: for a test, or a quick look.
     pub quick: bool,
+    /// What senses the load in the SITL: motion capture (the absolute form) or the encoder at
+    /// the hook (the relative form).
+    pub load_sensor: LoadTrackerKind,
 }
 
 /// The sweep's results.
@@ -191,9 +194,13 @@ pub fn grid(quick: bool) -> Vec<Cell> {
 }
 
 /// The configs of one flight: the demo's, with the cell's faults.
-fn configs(cell: &Cell) -> Result<(crate::sitl_server::SitlConfig, BridgeConfig), SweepError> {
+fn configs(
+    cell: &Cell,
+    load_sensor: LoadTrackerKind,
+) -> Result<(crate::sitl_server::SitlConfig, BridgeConfig), SweepError> {
     let (mut sitl, mut bridge) =
         demo::default_configs(Flavor::Px4).map_err(|e| SweepError::Config(e.to_string()))?;
+    sitl.load_tracker.kind = load_sensor;
     let faults = LinkFaults {
         latency_ms: cell.latency_ms,
         jitter_ms: cell.jitter_ms,
@@ -224,8 +231,13 @@ struct SetpointMode {
 }
 
 /// Flies one cell; its logs go to `dir`.
-pub async fn fly(cell: &Cell, dir: &Path, speedup: f64) -> Result<Outcome, SweepError> {
-    let (sitl, bridge) = configs(cell)?;
+pub async fn fly(
+    cell: &Cell,
+    dir: &Path,
+    speedup: f64,
+    load_sensor: LoadTrackerKind,
+) -> Result<Outcome, SweepError> {
+    let (sitl, bridge) = configs(cell, load_sensor)?;
     let options = DemoOptions {
         speedup,
         out: dir.to_path_buf(),
@@ -353,7 +365,13 @@ pub async fn run(
     let mut done = 0;
     let mut grid_outcomes = Vec::new();
     for cell in &cells {
-        let o = fly(cell, &flights.join(cell.name()), options.speedup).await?;
+        let o = fly(
+            cell,
+            &flights.join(cell.name()),
+            options.speedup,
+            options.load_sensor,
+        )
+        .await?;
         done += 1;
         progress(done, planned, &o);
         grid_outcomes.push(o);
@@ -372,7 +390,13 @@ pub async fn run(
                     dropouts: false,
                     prediction,
                 };
-                let o = fly(&cell, &flights.join(cell.name()), options.speedup).await?;
+                let o = fly(
+                    &cell,
+                    &flights.join(cell.name()),
+                    options.speedup,
+                    options.load_sensor,
+                )
+                .await?;
                 done += 1;
                 progress(done, planned, &o);
                 failures = if o.inside_bounds { 0 } else { failures + 1 };
@@ -688,6 +712,9 @@ pub struct FaultsArgs {
     /// Two cells and no margin scan.
     #[arg(long)]
     pub quick: bool,
+    /// What senses the load: motion capture, or an encoder at the hook (the relative form).
+    #[arg(long, value_enum, default_value = "mocap")]
+    pub load_sensor: LoadTrackerKind,
 }
 
 /// Runs the fault sweep on a runtime of its own, printing a line per flight.
@@ -699,6 +726,7 @@ pub fn run_command(args: FaultsArgs) -> Result<(), super::SweepError> {
         out: args.out.clone(),
         speedup: args.speedup,
         quick: args.quick,
+        load_sensor: args.load_sensor,
     };
     let started = std::time::Instant::now();
     let runtime = tokio::runtime::Builder::new_multi_thread()
@@ -836,7 +864,7 @@ mod tests {
             dropouts: true,
             prediction: true,
         };
-        let (sitl, bridge) = configs(&cell).unwrap();
+        let (sitl, bridge) = configs(&cell, LoadTrackerKind::Mocap).unwrap();
         assert_eq!(sitl.offboard.inbound.latency_ms, 50.0);
         assert_eq!(sitl.offboard.outbound.loss, 0.1);
         assert!(!sitl.load_tracker_dropouts.is_empty());
