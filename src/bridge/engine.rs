@@ -1088,10 +1088,14 @@ impl Engine {
             .last_step_s
             .map_or(0.01, |last| (now - last).clamp(1e-4, 0.1));
         self.last_step_s = Some(now);
-        // The estimator integrates each load sample once, over the time since the one before.
+        // The estimator integrates each load sample once, over the whole time since the one
+        // before: a tracker's dropout (150 ms, more with a lost sample beside it) counted short
+        // would put the momentum of the whole gap into part of it (2 N of estimate off, measured).
+        // Its step is a filter's exact response, stable over any interval; beyond a second the
+        // load has long been stale and the vehicle held.
         let fresh_load_dt = match self.last_load_taken_s {
             Some(last) if load_s <= last => None,
-            Some(last) => Some((load_s - last).clamp(1e-4, 0.1)),
+            Some(last) => Some((load_s - last).clamp(1e-4, 1.0)),
             None => Some(dt),
         };
         self.last_load_taken_s = Some(load_s);
