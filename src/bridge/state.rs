@@ -40,13 +40,31 @@ struct VehicleSample {
     angular_acceleration_frd: Vec3,
 }
 
+/// The vehicle brought to an instant.
+#[derive(Debug, Clone, Copy)]
+struct VehicleAt {
+    position: Vec3,
+    velocity: Vec3,
+    attitude: Quat,
+    rates_frd: Vec3,
+}
+
 impl VehicleSample {
-    /// The span from this sample to `t_s`, s, within [`MAX_EXTRAPOLATION_S`], and the position and
-    /// velocity (NED) brought over it with the finite-difference acceleration.
-    fn at(&self, t_s: f64) -> (f64, Vec3, Vec3) {
+    /// The vehicle at `t_s`, brought from this sample over at most [`MAX_EXTRAPOLATION_S`]: the
+    /// position and velocity (NED) with the finite-difference acceleration, the attitude and the
+    /// body rates with the finite-difference angular acceleration. The attitude matters as much as
+    /// the rest: a load sample 10 ms older than the vehicle's, balanced against the thrust along the
+    /// newer attitude, put the estimate 0.1-0.2 N off with a cable-angle sensor.
+    fn at(&self, t_s: f64) -> VehicleAt {
         let dt = (t_s - self.t_s).clamp(-MAX_EXTRAPOLATION_S, MAX_EXTRAPOLATION_S);
-        let position = self.position + self.velocity * dt + self.acceleration * (0.5 * dt * dt);
-        (dt, position, self.velocity + self.acceleration * dt)
+        let rates_frd = self.rates_frd + self.angular_acceleration_frd * dt;
+        VehicleAt {
+            position: self.position + self.velocity * dt + self.acceleration * (0.5 * dt * dt),
+            velocity: self.velocity + self.acceleration * dt,
+            attitude: self.attitude
+                * Quat::from_scaled_axis((self.rates_frd + rates_frd) * (0.5 * dt)),
+            rates_frd,
+        }
     }
 }
 
@@ -203,14 +221,12 @@ impl StateTracker {
         }
         let t_s = self.load_time_on_autopilot_clock(stamp_s)?;
         let v = self.vehicle.ok_or(Rejected::NoVehicle)?;
-        let (dt, vehicle_position, vehicle_velocity) = v.at(t_s);
         // The attitude and the rates at the sample's instant: the rates change as fast as the
         // attitude loop moves, and at 1.2 m below the body a rate 0.1 rad/s off is 0.12 m/s.
-        let rates = v.rates_frd + v.angular_acceleration_frd * dt;
-        let attitude = v.attitude * Quat::from_scaled_axis((v.rates_frd + rates) * (0.5 * dt));
-        let position = vehicle_position + attitude * offset_body_m;
-        let relative = velocity_rel_body_mps + rates.cross(&offset_body_m);
-        self.take_load(t_s, position, vehicle_velocity + attitude * relative)
+        let at = v.at(t_s);
+        let position = at.position + at.attitude * offset_body_m;
+        let relative = velocity_rel_body_mps + at.rates_frd.cross(&offset_body_m);
+        self.take_load(t_s, position, at.velocity + at.attitude * relative)
     }
 
     /// The vehicle's body rates, FRD, rad/s, as its attitude message gives them: they go with the
@@ -342,16 +358,16 @@ impl StateTracker {
     ///
     /// The two streams are not synchronized, and the momentum estimator needs both velocities at one
     /// instant (10 ms of skew at 1 m/s^2 is 0.2 N of estimate): each body is brought to `t_s` from its
-    /// last sample, the vehicle with its finite-difference acceleration, the load at constant
+    /// last sample, the vehicle with its finite-difference accelerations, the load at constant
     /// velocity, over at most [`MAX_EXTRAPOLATION_S`] (beyond that, the staleness failsafes act).
     pub fn measurement_at(&self, t_s: f64) -> Option<Measurement> {
         let (v, l) = (self.vehicle?, self.load?);
-        let (_, vehicle_position, vehicle_velocity) = v.at(t_s);
+        let vehicle = v.at(t_s);
         let dl = (t_s - l.t_s).clamp(-MAX_EXTRAPOLATION_S, MAX_EXTRAPOLATION_S);
         Some(Measurement {
-            vehicle_position_ned_m: vehicle_position,
-            vehicle_velocity_ned_mps: vehicle_velocity,
-            vehicle_attitude: v.attitude,
+            vehicle_position_ned_m: vehicle.position,
+            vehicle_velocity_ned_mps: vehicle.velocity,
+            vehicle_attitude: vehicle.attitude,
             load_position_ned_m: l.position + l.velocity * dl,
             load_velocity_ned_mps: l.velocity,
         })

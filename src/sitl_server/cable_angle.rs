@@ -42,7 +42,7 @@ impl Default for CableAngleConfig {
             counts_per_turn: 16384,
             angle_noise_rad: 0.0005,
             latency_s: 0.005,
-            rate_window_s: 0.01,
+            rate_window_s: 0.02,
             max_angle_deg: 80.0,
         }
     }
