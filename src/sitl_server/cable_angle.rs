@@ -30,7 +30,10 @@ pub struct CableAngleConfig {
     pub angle_noise_rad: f64,
     /// From the read to the ODOMETRY leaving the sensor, s.
     pub latency_s: f64,
-    /// The driver fits a line to the offsets of this window, s; the sample is of its middle.
+    /// The driver fits a line to the offsets of this window, s; the sample is of its middle. In the
+    /// paper flight (commit `3a402d0`), 10 ms left 0.057 m/s of noise in the velocity and tracked
+    /// 0.09 m; 30 ms smoothed over the vehicle's rotation, which the bridge adds back at the
+    /// window's middle, and tracked 0.20 m; 20 ms tracked 0.040 m.
     pub rate_window_s: f64,
     /// The gimbal's mechanical range on each axis, deg: a cable beyond it reads as at it.
     pub max_angle_deg: f64,
@@ -176,11 +179,13 @@ mod tests {
     use super::*;
     use proptest::prelude::*;
 
+    /// A noiseless encoder of 2^24 counts, no latency, a 10 ms window.
     fn exact() -> CableAngleConfig {
         CableAngleConfig {
             counts_per_turn: 1 << 24,
             angle_noise_rad: 0.0,
             latency_s: 0.0,
+            rate_window_s: 0.01,
             ..CableAngleConfig::default()
         }
     }
