@@ -40,6 +40,10 @@ struct VehicleSample {
     angular_acceleration_frd: Vec3,
 }
 
+/// How far back the attitude is turned to an instant, s: the skew of a load sensor's stamps behind
+/// the vehicle's (10-20 ms).
+const ATTITUDE_SPAN_S: f64 = 0.03;
+
 /// The vehicle brought to an instant.
 #[derive(Debug, Clone, Copy)]
 struct VehicleAt {
@@ -58,11 +62,18 @@ impl VehicleSample {
     fn at(&self, t_s: f64) -> VehicleAt {
         let dt = (t_s - self.t_s).clamp(-MAX_EXTRAPOLATION_S, MAX_EXTRAPOLATION_S);
         let rates_frd = self.rates_frd + self.angular_acceleration_frd * dt;
+        // The attitude is turned back to an instant before the sample, at the rates of the time
+        // between: a load sensor's stamps lag the vehicle's by 10-20 ms, and the thrust must be
+        // balanced along the attitude of the load's instant (0.115 m of tracking with a
+        // cable-angle sensor, 0.040 m turned). It is not turned forward: after a lost vehicle
+        // sample the extrapolated turn put a 20 %-loss flight 0.25 m off and swung it 46 deg,
+        // where the last attitude held flies 0.045 m.
+        let turn_s = dt.clamp(-ATTITUDE_SPAN_S, 0.0);
+        let turn_rates = self.rates_frd + self.angular_acceleration_frd * (0.5 * turn_s);
         VehicleAt {
             position: self.position + self.velocity * dt + self.acceleration * (0.5 * dt * dt),
             velocity: self.velocity + self.acceleration * dt,
-            attitude: self.attitude
-                * Quat::from_scaled_axis((self.rates_frd + rates_frd) * (0.5 * dt)),
+            attitude: self.attitude * Quat::from_scaled_axis(turn_rates * turn_s),
             rates_frd,
         }
     }
