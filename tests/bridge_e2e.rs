@@ -130,7 +130,7 @@ async fn an_airframe_of_one_s_own_flies_inside_the_bounds() {
 }
 
 /// The load sensed from the vehicle, by a two-axis encoder at the hook (16384 counts a turn, 0.5 mrad
-/// of noise, 5 ms of latency, a 10 ms line fit for the velocity): the paper flight within its bounds.
+/// of noise, 5 ms of latency, a 20 ms line fit for the velocity): the paper flight within its bounds.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn paper_flight_with_the_load_sensed_by_a_cable_angle_encoder() {
     fly_and_check_the_paper_flight(Flavor::Px4, 10.0, |sitl, _| {
