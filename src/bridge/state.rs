@@ -54,6 +54,14 @@ struct VehicleAt {
 }
 
 impl VehicleSample {
+    /// The attitude turned to `t_s` either way, at the rates with the angular acceleration, over at
+    /// most [`MAX_EXTRAPOLATION_S`].
+    fn turned_to(&self, t_s: f64) -> Quat {
+        let dt = (t_s - self.t_s).clamp(-MAX_EXTRAPOLATION_S, MAX_EXTRAPOLATION_S);
+        let rates = self.rates_frd + self.angular_acceleration_frd * (0.5 * dt);
+        self.attitude * Quat::from_scaled_axis(rates * dt)
+    }
+
     /// The vehicle at `t_s`, brought from this sample over at most [`MAX_EXTRAPOLATION_S`]: the
     /// position and velocity (NED) with the finite-difference acceleration, the attitude and the
     /// body rates with the finite-difference angular acceleration. The attitude matters as much as
@@ -234,10 +242,13 @@ impl StateTracker {
         let v = self.vehicle.ok_or(Rejected::NoVehicle)?;
         // The attitude and the rates at the sample's instant: the rates change as fast as the
         // attitude loop moves, and at 1.2 m below the body a rate 0.1 rad/s off is 0.12 m/s.
+        // Turned forward too: the offset is made absolute with the attitude of its own instant,
+        // whichever side of the vehicle's sample that lies.
         let at = v.at(t_s);
-        let position = at.position + at.attitude * offset_body_m;
+        let attitude = v.turned_to(t_s);
+        let position = at.position + attitude * offset_body_m;
         let relative = velocity_rel_body_mps + at.rates_frd.cross(&offset_body_m);
-        self.take_load(t_s, position, at.velocity + at.attitude * relative)
+        self.take_load(t_s, position, at.velocity + attitude * relative)
     }
 
     /// The vehicle's body rates, FRD, rad/s, as its attitude message gives them: they go with the
