@@ -458,6 +458,16 @@ fn demo_command(args: DemoArgs) -> Result<()> {
     if !(speedup.is_finite() && speedup > 0.0 && args.fly.is_finite() && args.fly > 0.0) {
         anyhow::bail!("--speedup and --fly must be positive");
     }
+    let own_sitl_only = args.scenario.is_some()
+        || args.config.is_some()
+        || args.load_sensor != slungload::sitl_server::config::LoadTrackerKind::Mocap
+        || args.vehicle_state != VehicleStateArg::Exact
+        || args.load_frame != slungload::sitl_server::config::LoadTrackerFrame::LocalNed;
+    if args.autopilot != AutopilotArg::Own && own_sitl_only {
+        anyhow::bail!(
+            "--scenario, --config, --load-sensor, --vehicle-state and --load-frame apply to the bundled SITL (--autopilot own); the firmware flights fly the paper's airframe with motion capture"
+        );
+    }
     if args.autopilot == AutopilotArg::ArdupilotSitl {
         return firmware_demo_command(&args, speedup);
     }

@@ -265,3 +265,21 @@ fn check_prints_an_airframe_s_figures_and_warns_of_a_soft_cable_loop() {
     let e = stderr(&o);
     assert!(e.contains(": vehicle.mass_kg: invalid type"), "{e}");
 }
+
+/// The options of the bundled SITL's demo are refused with a firmware autopilot, not ignored.
+#[test]
+fn demo_refuses_the_bundled_sitl_s_options_for_a_firmware_flight() {
+    let o = slungload(&[
+        "demo",
+        "--autopilot",
+        "px4-sitl",
+        "--load-sensor",
+        "cable-angle",
+    ]);
+    assert!(!o.status.success());
+    assert!(
+        stderr(&o).contains("apply to the bundled SITL (--autopilot own)"),
+        "{}",
+        stderr(&o)
+    );
+}
