@@ -77,11 +77,10 @@ impl VehicleSample {
         // sample the extrapolated turn put a 20 %-loss flight 0.25 m off and swung it 46 deg,
         // where the last attitude held flies 0.045 m.
         let turn_s = dt.clamp(-ATTITUDE_SPAN_S, 0.0);
-        let turn_rates = self.rates_frd + self.angular_acceleration_frd * (0.5 * turn_s);
         VehicleAt {
             position: self.position + self.velocity * dt + self.acceleration * (0.5 * dt * dt),
             velocity: self.velocity + self.acceleration * dt,
-            attitude: self.attitude * Quat::from_scaled_axis(turn_rates * turn_s),
+            attitude: self.turned_to(self.t_s + turn_s),
             rates_frd,
         }
     }
