@@ -29,14 +29,15 @@ pub struct LoadModel {
     pub cable_length_m: f64,
 }
 
-/// The control core's config for this airframe: `controller` with the masses and length of
-/// `vehicle` and `load`, on standard gravity.
+/// The control core's config for this airframe, checked: `controller` with the masses and length
+/// of `vehicle` and `load`, on standard gravity; a refusal names the field of `file` it is about.
 pub fn controller_config(
+    file: &ConfigFile,
     vehicle: &VehicleModel,
     load: &LoadModel,
     controller: ControllerConfig,
-) -> ControllerConfig {
-    ControllerConfig {
+) -> Result<ControllerConfig, ConfigError> {
+    let completed = ControllerConfig {
         system: SystemParams {
             vehicle_mass_kg: vehicle.mass_kg,
             load_mass_kg: load.mass_kg,
@@ -44,15 +45,12 @@ pub fn controller_config(
             gravity_mps2: STANDARD_GRAVITY,
         },
         ..controller
-    }
-}
-
-/// Validates the completed `controller`, naming the field of `file` that a refusal is about.
-pub fn validate(file: &ConfigFile, controller: &ControllerConfig) -> Result<(), ConfigError> {
-    controller.validate().map_err(|e| match e {
+    };
+    completed.validate().map_err(|e| match e {
         CoreError::InvalidParameter { name, reason } => file.invalid(&field_of(name), reason),
         other => file.whole(other.to_string()),
-    })
+    })?;
+    Ok(completed)
 }
 
 /// The config file's dotted path for a parameter the core names.

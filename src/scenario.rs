@@ -120,9 +120,12 @@ impl Scenario {
     pub fn parse(text: &str, origin: &str) -> Result<Self, ScenarioError> {
         let file = ConfigFile::new(text, origin);
         let mut scenario: Scenario = file.parse()?;
-        scenario.controller =
-            airframe::controller_config(&scenario.vehicle, &scenario.load, scenario.controller);
-        airframe::validate(&file, &scenario.controller)?;
+        scenario.controller = airframe::controller_config(
+            &file,
+            &scenario.vehicle,
+            &scenario.load,
+            scenario.controller,
+        )?;
         scenario
             .validate()
             .map_err(|reason| ScenarioError::Invalid {

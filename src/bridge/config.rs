@@ -346,8 +346,7 @@ impl BridgeConfig {
     pub fn parse(text: &str, origin: &str) -> Result<Self, BridgeConfigError> {
         let file = ConfigFile::new(text, origin);
         let mut c: BridgeConfig = file.parse()?;
-        c.controller = airframe::controller_config(&c.vehicle, &c.load, c.controller);
-        airframe::validate(&file, &c.controller)?;
+        c.controller = airframe::controller_config(&file, &c.vehicle, &c.load, c.controller)?;
         if let Some(h) = c.hover_calibration {
             c.thrust_curve = ThrustCurve::from_hover(
                 h.hover_thrust,
