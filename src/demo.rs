@@ -761,6 +761,22 @@ pub(crate) struct FlightFigures {
     pub holds: Vec<HoldFigures>,
 }
 
+/// Measures a firmware flight, whose physics started the scenario's pushes at `pushes_started_s`
+/// (none: they never started, and the flight is not measured): that instant, and the figures.
+pub(crate) fn measure_pushed_flight(
+    out: &Path,
+    fly_s: f64,
+    pushes_started_s: Option<f64>,
+    yardstick: &Yardstick,
+) -> Result<(f64, FlightFigures), DemoError> {
+    let origin_s =
+        pushes_started_s.ok_or_else(|| DemoError::Flight("the pushes never started".into()))?;
+    Ok((
+        origin_s,
+        measure_flight(out, fly_s, Some(origin_s), yardstick)?,
+    ))
+}
+
 /// Measures the flight and writes the plots. The scenario's times count from `origin_s`, the start of
 /// its pushes (`None`: the bridge's engagement, where the SITL starts them).
 pub(crate) fn measure_flight(

@@ -14,8 +14,8 @@ use super::firmware::{self, Firmware, FirmwareOptions};
 use super::{JSON_PORT, MAVLINK_TCP_PORT};
 use crate::bridge::{self, BridgeReport};
 use crate::demo::{
-    default_configs, free_udp_port, measure_clock_offset, measure_flight, measure_hover, DemoError,
-    Pilot, PilotLink, Yardstick,
+    default_configs, free_udp_port, measure_clock_offset, measure_hover, measure_pushed_flight,
+    DemoError, Pilot, PilotLink, Yardstick,
 };
 use crate::lockstep::PhysicsReport;
 use crate::sitl_server::config::ForceStart;
@@ -275,13 +275,10 @@ pub async fn run(options: FirmwareDemoOptions) -> Result<FirmwareDemoSummary, De
     let physics_report = physics.stop()?;
     let (hover_thrust, mot_thst_hover, calibrated_max_thrust_n, clock_offset_s, bridge, lost) =
         flight?;
-    let force_origin_s = physics_report
-        .force_profile_origin_s
-        .ok_or_else(|| DemoError::Flight("the pushes never started".into()))?;
-    let figures = measure_flight(
+    let (force_origin_s, figures) = measure_pushed_flight(
         &options.out,
         options.fly_s,
-        Some(force_origin_s),
+        physics_report.force_profile_origin_s,
         &yardstick,
     )?;
     if figures.engaged_at_s > force_origin_s {

@@ -15,8 +15,8 @@ use super::shoves::{shove_the_load, ShoveEvents, Shoved};
 use super::{firmware, Px4Error, GCS_PORT, ONBOARD_PORT, ONBOARD_REMOTE_PORT, SIMULATOR_PORT};
 use crate::bridge::{self, BridgeReport};
 use crate::demo::{
-    default_configs, free_udp_port, measure_clock_offset, measure_flight, measure_hover, DemoError,
-    Pilot, PilotLink, Yardstick,
+    default_configs, free_udp_port, measure_clock_offset, measure_hover, measure_pushed_flight,
+    DemoError, Pilot, PilotLink, Yardstick,
 };
 use crate::lockstep::PhysicsReport;
 use crate::sitl_server::config::ForceStart;
@@ -449,13 +449,10 @@ pub async fn run(options: Px4DemoOptions) -> Result<Px4DemoSummary, DemoError> {
     tokio::task::block_in_place(|| fw.stop(Duration::from_secs(5)));
     let physics_report = physics.stop()?;
     let flight = flight?;
-    let force_origin_s = physics_report
-        .force_profile_origin_s
-        .ok_or_else(|| DemoError::Flight("the pushes never started".into()))?;
-    let figures = measure_flight(
+    let (force_origin_s, figures) = measure_pushed_flight(
         &options.out,
         options.fly_s,
-        Some(force_origin_s),
+        physics_report.force_profile_origin_s,
         &yardstick,
     )?;
     let attitude =
