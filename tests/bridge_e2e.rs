@@ -68,7 +68,8 @@ async fn fly_and_check(flavor: Flavor, speedup: f64, sitl: SitlConfig, bridge: B
         let e = h.estimation_error_n.unwrap();
         assert!(
             e <= 0.3,
-            "{flavor:?}: estimation error {e} N (disturbances on)"
+            "{flavor:?}: estimation error {e} N (disturbances on; the SITL slipped {} s of wall time)",
+            summary.sitl.slipped_wall_s
         );
         assert!(h.load_displacement_m > 0.35, "{flavor:?}: the load yields");
     }

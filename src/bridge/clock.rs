@@ -29,6 +29,18 @@ pub enum Refused {
     SlowRoundTrip,
 }
 
+/// One exchange as it was taken, unsmoothed.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Exchange {
+    /// The `ts1` stamp of the request it answered, ns of the bridge's wall clock: the same for
+    /// requests sent to two peers at one instant.
+    pub ts1_ns: i64,
+    /// The midpoint of its round trip, wall s.
+    pub mid_wall_s: f64,
+    /// The peer's time stamped in its reply, s.
+    pub peer_s: f64,
+}
+
 /// One peer's clock.
 #[derive(Debug, Clone, Default)]
 pub struct ClockSync {
@@ -41,6 +53,7 @@ pub struct ClockSync {
     rate: Option<f64>,
     best_rtt_s: Option<f64>,
     last_rtt_s: Option<f64>,
+    last_taken: Option<Exchange>,
     exchanges: u64,
 }
 
@@ -99,6 +112,11 @@ impl ClockSync {
             }
         }
         self.anchor = Some((mid, smoothed));
+        self.last_taken = Some(Exchange {
+            ts1_ns,
+            mid_wall_s: mid,
+            peer_s: peer,
+        });
         Ok(())
     }
 
@@ -127,6 +145,11 @@ impl ClockSync {
     /// The last round trip, wall s.
     pub fn last_rtt_s(&self) -> Option<f64> {
         self.last_rtt_s
+    }
+
+    /// The last exchange taken since the last reset, as measured.
+    pub fn last_taken(&self) -> Option<Exchange> {
+        self.last_taken
     }
 
     /// Exchanges taken since the last reset.

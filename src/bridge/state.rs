@@ -116,8 +116,10 @@ pub struct StateTracker {
     autopilot_clock: ClockSync,
     /// The load tracker's clock, by TIMESYNC, when it stamps with a clock of its own ...
     load_tracker_clock: Option<ClockSync>,
-    /// ... and the autopilot's time minus the tracker's, smoothed, s.
+    /// ... and the autopilot's time minus the tracker's, smoothed, s ...
     load_clock_offset_s: Option<f64>,
+    /// ... measured last from the round of TIMESYNC requests with this `ts1`, ns.
+    load_clock_round_ns: Option<i64>,
     /// How old the last vehicle sample was when it arrived, by TIMESYNC, s (the downlink's latency).
     vehicle_latency_s: Option<f64>,
     /// Whether the autopilot's clock is a lockstep simulation's, which does not move by itself.
@@ -303,25 +305,38 @@ impl StateTracker {
         let was_synced = clock.is_synced();
         let taken = clock.reply(tc1_ns, ts1_ns, wall_s).is_ok();
         let became_synced = !was_synced && clock.is_synced();
-        if let (true, Some(tracker)) = (taken, &self.load_tracker_clock) {
-            // Both clocks read at the same wall instant: what the two estimates share (a SITL's
-            // stalls, the link's jitter) cancels in their difference.
-            if let (Some(a), Some(t), true, true) = (
-                self.autopilot_clock.remote_s(wall_s),
-                tracker.remote_s(wall_s),
-                self.autopilot_clock.is_synced(),
-                tracker.is_synced(),
-            ) {
-                let sample = a - t;
-                self.load_clock_offset_s = Some(match self.load_clock_offset_s {
-                    Some(o) if (sample - o).abs() < CLOCK_RESET_S => {
-                        o + LOAD_OFFSET_GAIN * (sample - o)
-                    }
-                    _ => sample,
-                });
-            }
+        if taken {
+            self.measure_load_clock_offset();
         }
         became_synced
+    }
+
+    /// The tracker's clock against the autopilot's, from the two raw exchanges of one round of
+    /// requests (sent at the same instant, answered within a round trip of each other). What they
+    /// share (a SITL's clock that slipped behind the wall, the link's jitter) cancels in their
+    /// difference. The two smoothed clocks would not do: once one of them refuses a round that
+    /// the other takes, they disagree for seconds about a step both peers made.
+    fn measure_load_clock_offset(&mut self) {
+        let Some(tracker) = &self.load_tracker_clock else {
+            return;
+        };
+        let (Some(a), Some(t), Some(rate)) = (
+            self.autopilot_clock.last_taken(),
+            tracker.last_taken(),
+            self.autopilot_clock.rate(),
+        ) else {
+            return;
+        };
+        if a.ts1_ns != t.ts1_ns || self.load_clock_round_ns == Some(a.ts1_ns) {
+            return;
+        }
+        self.load_clock_round_ns = Some(a.ts1_ns);
+        // The autopilot's time at the tracker's midpoint, a few microseconds away.
+        let sample = a.peer_s + rate * (t.mid_wall_s - a.mid_wall_s) - t.peer_s;
+        self.load_clock_offset_s = Some(match self.load_clock_offset_s {
+            Some(o) if (sample - o).abs() < CLOCK_RESET_S => o + LOAD_OFFSET_GAIN * (sample - o),
+            _ => sample,
+        });
     }
 
     /// The autopilot's clock by TIMESYNC, for the log.
@@ -562,5 +577,37 @@ mod tests {
         s.load(1012.0, Vec3::new(0.0, 0.0, 1.2), Vec3::zeros())
             .unwrap();
         assert!((s.load_time_s().unwrap() - 12.0).abs() < 1e-6);
+    }
+
+    /// A SITL's clock slips 0.5 s behind the wall (the machine stalled), for the autopilot and the
+    /// tracker alike, in a round whose autopilot exchange is refused for its slow round trip: the
+    /// tracker's stamps still map onto the autopilot's clock within a microsecond, every round.
+    #[test]
+    fn a_clock_slip_that_one_exchange_missed_does_not_move_the_load_s_instant() {
+        let mut s = StateTracker::new(LoadClock::Own, AutopilotClock::Wall);
+        // Both clocks run at 10x the wall; the tracker's is 1000 s ahead; both slip at round 10.
+        let sitl = |wall: f64| 10.0 * wall - if wall >= 1.0 { 0.5 } else { 0.0 };
+        for k in 0..30 {
+            let wall = 0.1 * k as f64;
+            let autopilot_rtt = if k == 10 { 0.1 } else { 0.0 };
+            let ts1 = s.timesync_request(Peer::Autopilot, wall).unwrap();
+            let ts1_tracker = s.timesync_request(Peer::LoadTracker, wall).unwrap();
+            s.timesync_reply(
+                Peer::LoadTracker,
+                ((1000.0 + sitl(wall)) * 1e9) as i64,
+                ts1_tracker,
+                wall,
+            );
+            s.timesync_reply(
+                Peer::Autopilot,
+                (sitl(wall) * 1e9) as i64,
+                ts1,
+                wall + autopilot_rtt,
+            );
+            if k >= 3 {
+                let offset = s.load_time_on_autopilot_clock(1000.0).unwrap();
+                assert!(offset.abs() < 1e-6, "round {k}: off by {offset} s");
+            }
+        }
     }
 }
