@@ -204,7 +204,7 @@ fn run_delayed_observed(
                 &measurement,
                 &reference,
                 dt_control,
-                Some(dt_control),
+                Some(slungload_core::LoadInterval::of(dt_control)),
             )?,
             None => controller.step(&measurement, &reference, dt_control)?,
         };

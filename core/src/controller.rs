@@ -149,6 +149,27 @@ pub struct Measurement {
     pub load_velocity_ned_mps: Vec3,
 }
 
+/// The interval a new load sample closes, from the sample the estimator last took.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct LoadInterval {
+    /// Its length, s.
+    pub dt_s: f64,
+    /// `int T r3 dt` over it in commanded newtons (s, NED), when the caller integrated the thrust
+    /// it commanded along the attitudes the vehicle reported inside the interval; `None`: the
+    /// estimator takes the trapezoid of the interval's two ends.
+    pub commanded_thrust_impulse_ned_ns: Option<Vec3>,
+}
+
+impl LoadInterval {
+    /// An interval of `dt_s` seconds, its thrust known at its ends only.
+    pub fn of(dt_s: f64) -> Self {
+        Self {
+            dt_s,
+            commanded_thrust_impulse_ned_ns: None,
+        }
+    }
+}
+
 /// What one step produced, for the autopilot and for the log.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct StepOutput {
@@ -287,11 +308,11 @@ impl CompliantController {
         reference: &FlatReference,
         dt_s: f64,
     ) -> Result<StepOutput, CoreError> {
-        self.step_at_rate(measurement, reference, dt_s, Some(dt_s))
+        self.step_at_rate(measurement, reference, dt_s, Some(LoadInterval::of(dt_s)))
     }
 
     /// A step at a control rate of its own, faster or slower than the load's samples: the estimator
-    /// integrates only over real samples, `fresh_load_dt_s` being the time since the sample it last
+    /// integrates only over real samples, `fresh_load` being the interval since the sample it last
     /// took (`None`: no new sample since; the estimate is held). Its momentum balance would be wrong
     /// over a step whose load state was extrapolated. The rest (thrust belief, admittance filter,
     /// transfer) advances by `dt_s`.
@@ -300,9 +321,9 @@ impl CompliantController {
         measurement: &Measurement,
         reference: &FlatReference,
         dt_s: f64,
-        fresh_load_dt_s: Option<f64>,
+        fresh_load: Option<LoadInterval>,
     ) -> Result<StepOutput, CoreError> {
-        self.checked_step(measurement, None, reference, dt_s, fresh_load_dt_s)
+        self.checked_step(measurement, None, reference, dt_s, fresh_load)
     }
 
     /// One control step in a loop with delay ([`crate::prediction`]): the controller acts on
@@ -310,7 +331,7 @@ impl CompliantController {
     /// instant), while the force estimator balances `sampled`, the state as it was measured, with
     /// `sampled_thrust_n`, the thrust (commanded newtons) that acted then. A prediction's error would
     /// otherwise enter the estimate at once, and through it the thrust; the estimate lags by the
-    /// state's age instead. `fresh_load_dt_s` is as in [`Self::step_at_rate`].
+    /// state's age instead. `fresh_load` is as in [`Self::step_at_rate`].
     pub fn step_ahead(
         &mut self,
         sampled: &Measurement,
@@ -318,7 +339,7 @@ impl CompliantController {
         predicted: &Measurement,
         reference: &FlatReference,
         dt_s: f64,
-        fresh_load_dt_s: Option<f64>,
+        fresh_load: Option<LoadInterval>,
     ) -> Result<StepOutput, CoreError> {
         check_finite("thrust at the sample", &[sampled_thrust_n])?;
         check_finite(
@@ -331,7 +352,7 @@ impl CompliantController {
             Some((sampled, &load, sampled_thrust_n)),
             reference,
             dt_s,
-            fresh_load_dt_s,
+            fresh_load,
         )
     }
 
@@ -350,12 +371,15 @@ impl CompliantController {
         sampled: Option<(&Measurement, &LoadState, f64)>,
         reference: &FlatReference,
         dt_s: f64,
-        fresh_load_dt_s: Option<f64>,
+        fresh_load: Option<LoadInterval>,
     ) -> Result<StepOutput, CoreError> {
-        for dt in core::iter::once(dt_s).chain(fresh_load_dt_s) {
+        for dt in core::iter::once(dt_s).chain(fresh_load.map(|f| f.dt_s)) {
             if !(dt.is_finite() && dt > 0.0) {
                 return Err(CoreError::BadTimeStep(dt));
             }
+        }
+        if let Some(impulse) = fresh_load.and_then(|f| f.commanded_thrust_impulse_ned_ns) {
+            check_finite("thrust impulse", impulse.as_slice())?;
         }
         check_finite(
             "vehicle attitude",
@@ -367,14 +391,7 @@ impl CompliantController {
         let load = Self::load_state(measurement)?;
         // Work on a copy and commit only if the whole step succeeds.
         let mut next = self.clone();
-        let output = next.step_inner(
-            measurement,
-            &load,
-            sampled,
-            reference,
-            dt_s,
-            fresh_load_dt_s,
-        )?;
+        let output = next.step_inner(measurement, &load, sampled, reference, dt_s, fresh_load)?;
         *self = next;
         Ok(output)
     }
@@ -386,7 +403,7 @@ impl CompliantController {
         sampled: Option<(&Measurement, &LoadState, f64)>,
         reference: &FlatReference,
         dt_s: f64,
-        fresh_load_dt_s: Option<f64>,
+        fresh_load: Option<LoadInterval>,
     ) -> Result<StepOutput, CoreError> {
         let cfg = self.config;
         let commanded_n = self.advance_thrust_belief(dt_s);
@@ -403,15 +420,21 @@ impl CompliantController {
         let thrust_command_vector = body_z * (estimated_thrust_n / scale);
 
         // The estimate of every force the model misses, made with the identified mass...
-        let force_estimate = match (cfg.mode, fresh_load_dt_s) {
-            (Mode::Transferred, Some(sample_dt_s)) => Some(self.estimator.update(
-                &EstimatorInput {
-                    load: estimated_load,
-                    vehicle_velocity_ned_mps: &estimated.vehicle_velocity_ned_mps,
-                    thrust_vector_ned_n: &(body_z * estimated_thrust_n),
-                },
-                sample_dt_s,
-            )),
+        let force_estimate = match (cfg.mode, fresh_load) {
+            (Mode::Transferred, Some(interval)) => Some(
+                self.estimator.update(
+                    &EstimatorInput {
+                        load: estimated_load,
+                        vehicle_velocity_ned_mps: &estimated.vehicle_velocity_ned_mps,
+                        thrust_vector_ned_n: &(body_z * estimated_thrust_n),
+                        thrust_impulse_ned_ns: interval
+                            .commanded_thrust_impulse_ned_ns
+                            .map(|commanded| commanded * scale)
+                            .as_ref(),
+                    },
+                    interval.dt_s,
+                ),
+            ),
             (Mode::Transferred, None) => Some(self.estimator.estimate()),
             (Mode::Baseline, _) => None,
         };
@@ -424,7 +447,7 @@ impl CompliantController {
         };
         let load_identification = match force_estimate {
             // Like the estimator, the identification learns from real samples only.
-            Some(f) if fresh_load_dt_s.is_some() => {
+            Some(f) if fresh_load.is_some() => {
                 self.identify_load(
                     &IdentificationInput {
                         force_estimate_ned_n: &f,
@@ -435,7 +458,7 @@ impl CompliantController {
                         vehicle_velocity_ned_mps: &estimated.vehicle_velocity_ned_mps,
                         thrust_command_vector_ned_n: &thrust_command_vector,
                     },
-                    fresh_load_dt_s.unwrap_or(dt_s),
+                    fresh_load.map_or(dt_s, |interval| interval.dt_s),
                 );
                 Some(self.identification.status())
             }
@@ -679,7 +702,7 @@ mod tests {
                 assert_eq!(held, estimates.1, "a held step keeps the estimate");
             }
             estimates.1 = at_rate
-                .step_at_rate(&m, &reference, 0.002, Some(0.01))
+                .step_at_rate(&m, &reference, 0.002, Some(LoadInterval::of(0.01)))
                 .unwrap()
                 .force_estimate_ned_n
                 .unwrap();
@@ -691,7 +714,7 @@ mod tests {
             "{estimates:?}"
         );
         assert!(at_rate
-            .step_at_rate(&m, &reference, 0.004, Some(f64::NAN))
+            .step_at_rate(&m, &reference, 0.004, Some(LoadInterval::of(f64::NAN)))
             .is_err());
     }
 }

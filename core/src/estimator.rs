@@ -43,6 +43,11 @@ pub struct EstimatorInput<'a> {
     pub vehicle_velocity_ned_mps: &'a Vec3,
     /// The thrust vector `T r3` acting now: thrust believed applied times the *measured* body z axis, N.
     pub thrust_vector_ned_n: &'a Vec3,
+    /// `int T r3 dt` over the step ending now, N s, when the caller integrated the thrust vector
+    /// over the vehicle's samples inside it. `None`: the trapezoid of its two ends, which misses
+    /// what the vehicle did between them: over a tracker's 150 ms dropout the attitude swings on
+    /// the last setpoint, and the two ends put the estimate 1 N off (measured, encoder at the hook).
+    pub thrust_impulse_ned_ns: Option<&'a Vec3>,
 }
 
 /// The estimator of eq. 21 in discrete time.
@@ -124,7 +129,12 @@ impl ForceEstimator {
             return Vec3::zeros();
         };
         if dt_s > 0.0 {
-            let impulse = (running.model_rate + model_rate) * (0.5 * dt_s);
+            let impulse = match (self.kind, input.thrust_impulse_ned_ns) {
+                (MomentumKind::Total, Some(thrust_impulse)) => {
+                    E3 * (p.total_mass_kg() * p.gravity_mps2 * dt_s) - thrust_impulse
+                }
+                _ => (running.model_rate + model_rate) * (0.5 * dt_s),
+            };
             let shown = (momentum - running.momentum - impulse) / dt_s;
             let keep = self.gain_per_s.map(|k| (-k * dt_s).exp());
             running.estimate = shown + (running.estimate - shown).component_mul(&keep);
@@ -163,6 +173,7 @@ mod tests {
                     load: &load,
                     vehicle_velocity_ned_mps: &v,
                     thrust_vector_ned_n: &thrust,
+                    thrust_impulse_ned_ns: None,
                 },
                 dt,
             );
@@ -203,6 +214,7 @@ mod tests {
                     load: &load,
                     vehicle_velocity_ned_mps: &v,
                     thrust_vector_ned_n: &thrust,
+                    thrust_impulse_ned_ns: None,
                 },
                 dt,
             )
@@ -219,6 +231,59 @@ mod tests {
         assert!(
             (after_gap - force).norm() < 1e-6,
             "after the gap: {after_gap}"
+        );
+    }
+
+    /// A gap in which the thrust swings out and back (`a sin(pi t / gap)` north, zero at both ends):
+    /// the trapezoid of the two ends misses the whole swing, the impulse integrated over the gap
+    /// does not.
+    #[test]
+    fn a_thrust_swing_inside_a_gap_is_seen_through_its_impulse() {
+        let force = Vec3::new(2.0, 0.0, 0.0);
+        let hover = E3 * (P.total_mass_kg() * P.gravity_mps2);
+        let (gap, swing) = (0.15, 3.0);
+        // The swing's impulse, N s: a (2 gap / pi), north.
+        let impulse_north = swing * 2.0 * gap / core::f64::consts::PI;
+        let estimate_after_gap = |impulse: Option<&Vec3>| {
+            let mut est = ForceEstimator::new(MomentumKind::Total, Vec3::repeat(10.0), P);
+            let mut v = Vec3::zeros();
+            let step = |est: &mut ForceEstimator, v: &Vec3, impulse: Option<&Vec3>, dt: f64| {
+                let load = LoadState {
+                    position_ned_m: Vec3::zeros(),
+                    velocity_ned_mps: *v,
+                    cable_dir_ned: E3,
+                    cable_rate_ned_radps: Vec3::zeros(),
+                };
+                est.update(
+                    &EstimatorInput {
+                        load: &load,
+                        vehicle_velocity_ned_mps: v,
+                        thrust_vector_ned_n: &hover,
+                        thrust_impulse_ned_ns: impulse,
+                    },
+                    dt,
+                )
+            };
+            for _ in 0..300 {
+                v += force / P.total_mass_kg() * 0.01;
+                step(&mut est, &v, None, 0.01);
+            }
+            // The force and the swing's thrust (along -r3, so the push goes north) act together.
+            let gap_impulse = hover * gap + Vec3::new(-impulse_north, 0.0, 0.0);
+            v += (force * gap - Vec3::new(-impulse_north, 0.0, 0.0)) / P.total_mass_kg();
+            step(&mut est, &v, impulse.map(|_| &gap_impulse), gap)
+        };
+        let trapezoid = estimate_after_gap(None);
+        let integrated = estimate_after_gap(Some(&Vec3::zeros()));
+        assert!(
+            (integrated - force).norm() < 1e-6,
+            "with the impulse: {integrated}"
+        );
+        // Without it, the swing reads as k_I-filtered force: impulse / gap x (1 - e^-1.5), 4.5 N.
+        let expected_miss = impulse_north / gap * (1.0 - (-1.5f64).exp());
+        assert!(
+            ((trapezoid - force).norm() - expected_miss).abs() < 1e-6,
+            "two ends only: {trapezoid}"
         );
     }
 }

@@ -42,7 +42,9 @@ pub mod thrust;
 pub mod trajectory;
 pub mod transfer;
 
-pub use controller::{CompliantController, ControllerConfig, Measurement, Mode, StepOutput};
+pub use controller::{
+    CompliantController, ControllerConfig, LoadInterval, Measurement, Mode, StepOutput,
+};
 pub use error::CoreError;
 pub use model::SystemParams;
 

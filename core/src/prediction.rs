@@ -458,9 +458,14 @@ impl DelayCompensation {
     /// before any command is known).
     pub fn sampled_thrust_n(&self, sample_time_s: f64) -> f64 {
         let p = &self.predictor.params;
-        self.predictor
-            .thrust_at(sample_time_s)
+        self.commanded_thrust_at_n(sample_time_s)
             .unwrap_or(p.total_mass_kg() * p.gravity_mps2)
+    }
+
+    /// The thrust the rotors make at `t_s`, commanded N, from the commands known (`None` before
+    /// the first acts).
+    pub fn commanded_thrust_at_n(&self, t_s: f64) -> Option<f64> {
+        self.predictor.thrust_at(t_s)
     }
 
     /// The loop delay as estimated (smoothed), s; 0 before the first step or when off.

@@ -17,7 +17,13 @@ use slungload_core::model::{CableMap, LoadState};
 use slungload_core::prediction::DelayCompensation;
 use slungload_core::setpoint::AttitudeSetpoint;
 use slungload_core::smooth_move::{MotionLimits, TargetFollower};
-use slungload_core::{CompliantController, CoreError, Measurement, Quat, StepOutput, Vec3};
+use slungload_core::{
+    CompliantController, CoreError, LoadInterval, Measurement, Quat, StepOutput, Vec3,
+};
+
+/// How late the load's sample may be before the loop goes on without it, on the model, s: two
+/// and a half periods of a 100 Hz tracker.
+const COAST_AFTER_S: f64 = 0.025;
 
 /// How often the bridge measures the autopilot's (and an own-clock tracker's) clock, wall s.
 const TIMESYNC_PERIOD_S: f64 = 0.2;
@@ -580,6 +586,7 @@ impl Engine {
                 let stamp_s = o.time_usec as f64 * 1e-6;
                 // Absolute in the EKF's local frame (motion capture), or relative to the vehicle in
                 // its body frame (a sensor on the vehicle). Any other frame is not understood.
+                let load_before = self.tracker.load_time_s();
                 let taken = match o.frame_id {
                     MavFrame::MAV_FRAME_LOCAL_NED => {
                         let taken = self.tracker.load(stamp_s, p, v);
@@ -614,10 +621,7 @@ impl Engine {
                         if std::mem::take(&mut self.streams.load_missing_said) {
                             tracing::info!("the load tracker's ODOMETRY is coming");
                         }
-                        if self.config.control_rate_hz.is_none() {
-                            let stamp = self.tracker.load_time_s().unwrap_or_default();
-                            self.control_step(stamp);
-                        }
+                        self.step_on_a_new_load(load_before);
                     }
                     Err(_) => {
                         self.report.rejected_states += 1;
@@ -667,6 +671,7 @@ impl Engine {
 
     /// A vehicle state sample (position NED, velocity body FRD, attitude) on the autopilot's clock.
     fn vehicle_sample(&mut self, t_s: f64, p: Vec3, velocity_body: Vec3, q: Quat, wall: f64) {
+        let load_before = self.tracker.load_time_s();
         if self
             .tracker
             .vehicle(t_s, p, velocity_body, q, wall)
@@ -680,6 +685,42 @@ impl Engine {
             if std::mem::take(&mut self.streams.vehicle_missing_said) {
                 tracing::info!("the autopilot's vehicle state is coming");
             }
+            // A relative load sample that waited for this vehicle sample is a fresh load sample;
+            // without one for a while, the loop goes on on the model.
+            self.step_on_a_new_load(load_before);
+            if self.tracker.load_time_s() == load_before {
+                self.coast_on_the_model(t_s);
+            }
+        }
+    }
+
+    /// With the control loop run on each load sample: a step, if the load's state is newer than
+    /// it was at `load_before`.
+    fn step_on_a_new_load(&mut self, load_before: Option<f64>) {
+        let load = self.tracker.load_time_s();
+        if self.config.control_rate_hz.is_none() && load.is_some() && load != load_before {
+            let at = load.unwrap_or_default();
+            self.control_step(at, at);
+        }
+    }
+
+    /// With the control loop run on each load sample, while the load's samples are late (a
+    /// tracker's dropout, lost datagrams) but not yet stale: a step at each vehicle sample at
+    /// `vehicle_s`, on the last load sample brought forward by the two-body model over its age.
+    /// Silent, the autopilot would hold the last setpoint for the whole gap: a tilt held 150 ms
+    /// under a swinging load (0.2-0.5 m of tracking with a cable-angle sensor, measured).
+    fn coast_on_the_model(&mut self, vehicle_s: f64) {
+        let Some(load_s) = self.tracker.load_time_s() else {
+            return;
+        };
+        let late_s = vehicle_s - load_s;
+        if self.config.control_rate_hz.is_none()
+            && self.config.prediction.enabled
+            && late_s > COAST_AFTER_S
+            && late_s <= self.config.failsafe.load_stale_s
+            && self.last_step_s.is_some_and(|last| vehicle_s > last)
+        {
+            self.control_step(vehicle_s, load_s);
         }
     }
 
@@ -1073,14 +1114,15 @@ impl Engine {
         }
         if let Some(now) = self.tracker.now_s(wall_s) {
             if self.last_step_s.is_none_or(|last| now > last) {
-                self.control_step(now);
+                self.control_step(now, now);
             }
         }
     }
 
-    /// One control step at autopilot time `now`: on a fresh load sample, at its stamp (event-driven,
-    /// so dt is the tracker's period, not the link's jitter), or at the fixed rate's tick.
-    fn control_step(&mut self, now: f64) {
+    /// One control step at autopilot time `now`, on both bodies as they were at `sample_s`: on a
+    /// fresh load sample, at its stamp (event-driven, so dt is the tracker's period, not the
+    /// link's jitter); at the fixed rate's tick, at the tick; coasting, at the last load sample.
+    fn control_step(&mut self, now: f64, sample_s: f64) {
         let Some(load_s) = self.tracker.load_time_s() else {
             return;
         };
@@ -1093,10 +1135,18 @@ impl Engine {
         // would put the momentum of the whole gap into part of it (2 N of estimate off, measured).
         // Its step is a filter's exact response, stable over any interval; beyond a second the
         // load has long been stale and the vehicle held.
-        let fresh_load_dt = match self.last_load_taken_s {
+        let fresh_load = match self.last_load_taken_s {
             Some(last) if load_s <= last => None,
-            Some(last) => Some((load_s - last).clamp(1e-4, 1.0)),
-            None => Some(dt),
+            Some(last) if load_s - last > 1.0 => Some(LoadInterval::of(1.0)),
+            Some(last) => Some(LoadInterval {
+                dt_s: (load_s - last).max(1e-4),
+                // Across a gap the vehicle swings on its last setpoint: the thrust is integrated
+                // along the attitudes it reported in between, not taken at the two ends.
+                commanded_thrust_impulse_ned_ns: self
+                    .tracker
+                    .thrust_impulse(last, load_s, |t_s| self.delay.commanded_thrust_at_n(t_s)),
+            }),
+            None => Some(LoadInterval::of(dt)),
         };
         self.last_load_taken_s = Some(load_s);
         self.report.control_steps += 1;
@@ -1108,7 +1158,7 @@ impl Engine {
             self.follower = None;
             self.next_waypoint = 0;
         }
-        let measurement = self.tracker.measurement_at(now);
+        let measurement = self.tracker.measurement_at(sample_s);
         let params = self.config.controller.system;
         let mut step = None;
         let mut cable_plausible = true;
@@ -1125,7 +1175,8 @@ impl Engine {
             // q, vehicle to load, NED: straight down is +z.
             let q = (m.load_position_ned_m - m.vehicle_position_ned_m) / distance.max(1e-6);
             cable_angle_rad = Some(q.z.clamp(-1.0, 1.0).acos());
-            let (result, ahead, for_s, reference) = self.step_ahead(m, now, dt, fresh_load_dt);
+            let (result, ahead, for_s, reference) =
+                self.step_ahead(m, sample_s, now - sample_s, dt, fresh_load);
             reference_position = Some(reference);
             acted_on = Some((ahead, for_s));
             match result {
@@ -1234,8 +1285,9 @@ impl Engine {
         &mut self,
         m: &Measurement,
         sample_s: f64,
+        coast_s: f64,
         dt: f64,
-        fresh_load_dt: Option<f64>,
+        fresh_load: Option<LoadInterval>,
     ) -> (Result<StepOutput, CoreError>, Measurement, f64, Vec3) {
         if !self.engaged() {
             // Passive: the autopilot flies its own mode, so no command sent is in the pipeline.
@@ -1246,12 +1298,15 @@ impl Engine {
             .tracker
             .now_s(self.wall_s)
             .map_or(0.0, |now| now - sample_s);
-        let horizon_s = self.delay.horizon_s(age_s);
+        // Coasting, the sample's age beyond the link's is not the link's delay: it is predicted
+        // over, but kept out of the delay's estimate (and the gain schedule on it).
+        let horizon_s = match self.delay.horizon_s(age_s - coast_s) {
+            h if h > 0.0 => h + coast_s,
+            h => h,
+        };
         if horizon_s <= 0.0 {
             let reference = self.reference(sample_s, m.load_position_ned_m);
-            let result = self
-                .controller
-                .step_at_rate(m, &reference, dt, fresh_load_dt);
+            let result = self.controller.step_at_rate(m, &reference, dt, fresh_load);
             return (result, *m, sample_s, reference.position_ned_m);
         }
         let ahead = self
@@ -1263,7 +1318,7 @@ impl Engine {
         let result = self.controller.schedule_gains(scheduled).and_then(|()| {
             let thrust_n = self.delay.sampled_thrust_n(sample_s);
             self.controller
-                .step_ahead(m, thrust_n, &ahead, &reference, dt, fresh_load_dt)
+                .step_ahead(m, thrust_n, &ahead, &reference, dt, fresh_load)
         });
         (result, ahead, for_s, reference.position_ned_m)
     }

@@ -4,6 +4,7 @@
 use super::clock::ClockSync;
 use super::config::{AutopilotClock, LoadClock};
 use slungload_core::{Measurement, Quat, Vec3};
+use std::collections::VecDeque;
 
 /// A sample this much older than the last one (s) means the sender's clock was reset (a reboot):
 /// the old state is forgotten rather than the new one refused forever.
@@ -40,9 +41,17 @@ struct VehicleSample {
     angular_acceleration_frd: Vec3,
 }
 
-/// How far back the attitude is turned to an instant, s: the skew of a load sensor's stamps behind
-/// the vehicle's (10-20 ms).
+/// How far back the attitude is turned to an instant older than every vehicle sample kept, s.
 const ATTITUDE_SPAN_S: f64 = 0.03;
+
+/// The longest a relative load sample waits for a vehicle sample at or after its instant, s: a
+/// vehicle sample lost on the link (10 ms at 100 Hz) and its jitter. Beyond, it is made absolute
+/// with the latest vehicle state brought forward.
+const RELATIVE_WAIT_S: f64 = 0.025;
+
+/// How many vehicle samples are kept before the latest: 160 ms at 100 Hz, more than a load
+/// sensor's stamps lag the vehicle's (10-20 ms) with the link's latency on top.
+const VEHICLE_HISTORY: usize = 16;
 
 /// The vehicle brought to an instant.
 #[derive(Debug, Clone, Copy)]
@@ -86,6 +95,28 @@ impl VehicleSample {
     }
 }
 
+impl VehicleAt {
+    /// The vehicle at `t_s` between samples `a` and `b` (`a.t_s <= t_s <= b.t_s`): the position by
+    /// the cubic through both positions and velocities, the velocity and the rates linearly, the
+    /// attitude by slerp. Measured values on both sides, where bringing one sample to the instant
+    /// with finite-difference accelerations would add their noise.
+    fn between(a: &VehicleSample, b: &VehicleSample, t_s: f64) -> Self {
+        let h = b.t_s - a.t_s;
+        let w = ((t_s - a.t_s) / h).clamp(0.0, 1.0);
+        let (w2, w3) = (w * w, w * w * w);
+        let position = a.position * (2.0 * w3 - 3.0 * w2 + 1.0)
+            + a.velocity * (h * (w3 - 2.0 * w2 + w))
+            + b.position * (-2.0 * w3 + 3.0 * w2)
+            + b.velocity * (h * (w3 - w2));
+        VehicleAt {
+            position,
+            velocity: a.velocity.lerp(&b.velocity, w),
+            attitude: a.attitude.slerp(&b.attitude, w),
+            rates_frd: a.rates_frd.lerp(&b.rates_frd, w),
+        }
+    }
+}
+
 #[derive(Debug, Clone, Copy)]
 struct LoadSample {
     t_s: f64,
@@ -106,6 +137,12 @@ pub struct Ages {
 #[derive(Debug, Clone, Default)]
 pub struct StateTracker {
     vehicle: Option<VehicleSample>,
+    /// The vehicle samples before the latest, oldest first, over about [`VEHICLE_HISTORY`]
+    /// samples: a load sample's instant lies between two of them.
+    earlier_vehicle: VecDeque<VehicleSample>,
+    /// A relative load sample newer than every vehicle sample, waiting for the vehicle's state at
+    /// its instant: (stamp on the autopilot's clock, offset, relative velocity, body FRD).
+    waiting_relative: Option<(f64, Vec3, Vec3)>,
     load: Option<LoadSample>,
     /// Wall time of the last vehicle sample, and the autopilot clock's rate against the wall
     /// (1 on a real vehicle, the speedup in SITL), from the samples' stamps: the fallback until
@@ -203,6 +240,12 @@ impl StateTracker {
             self.vehicle_latency_s = Some(now - t_s);
         }
         self.wall_at_vehicle_s = wall_s;
+        if let Some(last) = self.vehicle {
+            if self.earlier_vehicle.len() == VEHICLE_HISTORY {
+                self.earlier_vehicle.pop_front();
+            }
+            self.earlier_vehicle.push_back(last);
+        }
         self.vehicle = Some(VehicleSample {
             t_s,
             position,
@@ -212,6 +255,12 @@ impl StateTracker {
             rates_frd: self.body_rates_frd,
             angular_acceleration_frd,
         });
+        if self.waiting_relative.is_some_and(|(t, _, _)| t <= t_s) {
+            if let Some(waiting) = self.waiting_relative.take() {
+                // Between two vehicle samples now. Refused only if a newer load came meanwhile.
+                let _ = self.make_absolute(waiting);
+            }
+        }
         Ok(())
     }
 
@@ -228,8 +277,9 @@ impl StateTracker {
     /// A load sample relative to the vehicle, from a sensor on it (an encoder at the hook, a camera
     /// looking down): `offset_body_m` from the vehicle's body origin to the load and
     /// `velocity_rel_body_mps` the load's velocity relative to the vehicle, both in body FRD,
-    /// stamped as [`Self::load`]'s. Made absolute with the vehicle's state brought to the sample's
-    /// instant: `p_L = p_V + R r`, `v_L = v_V + R (v_rel + w x r)`, with `w` the body rates.
+    /// stamped as [`Self::load`]'s. Made absolute with the vehicle's state at the sample's instant
+    /// ([`Self::make_absolute`]); a sample newer than the vehicle's latest waits for the next
+    /// vehicle sample (at most [`RELATIVE_WAIT_S`]), and is taken when it comes.
     pub fn load_relative(
         &mut self,
         stamp_s: f64,
@@ -240,13 +290,41 @@ impl StateTracker {
             return Err(Rejected::NonFinite);
         }
         let t_s = self.load_time_on_autopilot_clock(stamp_s)?;
-        let v = self.vehicle.ok_or(Rejected::NoVehicle)?;
+        let latest = self.vehicle.ok_or(Rejected::NoVehicle)?;
+        if let Some(waiting) = self.waiting_relative.take() {
+            // Its vehicle sample never came: it goes with what there is.
+            self.make_absolute(waiting)?;
+        }
+        let sample = (t_s, offset_body_m, velocity_rel_body_mps);
+        if t_s > latest.t_s && t_s - latest.t_s <= RELATIVE_WAIT_S {
+            // Newer than the vehicle's state (its sample was lost, or is late): it waits for the
+            // next one rather than being made absolute with an attitude and rates extrapolated
+            // over the gap. At 1.2 m below a vehicle turning at 5 rad/s, `w x r` is 6 m/s, and
+            // an extrapolated rate a tenth off put the load's velocity 0.5 m/s off (measured,
+            // 20 % loss).
+            self.waiting_relative = Some(sample);
+            return Ok(());
+        }
+        self.make_absolute(sample)
+    }
+
+    /// A relative load sample made absolute with the vehicle's state at its instant:
+    /// `p_L = p_V + R r`, `v_L = v_V + R (v_rel + w x r)`, with `w` the body rates.
+    fn make_absolute(
+        &mut self,
+        (t_s, offset_body_m, velocity_rel_body_mps): (f64, Vec3, Vec3),
+    ) -> Result<(), Rejected> {
+        let latest = self.vehicle.ok_or(Rejected::NoVehicle)?;
         // The attitude and the rates at the sample's instant: the rates change as fast as the
         // attitude loop moves, and at 1.2 m below the body a rate 0.1 rad/s off is 0.12 m/s.
-        // Turned forward too: the offset is made absolute with the attitude of its own instant,
-        // whichever side of the vehicle's sample that lies.
-        let at = v.at(t_s);
-        let attitude = v.turned_to(t_s);
+        // Turned forward too, past the latest vehicle sample: the offset is made absolute with
+        // the attitude of its own instant.
+        let at = self.vehicle_at(t_s).ok_or(Rejected::NoVehicle)?;
+        let attitude = if t_s > latest.t_s {
+            latest.turned_to(t_s)
+        } else {
+            at.attitude
+        };
         let position = at.position + attitude * offset_body_m;
         let relative = velocity_rel_body_mps + at.rates_frd.cross(&offset_body_m);
         self.take_load(t_s, position, at.velocity + attitude * relative)
@@ -393,12 +471,13 @@ impl StateTracker {
     /// Both bodies at autopilot time `t_s`.
     ///
     /// The two streams are not synchronized, and the momentum estimator needs both velocities at one
-    /// instant (10 ms of skew at 1 m/s^2 is 0.2 N of estimate): each body is brought to `t_s` from its
-    /// last sample, the vehicle with its finite-difference accelerations, the load at constant
-    /// velocity, over at most [`MAX_EXTRAPOLATION_S`] (beyond that, the staleness failsafes act).
+    /// instant (10 ms of skew at 1 m/s^2 is 0.2 N of estimate): the vehicle is taken between its
+    /// samples around `t_s`, or brought from its latest with its finite-difference accelerations,
+    /// and the load from its last sample at constant velocity, over at most
+    /// [`MAX_EXTRAPOLATION_S`] (beyond that, the staleness failsafes act).
     pub fn measurement_at(&self, t_s: f64) -> Option<Measurement> {
-        let (v, l) = (self.vehicle?, self.load?);
-        let vehicle = v.at(t_s);
+        let l = self.load?;
+        let vehicle = self.vehicle_at(t_s)?;
         let dl = (t_s - l.t_s).clamp(-MAX_EXTRAPOLATION_S, MAX_EXTRAPOLATION_S);
         Some(Measurement {
             vehicle_position_ned_m: vehicle.position,
@@ -407,6 +486,49 @@ impl StateTracker {
             load_position_ned_m: l.position + l.velocity * dl,
             load_velocity_ned_mps: l.velocity,
         })
+    }
+
+    /// The vehicle at autopilot time `t_s`: between the two samples around it when it is older than
+    /// the latest, else brought from the nearest sample ([`VehicleSample::at`]).
+    fn vehicle_at(&self, t_s: f64) -> Option<VehicleAt> {
+        let latest = self.vehicle?;
+        let mut later = latest;
+        if t_s < latest.t_s {
+            for earlier in self.earlier_vehicle.iter().rev() {
+                if earlier.t_s <= t_s {
+                    return Some(VehicleAt::between(earlier, &later, t_s));
+                }
+                later = *earlier;
+            }
+        }
+        Some(later.at(t_s))
+    }
+
+    /// `int T(t) r3(t) dt` from `from_s` to `to_s`, NED, in the units of `thrust` (times s): the
+    /// thrust `thrust(t)` along the body z axis the vehicle reported, by the trapezoid over its
+    /// samples between the two instants. `None` where the thrust or the vehicle is unknown.
+    pub fn thrust_impulse(
+        &self,
+        from_s: f64,
+        to_s: f64,
+        thrust: impl Fn(f64) -> Option<f64>,
+    ) -> Option<Vec3> {
+        let thrust_vector =
+            |t_s: f64| Some(self.vehicle_at(t_s)?.attitude * (Vec3::z() * thrust(t_s)?));
+        let inside = self
+            .earlier_vehicle
+            .iter()
+            .chain(self.vehicle.iter())
+            .map(|v| v.t_s)
+            .filter(|&t_s| from_s < t_s && t_s < to_s);
+        let mut last = (from_s, thrust_vector(from_s)?);
+        let mut impulse = Vec3::zeros();
+        for t_s in inside.chain(std::iter::once(to_s)) {
+            let here = thrust_vector(t_s)?;
+            impulse += (last.1 + here) * (0.5 * (t_s - last.0));
+            last = (t_s, here);
+        }
+        Some(impulse)
     }
 
     /// The vehicle's velocity at its last sample, NED, m/s.
@@ -503,14 +625,79 @@ mod tests {
         // in body, which is (-0.5, 0, 0) in NED.
         assert!((m.load_position_ned_m - Vec3::new(1.0, 2.5, -3.9)).norm() < 1e-9);
         assert!((m.load_velocity_ned_mps - Vec3::new(1.5, 0.0, 0.0)).norm() < 1e-9);
-        // Straight below the turning vehicle, it moves with it.
+        // Straight below the turning vehicle, it moves with it. Newer than the vehicle's state,
+        // the sample waits for the vehicle sample after it, and is taken then.
         s.load_relative(1.01, Vec3::new(0.0, 0.0, 1.2), Vec3::zeros())
             .unwrap();
+        assert_eq!(
+            s.load_time_s(),
+            Some(1.0),
+            "waiting for the vehicle at 1.01"
+        );
+        let turned = yawed * Quat::from_scaled_axis(Vec3::new(0.0, 0.0, 0.02));
+        s.vehicle(
+            1.02,
+            Vec3::new(1.04, 2.0, -5.0),
+            turned.inverse() * Vec3::new(2.0, 0.0, 0.0),
+            turned,
+            0.02,
+        )
+        .unwrap();
+        assert_eq!(s.load_time_s(), Some(1.01));
         assert!(
             (s.measurement_at(1.01).unwrap().load_velocity_ned_mps - Vec3::new(2.0, 0.0, 0.0))
                 .norm()
                 < 1e-9
         );
+        // Far newer than the vehicle's state (its stream stalled): taken at once, extrapolated.
+        s.load_relative(
+            1.02 + 2.0 * RELATIVE_WAIT_S,
+            Vec3::new(0.0, 0.0, 1.2),
+            Vec3::zeros(),
+        )
+        .unwrap();
+        assert_eq!(s.load_time_s(), Some(1.02 + 2.0 * RELATIVE_WAIT_S));
+    }
+
+    /// A vehicle rolling at a rate that grows (an attitude loop at work) and accelerating north,
+    /// sampled at 100 Hz: at an instant between two samples it is where it was, within what the
+    /// samples' spacing allows.
+    #[test]
+    fn the_vehicle_between_two_samples_is_interpolated() {
+        let mut s = StateTracker::default();
+        // Roll angle 20 t^2 rad/s^2 ... (rate 40 t), position 0.5 a t^2 north with a = 3 m/s^2.
+        let attitude = |t: f64| Quat::from_euler_angles(20.0 * t * t, 0.0, 0.0);
+        for k in 0..=20 {
+            let t = 0.01 * k as f64;
+            let velocity_ned = Vec3::new(3.0 * t, 0.0, 0.0);
+            s.body_rates(Vec3::new(40.0 * t, 0.0, 0.0));
+            s.vehicle(
+                t,
+                Vec3::new(1.5 * t * t, 0.0, 0.0),
+                attitude(t).inverse() * velocity_ned,
+                attitude(t),
+                t,
+            )
+            .unwrap();
+        }
+        for t in [0.125, 0.155, 0.1951] {
+            let v = s.vehicle_at(t).unwrap();
+            assert!(
+                (v.position.x - 1.5 * t * t).abs() < 1e-12,
+                "{t}: {}",
+                v.position
+            );
+            assert!(
+                (v.velocity.x - 3.0 * t).abs() < 1e-12,
+                "{t}: {}",
+                v.velocity
+            );
+            assert!((v.rates_frd.x - 40.0 * t).abs() < 1e-12);
+            // Slerp turns at the mean rate between the samples: 20 (dt/2)^2 rad off at most.
+            assert!(v.attitude.angle_to(&attitude(t)) < 20.0 * 0.005 * 0.005 + 1e-9);
+        }
+        // Older than every sample kept: brought back from the oldest.
+        assert!(s.vehicle_at(0.0).is_some());
     }
 
     #[test]
