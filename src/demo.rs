@@ -469,8 +469,8 @@ pub(crate) async fn measure_hover(
 }
 
 /// The bridge of a firmware flight: `link` to the autopilot, its own link for the load tracker on
-/// loopback `tracker_port`, its logs in `out/bridge`, no tuning file (a flight flies only its own
-/// config), and a linear thrust curve with `max_thrust_n` at full thrust (from the hover measured).
+/// loopback `tracker_port`, its logs in `out/bridge`, its own emptied tuning file there (a flight
+/// flies only its own config), and a linear thrust curve with `max_thrust_n` at full thrust (from the hover measured).
 pub(crate) fn firmware_bridge(
     mut config: BridgeConfig,
     link: String,
@@ -481,7 +481,7 @@ pub(crate) fn firmware_bridge(
     config.link = link;
     config.load_link = Some(format!("udpin:127.0.0.1:{tracker_port}"));
     config.log_dir = Some(out.join("bridge"));
-    config.tuning_file = None;
+    config.tuning_file = own_tuning_file(out).ok();
     // The firmware steps only when our lockstep physics does, and that waits for the bridge.
     config.autopilot_clock = AutopilotClock::Lockstep;
     config.thrust_curve = slungload_core::thrust::ThrustCurve {
@@ -489,6 +489,17 @@ pub(crate) fn firmware_bridge(
         model_factor: 0.0,
     };
     config
+}
+
+/// The tuning file of a demo in `out`, emptied: a demo flies its own config, and a value tuned
+/// over MAVLink while it flies is kept in its own output, gone at the next demo. Nothing tuned
+/// beside a config, or in the folder the demo runs in, reaches it.
+fn own_tuning_file(out: &Path) -> Result<PathBuf, DemoError> {
+    let path = out.join("bridge").join("tuning.toml");
+    match std::fs::remove_file(&path) {
+        Err(e) if e.kind() != std::io::ErrorKind::NotFound => Err(e.into()),
+        _ => Ok(path),
+    }
 }
 
 /// A UDP port free on loopback now (for a link that must be named before it is bound).
@@ -597,6 +608,7 @@ pub async fn run_and_measure(
 
     bridge_config.link = format!("udpout:{offboard}");
     bridge_config.log_dir = Some(options.out.join("bridge"));
+    bridge_config.tuning_file = Some(own_tuning_file(&options.out)?);
     let (stop_bridge, bridge_stopped) = tokio::sync::oneshot::channel::<()>();
     let bridge_task = tokio::spawn(bridge::run(bridge_config, async {
         let _ = bridge_stopped.await;

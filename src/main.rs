@@ -2,6 +2,7 @@
 
 use anyhow::{Context, Result};
 use clap::{Parser, Subcommand, ValueEnum};
+use slungload::bridge::tuning::{self, TunedValue};
 use slungload::scenario::Scenario;
 use slungload::sim::{self, RunOptions};
 use slungload::summary::Summary;
@@ -43,6 +44,9 @@ enum Command {
     /// newton. Warns where a choice is unsafe, and why. Exits 1 if the config is refused, 2 if
     /// `--deny-warnings` and a warning was given.
     Check(CheckArgs),
+    /// The values tuned in flight (PARAM_SET to component 191) that a bridge config's tuning file
+    /// keeps, beside the config's; with `--drop`, removes them, so that the config flies as written.
+    Tuning(TuningArgs),
     /// The main job on the bundled SITL: SITL and bridge as MAVLink peers over loopback; arm, take
     /// off, OFFBOARD, the paper scenario with its pushes, hand back, land. Prints the figures.
     Demo(DemoArgs),
@@ -61,6 +65,15 @@ struct CheckArgs {
     /// Exit 2 when a warning was given (for CI and scripts).
     #[arg(long)]
     deny_warnings: bool,
+}
+
+#[derive(clap::Args)]
+struct TuningArgs {
+    /// The bridge config whose tuning file to read.
+    file: PathBuf,
+    /// Remove the tuning file.
+    #[arg(long)]
+    drop: bool,
 }
 
 #[derive(clap::Args)]
@@ -96,6 +109,13 @@ struct BridgeArgs {
     /// Where setpoints.csv and state.csv go.
     #[arg(long)]
     log: Option<PathBuf>,
+    /// The file of values tuned over MAVLink, instead of the config's `tuning_file`.
+    #[arg(long)]
+    tuning_file: Option<PathBuf>,
+    /// The directory of what the bridge keeps between runs, instead of the config's `state_dir`
+    /// (the packaged service: /var/lib/slungload).
+    #[arg(long)]
+    state_dir: Option<PathBuf>,
 }
 
 #[derive(clap::Args)]
@@ -345,6 +365,7 @@ fn run(cli: Cli) -> Result<()> {
         Command::Bridge(args) => bridge_command(args),
         Command::Demo(args) => demo_command(args),
         Command::Check(args) => check_command(args),
+        Command::Tuning(args) => tuning_command(args),
         Command::Sweep(args) => Ok(slungload::sweep::run(args)?),
         Command::Fuzz(args) => fuzz_command(args),
     }
@@ -358,12 +379,18 @@ fn runtime() -> Result<tokio::runtime::Runtime> {
 }
 
 fn bridge_command(args: BridgeArgs) -> Result<()> {
-    let mut config = slungload::bridge::BridgeConfig::load(args.config.as_deref())?;
+    let mut config = slungload::bridge::BridgeConfig::load_with_state_dir(
+        args.config.as_deref(),
+        args.state_dir.as_deref(),
+    )?;
     if let Some(link) = args.link {
         config.link = link;
     }
     if let Some(log) = args.log {
         config.log_dir = Some(log);
+    }
+    if let Some(tuning_file) = args.tuning_file {
+        config.tuning_file = Some(tuning_file);
     }
     // One thread: the receive-to-send path never crosses threads, which keeps its latency low.
     let runtime = tokio::runtime::Builder::new_current_thread()
@@ -413,12 +440,65 @@ fn fuzz_command(args: FuzzArgs) -> Result<()> {
     Ok(())
 }
 
+/// The values `config`'s tuning file holds over it, and the controller config they make.
+fn saved_tuning(
+    config: &slungload::bridge::BridgeConfig,
+) -> Result<Option<(Vec<TunedValue>, slungload_core::ControllerConfig)>> {
+    let Some(path) = &config.tuning_file else {
+        return Ok(None);
+    };
+    let tuned = tuning::read(path, &config.controller)
+        .map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
+    Ok(tuned.map(|t| (tuning::differences(&config.controller, &t), t)))
+}
+
+fn print_tuned(path: &std::path::Path, values: &[TunedValue]) {
+    println!(
+        "{} tuned value(s) in {} fly instead of the config's:",
+        values.len(),
+        path.display()
+    );
+    for v in values {
+        println!("  {} = {} (config: {})", v.name, v.tuned, v.configured);
+    }
+}
+
+fn tuning_command(args: TuningArgs) -> Result<()> {
+    let config = slungload::bridge::BridgeConfig::load(Some(&args.file))?;
+    let Some(path) = config.tuning_file.clone() else {
+        println!("{} keeps no tuning file", args.file.display());
+        return Ok(());
+    };
+    match saved_tuning(&config)? {
+        None => println!("no tuned values ({} does not exist)", path.display()),
+        Some((values, _)) => {
+            print_tuned(&path, &values);
+            if args.drop {
+                std::fs::remove_file(&path)?;
+                println!("dropped {}: the config flies as written", path.display());
+            }
+        }
+    }
+    Ok(())
+}
+
 fn check_command(args: CheckArgs) -> Result<()> {
     use slungload::bridge::check;
-    let config = slungload::bridge::BridgeConfig::load(Some(&args.file)).unwrap_or_else(|e| {
+    let mut config = slungload::bridge::BridgeConfig::load(Some(&args.file)).unwrap_or_else(|e| {
         eprintln!("error: {e}");
         std::process::exit(1)
     });
+    // The figures are of what will fly: the saved tuned values over the config's.
+    if let (Some((values, tuned)), Some(path)) = (saved_tuning(&config)?, &config.tuning_file) {
+        if !values.is_empty() {
+            print_tuned(path, &values);
+            println!(
+                "  (drop them with: slungload tuning {} --drop)",
+                args.file.display()
+            );
+        }
+        config.controller = tuned;
+    }
     let found = check::check(&config);
     println!(
         "{}: vehicle {} kg, load {} kg, cable {} m",

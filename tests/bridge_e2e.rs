@@ -338,6 +338,7 @@ async fn bad_frames_and_nan_states_never_make_a_bad_setpoint() {
     let mut config = BridgeConfig::load(None).unwrap();
     config.link = format!("udpin:127.0.0.1:{port}");
     config.log_dir = None;
+    config.tuning_file = None;
     let (stop, stopped) = tokio::sync::oneshot::channel::<()>();
     let task = tokio::spawn(bridge::run(config, async {
         let _ = stopped.await;

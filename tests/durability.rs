@@ -39,6 +39,8 @@ impl Bridge {
                 "--log",
             ])
             .arg(logs.path())
+            .arg("--tuning-file")
+            .arg(logs.path().join("tuning.toml"))
             .env("RUST_LOG", "warn")
             .stdout(Stdio::piped())
             .stderr(Stdio::null())

@@ -294,8 +294,16 @@ pub struct BridgeConfig {
     /// Where setpoints.csv and state.csv go (none: no logs).
     pub log_dir: Option<PathBuf>,
     /// Where values tuned over MAVLink are written back, and read from at start (none: not kept).
+    /// The file belongs to this config: a relative path is taken from `state_dir` if set, else
+    /// from the config file's directory, never from the working directory. A config read from no
+    /// file (the built-in ones) keeps none unless the path is absolute.
     #[serde(default)]
     pub tuning_file: Option<PathBuf>,
+    /// The directory of what the bridge keeps between runs (the tuning file): for example
+    /// `/var/lib/slungload` under a service whose config directory is read-only. Relative: from
+    /// the config file's directory.
+    #[serde(default)]
+    pub state_dir: Option<PathBuf>,
     /// MAVLink 2 signing (none: no key, nothing signed, unsigned commands taken).
     #[serde(default)]
     pub signing: Option<Signing>,
@@ -314,6 +322,15 @@ const ARDUPILOT: &str = include_str!("../../config/ardupilot.toml");
 impl BridgeConfig {
     /// Reads and validates `path` (`None`: `config/px4.toml`, else the built-in copy of it).
     pub fn load(path: Option<&Path>) -> Result<Self, BridgeConfigError> {
+        Self::load_with_state_dir(path, None)
+    }
+
+    /// As [`Self::load`], with `state_dir` instead of the config's own (a service's
+    /// `/var/lib/slungload`, its config directory being read-only).
+    pub fn load_with_state_dir(
+        path: Option<&Path>,
+        state_dir: Option<&Path>,
+    ) -> Result<Self, BridgeConfigError> {
         let default = Path::new("config/px4.toml");
         let (text, origin) = match path {
             Some(p) => (
@@ -325,11 +342,40 @@ impl BridgeConfig {
                 })?,
                 p.display().to_string(),
             ),
-            None => std::fs::read_to_string(default)
-                .map(|t| (t, default.display().to_string()))
-                .unwrap_or_else(|_| (PX4.to_string(), "built-in px4.toml".into())),
+            None => match std::fs::read_to_string(default) {
+                Ok(text) => {
+                    return Self::parse_in(
+                        &text,
+                        &default.display().to_string(),
+                        Some(default),
+                        state_dir,
+                    )
+                }
+                Err(_) => return Ok(Self::built_in(false)),
+            },
         };
-        Self::parse(&text, &origin)
+        Self::parse_in(&text, &origin, path, state_dir)
+    }
+
+    /// Where a state file named `name` in the config read from `config_path` lives: absolute as
+    /// named, else in `state_dir`, else beside the config (`None` with no config file to be beside).
+    fn state_file(&self, name: Option<&Path>, config_path: Option<&Path>) -> Option<PathBuf> {
+        let name = name?;
+        let config_dir = config_path.map(|p| {
+            let p = std::fs::canonicalize(p).unwrap_or_else(|_| p.to_path_buf());
+            p.parent().map(Path::to_path_buf).unwrap_or_default()
+        });
+        let dir = match (&self.state_dir, config_dir) {
+            (Some(state), Some(config)) => Some(config.join(state)),
+            (Some(state), None) if state.is_absolute() => Some(state.clone()),
+            (None, config) => config,
+            (Some(_), None) => None,
+        };
+        if name.is_absolute() {
+            Some(name.to_path_buf())
+        } else {
+            dir.map(|d| d.join(name))
+        }
     }
 
     /// The config built into the binary for `config/px4.toml` or `config/ardupilot.toml`.
@@ -342,10 +388,26 @@ impl BridgeConfig {
         Self::parse(text, name).expect("the built-in configs are valid")
     }
 
-    /// Parses and validates.
+    /// Parses and validates a config read from no file: a relative `tuning_file` is dropped,
+    /// there being no config directory to keep it in.
     pub fn parse(text: &str, origin: &str) -> Result<Self, BridgeConfigError> {
+        Self::parse_in(text, origin, None, None)
+    }
+
+    /// Parses and validates the config read from `path`, whose directory holds its state unless
+    /// `state_dir` or the config's own says otherwise.
+    fn parse_in(
+        text: &str,
+        origin: &str,
+        path: Option<&Path>,
+        state_dir: Option<&Path>,
+    ) -> Result<Self, BridgeConfigError> {
         let file = ConfigFile::new(text, origin);
         let mut c: BridgeConfig = file.parse()?;
+        if let Some(dir) = state_dir {
+            c.state_dir = Some(dir.to_path_buf());
+        }
+        c.tuning_file = c.state_file(c.tuning_file.as_deref(), path);
         c.controller = airframe::controller_config(&file, &c.vehicle, &c.load, c.controller)?;
         if let Some(h) = c.hover_calibration {
             c.thrust_curve = ThrustCurve::from_hover(
@@ -501,6 +563,35 @@ const STREAM_HZ: std::ops::RangeInclusive<f64> = 0.1..=1000.0;
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The tuning file belongs to its config: beside it, or in the state directory it names, or
+    /// where an absolute path says; never in the working directory.
+    #[test]
+    fn the_tuning_file_lives_with_its_config_not_in_the_working_directory() {
+        let dir = tempfile::tempdir().unwrap();
+        let shipped = std::fs::read_to_string("config/px4.toml").unwrap();
+        let at = |text: &str| {
+            let path = dir.path().join("px4.toml");
+            std::fs::write(&path, text).unwrap();
+            BridgeConfig::load(Some(&path)).unwrap().tuning_file
+        };
+        let home = std::fs::canonicalize(dir.path()).unwrap();
+        assert_eq!(at(&shipped), Some(home.join("px4.tuning.toml")));
+        let with_state =
+            shipped.replacen("tuning_file =", "state_dir = \"state\"\ntuning_file =", 1);
+        assert_eq!(at(&with_state), Some(home.join("state/px4.tuning.toml")));
+        let absolute = shipped.replacen(
+            "tuning_file = \"px4.tuning.toml\"",
+            "tuning_file = \"/var/lib/slungload/px4.tuning.toml\"",
+            1,
+        );
+        assert_eq!(
+            at(&absolute),
+            Some(PathBuf::from("/var/lib/slungload/px4.tuning.toml"))
+        );
+        // Read from no file, a relative path has nowhere to be.
+        assert_eq!(BridgeConfig::built_in(false).tuning_file, None);
+    }
 
     #[test]
     fn the_shipped_configs_and_trajectory_parse_and_bad_values_are_refused() {

@@ -172,6 +172,8 @@ pub struct Engine {
     /// coming back would fly the vehicle again with no one asking. Holds the reason the hold had.
     stream_stopped: Option<HoldReason>,
     frozen: bool,
+    /// How many saved tuned values fly instead of the config's, until the operator is told.
+    untold_tuned_values: Option<usize>,
     announcer: Announcer,
     /// Whether the log has said once that the load came in a frame the bridge does not take.
     said_unknown_load_frame: bool,
@@ -243,6 +245,7 @@ impl Engine {
         let core = &config.controller;
         let delay =
             DelayCompensation::new(config.prediction, core.system, core.rotor_time_constant_s);
+        let tuned_values = tuning::differences(core, controller.config()).len();
         Self {
             delay,
             last_force: None,
@@ -269,6 +272,7 @@ impl Engine {
                 config.failsafe.cable_length_tolerance_m,
             ),
             frozen: false,
+            untold_tuned_values: Some(tuned_values).filter(|&n| n > 0),
             report: BridgeReport::default(),
             logs: Vec::new(),
             outbox: Vec::new(),
@@ -917,6 +921,14 @@ impl Engine {
         if first {
             tracing::info!(ardupilot = self.autopilot.ardupilot, "autopilot found");
             self.request_streams();
+        }
+        if let Some(count) = self.untold_tuned_values.take() {
+            // Once, to the first autopilot heard (it forwards to the ground station): values saved
+            // in an earlier flight fly instead of the config's.
+            self.statustext_at(
+                MavSeverity::MAV_SEVERITY_NOTICE,
+                &tuning::applied_text(count),
+            );
         }
         if self.autopilot.external && !external {
             // The pilot or the autopilot took control back: passive at once, never re-request.

@@ -4,6 +4,7 @@
 
 use slungload_core::ControllerConfig;
 use std::collections::BTreeMap;
+use std::path::Path;
 
 type Get = fn(&ControllerConfig) -> f64;
 type Set = fn(&mut ControllerConfig, f64);
@@ -103,6 +104,50 @@ pub fn publishable(config: &ControllerConfig) -> Result<(), String> {
     }
 }
 
+/// A value that a tuning file holds over its config's.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TunedValue {
+    /// The parameter's name.
+    pub name: &'static str,
+    /// The config's value.
+    pub configured: f64,
+    /// The value tuned in flight and saved.
+    pub tuned: f64,
+}
+
+/// Every parameter whose value in `tuned` differs from `configured`'s, in [`PARAMS`]' order.
+pub fn differences(configured: &ControllerConfig, tuned: &ControllerConfig) -> Vec<TunedValue> {
+    PARAMS
+        .iter()
+        .filter(|(_, get, _)| get(configured) != get(tuned))
+        .map(|(name, get, _)| TunedValue {
+            name,
+            configured: get(configured),
+            tuned: get(tuned),
+        })
+        .collect()
+}
+
+/// What the tuning file at `path` makes of `configured`: `None` when there is no such file.
+pub fn read(
+    path: &Path,
+    configured: &ControllerConfig,
+) -> Result<Option<ControllerConfig>, String> {
+    match std::fs::read_to_string(path) {
+        Ok(text) => apply_toml(configured, &text).map(Some),
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(None),
+        Err(e) => Err(e.to_string()),
+    }
+}
+
+/// The STATUSTEXT that says, at start, that saved values fly instead of the config's.
+pub fn applied_text(count: usize) -> String {
+    format!(
+        "SL: {count} tuned value{} applied",
+        if count == 1 { "" } else { "s" }
+    )
+}
+
 /// `config` with the values of a tuning file applied; unknown names are an error.
 pub fn apply_toml(config: &ControllerConfig, text: &str) -> Result<ControllerConfig, String> {
     let table: BTreeMap<String, f64> = toml::from_str(text).map_err(|e| e.to_string())?;
@@ -129,6 +174,33 @@ mod tests {
         let again = apply_toml(&base, &to_toml(&tuned)).unwrap();
         assert_eq!(again.admittance.stiffness_npm, [8.0; 3]);
         assert!((again.limits.max_tilt_rad - base.limits.max_tilt_rad).abs() < 1e-12);
+    }
+
+    #[test]
+    fn differences_name_each_tuned_value_beside_the_config_s() {
+        let base = Scenario::load("paper").unwrap().controller;
+        assert!(differences(&base, &base).is_empty());
+        let tuned = with(&base, index_of("SL_ADM_K").unwrap(), 5.0);
+        let d = differences(&base, &tuned);
+        assert_eq!(d.len(), 1);
+        assert_eq!(d[0].name, "SL_ADM_K");
+        assert_eq!(d[0].tuned, 5.0);
+        assert_eq!(d[0].configured, base.admittance.stiffness_npm[0]);
+        assert_eq!(applied_text(1), "SL: 1 tuned value applied");
+        assert_eq!(applied_text(3), "SL: 3 tuned values applied");
+    }
+
+    #[test]
+    fn a_missing_file_is_no_tuning_and_a_bad_one_an_error() {
+        let base = Scenario::load("paper").unwrap().controller;
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("px4.tuning.toml");
+        assert_eq!(read(&path, &base), Ok(None));
+        std::fs::write(&path, "SL_NOPE = 1.0\n").unwrap();
+        assert!(read(&path, &base).unwrap_err().contains("SL_NOPE"));
+        std::fs::write(&path, "SL_ADM_K = 5.0\n").unwrap();
+        let tuned = read(&path, &base).unwrap().unwrap();
+        assert_eq!(tuned.admittance.stiffness_npm, [5.0; 3]);
     }
 
     #[test]
