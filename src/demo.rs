@@ -586,7 +586,113 @@ pub async fn run_with(
 pub async fn run_and_measure(
     options: DemoOptions,
     sitl_config: SitlConfig,
+    bridge_config: BridgeConfig,
+) -> Result<(Result<(), DemoError>, Result<DemoSummary, DemoError>), DemoError> {
+    run_and_measure_with(options, sitl_config, bridge_config, None).await
+}
+
+/// A bridge that flies the demo as a process of its own: another build of `slungload` (an
+/// aarch64 one under qemu-user), started as `command bridge --config CONFIG --fly-scenario
+/// SCENARIO ...` on loopback, stopped with SIGINT, its report read from its output.
+#[derive(Debug, Clone)]
+pub struct BridgeProcess {
+    /// The command line before `bridge`: the executable, after its runner if any.
+    pub command: Vec<String>,
+    /// The bridge config the process loads (the same as the one the demo measures with).
+    pub config: PathBuf,
+    /// The scenario whose reference it flies.
+    pub scenario: String,
+}
+
+/// As [`run_with`], with the bridge in `process` instead of this one.
+pub async fn run_with_bridge_process(
+    options: DemoOptions,
+    sitl_config: SitlConfig,
+    bridge_config: BridgeConfig,
+    process: BridgeProcess,
+) -> Result<DemoSummary, DemoError> {
+    let (flown, summary) =
+        run_and_measure_with(options, sitl_config, bridge_config, Some(process)).await?;
+    flown?;
+    summary
+}
+
+/// The bridge the demo flies with, running.
+enum RunningBridge {
+    InProcess(
+        tokio::sync::oneshot::Sender<()>,
+        tokio::task::JoinHandle<Result<BridgeReport, bridge::BridgeError>>,
+    ),
+    Process(std::process::Child),
+}
+
+impl RunningBridge {
+    fn start(config: BridgeConfig, process: Option<BridgeProcess>) -> Result<Self, DemoError> {
+        let Some(p) = process else {
+            let (stop, stopped) = tokio::sync::oneshot::channel::<()>();
+            let task = tokio::spawn(bridge::run(config, async {
+                let _ = stopped.await;
+            }));
+            return Ok(Self::InProcess(stop, task));
+        };
+        let (program, runner_args) = p
+            .command
+            .split_first()
+            .ok_or_else(|| DemoError::Config("an empty bridge command".into()))?;
+        let mut command = std::process::Command::new(program);
+        command
+            .args(runner_args)
+            .arg("bridge")
+            .arg("--config")
+            .arg(&p.config);
+        command.args(["--fly-scenario", &p.scenario, "--link", &config.link]);
+        if let Some(log) = &config.log_dir {
+            command.arg("--log").arg(log);
+        }
+        if let Some(tuning) = &config.tuning_file {
+            command.arg("--tuning-file").arg(tuning);
+        }
+        let child = command
+            .stdout(std::process::Stdio::piped())
+            .spawn()
+            .map_err(|e| DemoError::Config(format!("{program}: {e}")))?;
+        Ok(Self::Process(child))
+    }
+
+    /// Stops it and returns its report.
+    async fn stop(self) -> Result<BridgeReport, DemoError> {
+        match self {
+            Self::InProcess(stop, task) => {
+                let _ = stop.send(());
+                Ok(task.await.map_err(|e| DemoError::Flight(e.to_string()))??)
+            }
+            Self::Process(child) => tokio::task::spawn_blocking(move || stop_process(child))
+                .await
+                .map_err(|e| DemoError::Flight(e.to_string()))?,
+        }
+    }
+}
+
+/// Stops a bridge process as Ctrl-C does, and reads the report it prints on its way out.
+fn stop_process(child: std::process::Child) -> Result<BridgeReport, DemoError> {
+    let pid = nix::unistd::Pid::from_raw(child.id() as i32);
+    let _ = nix::sys::signal::kill(pid, nix::sys::signal::Signal::SIGINT);
+    let output = child.wait_with_output()?;
+    if !output.status.success() {
+        return Err(DemoError::Flight(format!(
+            "the bridge process ended with {}",
+            output.status
+        )));
+    }
+    serde_json::from_slice(&output.stdout)
+        .map_err(|e| DemoError::Flight(format!("the bridge process's report: {e}")))
+}
+
+async fn run_and_measure_with(
+    options: DemoOptions,
+    sitl_config: SitlConfig,
     mut bridge_config: BridgeConfig,
+    process: Option<BridgeProcess>,
 ) -> Result<(Result<(), DemoError>, Result<DemoSummary, DemoError>), DemoError> {
     let yardstick = Yardstick::of(&sitl_config, &bridge_config)?;
     let mut sitl_config = sitl_config.on_loopback();
@@ -609,10 +715,7 @@ pub async fn run_and_measure(
     bridge_config.link = format!("udpout:{offboard}");
     bridge_config.log_dir = Some(options.out.join("bridge"));
     bridge_config.tuning_file = Some(own_tuning_file(&options.out)?);
-    let (stop_bridge, bridge_stopped) = tokio::sync::oneshot::channel::<()>();
-    let bridge_task = tokio::spawn(bridge::run(bridge_config, async {
-        let _ = bridge_stopped.await;
-    }));
+    let bridge = RunningBridge::start(bridge_config, process)?;
 
     let mut pilot = Pilot::new(PilotLink::Udp(UdpSocket::bind("127.0.0.1:0").await?, gcs));
     let wall = |sim_s: f64| Duration::from_secs_f64(10.0 + 3.0 * sim_s / options.speedup);
@@ -715,10 +818,7 @@ pub async fn run_and_measure(
         Ok::<(), DemoError>(())
     };
     let flown = flight.await;
-    let _ = stop_bridge.send(());
-    let bridge_report = bridge_task
-        .await
-        .map_err(|e| DemoError::Flight(e.to_string()))??;
+    let bridge_report = bridge.stop().await?;
     let _ = stop_sitl.send(());
     let sitl_report = sitl_task
         .await

@@ -116,6 +116,10 @@ struct BridgeArgs {
     /// (the packaged service: /var/lib/slungload).
     #[arg(long)]
     state_dir: Option<PathBuf>,
+    /// Fly this sim scenario's reference (a name under config/ or a path) instead of the config's
+    /// `reference`: against the bundled SITL flying the same scenario.
+    #[arg(long)]
+    fly_scenario: Option<String>,
 }
 
 #[derive(clap::Args)]
@@ -160,6 +164,11 @@ struct DemoArgs {
     /// config/ardupilot.toml, the paper's airframe).
     #[arg(long)]
     config: Option<PathBuf>,
+    /// Fly with a bridge of its own process, this command line (`bridge` and its flags are
+    /// appended): another build, e.g. "qemu-aarch64 -L /usr/aarch64-linux-gnu
+    /// target/aarch64-unknown-linux-gnu/release/slungload". It loads the same bridge config.
+    #[arg(long)]
+    bridge_exe: Option<String>,
 }
 
 #[derive(Clone, Copy, PartialEq, Eq, ValueEnum)]
@@ -392,6 +401,9 @@ fn bridge_command(args: BridgeArgs) -> Result<()> {
     if let Some(tuning_file) = args.tuning_file {
         config.tuning_file = Some(tuning_file);
     }
+    if let Some(name) = args.fly_scenario {
+        config.fly_scenario_reference(&Scenario::load(&name)?);
+    }
     // One thread: the receive-to-send path never crosses threads, which keeps its latency low.
     let runtime = tokio::runtime::Builder::new_current_thread()
         .enable_all()
@@ -542,10 +554,11 @@ fn demo_command(args: DemoArgs) -> Result<()> {
         || args.config.is_some()
         || args.load_sensor != slungload::sitl_server::config::LoadTrackerKind::Mocap
         || args.vehicle_state != VehicleStateArg::Exact
-        || args.load_frame != slungload::sitl_server::config::LoadTrackerFrame::LocalNed;
+        || args.load_frame != slungload::sitl_server::config::LoadTrackerFrame::LocalNed
+        || args.bridge_exe.is_some();
     if args.autopilot != AutopilotArg::Own && own_sitl_only {
         anyhow::bail!(
-            "--scenario, --config, --load-sensor, --vehicle-state and --load-frame apply to the bundled SITL (--autopilot own); the firmware flights fly the paper's airframe with motion capture"
+            "--scenario, --config, --load-sensor, --vehicle-state, --load-frame and --bridge-exe apply to the bundled SITL (--autopilot own); the firmware flights fly the paper's airframe with motion capture"
         );
     }
     if args.autopilot == AutopilotArg::ArdupilotSitl {
@@ -579,7 +592,25 @@ fn demo_command(args: DemoArgs) -> Result<()> {
         };
     }
     let scenario_name = sitl.scenario.clone();
-    let summary = runtime()?.block_on(slungload::demo::run_with(options, sitl, bridge))?;
+    let summary = match args.bridge_exe {
+        None => runtime()?.block_on(slungload::demo::run_with(options, sitl, bridge))?,
+        Some(command) => {
+            let config = args.config.clone().unwrap_or_else(|| {
+                PathBuf::from(match flavor {
+                    slungload_sitl::stock::Flavor::Ardupilot => "config/ardupilot.toml",
+                    slungload_sitl::stock::Flavor::Px4 => "config/px4.toml",
+                })
+            });
+            let process = slungload::demo::BridgeProcess {
+                command: command.split_whitespace().map(str::to_string).collect(),
+                config,
+                scenario: scenario_name.clone(),
+            };
+            runtime()?.block_on(slungload::demo::run_with_bridge_process(
+                options, sitl, bridge, process,
+            ))?
+        }
+    };
     println!(
         "demo: the bridge flew scenario '{}' on the SITL ({flavor:?} flavour) from t = {:.2} s",
         scenario_name, summary.engaged_at_s

@@ -1,9 +1,25 @@
 //! PNG plots of a flight, matching the paper's Figs. 2-12.
 
 use crate::record::Row;
+use plotters::coord::Shift;
 use plotters::prelude::*;
 use std::path::Path;
 use thiserror::Error;
+
+/// The one font of every plot, shipped with the binary (DejaVu Sans, its licence beside it in
+/// `assets/fonts/`): text is rendered without the system's fontconfig and freetype, which a
+/// minimal companion-computer image does not have.
+const FONT: &[u8] = include_bytes!("../assets/fonts/DejaVuSans.ttf");
+
+/// A PNG canvas of `size` pixels at `path`, with the plots' font registered.
+pub(crate) fn canvas(path: &Path, size: (u32, u32)) -> DrawingArea<BitMapBackend<'_>, Shift> {
+    static FONT_REGISTERED: std::sync::Once = std::sync::Once::new();
+    FONT_REGISTERED.call_once(|| {
+        // The bytes are the font's: a failure here is a broken build, caught by every plot test.
+        let _ = plotters::style::register_font("sans-serif", FontStyle::Normal, FONT);
+    });
+    BitMapBackend::new(path, size).into_drawing_area()
+}
 
 /// A plot could not be drawn or written.
 #[derive(Debug, Error)]
@@ -52,7 +68,7 @@ fn draw_time_series(path: &Path, title: &str, panels: &[Panel<'_>]) -> Result<()
         message: e.to_string(),
     };
     let height = 260 * panels.len() as u32 + 40;
-    let root = BitMapBackend::new(path, (1000, height)).into_drawing_area();
+    let root = canvas(path, (1000, height));
     root.fill(&WHITE).map_err(|e| err(&e))?;
     let root = root
         .titled(title, ("sans-serif", 22))
@@ -279,7 +295,7 @@ fn draw_path_3d(path: &Path, rows: &[Row]) -> Result<(), PlotError> {
             message: "no rows".into(),
         });
     }
-    let root = BitMapBackend::new(path, (900, 800)).into_drawing_area();
+    let root = canvas(path, (900, 800));
     root.fill(&WHITE).map_err(|e| err(&e))?;
     let mut chart = ChartBuilder::on(&root)
         .caption(
@@ -347,7 +363,7 @@ pub fn write_histograms(
         message: e.to_string(),
     };
     let rows = panels.len().div_ceil(2).max(1);
-    let root = BitMapBackend::new(path, (1000, 280 * rows as u32 + 40)).into_drawing_area();
+    let root = canvas(path, (1000, 280 * rows as u32 + 40));
     root.fill(&WHITE).map_err(|e| err(&e))?;
     let root = root
         .titled(title, ("sans-serif", 22))

@@ -32,7 +32,7 @@ const TIMESYNC_PERIOD_S: f64 = 0.2;
 pub const REARM_AUTO_ENGAGE: MavCmd = MavCmd::MAV_CMD_USER_2;
 
 /// What the bridge did, for its closing log and the tests.
-#[derive(Debug, Clone, Default, Serialize)]
+#[derive(Debug, Clone, Default, Serialize, serde::Deserialize)]
 pub struct BridgeReport {
     /// SET_ATTITUDE_TARGET sent.
     pub setpoints_sent: u64,

@@ -547,7 +547,7 @@ fn shade(rms_m: f64) -> RGBColor {
 /// Each cell says its RMS and largest swing; a cell outside its bounds is crossed out, and one in
 /// which a failsafe fired is marked FS.
 fn heat_map(path: &Path, grid: &[Outcome]) -> Result<(), Box<dyn std::error::Error>> {
-    let root = BitMapBackend::new(path, (1200, 560)).into_drawing_area();
+    let root = crate::plots::canvas(path, (1200, 560));
     root.fill(&WHITE)?;
     let root = root.titled(
         "paper flight through SITL + bridge: tracking RMS (m) and largest swing (deg) per fault cell",
@@ -624,7 +624,7 @@ fn heat_map(path: &Path, grid: &[Outcome]) -> Result<(), Box<dyn std::error::Err
 
 /// Tracking RMS against the loop delay, prediction off and on, with the bound.
 fn margin_plot(path: &Path, scan: &[Outcome]) -> Result<(), Box<dyn std::error::Error>> {
-    let root = BitMapBackend::new(path, (900, 500)).into_drawing_area();
+    let root = crate::plots::canvas(path, (900, 500));
     root.fill(&WHITE)?;
     let max_delay = scan.iter().map(|o| o.loop_delay_ms).fold(10.0, f64::max);
     let mut chart = ChartBuilder::on(&root)
