@@ -1678,6 +1678,37 @@ mod tests {
         );
     }
 
+    /// A gap in the load's samples shorter than `load_stale_s`: the loop goes on at the vehicle's
+    /// rate on the model, flying, rather than leaving the autopilot on the last setpoint; past
+    /// `load_stale_s`, the hold.
+    #[test]
+    fn a_gap_in_the_load_s_samples_is_flown_through_on_the_model() {
+        let mut rig = Rig::new(|_| {});
+        rig.fly(3.0);
+        let _ = rig.engine.take_logs();
+        let modes = |rig: &mut Rig| -> Vec<String> {
+            rig.engine
+                .take_logs()
+                .into_iter()
+                .filter_map(|line| match line {
+                    LogLine::Setpoint(r) => Some(r.mode),
+                    LogLine::State(_) | LogLine::Event(_) => None,
+                })
+                .collect()
+        };
+        rig.fly_without_load(0.15);
+        let gap = modes(&mut rig);
+        // From 25 ms late on, one a vehicle sample: 13 of the 15.
+        assert!(gap.len() >= 12, "{gap:?}");
+        assert!(gap.iter().all(|m| m == "engaged"), "{gap:?}");
+        rig.fly_without_load(0.1);
+        let stale = modes(&mut rig);
+        assert!(
+            stale.iter().any(|m| m == "hold: load state stale"),
+            "{stale:?}"
+        );
+    }
+
     /// Engaged in OFFBOARD, the load tracker is lost: the bridge holds for `hold_s`, then stops.
     /// When the tracker comes back it stays silent (PX4 would take OFFBOARD back by itself from a
     /// new stream) until the operator re-arms it with MAV_CMD_USER_2.

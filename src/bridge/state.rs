@@ -49,9 +49,11 @@ const ATTITUDE_SPAN_S: f64 = 0.03;
 /// with the latest vehicle state brought forward.
 const RELATIVE_WAIT_S: f64 = 0.025;
 
-/// How many vehicle samples are kept before the latest: 160 ms at 100 Hz, more than a load
-/// sensor's stamps lag the vehicle's (10-20 ms) with the link's latency on top.
-const VEHICLE_HISTORY: usize = 16;
+/// How many vehicle samples are kept before the latest: 256 ms at 250 Hz, 640 ms at 100 Hz. A
+/// load sample's instant lags the vehicle's by 10-20 ms, but the thrust over a gap in the load's
+/// samples is integrated along the vehicle's attitudes back to the gap's start, and a gap may last
+/// up to `load_stale_s` (200 ms) before the bridge holds.
+const VEHICLE_HISTORY: usize = 64;
 
 /// The vehicle brought to an instant.
 #[derive(Debug, Clone, Copy)]
@@ -137,8 +139,8 @@ pub struct Ages {
 #[derive(Debug, Clone, Default)]
 pub struct StateTracker {
     vehicle: Option<VehicleSample>,
-    /// The vehicle samples before the latest, oldest first, over about [`VEHICLE_HISTORY`]
-    /// samples: a load sample's instant lies between two of them.
+    /// The vehicle samples before the latest, oldest first, [`VEHICLE_HISTORY`] at most: a load
+    /// sample's instant, and the start of a gap in the load's samples, lie between two of them.
     earlier_vehicle: VecDeque<VehicleSample>,
     /// A relative load sample newer than every vehicle sample, waiting for the vehicle's state at
     /// its instant: (stamp on the autopilot's clock, offset, relative velocity, body FRD).
@@ -698,6 +700,40 @@ mod tests {
         }
         // Older than every sample kept: brought back from the oldest.
         assert!(s.vehicle_at(0.0).is_some());
+    }
+
+    /// The thrust over an interval, along the attitudes the vehicle reported inside it: a vehicle
+    /// rolling at 2 rad/s under a constant 30 N, sampled at 100 Hz, over 0.15 s from between two
+    /// samples to between two others, against the integral in closed form.
+    #[test]
+    fn the_thrust_impulse_follows_the_attitude_between_the_interval_s_ends() {
+        let mut s = StateTracker::default();
+        let roll = |t: f64| 2.0 * t;
+        for k in 0..=30 {
+            let t = 0.01 * k as f64;
+            s.body_rates(Vec3::new(2.0, 0.0, 0.0));
+            let q = Quat::from_euler_angles(roll(t), 0.0, 0.0);
+            s.vehicle(t, Vec3::zeros(), Vec3::zeros(), q, t).unwrap();
+        }
+        let (from, to, thrust) = (0.055, 0.205, 30.0);
+        let impulse = s.thrust_impulse(from, to, |_| Some(thrust)).unwrap();
+        // r3 = (0, -sin(roll), cos(roll)) for a roll about north; integrated exactly.
+        let exact = Vec3::new(
+            0.0,
+            (roll(to).cos() - roll(from).cos()) / 2.0,
+            (roll(to).sin() - roll(from).sin()) / 2.0,
+        ) * thrust;
+        assert!((impulse - exact).norm() < 1e-3, "{impulse} vs {exact}");
+        // Its two ends alone miss the curve: the chord is off by more.
+        let ends = (s.vehicle_at(from).unwrap().attitude * Vec3::z()
+            + s.vehicle_at(to).unwrap().attitude * Vec3::z())
+            * (0.5 * thrust * (to - from));
+        assert!((ends - exact).norm() > 10.0 * (impulse - exact).norm());
+        // Where the thrust is not known, nothing is made up.
+        assert_eq!(
+            s.thrust_impulse(from, to, |t| (t > 0.1).then_some(thrust)),
+            None
+        );
     }
 
     #[test]
