@@ -715,9 +715,10 @@ async fn run_and_measure_with(
     bridge_config.link = format!("udpout:{offboard}");
     bridge_config.log_dir = Some(options.out.join("bridge"));
     bridge_config.tuning_file = Some(own_tuning_file(&options.out)?);
-    let bridge = RunningBridge::start(bridge_config, process)?;
-
     let mut pilot = Pilot::new(PilotLink::Udp(UdpSocket::bind("127.0.0.1:0").await?, gcs));
+    // Started last: from here on nothing returns early, so the bridge is always stopped below
+    // (a bridge process left running would outlive the demo).
+    let bridge = RunningBridge::start(bridge_config, process)?;
     let wall = |sim_s: f64| Duration::from_secs_f64(10.0 + 3.0 * sim_s / options.speedup);
     let flavor = options.flavor;
     let flight = async {
