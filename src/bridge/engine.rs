@@ -245,7 +245,18 @@ impl Engine {
         let core = &config.controller;
         let delay =
             DelayCompensation::new(config.prediction, core.system, core.rotor_time_constant_s);
-        let tuned_values = tuning::differences(core, controller.config()).len();
+        // Saved values that fly instead of the config's: each in the log now, and their number to
+        // the first autopilot heard.
+        let tuned = tuning::differences(core, controller.config());
+        for v in &tuned {
+            tracing::warn!(
+                file = %config.tuning_file.as_deref().unwrap_or(std::path::Path::new("-")).display(),
+                "tuned value applied: {} = {} (config: {})",
+                v.name,
+                v.tuned,
+                v.configured
+            );
+        }
         Self {
             delay,
             last_force: None,
@@ -272,7 +283,7 @@ impl Engine {
                 config.failsafe.cable_length_tolerance_m,
             ),
             frozen: false,
-            untold_tuned_values: Some(tuned_values).filter(|&n| n > 0),
+            untold_tuned_values: Some(tuned.len()).filter(|&n| n > 0),
             report: BridgeReport::default(),
             logs: Vec::new(),
             outbox: Vec::new(),

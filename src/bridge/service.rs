@@ -222,26 +222,15 @@ async fn next_frame(link: Option<&Connection>, malformed: &AtomicU64) -> Frame {
 }
 
 /// The control core of `config`, with the values tuned in flight before, if the config keeps them.
-/// Each saved value that flies instead of the config's is logged beside it; a tuning file that
-/// cannot be read or applied is said and left out, and the config flies as written.
+/// A tuning file that cannot be read or applied is said and left out, and the config flies as
+/// written. (The engine says which saved values fly instead of the config's.)
 pub fn tuned_controller(config: &BridgeConfig) -> Result<CompliantController, BridgeError> {
     let mut controller = CompliantController::new(config.controller)?;
     if let Some(path) = &config.tuning_file {
-        match tuning::read(path, controller.config())
+        if let Err(e) = tuning::read(path, controller.config())
             .and_then(|t| t.map_or(Ok(()), |c| controller.retune(c).map_err(|e| e.to_string())))
         {
-            Ok(()) => {
-                for v in tuning::differences(&config.controller, controller.config()) {
-                    tracing::warn!(
-                        file = %path.display(),
-                        "tuned value applied: {} = {} (config: {})",
-                        v.name,
-                        v.tuned,
-                        v.configured
-                    );
-                }
-            }
-            Err(e) => tracing::warn!(file = %path.display(), "ignored the tuning file: {e}"),
+            tracing::warn!(file = %path.display(), "ignored the tuning file: {e}");
         }
     }
     tuning::publishable(controller.config()).map_err(BridgeError::Tuning)?;
