@@ -481,15 +481,18 @@ fn tuning_command(args: TuningArgs) -> Result<()> {
         println!("{} keeps no tuning file", args.file.display());
         return Ok(());
     };
-    match saved_tuning(&config)? {
-        None => println!("no tuned values ({} does not exist)", path.display()),
-        Some((values, _)) => {
-            print_tuned(&path, &values);
-            if args.drop {
-                std::fs::remove_file(&path)?;
-                println!("dropped {}: the config flies as written", path.display());
-            }
+    match saved_tuning(&config) {
+        Ok(None) => {
+            println!("no tuned values ({} does not exist)", path.display());
+            return Ok(());
         }
+        Ok(Some((values, _))) => print_tuned(&path, &values),
+        // Unreadable or refused, the bridge ignores it; it can still be dropped.
+        Err(e) => println!("{e}: the bridge ignores this tuning file"),
+    }
+    if args.drop {
+        std::fs::remove_file(&path)?;
+        println!("dropped {}: the config flies as written", path.display());
     }
     Ok(())
 }
@@ -500,16 +503,21 @@ fn check_command(args: CheckArgs) -> Result<()> {
         eprintln!("error: {e}");
         std::process::exit(1)
     });
-    // The figures are of what will fly: the saved tuned values over the config's.
-    if let (Some((values, tuned)), Some(path)) = (saved_tuning(&config)?, &config.tuning_file) {
-        if !values.is_empty() {
-            print_tuned(path, &values);
-            println!(
-                "  (drop them with: slungload tuning {} --drop)",
-                args.file.display()
-            );
+    // The figures are of what will fly: the saved tuned values over the config's. A tuning file
+    // the bridge would ignore is said, and the config's own values are checked.
+    match (saved_tuning(&config), config.tuning_file.clone()) {
+        (Ok(Some((values, tuned))), Some(path)) => {
+            if !values.is_empty() {
+                print_tuned(&path, &values);
+                println!(
+                    "  (drop them with: slungload tuning {} --drop)",
+                    args.file.display()
+                );
+            }
+            config.controller = tuned;
         }
-        config.controller = tuned;
+        (Err(e), _) => println!("warning: {e}: the bridge ignores this tuning file"),
+        _ => {}
     }
     let found = check::check(&config);
     println!(
