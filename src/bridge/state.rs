@@ -81,10 +81,10 @@ impl VehicleSample {
     fn at(&self, t_s: f64) -> VehicleAt {
         let dt = (t_s - self.t_s).clamp(-MAX_EXTRAPOLATION_S, MAX_EXTRAPOLATION_S);
         let rates_frd = self.rates_frd + self.angular_acceleration_frd * dt;
-        // The attitude is turned back to an instant before the sample, at the rates of the time
-        // between: a load sensor's stamps lag the vehicle's by 10-20 ms, and the thrust must be
-        // balanced along the attitude of the load's instant (0.115 m of tracking with a
-        // cable-angle sensor, 0.040 m turned). It is not turned forward: after a lost vehicle
+        // Instants between two kept samples are interpolated ([`VehicleAt::between`]); this
+        // brings the vehicle to one before every kept sample, or after the latest. Back, the
+        // attitude is turned at the rates of the time between: the thrust must be balanced along
+        // the attitude of the load's instant. It is not turned forward: after a lost vehicle
         // sample the extrapolated turn put a 20 %-loss flight 0.25 m off and swung it 46 deg,
         // where the last attitude held flies 0.045 m.
         let turn_s = dt.clamp(-ATTITUDE_SPAN_S, 0.0);
