@@ -33,6 +33,8 @@ pub struct DemoOptions {
     pub fly_s: f64,
     /// Which autopilot the SITL imitates.
     pub flavor: Flavor,
+    /// Serve the flight live to Foxglove: the bridge's view and the SITL's ground truth.
+    pub live: Option<crate::view::LiveConfig>,
 }
 
 /// Why the demo failed.
@@ -619,6 +621,7 @@ pub async fn run_with_bridge_process(
 
 /// The bridge the demo flies with, running.
 enum RunningBridge {
+    /// The bridge's view goes to the demo's context, beside the SITL's truth.
     InProcess(
         tokio::sync::oneshot::Sender<()>,
         tokio::task::JoinHandle<Result<BridgeReport, bridge::BridgeError>>,
@@ -627,10 +630,15 @@ enum RunningBridge {
 }
 
 impl RunningBridge {
-    fn start(config: BridgeConfig, process: Option<BridgeProcess>) -> Result<Self, DemoError> {
+    fn start(
+        config: BridgeConfig,
+        process: Option<BridgeProcess>,
+        view: Arc<foxglove::Context>,
+        live: Option<&crate::view::LiveConfig>,
+    ) -> Result<Self, DemoError> {
         let Some(p) = process else {
             let (stop, stopped) = tokio::sync::oneshot::channel::<()>();
-            let task = tokio::spawn(bridge::run(config, async {
+            let task = tokio::spawn(bridge::run_in(config, Some(view), async {
                 let _ = stopped.await;
             }));
             return Ok(Self::InProcess(stop, task));
@@ -651,6 +659,10 @@ impl RunningBridge {
         }
         if let Some(tuning) = &config.tuning_file {
             command.arg("--tuning-file").arg(tuning);
+        }
+        // A process has a view of its own: live, the bridge's channels without the SITL's truth.
+        if let Some(live) = live {
+            command.arg("--live").arg(live.address.to_string());
         }
         let child = command
             .stdout(std::process::Stdio::piped())
@@ -702,11 +714,22 @@ async fn run_and_measure_with(
     let home_altitude = sitl_config.home.altitude_m;
     let links = sitl_server::bind(&sitl_config).await?;
     let (gcs, offboard) = links.local_addrs();
+    // One view of the flight: the SITL's truth and the in-process bridge's channels, recorded in
+    // the bridge's flight.mcap, and served live with `live`.
+    let view = foxglove::Context::new();
+    let mut live_view = crate::view::Sinks::default();
+    if let (Some(live), None) = (&options.live, &process) {
+        live_view
+            .add_live(&view, live)
+            .await
+            .map_err(|e| DemoError::Config(format!("live view at {}: {e}", live.address)))?;
+    }
     let (stop_sitl, sitl_stopped) = tokio::sync::oneshot::channel::<()>();
-    let sitl_task = tokio::spawn(sitl_server::run(
+    let sitl_task = tokio::spawn(sitl_server::run_in(
         sitl_config,
         links,
         Arc::new(Counters::default()),
+        Some(view.clone()),
         async {
             let _ = sitl_stopped.await;
         },
@@ -718,7 +741,7 @@ async fn run_and_measure_with(
     let mut pilot = Pilot::new(PilotLink::Udp(UdpSocket::bind("127.0.0.1:0").await?, gcs));
     // Started last: from here on nothing returns early, so the bridge is always stopped below
     // (a bridge process left running would outlive the demo).
-    let bridge = RunningBridge::start(bridge_config, process)?;
+    let bridge = RunningBridge::start(bridge_config, process, view, options.live.as_ref())?;
     let wall = |sim_s: f64| Duration::from_secs_f64(10.0 + 3.0 * sim_s / options.speedup);
     let flavor = options.flavor;
     let flight = async {
@@ -824,6 +847,9 @@ async fn run_and_measure_with(
     let sitl_report = sitl_task
         .await
         .map_err(|e| DemoError::Flight(e.to_string()))??;
+    if let Err(e) = live_view.close() {
+        tracing::warn!("live view: {e}");
+    }
     Ok((
         flown,
         measure(&options, &yardstick, bridge_report, sitl_report),

@@ -30,6 +30,7 @@ pub mod sim;
 pub mod sitl_server;
 pub mod summary;
 pub mod sweep;
+pub mod view;
 pub mod wire;
 
 pub use slungload_core as core;

@@ -106,9 +106,13 @@ struct BridgeArgs {
     /// The autopilot link: udpin:ADDR:PORT, udpout:ADDR:PORT, tcpout:ADDR:PORT, serial:PORT:BAUD.
     #[arg(long)]
     link: Option<String>,
-    /// Where setpoints.csv and state.csv go.
+    /// Where setpoints.csv, state.csv, events.csv and flight.mcap go.
     #[arg(long)]
     log: Option<PathBuf>,
+    /// Serve the live view to Foxglove (WebSocket) at this address, instead of the config's
+    /// `[live]` (default 127.0.0.1:8765; port 0: a free port, which the log says).
+    #[arg(long, value_name = "ADDR", num_args = 0..=1, default_missing_value = slungload::view::sinks::DEFAULT_ADDRESS)]
+    live: Option<std::net::SocketAddr>,
     /// The file of values tuned over MAVLink, instead of the config's `tuning_file`.
     #[arg(long)]
     tuning_file: Option<PathBuf>,
@@ -169,6 +173,10 @@ struct DemoArgs {
     /// target/aarch64-unknown-linux-gnu/release/slungload". It loads the same bridge config.
     #[arg(long)]
     bridge_exe: Option<String>,
+    /// Serve the flight live to Foxglove (WebSocket) at this address (default 127.0.0.1:8765;
+    /// port 0: a free port, which the log says).
+    #[arg(long, value_name = "ADDR", num_args = 0..=1, default_missing_value = slungload::view::sinks::DEFAULT_ADDRESS)]
+    live: Option<std::net::SocketAddr>,
 }
 
 #[derive(Clone, Copy, PartialEq, Eq, ValueEnum)]
@@ -249,6 +257,10 @@ struct SitlArgs {
     /// With `px4-hil` and `--log-dir`: PX4 writes its ULog, kept in LOG_DIR/px4/log (off otherwise).
     #[arg(long)]
     ulog: bool,
+    /// Serve the ground truth live to Foxglove (WebSocket) at this address (default 127.0.0.1:8765;
+    /// port 0: a free port, which the log says).
+    #[arg(long, value_name = "ADDR", num_args = 0..=1, default_missing_value = slungload::view::sinks::DEFAULT_ADDRESS)]
+    live: Option<std::net::SocketAddr>,
 }
 
 #[derive(Clone, Copy, PartialEq, Eq, ValueEnum)]
@@ -310,6 +322,10 @@ struct SimArgs {
     /// Output directory.
     #[arg(long)]
     out: PathBuf,
+    /// Replay the flight live to Foxglove (WebSocket), at the pace it was flown, at this address
+    /// (default 127.0.0.1:8765; port 0: a free port, which the log says).
+    #[arg(long, value_name = "ADDR", num_args = 0..=1, default_missing_value = slungload::view::sinks::DEFAULT_ADDRESS)]
+    live: Option<std::net::SocketAddr>,
 }
 
 #[derive(Clone, Copy, ValueEnum)]
@@ -351,12 +367,18 @@ fn main() -> std::process::ExitCode {
         Command::Sweep(_) => "warn",
         _ => "info",
     };
-    tracing_subscriber::fmt()
-        .with_env_filter(
-            tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| level.into()),
-        )
-        .with_writer(std::io::stderr)
-        .init();
+    {
+        use tracing_subscriber::prelude::*;
+        tracing_subscriber::registry()
+            .with(
+                tracing_subscriber::EnvFilter::try_from_default_env()
+                    .unwrap_or_else(|_| level.into()),
+            )
+            .with(tracing_subscriber::fmt::layer().with_writer(std::io::stderr))
+            // The live view's and the MCAP's `/log`, when a view takes the lines.
+            .with(slungload::view::tap::layer())
+            .init();
+    }
     match run(cli) {
         Ok(()) => std::process::ExitCode::SUCCESS,
         Err(e) => {
@@ -397,6 +419,9 @@ fn bridge_command(args: BridgeArgs) -> Result<()> {
     }
     if let Some(log) = args.log {
         config.log_dir = Some(log);
+    }
+    if let Some(address) = args.live {
+        config.live = Some(slungload::view::LiveConfig { address });
     }
     if let Some(tuning_file) = args.tuning_file {
         config.tuning_file = Some(tuning_file);
@@ -584,6 +609,9 @@ fn demo_command(args: DemoArgs) -> Result<()> {
         out: args.out.clone(),
         fly_s: args.fly,
         flavor,
+        live: args
+            .live
+            .map(|address| slungload::view::LiveConfig { address }),
     };
     let (mut sitl, bridge) = slungload::demo::airframe_configs(
         flavor,
@@ -788,6 +816,9 @@ fn push_command(args: PushArgs) -> Result<()> {
 }
 
 fn sitl_command(args: SitlArgs) -> Result<()> {
+    if args.live.is_some() && args.backend != BackendArg::Own {
+        anyhow::bail!("--live serves the bundled SITL's truth (--backend own) only");
+    }
     use slungload::sitl_server::{self, SitlConfig};
     let mut config = SitlConfig::load(args.config.as_deref())?;
     if let Some(f) = args.flavor {
@@ -855,11 +886,23 @@ fn sitl_command(args: SitlArgs) -> Result<()> {
         .worker_threads(1)
         .enable_all()
         .build()?;
+    // With --live, the ground truth as /truth/..., served from the SDK's runtime: not the physics'.
+    let mut live_view = slungload::view::Sinks::default();
+    let view = match args.live {
+        Some(address) => {
+            let context = foxglove::Context::new();
+            live_view.add_live_blocking(&context, &slungload::view::LiveConfig { address })?;
+            Some(context)
+        }
+        None => None,
+    };
     let report = runtime.block_on(async {
         let links = sitl_server::bind(&config).await?;
         let counters = std::sync::Arc::new(sitl_server::Counters::default());
-        anyhow::Ok(sitl_server::run(config, links, counters, shutdown_signal()).await?)
+        let report = sitl_server::run_in(config, links, counters, view, shutdown_signal()).await?;
+        anyhow::Ok(report)
     })?;
+    live_view.close()?;
     println!("{}", serde_json::to_string_pretty(&report)?);
     Ok(())
 }
@@ -940,6 +983,8 @@ fn sim_command(args: SimArgs) -> Result<()> {
     summary.realtime_factor = Some(realtime_factor);
     output::write_state_csv(&args.out.join("state.csv"), &rows)?;
     output::write_summary(&args.out.join("summary.json"), &summary)?;
+    let unix_start_ns = slungload::view::tap::unix_ns();
+    slungload::view::record_rows(&args.out.join("flight.mcap"), "/sim", &rows, unix_start_ns)?;
     if !args.no_plots {
         let files = plots::write_all(&args.out, &rows)?;
         tracing::info!("wrote {} plots", files.len());
@@ -996,6 +1041,17 @@ fn sim_command(args: SimArgs) -> Result<()> {
         scenario.duration_s
     );
     println!("  wrote {}", args.out.display());
+    if let Some(address) = args.live {
+        let context = foxglove::Context::new();
+        let mut live = slungload::view::Sinks::default();
+        let at = live.add_live_blocking(&context, &slungload::view::LiveConfig { address })?;
+        println!(
+            "  waiting for a Foxglove client at ws://{at} to replay the flight at its own pace"
+        );
+        live.wait_for_client();
+        slungload::view::replay_rows(&context, "/sim", &rows)?;
+        live.close()?;
+    }
     Ok(())
 }
 

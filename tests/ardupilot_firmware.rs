@@ -2,8 +2,8 @@
 //! interface in lockstep: the whole demo flight (EKF, GUIDED, arm, takeoff, hover-thrust measurement,
 //! hand-over, the paper scenario with its pushes, LAND), measured on the plant's ground truth.
 //!
-//! It needs the firmware at ../shared/ardupilot/arducopter (README, "ArduPilot firmware", says how
-//! to build it); without it the test says so and passes.
+//! It needs the firmware at ../shared/ardupilot/arducopter (docs/ardupilot.md, "Building the
+//! firmware", says how to build it); without it the test says so and passes.
 
 mod common;
 

@@ -51,6 +51,7 @@ async fn fly_and_check(flavor: Flavor, speedup: f64, sitl: SitlConfig, bridge: B
         out: out.path().to_path_buf(),
         fly_s: 30.0,
         flavor,
+        live: None,
     };
     let summary = demo::run_with(options, sitl, bridge).await.unwrap();
     assert!(
@@ -154,6 +155,7 @@ async fn the_load_sensed_from_the_vehicle_is_placed_where_it_is() {
         out: out.path().to_path_buf(),
         fly_s: 15.0,
         flavor: Flavor::Px4,
+        live: None,
     };
     let summary = demo::run_with(options, sitl, bridge).await.unwrap();
     assert!(summary.bridge.engaged_once);
@@ -223,6 +225,7 @@ async fn load_tracker_loss_holds_then_hands_to_the_autopilot() {
             out: out.path().to_path_buf(),
             fly_s: 15.0,
             flavor: Flavor::Px4,
+            live: None,
         },
         sitl,
         bridge_config,
@@ -655,6 +658,7 @@ async fn a_motion_capture_frame_off_the_ekf_s_is_named_and_not_flown() {
         out: out.path().to_path_buf(),
         fly_s: 10.0,
         flavor: Flavor::Px4,
+        live: None,
     };
     let flown = demo::run_with(options, sitl, bridge).await;
     assert!(flown.is_err(), "OFFBOARD must be refused: {flown:?}");

@@ -4,8 +4,8 @@
 //! AUTO.LAND), measured on the plant's ground truth; the same flight with two busy loops beside it;
 //! and the load tracker lost in OFFBOARD, against PX4's own failsafe.
 //!
-//! It needs the firmware at ../shared/px4 (README, "The real PX4 firmware"); without it each test
-//! says so and passes.
+//! It needs the firmware at ../shared/px4 (docs/px4.md, "The real PX4 firmware on our plant");
+//! without it each test says so and passes.
 
 mod common;
 

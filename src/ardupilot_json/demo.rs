@@ -87,7 +87,7 @@ pub struct FirmwareDemoSummary {
     /// The hover thrust the firmware commanded, with the load, before the bridge started: the mean
     /// of its ATTITUDE_TARGET thrust over 10 s of steady hover.
     pub hover_thrust: f64,
-    /// The firmware's MOT_THST_HOVER then (it does not learn in GUIDED here: see README).
+    /// The firmware's MOT_THST_HOVER then (it does not learn in GUIDED here: see docs/ardupilot.md, "`demo --autopilot ardupilot-sitl`").
     pub mot_thst_hover: f64,
     /// The bridge's thrust curve from it: (m_V + m_L) g / MOT_THST_HOVER, N at full thrust.
     pub calibrated_max_thrust_n: f64,

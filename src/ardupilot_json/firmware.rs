@@ -14,14 +14,14 @@ use std::process::Command;
 use thiserror::Error;
 
 /// Where the firmware is looked for when no path is given, relative to the working directory and to
-/// this repository: `../shared/ardupilot/arducopter` (see README).
+/// this repository: `../shared/ardupilot/arducopter` (see docs/ardupilot.md, "Building the firmware").
 pub const DEFAULT_FIRMWARE: &str = "../shared/ardupilot/arducopter";
 
 /// Why the firmware could not run.
 #[derive(Debug, Error)]
 pub enum FirmwareError {
     /// No firmware at the path.
-    #[error("no ArduCopter SITL firmware at {0} (build it as README's \"ArduPilot firmware\" section says, or give --firmware PATH)")]
+    #[error("no ArduCopter SITL firmware at {0} (build it as docs/ardupilot.md, \"Building the firmware\", says, or give --firmware PATH)")]
     NotFound(String),
     /// It did not start.
     #[error("cannot start {path}: {source}")]
@@ -195,6 +195,6 @@ mod tests {
     #[test]
     fn a_missing_firmware_says_how_to_get_one() {
         let e = resolve(Some(Path::new("/nonexistent/arducopter"))).unwrap_err();
-        assert!(e.to_string().contains("README"), "{e}");
+        assert!(e.to_string().contains("docs/ardupilot.md"), "{e}");
     }
 }

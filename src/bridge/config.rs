@@ -291,8 +291,11 @@ pub struct BridgeConfig {
     pub heartbeat_hz: f64,
     /// Failsafe thresholds.
     pub failsafe: Failsafe,
-    /// Where setpoints.csv and state.csv go (none: no logs).
+    /// Where setpoints.csv, state.csv, events.csv and flight.mcap go (none: no logs).
     pub log_dir: Option<PathBuf>,
+    /// The live view: a Foxglove WebSocket server (absent: none).
+    #[serde(default)]
+    pub live: Option<crate::view::LiveConfig>,
     /// Where values tuned over MAVLink are written back, and read from at start (none: not kept).
     /// The file belongs to this config: a relative path is taken from `state_dir` if set, else
     /// from the config file's directory, never from the working directory. A config read from no

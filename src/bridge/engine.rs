@@ -119,7 +119,21 @@ pub struct SetpointRow {
     pub mode: String,
 }
 
-/// A row for one of the two CSV logs.
+/// The bridge's counters at one instant, for the live view's `/bridge/health`.
+#[derive(Debug, Clone, Serialize)]
+pub struct HealthRow {
+    /// Wall time since the bridge started, s.
+    pub wall_time_s: f64,
+    /// The counters since the start.
+    #[serde(flatten)]
+    pub report: BridgeReport,
+    /// The downlink's one-way latency by TIMESYNC, ms (none until measured).
+    pub downlink_latency_ms: Option<f64>,
+    /// Log lines the live view dropped on a full queue.
+    pub log_lines_dropped: u64,
+}
+
+/// A row for one of the logs: the CSVs, and the live view and MCAP record.
 #[derive(Debug, Clone)]
 pub enum LogLine {
     /// A row of `setpoints.csv`.
@@ -128,6 +142,8 @@ pub enum LogLine {
     Event(EventRow),
     /// A row of `state.csv`.
     State(Box<Row>),
+    /// The counters (the view only).
+    Health(Box<HealthRow>),
 }
 
 /// What the autopilot says about itself.
@@ -1559,7 +1575,7 @@ mod tests {
                 .into_iter()
                 .filter_map(|line| match line {
                     LogLine::State(r) => Some((r.t, Vec3::new(r.p_ref_x?, r.p_ref_y?, r.p_ref_z?))),
-                    LogLine::Setpoint(_) | LogLine::Event(_) => None,
+                    LogLine::Setpoint(_) | LogLine::Event(_) | LogLine::Health(_) => None,
                 })
                 .collect()
         }
@@ -1703,7 +1719,7 @@ mod tests {
                 .into_iter()
                 .filter_map(|line| match line {
                     LogLine::Setpoint(r) => Some(r.mode),
-                    LogLine::State(_) | LogLine::Event(_) => None,
+                    LogLine::State(_) | LogLine::Event(_) | LogLine::Health(_) => None,
                 })
                 .collect()
         };

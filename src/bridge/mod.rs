@@ -10,6 +10,7 @@
 //! - `tuning`: the core's gains as MAVLink parameters of the bridge (pure).
 //! - `engine`: frames in, setpoints and log rows out, with wall time as an argument (pure).
 //! - `host`: what it asks of the host's kernel: CPU affinity, and drops at its UDP socket.
+//! - `log_writer`: the log thread: the CSVs, the MCAP record and the live view.
 //! - `service`: the MAVLink service around the engine, `run(config, shutdown)`.
 
 pub mod announce;
@@ -19,6 +20,7 @@ pub mod config;
 pub mod engine;
 pub mod frames;
 pub mod host;
+pub mod log_writer;
 pub mod service;
 pub mod state;
 pub mod supervisor;
@@ -26,4 +28,4 @@ pub mod tuning;
 
 pub use config::BridgeConfig;
 pub use engine::{BridgeReport, Engine, REARM_AUTO_ENGAGE};
-pub use service::{run, tuned_controller, BridgeError};
+pub use service::{run, run_in, tuned_controller, BridgeError};

@@ -3,7 +3,8 @@
 //! `run(config, shutdown)`.
 
 use super::config::BridgeConfig;
-use super::engine::{BridgeReport, Engine, LogLine};
+use super::engine::{BridgeReport, Engine, HealthRow, LogLine};
+use super::log_writer;
 use super::tuning;
 use crate::wire::{Frame, MavMessage};
 use mavlink::AsyncMavConnection;
@@ -12,9 +13,6 @@ use std::future::Future;
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::{Duration, Instant};
 use thiserror::Error;
-
-/// The log writer flushes at least this often, so a crash or `kill -9` loses at most this much.
-const LOG_FLUSH_S: f64 = 0.5;
 
 /// The engine's periodic work comes this often, in the autopilot's time: its watchdog's
 /// resolution, and the rate of the hold stream when states stop (100 Hz; PX4 wants more than 2 Hz).
@@ -59,108 +57,6 @@ pub enum BridgeError {
     /// The controller's values cannot be served as MAVLink parameters.
     #[error("tuning: {0}")]
     Tuning(String),
-}
-
-/// The log queue and its writer thread (which returns the number of setpoint rows written). Rows
-/// go in batches, one per [`LOG_BATCH`]: a row sent alone would wake the writer for every
-/// setpoint, and on a small companion computer that wake-up competes with the next state's answer.
-type Logs = (
-    std::sync::mpsc::Sender<Vec<LogLine>>,
-    std::thread::JoinHandle<Result<u64, String>>,
-);
-
-/// A CSV file written in whole rows: rows gather in memory and reach the file together at each
-/// flush, in one write, so that a crash (`kill -9`) can cut the file only between rows.
-struct RowFile {
-    rows: Vec<u8>,
-    header_written: bool,
-    file: std::fs::File,
-}
-
-impl RowFile {
-    fn create(path: &std::path::Path) -> std::io::Result<Self> {
-        Ok(RowFile {
-            rows: Vec::new(),
-            header_written: false,
-            file: std::fs::File::create(path)?,
-        })
-    }
-
-    fn write(&mut self, row: impl serde::Serialize) -> Result<(), String> {
-        let mut csv = csv::WriterBuilder::new()
-            .has_headers(!self.header_written)
-            .from_writer(&mut self.rows);
-        csv.serialize(row).map_err(|e| e.to_string())?;
-        csv.flush().map_err(|e| e.to_string())?;
-        self.header_written = true;
-        Ok(())
-    }
-
-    fn flush(&mut self) -> Result<(), String> {
-        use std::io::Write;
-        self.file.write_all(&self.rows).map_err(|e| e.to_string())?;
-        self.rows.clear();
-        Ok(())
-    }
-}
-
-/// Writes both CSVs on a thread of its own; nothing is dropped, and the files are flushed every
-/// [`LOG_FLUSH_S`] and at the end.
-fn spawn_logs(config: &BridgeConfig) -> Result<Option<Logs>, BridgeError> {
-    let Some(dir) = &config.log_dir else {
-        return Ok(None);
-    };
-    std::fs::create_dir_all(dir)
-        .map_err(|e| BridgeError::Log(format!("{}: {e}", dir.display())))?;
-    let open = |name: &str| {
-        RowFile::create(&dir.join(name)).map_err(|e| BridgeError::Log(format!("{name}: {e}")))
-    };
-    let (mut setpoints, mut states) = (open("setpoints.csv")?, open("state.csv")?);
-    let mut events = open("events.csv")?;
-    let (tx, rx) = std::sync::mpsc::channel::<Vec<LogLine>>();
-    let control_cpu = config.control_cpu;
-    let handle = std::thread::spawn(move || {
-        if let Some(cpu) = control_cpu {
-            match super::host::keep_off(cpu) {
-                Ok(true) => {}
-                Ok(false) => tracing::warn!(
-                    "the log writer shares CPU {cpu} with the control loop: it is the only one"
-                ),
-                Err(e) => tracing::warn!("the log writer could not be kept off CPU {cpu}: {e}"),
-            }
-        }
-        let mut rows = 0u64;
-        let flush_every = Duration::from_secs_f64(LOG_FLUSH_S);
-        let mut last_flush = Instant::now();
-        loop {
-            let batch = match rx.recv_timeout(flush_every) {
-                Ok(batch) => batch,
-                Err(std::sync::mpsc::RecvTimeoutError::Timeout) => Vec::new(),
-                Err(std::sync::mpsc::RecvTimeoutError::Disconnected) => break,
-            };
-            for line in batch {
-                match line {
-                    LogLine::Setpoint(r) => {
-                        setpoints.write(r)?;
-                        rows += 1;
-                    }
-                    LogLine::State(r) => states.write(*r)?,
-                    LogLine::Event(r) => events.write(r)?,
-                }
-            }
-            if last_flush.elapsed() >= flush_every {
-                last_flush = Instant::now();
-                setpoints.flush()?;
-                states.flush()?;
-                events.flush()?;
-            }
-        }
-        setpoints.flush()?;
-        states.flush()?;
-        events.flush()?;
-        Ok(rows)
-    });
-    Ok(Some((tx, handle)))
 }
 
 /// The autopilot's seconds per wall second, for the loop's timers (1 until it is known).
@@ -243,6 +139,16 @@ pub async fn run(
     config: BridgeConfig,
     shutdown: impl Future<Output = ()>,
 ) -> Result<BridgeReport, BridgeError> {
+    run_in(config, None, shutdown).await
+}
+
+/// As [`run`], its view published on `context` (whose owner serves it live) instead of a context
+/// of its own: the demo's, where the SITL's ground truth is published beside it.
+pub async fn run_in(
+    config: BridgeConfig,
+    context: Option<std::sync::Arc<foxglove::Context>>,
+    shutdown: impl Future<Output = ()>,
+) -> Result<BridgeReport, BridgeError> {
     let controller = tuned_controller(&config)?;
     let link = |url: String| async move {
         mavlink::connect_async::<MavMessage>(&url)
@@ -266,7 +172,9 @@ pub async fn run(
         Some(url) => Some(link(url.clone()).await?),
         None => None,
     };
-    let (logs, writer) = match spawn_logs(&config)? {
+    let unix_start_ns = crate::view::tap::unix_ns();
+    let started = Instant::now();
+    let (logs, writer) = match log_writer::spawn(&config, context, unix_start_ns)? {
         Some((tx, handle)) => (Some(tx), Some(handle)),
         None => (None, None),
     };
@@ -284,7 +192,6 @@ pub async fn run(
     // The kernel's count is since the socket was made, which is now.
     let drop_port = super::host::udpin_port(&config.link);
     let kernel_drops = || drop_port.and_then(super::host::udp_drops);
-    let started = Instant::now();
     let wall_s = || started.elapsed().as_secs_f64();
     let mut engine = Engine::new(config, controller);
     tracing::info!(link = %engine.config().link, "bridge up, waiting for the autopilot's heartbeat");
@@ -299,6 +206,7 @@ pub async fn run(
     let mut missed_deadlines = 0u64;
     let health_period_s = 5.0;
     let mut next_health_log = health_period_s;
+    let mut next_view_health = 0.0;
     let mut worst_turnaround_s: f64 = 0.0;
     let mut log_failed = false;
     let mut next_log_batch = Instant::now();
@@ -330,6 +238,21 @@ pub async fn run(
                     + TICK_PERIOD.div_f64(clock_rate(&engine).clamp(1.0, 1000.0)));
                 let wall = wall_s();
                 engine.tick(wall);
+                if wall >= next_view_health {
+                    next_view_health = wall + 1.0 / (log_writer::HEALTH_HZ * clock_rate(&engine));
+                    if let Some(tx) = &logs {
+                        let mut report = engine.report().clone();
+                        report.malformed_frames = malformed.load(Ordering::Relaxed);
+                        report.kernel_drops = kernel_drops();
+                        report.missed_deadlines = missed_deadlines;
+                        let _ = tx.send(vec![LogLine::Health(Box::new(HealthRow {
+                            wall_time_s: wall,
+                            report,
+                            downlink_latency_ms: engine.downlink_latency_s().map(|s| s * 1e3),
+                            log_lines_dropped: crate::view::tap::dropped(),
+                        }))]);
+                    }
+                }
                 if wall >= next_health_log {
                     next_health_log = wall + health_period_s;
                     let h = engine.take_health();
@@ -414,43 +337,4 @@ pub async fn run(
     }
     tracing::info!(?report, "bridge stopped");
     Ok(report)
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn a_row_file_holds_only_whole_rows_and_one_header() {
-        let dir = tempfile::tempdir().unwrap();
-        let path = dir.path().join("t.csv");
-        let mut f = RowFile::create(&path).unwrap();
-        #[derive(serde::Serialize)]
-        struct R {
-            a: f64,
-            mode: &'static str,
-        }
-        for i in 0..1000 {
-            f.write(R {
-                a: i as f64 / 7.0,
-                mode: "hold: load state stale",
-            })
-            .unwrap();
-            if i == 500 {
-                // Nothing reaches the file between flushes.
-                assert_eq!(std::fs::metadata(&path).unwrap().len(), 0);
-                f.flush().unwrap();
-                let text = std::fs::read_to_string(&path).unwrap();
-                assert!(text.ends_with('\n') && text.lines().count() == 502);
-            }
-        }
-        f.flush().unwrap();
-        let text = std::fs::read_to_string(&path).unwrap();
-        assert!(text.ends_with('\n'));
-        assert_eq!(text.lines().filter(|l| l.starts_with("a,")).count(), 1);
-        assert_eq!(
-            csv::Reader::from_path(&path).unwrap().records().count(),
-            1000
-        );
-    }
 }

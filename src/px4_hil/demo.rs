@@ -84,7 +84,7 @@ pub struct Px4DemoOptions {
     /// MAVLink 2 signing for the bridge: it signs its setpoints to PX4, and the pilot's tuning
     /// through PX4's forwarding is sent unsigned first (the bridge must refuse it), then signed
     /// with the bridge's key (PX4 forwards the signed flag without the signature, so the bridge
-    /// drops that too: README, "signing through PX4").
+    /// drops that too: docs/px4.md, "Signing through PX4").
     pub signing: Option<crate::bridge::config::Signing>,
     /// The load tracker stamps on a clock of its own, this far ahead of PX4's, s (a motion-capture
     /// PC): it answers TIMESYNC on it, and the bridge runs with `load_clock = "own"`. `None`: it

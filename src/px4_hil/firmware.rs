@@ -10,14 +10,15 @@ use std::process::Command;
 use thiserror::Error;
 
 /// Where the firmware is looked for when no folder is given, relative to the working directory and
-/// to this repository: `../shared/px4`, holding `bin/px4` and `etc/` (see README).
+/// to this repository: `../shared/px4`, holding `bin/px4` and `etc/` (see docs/px4.md, "The real PX4
+/// firmware on our plant (MAVLink HIL)").
 pub const DEFAULT_FIRMWARE: &str = "../shared/px4";
 
 /// Why the firmware could not run.
 #[derive(Debug, Error)]
 pub enum FirmwareError {
     /// No firmware in the folder.
-    #[error("no PX4 SITL firmware at {0} (a folder with bin/px4 and etc/; README's \"PX4 firmware\" section says how to build one, or give --firmware DIR)")]
+    #[error("no PX4 SITL firmware at {0} (a folder with bin/px4 and etc/; docs/px4.md, \"The real PX4 firmware on our plant\", says where it comes from, or give --firmware DIR)")]
     NotFound(String),
     /// It did not start.
     #[error("cannot start {path}: {source}")]
@@ -95,10 +96,11 @@ pub const ATTITUDE_P: f64 = 12.0;
 ///   thrust estimator adapts it in flight.
 /// - **Rate loop**: PX4's default gains on roll, the light axis; pitch's scaled by J_y / J_x (the
 ///   paper's airframe pitches 2.5 times heavier than it rolls, with the same arms), as the ArduPilot
-///   set does; yaw's by J_z / J_x. Measured with a 5 deg attitude step in OFFBOARD (README): with
+///   set does; yaw's by J_z / J_x. Measured with a 5 deg attitude step in OFFBOARD (docs/px4.md, "The airframe's attitude
+///   loop, measured"): with
 ///   rate gains scaled down for roll's lighter inertia the step overshot by 21 %, with these by 5-10 %.
 /// - **Attitude loop**: MC_ROLL_P = MC_PITCH_P = 12. With PX4's 6.5 a 5 deg step reached 63 % in
-///   0.26-0.28 s on this airframe, and the bridge's cable loop (6 rad/s, README's gains) went unstable
+///   0.26-0.28 s on this airframe, and the bridge's cable loop (6 rad/s, config/paper.toml's gains) went unstable
 ///   within seconds of OFFBOARD; 12 reaches it in 0.12 s, the lag ArduCopter's attitude loop shows on
 ///   the same airframe (120 ms).
 /// - **Logging**: SDLOG_BACKEND 0 (no ULog) unless `log` (then PX4's default: a ULog in the
@@ -310,6 +312,6 @@ mod tests {
     #[test]
     fn a_missing_firmware_says_how_to_get_one() {
         let e = resolve(Some(Path::new("/nonexistent/px4"))).unwrap_err();
-        assert!(e.to_string().contains("README"), "{e}");
+        assert!(e.to_string().contains("docs/px4.md"), "{e}");
     }
 }

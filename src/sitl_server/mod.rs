@@ -14,4 +14,4 @@ pub mod server;
 pub mod vehicle;
 
 pub use config::SitlConfig;
-pub use server::{bind, run, BoundLinks, Counters, SitlError, SitlReport};
+pub use server::{bind, run, run_in, BoundLinks, Counters, SitlError, SitlReport};

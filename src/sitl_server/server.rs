@@ -239,13 +239,23 @@ pub async fn run(
     counters: Arc<Counters>,
     shutdown: impl Future<Output = ()>,
 ) -> Result<SitlReport, SitlError> {
+    run_in(config, links, counters, None, shutdown).await
+}
+
+/// As [`run`], its ground truth also published on `view` (as `/truth/...`), whose owner serves it.
+pub async fn run_in(
+    config: SitlConfig,
+    links: BoundLinks,
+    counters: Arc<Counters>,
+    view: Option<Arc<foxglove::Context>>,
+    shutdown: impl Future<Output = ()>,
+) -> Result<SitlReport, SitlError> {
     let scenario = Scenario::load(&config.scenario)?;
-    let (log, writer) = match &config.log_dir {
-        Some(dir) => {
-            let (tx, handle) = spawn_truth_log(dir.clone())?;
-            (Some(tx), Some(handle))
-        }
-        None => (None, None),
+    let (log, writer) = if config.log_dir.is_some() || view.is_some() {
+        let (tx, handle) = spawn_truth_writer(config.log_dir.clone(), view)?;
+        (Some(tx), Some(handle))
+    } else {
+        (None, None)
     };
     let link = |name: &'static str, cfg: &super::config::LinkConfig, salt: u64| {
         let (_, remote) = config.addresses(cfg);
@@ -436,21 +446,46 @@ pub(crate) type TruthLog = (
     std::thread::JoinHandle<Result<(), String>>,
 );
 
-/// A thread that writes the truth rows, so the sim never waits on the disk.
+/// A thread that writes the truth rows to `dir/state.csv`, so the sim never waits on the disk.
 pub(crate) fn spawn_truth_log(dir: PathBuf) -> Result<TruthLog, SitlError> {
-    std::fs::create_dir_all(&dir).map_err(|e| SitlError::Log {
-        path: dir.display().to_string(),
-        message: e.to_string(),
-    })?;
-    let path = dir.join("state.csv");
-    let mut writer = csv::Writer::from_path(&path).map_err(|e| SitlError::Log {
+    spawn_truth_writer(Some(dir), None)
+}
+
+/// A thread that writes the truth rows to `dir/state.csv` and publishes them on `view`'s context
+/// as `/truth/...` (the live view and the demo's MCAP), whichever is given.
+pub(crate) fn spawn_truth_writer(
+    dir: Option<PathBuf>,
+    view: Option<Arc<foxglove::Context>>,
+) -> Result<TruthLog, SitlError> {
+    let log_err = |path: &std::path::Path, e: &dyn std::fmt::Display| SitlError::Log {
         path: path.display().to_string(),
         message: e.to_string(),
-    })?;
+    };
+    let mut writer = match &dir {
+        Some(dir) => {
+            std::fs::create_dir_all(dir).map_err(|e| log_err(dir, &e))?;
+            let path = dir.join("state.csv");
+            Some(csv::Writer::from_path(&path).map_err(|e| log_err(&path, &e))?)
+        }
+        None => None,
+    };
+    let mut view = match view {
+        Some(context) => Some(
+            crate::view::RowView::new(&context, "/truth", "/truth/tf")
+                .map_err(|e| log_err(std::path::Path::new("/truth"), &e))?,
+        ),
+        None => None,
+    };
     let (tx, rx) = std::sync::mpsc::sync_channel::<Row>(8192);
     let handle = std::thread::spawn(move || {
         let mut since_flush = 0;
         for row in rx {
+            if let Some(view) = view.as_mut() {
+                view.row(&row, crate::view::tap::unix_ns());
+            }
+            let Some(writer) = writer.as_mut() else {
+                continue;
+            };
             writer.serialize(&row).map_err(|e| e.to_string())?;
             since_flush += 1;
             // Flush about once a second of rows, so that a killed SITL loses at most that.
@@ -459,7 +494,10 @@ pub(crate) fn spawn_truth_log(dir: PathBuf) -> Result<TruthLog, SitlError> {
                 since_flush = 0;
             }
         }
-        writer.flush().map_err(|e| e.to_string())
+        match writer.as_mut() {
+            Some(w) => w.flush().map_err(|e| e.to_string()),
+            None => Ok(()),
+        }
     });
     Ok((tx, handle))
 }

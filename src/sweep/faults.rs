@@ -243,6 +243,7 @@ pub async fn fly(
         out: dir.to_path_buf(),
         fly_s: 30.0,
         flavor: Flavor::Px4,
+        live: None,
     };
     let started = Instant::now();
     let (flown, measured) = match demo::run_and_measure(options.clone(), sitl, bridge).await {

@@ -15,7 +15,7 @@ the source tree unless --out says so.
 
 Exit status: 0 when the run completed (differences are reported, not failures); 1 with --strict if
 any row differs, or with --known if a row not in its list differs (CI runs it so, with the rows
-README lists as remaining differences); 2 if a side could not be run to the end (no HEARTBEAT,
+docs/sitl.md lists as differences); 2 if a side could not be run to the end (no HEARTBEAT,
 process gone, aborted).
 """
 import argparse
@@ -852,14 +852,14 @@ def main():
     ap.add_argument("--only", choices=["px4", "ours"], help="run one side only")
     ap.add_argument("--strict", action="store_true", help="exit 1 if any row differs")
     ap.add_argument("--known", default="",
-                    help="comma-separated rows known to differ (README lists each with its reason): "
+                    help="comma-separated rows known to differ (docs/sitl.md lists each with its reason): "
                          "exit 1 if any other row differs")
     ap.add_argument("--out", help="write the table here (Markdown) and the raw observations beside it (.json)")
     ap.add_argument("--px4-dir", default=str(REPO.parent / "shared" / "px4"))
     ap.add_argument("--slungload", default=str(REPO / "target" / "release" / "slungload"))
     ap.add_argument("--ours-config", default=str(REPO / "config" / "sitl.toml"))
     ap.add_argument("--px4-hover", type=float, default=0.487,
-                    help="hover thrust of PX4 SIH (README: vz = 0 at 0.486-0.487)")
+                    help="hover thrust of PX4 SIH (../shared/px4/README.md: vz = 0 at 0.486-0.487)")
     ap.add_argument("--ours-hover", type=float, default=None,
                     help="hover thrust of ours (default: vehicle + load on the config's thrust curve)")
     ap.add_argument("--takeoff-rel", type=float, default=5.0, help="takeoff height above home, m")

@@ -1,0 +1,119 @@
+#!/usr/bin/env python3
+"""Reads a flight's MCAP back with Python's `mcap` package and checks it against the CSVs.
+
+    python3 tests/live/read_mcap.py LOG_DIR [--truncated] [--expect /bridge/setpoint,...]
+
+LOG_DIR holds flight.mcap and setpoints.csv (the bridge's --log). It lists the channels and their
+schemas, and checks that the `/bridge/setpoint` messages equal the rows of setpoints.csv, field by
+field, in order. With --truncated (a file cut by kill -9: no summary, perhaps half a chunk at the
+end) it reads the records up to the last whole chunk, and checks that those messages are the first
+rows of setpoints.csv. Prints one JSON report; exits 0 when every check holds.
+"""
+
+import argparse
+import csv
+import json
+import sys
+
+from mcap.exceptions import McapError
+from mcap.reader import make_reader
+from mcap.records import Channel, Chunk, Message, Schema
+from mcap.stream_reader import StreamReader, breakup_chunk
+
+
+def read_all(path):
+    """Channels by id, schemas by id and messages, from a finished file (summary and index)."""
+    with open(path, "rb") as f:
+        reader = make_reader(f)
+        summary = reader.get_summary()
+        messages = [(c, m) for _, c, m in reader.iter_messages(log_time_order=False)]
+    return summary.channels, summary.schemas, messages
+
+
+def read_to_last_chunk(path):
+    """The same from a file cut anywhere: record by record, up to the first that is cut."""
+    channels, schemas, messages, complete = {}, {}, [], True
+    with open(path, "rb") as f:
+        try:
+            for record in StreamReader(f, skip_magic=False).records:
+                inner = breakup_chunk(record) if isinstance(record, Chunk) else [record]
+                for r in inner:
+                    if isinstance(r, Schema):
+                        schemas[r.id] = r
+                    elif isinstance(r, Channel):
+                        channels[r.id] = r
+                    elif isinstance(r, Message):
+                        messages.append((channels[r.channel_id], r))
+        except (McapError, EOFError, ValueError, KeyError, IndexError) as e:
+            complete = False
+            last_error = repr(e)
+    return channels, schemas, messages, complete
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("log_dir")
+    ap.add_argument("--truncated", action="store_true")
+    ap.add_argument("--expect", default="/bridge/setpoint,/bridge/state,/bridge/scene,/log")
+    args = ap.parse_args()
+    path = f"{args.log_dir}/flight.mcap"
+    if args.truncated:
+        channels, schemas, messages, complete = read_to_last_chunk(path)
+    else:
+        channels, schemas, messages = read_all(path)
+        complete = True
+    report = {"file": path, "complete": complete, "channels": [], "ok": True}
+    by_topic = {}
+    for channel, message in messages:
+        by_topic.setdefault(channel.topic, []).append(message)
+    for c in sorted(channels.values(), key=lambda c: c.topic):
+        schema = schemas.get(c.schema_id)
+        report["channels"].append({
+            "topic": c.topic,
+            "encoding": c.message_encoding,
+            "schema": schema.name if schema else None,
+            "schema_encoding": schema.encoding if schema else None,
+            "messages": len(by_topic.get(c.topic, [])),
+        })
+    topics = {c.topic for c in channels.values()}
+    missing = [t for t in args.expect.split(",") if t and t not in topics]
+    if missing:
+        report["ok"] = False
+        report["missing"] = missing
+
+    with open(f"{args.log_dir}/setpoints.csv", newline="") as f:
+        rows = list(csv.DictReader(f))
+    setpoints = [json.loads(m.data) for m in by_topic.get("/bridge/setpoint", [])]
+    report["setpoint_messages"] = len(setpoints)
+    report["setpoint_rows"] = len(rows)
+    if args.truncated:
+        # Everything up to the last chunk: at least some, and the first of the rows.
+        same_count = 0 < len(setpoints) <= len(rows)
+    else:
+        same_count = len(setpoints) == len(rows)
+    if not same_count:
+        report["ok"] = False
+        report["problem"] = "setpoint messages and rows differ in number"
+    differ = []
+    for i, (msg, row) in enumerate(zip(setpoints, rows)):
+        if set(msg) != set(row):
+            differ.append((i, "fields", sorted(set(msg) ^ set(row))))
+            continue
+        for key, value in row.items():
+            if isinstance(msg[key], str):
+                same = msg[key] == value
+            else:
+                same = float(value) == float(msg[key])
+            if not same:
+                differ.append((i, key, value, msg[key]))
+        if len(differ) > 5:
+            break
+    if differ:
+        report["ok"] = False
+        report["differ"] = differ[:5]
+    print(json.dumps(report, indent=1))
+    sys.exit(0 if report["ok"] else 1)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,219 @@
+//! The live view and the MCAP record, as a user meets them: a Foxglove WebSocket client during the
+//! demo, the demo's MCAP read back with Python's `mcap`, and a bridge's MCAP after SIGTERM and
+//! after `kill -9`.
+//!
+//! The clients are Python (`tests/live/`): `websockets` and `mcap` from PyPI, which `.ci/run`
+//! installs. Each test fails, saying so, when they are missing.
+
+use slungload::demo;
+use slungload::sitl_server::{self, Counters};
+use slungload_sitl::stock::Flavor;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Output, Stdio};
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+fn script(name: &str) -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("tests/live")
+        .join(name)
+}
+
+fn python_has_the_clients() {
+    let ok = Command::new("python3")
+        .args(["-c", "import websockets, mcap"])
+        .status()
+        .is_ok_and(|s| s.success());
+    assert!(
+        ok,
+        "these tests need Python's websockets and mcap: python3 -m pip install websockets mcap (.ci/run does)"
+    );
+}
+
+fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port()
+}
+
+/// The JSON report a script printed, and whether it passed.
+fn report(output: &Output) -> (bool, serde_json::Value) {
+    let stdout = String::from_utf8_lossy(&output.stdout);
+    let value = serde_json::from_str(&stdout).unwrap_or_else(|e| {
+        panic!(
+            "not a report ({e}): {stdout}\n{}",
+            String::from_utf8_lossy(&output.stderr)
+        )
+    });
+    (output.status.success(), value)
+}
+
+fn read_mcap(dir: &Path, truncated: bool) -> (bool, serde_json::Value) {
+    let mut command = Command::new("python3");
+    command.arg(script("read_mcap.py")).arg(dir);
+    if truncated {
+        command.arg("--truncated");
+    }
+    report(&command.output().unwrap())
+}
+
+/// The demo serves its flight live: a Foxglove client subscribes to every channel and gets each
+/// at the rate it claims; afterwards the demo's MCAP holds the same channels, and its setpoint
+/// messages are the rows of setpoints.csv.
+#[test]
+fn a_foxglove_client_sees_every_channel_of_the_demo_at_its_rate_and_the_mcap_matches_the_csv() {
+    python_has_the_clients();
+    let out = tempfile::tempdir().unwrap();
+    let address = format!("127.0.0.1:{}", free_port());
+    let speedup = 5.0;
+    let mut demo = Command::new(env!("CARGO_BIN_EXE_slungload"))
+        .args(["demo", "--fly", "20", "--live", &address, "--out"])
+        .arg(out.path())
+        .arg("--speedup")
+        .arg(speedup.to_string())
+        .env("RUST_LOG", "warn")
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let expect = [
+        "/bridge/scene",
+        "/bridge/series",
+        "/bridge/state",
+        "/bridge/setpoint",
+        "/bridge/status",
+        "/bridge/health",
+        "/bridge/load_pose",
+        "/tf",
+        "/log",
+        "/truth/scene",
+        "/truth/series",
+        "/truth/state",
+    ]
+    .join(",");
+    let client = Command::new("python3")
+        .arg(script("foxglove_client.py"))
+        .args(["--address", &address, "--seconds", "8", "--expect", &expect])
+        .arg("--speedup")
+        .arg(speedup.to_string())
+        .output()
+        .unwrap();
+    let demo_output = demo_wait(&mut demo);
+    let (client_ok, client_report) = report(&client);
+    assert!(client_ok, "the live view: {client_report:#}");
+    let channels = client_report["channels"].as_array().unwrap();
+    assert!(channels.len() >= 12, "{client_report:#}");
+    assert!(demo_output.status.success(), "the demo failed: {}", String::from_utf8_lossy(&demo_output.stderr));
+
+    let (mcap_ok, mcap_report) = read_mcap(&out.path().join("bridge"), false);
+    assert!(mcap_ok, "the demo's MCAP: {mcap_report:#}");
+    let recorded: Vec<&str> = mcap_report["channels"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|c| c["topic"].as_str().unwrap())
+        .collect();
+    for c in channels {
+        let topic = c["topic"].as_str().unwrap();
+        assert!(recorded.contains(&topic), "{topic} is live but not recorded");
+    }
+    assert!(mcap_report["setpoint_rows"].as_u64().unwrap() > 1000);
+}
+
+fn demo_wait(child: &mut Child) -> Output {
+    let status = child.wait().unwrap();
+    let mut stdout = Vec::new();
+    let mut stderr = Vec::new();
+    std::io::Read::read_to_end(&mut child.stdout.take().unwrap(), &mut stdout).unwrap();
+    std::io::Read::read_to_end(&mut child.stderr.take().unwrap(), &mut stderr).unwrap();
+    Output {
+        status,
+        stdout,
+        stderr,
+    }
+}
+
+/// Rows in `file` (a CSV with a header), 0 before it exists.
+fn rows(file: &Path) -> usize {
+    std::fs::read_to_string(file).map_or(0, |t| t.lines().count().saturating_sub(1))
+}
+
+/// A bridge process against the bundled SITL (in this process), logging to `dir`, once it has
+/// logged `setpoints` rows; then `signal` ends it.
+async fn fly_a_bridge_until(dir: &Path, setpoints: usize, signal: &str) -> std::process::ExitStatus {
+    let (sitl, _) = demo::default_configs(Flavor::Px4).unwrap();
+    let mut sitl = sitl.on_loopback();
+    sitl.speedup = 2.0;
+    let links = sitl_server::bind(&sitl).await.unwrap();
+    let (_, offboard) = links.local_addrs();
+    let (stop, stopped) = tokio::sync::oneshot::channel::<()>();
+    let sitl_task = tokio::spawn(sitl_server::run(
+        sitl,
+        links,
+        Arc::new(Counters::default()),
+        async {
+            let _ = stopped.await;
+        },
+    ));
+    let mut bridge = Command::new(env!("CARGO_BIN_EXE_slungload"))
+        .args(["bridge", "--link", &format!("udpout:{offboard}"), "--log"])
+        .arg(dir)
+        .arg("--tuning-file")
+        .arg(dir.join("tuning.toml"))
+        .env("RUST_LOG", "warn")
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    let started = Instant::now();
+    while rows(&dir.join("setpoints.csv")) < setpoints {
+        assert!(
+            started.elapsed() < Duration::from_secs(60),
+            "the bridge logged {} setpoints in 60 s",
+            rows(&dir.join("setpoints.csv"))
+        );
+        assert!(bridge.try_wait().unwrap().is_none(), "the bridge stopped");
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
+    let ok = Command::new("kill")
+        .args([signal, &bridge.id().to_string()])
+        .status()
+        .unwrap()
+        .success();
+    assert!(ok);
+    let status = bridge.wait().unwrap();
+    let _ = stop.send(());
+    sitl_task.await.unwrap().unwrap();
+    status
+}
+
+/// SIGTERM, as systemd stops the service: the bridge finishes its MCAP, which reads whole, its
+/// setpoints the rows of setpoints.csv.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_bridge_stopped_by_sigterm_leaves_a_whole_mcap_that_matches_its_csv() {
+    python_has_the_clients();
+    let dir = tempfile::tempdir().unwrap();
+    let status = fly_a_bridge_until(dir.path(), 60, "-TERM").await;
+    assert!(status.success(), "{status}");
+    let (ok, report) = read_mcap(dir.path(), false);
+    assert!(ok, "{report:#}");
+    assert!(report["setpoint_messages"].as_u64().unwrap() >= 60);
+}
+
+/// `kill -9`: no summary, perhaps a chunk cut, and still every whole chunk reads, its setpoints
+/// the first rows of setpoints.csv.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_bridge_killed_leaves_an_mcap_that_reads_up_to_its_last_chunk() {
+    python_has_the_clients();
+    let dir = tempfile::tempdir().unwrap();
+    let status = fly_a_bridge_until(dir.path(), 60, "-KILL").await;
+    assert!(!status.success());
+    let (ok, report) = read_mcap(dir.path(), true);
+    assert!(ok, "{report:#}");
+    assert_eq!(report["complete"], false, "a killed file has no footer: {report:#}");
+    // Chunks are finished every 0.5 s with the CSV's rows: the setpoints the CSV had at the kill
+    // are, but for the last half second, in the MCAP.
+    assert!(report["setpoint_messages"].as_u64().unwrap() >= 1, "{report:#}");
+}
