@@ -10,6 +10,9 @@
 //! back within the 4 ms period), with the process's memory sampled every second and every
 //! setpoint's log row counted; then a flood at 10x the rate.
 //!
+//! Last, the live view's cost: a bridge without it and one serving it to a subscribed Foxglove
+//! client (`tests/live/foxglove_client.py`, Python's `websockets`), back to back, p99 of each.
+//!
 //! `cargo bench --bench bridge_latency` (`SOAK_S=600` for the 10-minute soak, default 20 s, with the
 //! floor soaked beside it; `SOAK_BUSY=1` soaks the bridge with `busy_poll` on CPU 1 of its own;
 //! `FLOOD_S`, default 5 s).
@@ -195,6 +198,93 @@ fn report(name: &str, figures: &loadgen::RateFigures) -> Option<Duration> {
     Some(p99)
 }
 
+/// The live view's cost to the loop: a bridge without it, then one serving it to a Foxglove client
+/// subscribed to every channel (`tests/live/foxglove_client.py`), back to back, three rounds of
+/// each taken in turn so that the machine's drift falls on both; p99 of each's pooled latencies.
+fn live_view_on_and_off(samples: u64) {
+    let rounds = 3;
+    let (mut off, mut on) = (empty_figures(), empty_figures());
+    for _ in 0..rounds {
+        let bridge = BenchBridge::start(false, None);
+        pool(&mut off, measure(bridge.port, samples, 0, false).0);
+        bridge.stop();
+        match measure_with_a_client(samples) {
+            Ok(figures) => pool(&mut on, figures),
+            Err(why) => {
+                println!("live view: {why}");
+                return;
+            }
+        }
+    }
+    let off_p99 = report(&format!("bridge, live view off ({rounds} rounds)"), &off);
+    let on_p99 = report(
+        &format!("bridge, live view on, a Foxglove client subscribed ({rounds} rounds)"),
+        &on,
+    );
+    if let (Some(on), Some(off)) = (on_p99, off_p99) {
+        println!(
+            "p99 ratio live view on / off: {:.3}",
+            on.as_secs_f64() / off.as_secs_f64()
+        );
+    }
+}
+
+fn empty_figures() -> loadgen::RateFigures {
+    loadgen::RateFigures {
+        states: 0,
+        latencies: Vec::new(),
+        missed: 0,
+        missed_at: Vec::new(),
+        rss_kib: Vec::new(),
+    }
+}
+
+fn pool(into: &mut loadgen::RateFigures, figures: loadgen::RateFigures) {
+    into.states += figures.states;
+    into.missed += figures.missed;
+    into.latencies.extend(figures.latencies);
+    into.latencies.sort();
+}
+
+/// One bridge serving the live view to a client subscribed to every channel, measured.
+fn measure_with_a_client(samples: u64) -> Result<loadgen::RateFigures, &'static str> {
+    let address: std::net::SocketAddr = {
+        let l = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+        l.local_addr().unwrap()
+    };
+    let bridge = BenchBridge::start_with(false, None, Some(address));
+    let script = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/live/foxglove_client.py");
+    let client = std::process::Command::new("python3")
+        .arg(script)
+        .args(["--address", &address.to_string(), "--seconds", "600"])
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::piped())
+        .spawn();
+    let Ok(mut client) = client else {
+        bridge.stop();
+        return Err("no client (python3 did not start)");
+    };
+    // The client says when it has subscribed; what else it says is read and dropped.
+    let (said, subscribed) = std::sync::mpsc::channel();
+    if let Some(err) = client.stderr.take() {
+        std::thread::spawn(move || {
+            for line in std::io::BufRead::lines(std::io::BufReader::new(err)).map_while(Result::ok)
+            {
+                if line.starts_with("subscribed") {
+                    let _ = said.send(());
+                }
+            }
+        });
+    }
+    let result = match subscribed.recv_timeout(Duration::from_secs(60)) {
+        Ok(()) => Ok(measure(bridge.port, samples, 0, false).0),
+        Err(_) => Err("the client did not subscribe (is Python's websockets installed?)"),
+    };
+    let _ = client.kill();
+    bridge.stop();
+    result
+}
+
 /// A bridge on a thread and a single-threaded runtime of its own, as `slungload bridge` runs it,
 /// with its logs on (as deployed: the soak checks that every setpoint has its row).
 struct BenchBridge {
@@ -206,8 +296,18 @@ struct BenchBridge {
 
 impl BenchBridge {
     fn start(busy_poll: bool, control_cpu: Option<usize>) -> BenchBridge {
+        Self::start_with(busy_poll, control_cpu, None)
+    }
+
+    /// With `live`, the live view served there.
+    fn start_with(
+        busy_poll: bool,
+        control_cpu: Option<usize>,
+        live: Option<std::net::SocketAddr>,
+    ) -> BenchBridge {
         let port = free_port();
         let mut config = BridgeConfig::built_in(false);
+        config.live = live.map(|address| slungload::view::LiveConfig { address });
         config.link = format!("udpin:127.0.0.1:{port}");
         let logs = tempfile::tempdir().unwrap();
         config.log_dir = Some(logs.path().to_path_buf());
@@ -247,7 +347,7 @@ fn main() {
     let bridge = BenchBridge::start(false, None);
     let port = bridge.port;
     let samples = 5000;
-    let (figures, t_us) = measure(port, samples, 0, false);
+    let (figures, _) = measure(port, samples, 0, false);
     let bridge_p99 = report("bridge (state in -> SET_ATTITUDE_TARGET out)", &figures);
     let busy = BenchBridge::start(true, None);
     let (busy_figures, _) = measure(busy.port, samples, 0, false);
@@ -327,12 +427,16 @@ fn main() {
     // 1`), everything else on CPU 0, as on a companion with a core given to the control loop.
     let busy_soak =
         std::env::var("SOAK_BUSY").is_ok() && host::may_run_on(0) && host::may_run_on(1);
-    let soaked = busy_soak.then(|| BenchBridge::start(true, Some(1)));
+    // A fresh bridge: one left without states since its own measurement has held, run out its
+    // hold and stopped its stream, as it must, until an operator re-arms it.
+    let soaked = BenchBridge::start(busy_soak, busy_soak.then_some(1));
     let on_cpu0 = busy_soak.then(OnCpu0::pin);
-    let (soak_port, soak_t_us, soaked_name) = match &soaked {
-        Some(b) => (b.port, 0, "bridge (busy_poll, control_cpu = 1)"),
-        None => (port, t_us, "bridge"),
+    let soaked_name = if busy_soak {
+        "bridge (busy_poll, control_cpu = 1)"
+    } else {
+        "bridge"
     };
+    let (soak_port, soak_t_us) = (soaked.port, 0);
     let floor_port = spawn_floor_echo();
     let sampler = StealSampler::start((soak_s * 10.0) as usize + 100);
     // The soak proper starts after the harness's 1 s warm-up.
@@ -346,7 +450,7 @@ fn main() {
         measure(floor_port, cycles, 0, false).0
     });
     let (figures, soak_end_us) = measure(soak_port, cycles, soak_t_us, true);
-    let t_us = if busy_soak { t_us } else { soak_end_us };
+    let t_us = soak_end_us;
     let floor = beside.join().unwrap();
     drop(on_cpu0);
     let steal = sampler.stop();
@@ -429,12 +533,13 @@ fn main() {
         .ok()
         .and_then(|s| s.parse().ok())
         .unwrap_or(5.0);
-    let to = format!("127.0.0.1:{port}").parse().unwrap();
+    // On the soaked bridge, its stream going on.
+    let to = format!("127.0.0.1:{soak_port}").parse().unwrap();
     let mut flood = SyntheticAutopilot::new(to, t_us + 1_000_000, 1).unwrap();
     let f = flood
         .flood(2500.0, Duration::from_secs_f64(flood_s), None)
         .unwrap();
-    let kernel_drops = loadgen::udp_drops(port).unwrap_or(0);
+    let kernel_drops = loadgen::udp_drops(soak_port).unwrap_or(0);
     let us = |d: Duration| d.as_secs_f64() * 1e6;
     println!(
         "bridge flood, {flood_s} s at 2500 Hz: {} states, {} answered, p50 {:.1} us, p99 {:.1} us, max {:.1} us, kernel drops at the bridge's socket {kernel_drops}",
@@ -444,13 +549,13 @@ fn main() {
         us(loadgen::percentile(&f.latencies, 0.99)),
         us(f.latencies.last().copied().unwrap_or_default())
     );
-    for (name, bridge) in
-        std::iter::once(("bridge", bridge)).chain(soaked.map(|b| (soaked_name, b)))
-    {
+    for (name, bridge) in [("bridge, first measured", bridge), (soaked_name, soaked)] {
         let (r, rows, _logs) = bridge.stop();
         println!(
             "{name}: {} control steps, {} setpoints sent, {} rows in setpoints.csv, kernel drops at its socket {:?}",
             r.control_steps, r.setpoints_sent, rows, r.kernel_drops
         );
     }
+    // Last: its fresh bridges leave the soaked one no gap in its stream.
+    live_view_on_and_off(samples);
 }

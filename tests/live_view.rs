@@ -105,7 +105,11 @@ fn a_foxglove_client_sees_every_channel_of_the_demo_at_its_rate_and_the_mcap_mat
     assert!(client_ok, "the live view: {client_report:#}");
     let channels = client_report["channels"].as_array().unwrap();
     assert!(channels.len() >= 12, "{client_report:#}");
-    assert!(demo_output.status.success(), "the demo failed: {}", String::from_utf8_lossy(&demo_output.stderr));
+    assert!(
+        demo_output.status.success(),
+        "the demo failed: {}",
+        String::from_utf8_lossy(&demo_output.stderr)
+    );
 
     let (mcap_ok, mcap_report) = read_mcap(&out.path().join("bridge"), false);
     assert!(mcap_ok, "the demo's MCAP: {mcap_report:#}");
@@ -117,7 +121,10 @@ fn a_foxglove_client_sees_every_channel_of_the_demo_at_its_rate_and_the_mcap_mat
         .collect();
     for c in channels {
         let topic = c["topic"].as_str().unwrap();
-        assert!(recorded.contains(&topic), "{topic} is live but not recorded");
+        assert!(
+            recorded.contains(&topic),
+            "{topic} is live but not recorded"
+        );
     }
     assert!(mcap_report["setpoint_rows"].as_u64().unwrap() > 1000);
 }
@@ -142,7 +149,11 @@ fn rows(file: &Path) -> usize {
 
 /// A bridge process against the bundled SITL (in this process), logging to `dir`, once it has
 /// logged `setpoints` rows; then `signal` ends it.
-async fn fly_a_bridge_until(dir: &Path, setpoints: usize, signal: &str) -> std::process::ExitStatus {
+async fn fly_a_bridge_until(
+    dir: &Path,
+    setpoints: usize,
+    signal: &str,
+) -> std::process::ExitStatus {
     let (sitl, _) = demo::default_configs(Flavor::Px4).unwrap();
     let mut sitl = sitl.on_loopback();
     sitl.speedup = 2.0;
@@ -212,8 +223,14 @@ async fn a_bridge_killed_leaves_an_mcap_that_reads_up_to_its_last_chunk() {
     assert!(!status.success());
     let (ok, report) = read_mcap(dir.path(), true);
     assert!(ok, "{report:#}");
-    assert_eq!(report["complete"], false, "a killed file has no footer: {report:#}");
+    assert_eq!(
+        report["complete"], false,
+        "a killed file has no footer: {report:#}"
+    );
     // Chunks are finished every 0.5 s with the CSV's rows: the setpoints the CSV had at the kill
     // are, but for the last half second, in the MCAP.
-    assert!(report["setpoint_messages"].as_u64().unwrap() >= 1, "{report:#}");
+    assert!(
+        report["setpoint_messages"].as_u64().unwrap() >= 1,
+        "{report:#}"
+    );
 }

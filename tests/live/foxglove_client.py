@@ -69,6 +69,7 @@ async def watch(address, seconds, connect_timeout):
                         subscriptions[sub_id] = ch["id"]
                         new.append({"id": sub_id, "channelId": ch["id"]})
                     await ws.send(json.dumps({"op": "subscribe", "subscriptions": new}))
+                    print(f"subscribed to {len(new)} channels", file=sys.stderr, flush=True)
                     if started is None:
                         # Measure from the first subscription on.
                         started = time.monotonic()
