@@ -251,7 +251,7 @@ struct SitlArgs {
     backend: BackendArg,
     /// The firmware: the ArduCopter SITL executable for `ardupilot-json` (default:
     /// ../shared/ardupilot/arducopter), or the PX4 folder (bin/px4, etc/) for `px4-hil` (default:
-    /// ../shared/px4). See README.
+    /// ../shared/px4). See docs/px4.md and docs/ardupilot.md.
     #[arg(long)]
     firmware: Option<PathBuf>,
     /// With `px4-hil` and `--log-dir`: PX4 writes its ULog, kept in LOG_DIR/px4/log (off otherwise).

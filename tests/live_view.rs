@@ -51,8 +51,12 @@ fn report(output: &Output) -> (bool, serde_json::Value) {
 }
 
 fn read_mcap(dir: &Path, truncated: bool) -> (bool, serde_json::Value) {
+    read_mcap_with(dir, truncated, &[])
+}
+
+fn read_mcap_with(dir: &Path, truncated: bool, args: &[&str]) -> (bool, serde_json::Value) {
     let mut command = Command::new("python3");
-    command.arg(script("read_mcap.py")).arg(dir);
+    command.arg(script("read_mcap.py")).arg(dir).args(args);
     if truncated {
         command.arg("--truncated");
     }
@@ -60,8 +64,9 @@ fn read_mcap(dir: &Path, truncated: bool) -> (bool, serde_json::Value) {
 }
 
 /// The demo serves its flight live: a Foxglove client subscribes to every channel and gets each
-/// at the rate it claims; afterwards the demo's MCAP holds the same channels, and its setpoint
-/// messages are the rows of setpoints.csv.
+/// at the rate it claims; afterwards the demo's MCAP holds the same channels, its setpoint
+/// messages are the rows of setpoints.csv, and it holds every topic and field that the layout in
+/// docs/ plots.
 #[test]
 fn a_foxglove_client_sees_every_channel_of_the_demo_at_its_rate_and_the_mcap_matches_the_csv() {
     python_has_the_clients();
@@ -111,8 +116,18 @@ fn a_foxglove_client_sees_every_channel_of_the_demo_at_its_rate_and_the_mcap_mat
         String::from_utf8_lossy(&demo_output.stderr)
     );
 
-    let (mcap_ok, mcap_report) = read_mcap(&out.path().join("bridge"), false);
+    // The layout in docs/ opens panels on what the demo records.
+    let layout = Path::new(env!("CARGO_MANIFEST_DIR")).join("docs/foxglove_layout.json");
+    let (mcap_ok, mcap_report) = read_mcap_with(
+        &out.path().join("bridge"),
+        false,
+        &["--layout", layout.to_str().unwrap()],
+    );
     assert!(mcap_ok, "the demo's MCAP: {mcap_report:#}");
+    assert!(
+        mcap_report["layout_paths"].as_u64().unwrap() >= 15,
+        "{mcap_report:#}"
+    );
     let recorded: Vec<&str> = mcap_report["channels"]
         .as_array()
         .unwrap()

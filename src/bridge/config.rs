@@ -276,12 +276,12 @@ pub struct BridgeConfig {
     pub control_rate_hz: Option<f64>,
     /// Keep the bridge's thread awake, polling its sockets, instead of sleeping until a datagram
     /// comes. It spends a whole core, and saves the wake-up of a sleeping thread on every state:
-    /// for a companion computer with a core to spare (README, "Deployment"). Off by default.
+    /// for a companion computer with a core to spare (docs/install.md, "A core for the control loop"). Off by default.
     #[serde(default)]
     pub busy_poll: bool,
     /// The CPU (numbered from 0, as `taskset` and systemd's `CPUAffinity` number them) that the
     /// control loop's thread is pinned to; the log writer is kept off it. With `busy_poll`, that
-    /// core is the bridge's alone (README, "On a companion computer"). None: the scheduler chooses.
+    /// core is the bridge's alone (docs/install.md, "A core for the control loop"). None: the scheduler chooses.
     #[serde(default)]
     pub control_cpu: Option<usize>,
     /// Rate requested of the autopilot's ODOMETRY, Hz.

@@ -11,7 +11,7 @@
 //! Stamped at the window's end instead, a 10 ms window took the paper flight from 0.034 m of
 //! tracking to 0.31 m.
 //!
-//! The angles are those of README's worked example: `a` the swing forward (positive when the load
+//! The angles are those of the worked example in docs/own-airframe.md: `a` the swing forward (positive when the load
 //! is ahead of the hook, `tan a = x / z`), `b` the swing right (`tan b = y / z`), both in body FRD,
 //! so the offset is `r = l (tan a, tan b, 1) / sqrt(1 + tan²a + tan²b)`. The hook sits at the body
 //! origin.

@@ -2,12 +2,15 @@
 """Reads a flight's MCAP back with Python's `mcap` package and checks it against the CSVs.
 
     python3 tests/live/read_mcap.py LOG_DIR [--truncated] [--expect /bridge/setpoint,...]
+                                   [--layout docs/foxglove_layout.json]
 
 LOG_DIR holds flight.mcap and setpoints.csv (the bridge's --log). It lists the channels and their
 schemas, and checks that the `/bridge/setpoint` messages equal the rows of setpoints.csv, field by
 field, in order. With --truncated (a file cut by kill -9: no summary, perhaps half a chunk at the
 end) it reads the records up to the last whole chunk, and checks that those messages are the first
-rows of setpoints.csv. Prints one JSON report; exits 0 when every check holds.
+rows of setpoints.csv. With --layout, every topic a Foxglove layout names is in the record, and
+every field path it plots (`/bridge/series.f_hat_ned_n.x`) is in that topic's first JSON message.
+Prints one JSON report; exits 0 when every check holds.
 """
 
 import argparse
@@ -50,11 +53,58 @@ def read_to_last_chunk(path):
     return channels, schemas, messages, complete
 
 
+def layout_paths(value):
+    """Every string in a layout that names a topic: `/topic` or `/topic.field.sub`."""
+    if isinstance(value, dict):
+        for k, v in value.items():
+            if k.startswith("/"):
+                yield k
+            yield from layout_paths(v)
+    elif isinstance(value, list):
+        for v in value:
+            yield from layout_paths(v)
+    elif isinstance(value, str) and value.startswith("/"):
+        yield value
+
+
+def layout_problems(layout_file, channels, by_topic):
+    with open(layout_file) as f:
+        layout = json.load(f)
+    topics = {c.topic: c for c in channels.values()}
+    checked, missing = 0, []
+    for path in sorted(set(layout_paths(layout))):
+        # The longest recorded topic the path starts with (topics hold slashes, fields dots).
+        topic = max((t for t in topics if path == t or path.startswith(t + ".")), key=len,
+                    default=None)
+        checked += 1
+        if topic is None:
+            missing.append(path)
+            continue
+        fields = path[len(topic) + 1:].split(".") if path != topic else []
+        if fields and topics[topic].message_encoding == "json":
+            messages = by_topic.get(topic, [])
+            value = json.loads(messages[0].data) if messages else None
+            for field in fields:
+                value = value.get(field) if isinstance(value, dict) else None
+                if value is None:
+                    break
+            # A field that is null in the first message (an estimate not yet made) is looked
+            # for in the last.
+            if value is None and messages:
+                value = json.loads(messages[-1].data)
+                for field in fields:
+                    value = value.get(field) if isinstance(value, dict) else None
+            if value is None:
+                missing.append(path)
+    return {"checked": checked, "missing": missing}
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("log_dir")
     ap.add_argument("--truncated", action="store_true")
     ap.add_argument("--expect", default="/bridge/setpoint,/bridge/state,/bridge/scene,/log")
+    ap.add_argument("--layout", help="a Foxglove layout whose topics and fields must be recorded")
     args = ap.parse_args()
     path = f"{args.log_dir}/flight.mcap"
     if args.truncated:
@@ -80,6 +130,13 @@ def main():
     if missing:
         report["ok"] = False
         report["missing"] = missing
+
+    if args.layout:
+        problems = layout_problems(args.layout, channels, by_topic)
+        report["layout_paths"] = problems["checked"]
+        if problems["missing"]:
+            report["ok"] = False
+            report["layout_missing"] = problems["missing"]
 
     with open(f"{args.log_dir}/setpoints.csv", newline="") as f:
         rows = list(csv.DictReader(f))
