@@ -249,3 +249,60 @@ async fn a_bridge_killed_leaves_an_mcap_that_reads_up_to_its_last_chunk() {
         "{report:#}"
     );
 }
+
+/// `sim` records its flight (`/sim/...`, every row in `/sim/state`), and with `--live` replays it
+/// at its own pace to a client, once one connects.
+#[test]
+fn the_sim_records_its_flight_and_replays_it_live_to_a_client() {
+    python_has_the_clients();
+    let out = tempfile::tempdir().unwrap();
+    let address = format!("127.0.0.1:{}", free_port());
+    let mut sim = Command::new(env!("CARGO_BIN_EXE_slungload"))
+        .args([
+            "sim",
+            "--scenario",
+            "paper",
+            "--duration",
+            "4",
+            "--no-plots",
+        ])
+        .args(["--live", &address, "--out"])
+        .arg(out.path())
+        .env("RUST_LOG", "warn")
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let client = Command::new("python3")
+        .arg(script("foxglove_client.py"))
+        .args(["--address", &address, "--seconds", "2.5"])
+        .args([
+            "--expect",
+            "/sim/scene,/sim/series,/sim/state,/sim/load_pose,/tf",
+        ])
+        .output()
+        .unwrap();
+    let sim_output = demo_wait(&mut sim);
+    assert!(
+        sim_output.status.success(),
+        "{}",
+        String::from_utf8_lossy(&sim_output.stderr)
+    );
+    let (ok, client_report) = report(&client);
+    assert!(ok, "the replay: {client_report:#}");
+
+    let bytes = std::fs::read(out.path().join("flight.mcap")).unwrap();
+    let summary = mcap::Summary::read(&bytes).unwrap().unwrap();
+    let rows = std::fs::read_to_string(out.path().join("state.csv"))
+        .unwrap()
+        .lines()
+        .count()
+        - 1;
+    let state = summary
+        .channels
+        .values()
+        .find(|c| c.topic == "/sim/state")
+        .expect("a /sim/state channel");
+    let stats = summary.stats.unwrap();
+    assert_eq!(stats.channel_message_counts[&state.id] as usize, rows);
+}
