@@ -635,6 +635,18 @@ mod tests {
         assert!(error(signed("passphrase = \"\"")).contains("signing"));
         assert!(error(signed("key_hex = \"abc\"")).contains("64 hex"));
         assert!(BridgeConfig::parse(&signed("passphrase = \"x\""), "test").is_ok());
+        // The live view: off unless set; its address checked.
+        assert_eq!(BridgeConfig::parse(&text, "test").unwrap().live, None);
+        let live = |table: &str| format!("{text}\n[live]\n{table}\n");
+        let on = BridgeConfig::parse(&live(""), "test")
+            .unwrap()
+            .live
+            .unwrap();
+        assert_eq!(on.address.to_string(), "127.0.0.1:8765");
+        let any = BridgeConfig::parse(&live("address = \"0.0.0.0:9000\""), "test").unwrap();
+        assert_eq!(any.live.unwrap().address.port(), 9000);
+        let e = error(live("address = \"localhost\""));
+        assert!(e.contains("live") && e.contains("address"), "{e}");
     }
 
     #[test]
