@@ -92,3 +92,36 @@ fn a_wrong_cable_length_is_measured_and_meets_every_figure() {
         assert!((l - 1.2 * x).abs() < 0.01, "measured {l} m of {}", 1.2 * x);
     }
 }
+
+/// Dead time in the autopilot's attitude loop is not identified; the loop's own margin covers up to
+/// 20 ms of it with every figure, identification off and on. (An estimator step that passed the
+/// step's newest thrust vector straight into the estimate, the trapezoid of the step's ends, halved
+/// that margin: 0.073 m of calm tracking at 10 ms.)
+#[test]
+fn up_to_20_ms_of_attitude_dead_time_meets_every_figure() {
+    for identification in [false, true] {
+        let r = case(Mismatch::AttitudeDelay(0.02), identification);
+        assert!(
+            r.meets_bounds(),
+            "identification {identification}: tracking {} / {} m, estimate {:?} N, compliance {}",
+            r.calm.tracking_rms_m,
+            r.disturbed.tracking_rms_m,
+            r.calm.estimation_error_max_n,
+            r.compliance_error_max()
+        );
+    }
+}
+
+/// Without identification a 30 % lighter load reads as an upward push, and the admittance lifts it
+/// by `dm g / K` (the compliance figure is off by design), but the flight keeps tracking its
+/// compliant target.
+#[test]
+fn a_lighter_load_without_identification_still_tracks_its_target() {
+    let r = case(Mismatch::LoadMass(0.7), false);
+    assert!(
+        r.calm.tracking_rms_m <= 0.05 && r.disturbed.tracking_rms_m <= 0.10,
+        "tracking {} / {} m",
+        r.calm.tracking_rms_m,
+        r.disturbed.tracking_rms_m
+    );
+}

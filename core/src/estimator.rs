@@ -5,12 +5,21 @@
 //! filter of the true force, whatever the motion, with no acceleration measurement.
 //!
 //! In discrete time each step takes the external force the momentum shows over it,
-//! `(Delta rho - int model dt) / dt` with the model integrated by the trapezoid, and moves the
-//! estimate toward it by `1 - exp(-k_I dt)`: the filter's exact response to a force constant over
-//! the step. For the 10 ms of a control period this is the continuous estimator; for a step
-//! across a gap in the load's samples (150 ms of a tracker's dropout, `k_I dt` = 1.5) it stays a
-//! filter, where a forward-Euler step overshoots, and the model's rate is not held from the gap's
-//! start.
+//! `(Delta rho - int model dt) / dt`, and moves the estimate toward it by `1 - exp(-k_I dt)`: the
+//! filter's exact response to a force constant over the step, which stays a filter across a gap in
+//! the load's samples (150 ms of a tracker's dropout, `k_I dt` = 1.5), where a forward-Euler gain
+//! overshoots.
+//!
+//! The model's integral over the step is the caller's thrust impulse when it has one (the bridge
+//! integrates the thrust over the vehicle's samples inside the step, which across a gap is the only
+//! way to see what the vehicle did). Without one, it is the model's rate at the step's start times
+//! `dt`, as the continuous estimator's integral is discretized. The trapezoid of the step's two ends
+//! is a closer integral, but it puts the newest thrust vector straight into this step's estimate and,
+//! through the force compensation, into this step's command: a loop with no delay in it, which the
+//! autopilot's own dead time destabilizes. Measured with `sweep mismatch` (paper flight, calm): with
+//! the trapezoid, 10 ms of attitude dead time took tracking from 0.033 m to 0.073 m, and a load 30 %
+//! lighter than configured, without identification, lost the flight (1.77 m); with the rate at the
+//! step's start, both track 0.033 m, and up to 20 ms of dead time meets every bound.
 //!
 //! Two momenta are available ([`MomentumKind`]):
 //! - **Load** (the paper's eq. 20): `rho = m_L v_L`, `model = -T_L q + m_L g e3` with `T_L` from
@@ -44,9 +53,10 @@ pub struct EstimatorInput<'a> {
     /// The thrust vector `T r3` acting now: thrust believed applied times the *measured* body z axis, N.
     pub thrust_vector_ned_n: &'a Vec3,
     /// `int T r3 dt` over the step ending now, N s, when the caller integrated the thrust vector
-    /// over the vehicle's samples inside it. `None`: the trapezoid of its two ends, which misses
-    /// what the vehicle did between them: over a tracker's 150 ms dropout the attitude swings on
-    /// the last setpoint, and the two ends put the estimate 1 N off (measured, encoder at the hook).
+    /// over the vehicle's samples inside it. `None`: the model's rate at the step's start, held over
+    /// the step (see the module's docs), which misses what the vehicle did inside a long step: over
+    /// a tracker's 150 ms dropout the attitude swings on the last setpoint, and the two ends put the
+    /// estimate 1 N off (measured, encoder at the hook).
     pub thrust_impulse_ned_ns: Option<&'a Vec3>,
 }
 
@@ -133,7 +143,7 @@ impl ForceEstimator {
                 (MomentumKind::Total, Some(thrust_impulse)) => {
                     E3 * (p.total_mass_kg() * p.gravity_mps2 * dt_s) - thrust_impulse
                 }
-                _ => (running.model_rate + model_rate) * (0.5 * dt_s),
+                _ => running.model_rate * dt_s,
             };
             let shown = (momentum - running.momentum - impulse) / dt_s;
             let keep = self.gain_per_s.map(|k| (-k * dt_s).exp());
@@ -188,19 +198,21 @@ mod tests {
         assert!((fraction - 0.632).abs() < 0.03, "{fraction}");
     }
 
-    /// A gap in the samples (a tracker's 150 ms dropout, `k_I dt` = 1.5) while the thrust ramps: the
-    /// estimate of a constant force stays on it. A forward-Euler step, which holds the thrust of the
-    /// gap's start, lands `k_I` times the impulse it missed off: 10/s x 0.011 N s = 0.11 N here.
+    /// A gap in the samples (a tracker's 150 ms dropout, `k_I dt` = 1.5) while the thrust ramps, its
+    /// impulse given as the bridge gives it: the estimate of a constant force stays on it, through
+    /// the regular steps and across the gap. Without the impulse, the rate of each step's start
+    /// misses half the ramp's change over the step: the force it shows is `1 N/s x dt / 2` off,
+    /// 5 mN on 10 ms steps and 75 mN across the gap (59 mN in the estimate after its step).
     #[test]
-    fn a_gap_in_the_samples_keeps_the_estimate_on_the_force() {
+    fn a_gap_in_the_samples_keeps_the_estimate_on_the_force_given_the_thrust_impulse() {
         let force = Vec3::new(2.0, 0.0, 0.0);
-        let mut est = ForceEstimator::new(MomentumKind::Total, Vec3::repeat(10.0), P);
         let hover = P.total_mass_kg() * P.gravity_mps2;
         // The thrust ramps from hover by 1 N/s north, against the force (integrated exactly into the
         // velocity).
         let velocity_at =
             |t: f64| (force * t - Vec3::new(0.5 * t * t, 0.0, 0.0)) / P.total_mass_kg();
-        let step = |est: &mut ForceEstimator, t: f64, dt: f64| {
+        let thrust_at = |t: f64| E3 * hover + Vec3::new(t, 0.0, 0.0);
+        let step = |est: &mut ForceEstimator, t: f64, dt: f64, with_impulse: bool| {
             let v = velocity_at(t);
             let load = LoadState {
                 position_ned_m: Vec3::zeros(),
@@ -208,30 +220,41 @@ mod tests {
                 cable_dir_ned: E3,
                 cable_rate_ned_radps: Vec3::zeros(),
             };
-            let thrust = E3 * hover + Vec3::new(t, 0.0, 0.0);
+            let t0 = t - dt;
+            let impulse = E3 * (hover * dt) + Vec3::new(0.5 * (t * t - t0 * t0), 0.0, 0.0);
             est.update(
                 &EstimatorInput {
                     load: &load,
                     vehicle_velocity_ned_mps: &v,
-                    thrust_vector_ned_n: &thrust,
-                    thrust_impulse_ned_ns: None,
+                    thrust_vector_ned_n: &thrust_at(t),
+                    thrust_impulse_ned_ns: with_impulse.then_some(&impulse),
                 },
                 dt,
             )
         };
-        let mut t = 0.0;
-        step(&mut est, t, 0.01);
-        for _ in 0..200 {
-            t += 0.01;
-            step(&mut est, t, 0.01);
+        for (with_impulse, regular_bias, gap_bias) in [(true, 0.0, 0.0), (false, 0.005, 0.075)] {
+            let mut est = ForceEstimator::new(MomentumKind::Total, Vec3::repeat(10.0), P);
+            let mut t = 0.0;
+            step(&mut est, t, 0.01, with_impulse);
+            for _ in 0..400 {
+                t += 0.01;
+                step(&mut est, t, 0.01, with_impulse);
+            }
+            let off = (est.estimate() - force).norm();
+            assert!(
+                (off - regular_bias).abs() < 1e-6,
+                "{with_impulse}: {off} N off"
+            );
+            t += 0.15;
+            let after_gap = step(&mut est, t, 0.15, with_impulse);
+            // The gap's step moves the estimate 1 - exp(-1.5) of the way to what it shows.
+            let expected = gap_bias + (regular_bias - gap_bias) * (-1.5f64).exp();
+            let off = (after_gap - force).norm();
+            assert!(
+                (off - expected).abs() < 1e-6,
+                "{with_impulse}: after the gap {off} N off, {expected} expected"
+            );
         }
-        assert!((est.estimate() - force).norm() < 1e-6, "{}", est.estimate());
-        t += 0.15;
-        let after_gap = step(&mut est, t, 0.15);
-        assert!(
-            (after_gap - force).norm() < 1e-6,
-            "after the gap: {after_gap}"
-        );
     }
 
     /// A gap in which the thrust swings out and back (`a sin(pi t / gap)` north, zero at both ends):
