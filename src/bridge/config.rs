@@ -293,6 +293,10 @@ pub struct BridgeConfig {
     pub failsafe: Failsafe,
     /// Where setpoints.csv, state.csv, events.csv and flight.mcap go (none: no logs).
     pub log_dir: Option<PathBuf>,
+    /// Whether `log_dir` also gets `flight.mcap` (default true; a sweep of many flights keeps
+    /// only their CSVs).
+    #[serde(default = "record_flight_mcap")]
+    pub flight_mcap: bool,
     /// The live view: a Foxglove WebSocket server (absent: none).
     #[serde(default)]
     pub live: Option<crate::view::LiveConfig>,
@@ -314,6 +318,10 @@ pub struct BridgeConfig {
     /// of [`PredictionConfig`], prediction on).
     #[serde(default)]
     pub prediction: PredictionConfig,
+}
+
+fn record_flight_mcap() -> bool {
+    true
 }
 
 /// A config that cannot be used: the file, the line and the field, and what is allowed.

@@ -148,7 +148,7 @@ impl BridgeView {
             log_lines_dropped: 0,
         };
         Ok(BridgeView {
-            rows: RowView::new(context, "/bridge", "/tf")?,
+            rows: RowView::new(context, "/bridge", "/tf", view::scene::BODY_FRAME)?,
             log: LogView::new(context),
             setpoint: JsonChannel::new(
                 context,
@@ -257,7 +257,9 @@ pub fn spawn(
             events: open("events.csv")?,
         });
     }
-    let mcap_path = config.log_dir.as_ref().map(|d| d.join("flight.mcap"));
+    let mcap_path = (config.flight_mcap)
+        .then(|| config.log_dir.as_ref().map(|d| d.join("flight.mcap")))
+        .flatten();
     let (tx, rx) = std::sync::mpsc::channel::<Vec<LogLine>>();
     let (started_tx, started_rx) = std::sync::mpsc::sync_channel::<Result<(), String>>(1);
     let control_cpu = config.control_cpu;

@@ -471,8 +471,13 @@ pub(crate) fn spawn_truth_writer(
     };
     let mut view = match view {
         Some(context) => Some(
-            crate::view::RowView::new(&context, "/truth", "/truth/tf")
-                .map_err(|e| log_err(std::path::Path::new("/truth"), &e))?,
+            crate::view::RowView::new(
+                &context,
+                "/truth",
+                "/truth/tf",
+                crate::view::scene::TRUTH_BODY_FRAME,
+            )
+            .map_err(|e| log_err(std::path::Path::new("/truth"), &e))?,
         ),
         None => None,
     };

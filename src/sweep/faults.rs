@@ -218,6 +218,8 @@ fn configs(
             .collect();
     }
     bridge.tuning_file = None;
+    // Seventy flights: their CSVs are what the sweep reads; an MCAP each would be 20 MB.
+    bridge.flight_mcap = false;
     bridge.prediction.enabled = cell.prediction;
     // What the bridge's clock cannot see yet (no TIMESYNC): the link's added latency, both ways.
     bridge.prediction.actuation_delay_s += 1e-3 * cell.loop_delay_ms();
@@ -872,5 +874,6 @@ mod tests {
         let default = BridgeConfig::built_in(false).prediction.actuation_delay_s;
         assert!((bridge.prediction.actuation_delay_s - default - 0.11).abs() < 1e-12);
         assert!(bridge.tuning_file.is_none());
+        assert!(!bridge.flight_mcap && BridgeConfig::built_in(false).flight_mcap);
     }
 }

@@ -81,6 +81,7 @@ pub struct RowView {
     state: JsonChannel,
     scene_due: Decimator,
     series_due: Decimator,
+    body_frame: &'static str,
 }
 
 fn with_rate<T: foxglove::Encode>(context: &Arc<Context>, topic: &str, rate: Rate) -> Channel<T> {
@@ -92,12 +93,13 @@ fn with_rate<T: foxglove::Encode>(context: &Arc<Context>, topic: &str, rate: Rat
 }
 
 impl RowView {
-    /// The channels of rows under `prefix` (`/bridge`), on `context`. The frame transforms go to
-    /// `/tf` when `transforms` (one source per context should: the vehicle is one).
+    /// The channels of rows under `prefix` (`/bridge`), on `context`, the frame transforms on
+    /// `transforms_topic`, the vehicle as frame `body_frame`.
     pub fn new(
         context: &Arc<Context>,
         prefix: &str,
         transforms_topic: &str,
+        body_frame: &'static str,
     ) -> Result<Self, FoxgloveError> {
         let sample = sample_row();
         Ok(RowView {
@@ -121,6 +123,7 @@ impl RowView {
             )?,
             scene_due: Decimator::new(SCENE_HZ),
             series_due: Decimator::new(SERIES_HZ),
+            body_frame,
         })
     }
 
@@ -134,7 +137,7 @@ impl RowView {
             self.scene
                 .log_with_time(&scene::scene(row, unix_ns), unix_ns);
             self.transforms
-                .log_with_time(&scene::transforms(row, unix_ns), unix_ns);
+                .log_with_time(&scene::transforms(row, unix_ns, self.body_frame), unix_ns);
             self.load_pose
                 .log_with_time(&scene::load_pose(row, unix_ns), unix_ns);
         }
@@ -187,7 +190,7 @@ pub fn record_rows(
 ) -> Result<(), FoxgloveError> {
     let context = Context::new();
     let sinks = Sinks::record(&context, path)?;
-    let mut view = RowView::new(&context, prefix, "/tf")?;
+    let mut view = RowView::new(&context, prefix, "/tf", scene::BODY_FRAME)?;
     for row in rows {
         view.row(row, unix_start_ns + (row.t.max(0.0) * 1e9) as u64);
     }
@@ -201,7 +204,7 @@ pub fn replay_rows(
     prefix: &str,
     rows: &[Row],
 ) -> Result<(), FoxgloveError> {
-    let mut view = RowView::new(context, prefix, "/tf")?;
+    let mut view = RowView::new(context, prefix, "/tf", scene::BODY_FRAME)?;
     let started = std::time::Instant::now();
     let t0 = rows.first().map_or(0.0, |r| r.t);
     for row in rows {
@@ -274,7 +277,7 @@ mod tests {
         let path = dir.path().join("flight.mcap");
         let context = Context::new();
         let sinks = Sinks::record(&context, &path).unwrap();
-        let mut view = RowView::new(&context, "/sim", "/tf").unwrap();
+        let mut view = RowView::new(&context, "/sim", "/tf", scene::BODY_FRAME).unwrap();
         let log = LogView::new(&context);
         for k in 0..10 {
             let mut row = sample_row();

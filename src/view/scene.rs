@@ -18,8 +18,11 @@ use slungload_core::{Quat, Vec3};
 pub const NED_FRAME: &str = "ned";
 /// The display frame: ENU, z up.
 pub const WORLD_FRAME: &str = "world";
-/// The vehicle's body frame, FRD.
+/// The vehicle's body frame, FRD, as the controller knows it (the bridge, the sim).
 pub const BODY_FRAME: &str = "body_frd";
+/// The vehicle's body frame in the SITL's ground truth: beside the bridge's in the demo's view, so
+/// a frame of its own.
+pub const TRUTH_BODY_FRAME: &str = "truth_body_frd";
 
 /// An arrow this long per newton of force, m/N.
 const ARROW_M_PER_N: f64 = 0.25;
@@ -179,8 +182,8 @@ pub fn scene(row: &Row, ns: u64) -> SceneUpdate {
     }
 }
 
-/// The frames of `row`: `world -> ned` (NED shown upright) and `ned -> body_frd` (the vehicle).
-pub fn transforms(row: &Row, ns: u64) -> FrameTransforms {
+/// The frames of `row`: `world -> ned` (NED shown upright) and `ned -> body_frame` (the vehicle).
+pub fn transforms(row: &Row, ns: u64, body_frame: &str) -> FrameTransforms {
     let frame = |parent: &str, child: &str, at: &Vec3, q: &Quat| FrameTransform {
         timestamp: Some(timestamp(ns)),
         parent_frame_id: parent.into(),
@@ -193,7 +196,7 @@ pub fn transforms(row: &Row, ns: u64) -> FrameTransforms {
             frame(WORLD_FRAME, NED_FRAME, &Vec3::zeros(), &ned_to_enu()),
             frame(
                 NED_FRAME,
-                BODY_FRAME,
+                body_frame,
                 &row.vehicle_position(),
                 &row.attitude(),
             ),
@@ -364,6 +367,21 @@ mod tests {
         let cable = &with.entities[1].lines[0].points;
         assert_eq!((cable[0].z, cable[1].z), (-4.2, -3.0));
         assert!(with.entities.iter().all(|e| e.frame_id == NED_FRAME));
+    }
+
+    #[test]
+    fn the_transforms_stand_ned_in_the_world_and_put_the_vehicle_in_its_own_frame() {
+        let t = transforms(&row(None), 5, TRUTH_BODY_FRAME).transforms;
+        let names: Vec<(&str, &str)> = t
+            .iter()
+            .map(|f| (f.parent_frame_id.as_str(), f.child_frame_id.as_str()))
+            .collect();
+        assert_eq!(
+            names,
+            [(WORLD_FRAME, NED_FRAME), (NED_FRAME, TRUTH_BODY_FRAME)]
+        );
+        let at = t[1].translation.unwrap();
+        assert_eq!((at.x, at.y, at.z), (1.0, 2.0, -4.2));
     }
 
     #[test]
