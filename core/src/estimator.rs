@@ -15,8 +15,8 @@
 //! way to see what the vehicle did). Without one, it is the model's rate at the step's start times
 //! `dt`, as the continuous estimator's integral is discretized. The trapezoid of the step's two ends
 //! is a closer integral, but it puts the newest thrust vector straight into this step's estimate and,
-//! through the force compensation, into this step's command: a loop with no delay in it, which the
-//! autopilot's own dead time destabilizes. Measured with `sweep mismatch` (paper flight, calm): with
+//! through the force compensation, into this step's command, with no step of delay on the way; the
+//! autopilot's own dead time then costs the loop its margin. Measured with `sweep mismatch` (paper flight, calm): with
 //! the trapezoid, 10 ms of attitude dead time took tracking from 0.033 m to 0.073 m, and a load 30 %
 //! lighter than configured, without identification, lost the flight (1.77 m); with the rate at the
 //! step's start, both track 0.033 m, and up to 20 ms of dead time meets every bound.
@@ -74,7 +74,7 @@ pub struct ForceEstimator {
 struct Running {
     /// `rho` at the previous step.
     momentum: Vec3,
-    /// `model` at the previous step: with this step's, the trapezoid over the interval between.
+    /// `model` at the previous step: the rate held over the interval now ending, without an impulse.
     model_rate: Vec3,
     estimate: Vec3,
 }
