@@ -483,6 +483,9 @@ pub(crate) fn firmware_bridge(
     config.link = link;
     config.load_link = Some(format!("udpin:127.0.0.1:{tracker_port}"));
     config.log_dir = Some(out.join("bridge"));
+    // The CSVs only: the lockstep shares this machine's two cores with the firmware, whose every
+    // sensor frame must be answered in time, and the figures are read from the CSVs.
+    config.flight_mcap = false;
     config.tuning_file = own_tuning_file(out).ok();
     // The firmware steps only when our lockstep physics does, and that waits for the bridge.
     config.autopilot_clock = AutopilotClock::Lockstep;
