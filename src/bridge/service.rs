@@ -59,6 +59,21 @@ pub enum BridgeError {
     Tuning(String),
 }
 
+/// The engine's report with the counters the service keeps: frames that did not parse, drops at
+/// the socket (`kernel_drops`, read from /proc by the caller), missed deadlines.
+fn full_report(
+    engine: &Engine,
+    malformed: &AtomicU64,
+    kernel_drops: Option<u64>,
+    missed_deadlines: u64,
+) -> BridgeReport {
+    let mut report = engine.report().clone();
+    report.malformed_frames = malformed.load(Ordering::Relaxed);
+    report.kernel_drops = kernel_drops;
+    report.missed_deadlines = missed_deadlines;
+    report
+}
+
 /// The autopilot's seconds per wall second, for the loop's timers (1 until it is known).
 fn clock_rate(engine: &Engine) -> f64 {
     Some(engine.clock_rate())
@@ -207,6 +222,9 @@ pub async fn run_in(
     let health_period_s = 5.0;
     let mut next_health_log = health_period_s;
     let mut next_view_health = 0.0;
+    // Read from /proc with the 5 s health line only: the view's health row, several times a
+    // second of wall time in a sped-up SITL, must not add file reads to the control loop.
+    let mut last_kernel_drops = kernel_drops();
     let mut worst_turnaround_s: f64 = 0.0;
     let mut log_failed = false;
     let mut next_log_batch = Instant::now();
@@ -241,10 +259,8 @@ pub async fn run_in(
                 if wall >= next_view_health {
                     next_view_health = wall + 1.0 / (log_writer::HEALTH_HZ * clock_rate(&engine));
                     if let Some(tx) = &logs {
-                        let mut report = engine.report().clone();
-                        report.malformed_frames = malformed.load(Ordering::Relaxed);
-                        report.kernel_drops = kernel_drops();
-                        report.missed_deadlines = missed_deadlines;
+                        let report =
+                            full_report(&engine, &malformed, last_kernel_drops, missed_deadlines);
                         let _ = tx.send(vec![LogLine::Health(Box::new(HealthRow {
                             wall_time_s: wall,
                             report,
@@ -255,13 +271,14 @@ pub async fn run_in(
                 }
                 if wall >= next_health_log {
                     next_health_log = wall + health_period_s;
+                    last_kernel_drops = kernel_drops();
                     let h = engine.take_health();
                     let r = engine.report();
                     tracing::info!(
                         vehicle_hz = h.vehicle_samples as f64 / health_period_s,
                         load_hz = h.load_samples as f64 / health_period_s,
                         dropped = h.dropped,
-                        kernel_drops = kernel_drops(),
+                        kernel_drops = last_kernel_drops,
                         malformed = malformed.load(Ordering::Relaxed),
                         worst_turnaround_us = (worst_turnaround_s * 1e6).round(),
                         downlink_latency_ms = engine
@@ -324,10 +341,7 @@ pub async fn run_in(
         }
     }
     ship_logs(&mut engine, &logs, &mut log_failed);
-    let mut report = engine.report().clone();
-    report.malformed_frames = malformed.load(Ordering::Relaxed);
-    report.kernel_drops = kernel_drops();
-    report.missed_deadlines = missed_deadlines;
+    let mut report = full_report(&engine, &malformed, kernel_drops(), missed_deadlines);
     drop(logs);
     if let Some(handle) = writer {
         report.setpoint_rows = handle
