@@ -9,7 +9,7 @@ use slungload::demo;
 use slungload::sitl_server::{self, Counters};
 use slungload_sitl::stock::Flavor;
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Output, Stdio};
+use std::process::{Command, Output, Stdio};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
@@ -73,7 +73,7 @@ fn a_foxglove_client_sees_every_channel_of_the_demo_at_its_rate_and_the_mcap_mat
     let out = tempfile::tempdir().unwrap();
     let address = format!("127.0.0.1:{}", free_port());
     let speedup = 5.0;
-    let mut demo = Command::new(env!("CARGO_BIN_EXE_slungload"))
+    let demo = Command::new(env!("CARGO_BIN_EXE_slungload"))
         .args(["demo", "--fly", "20", "--live", &address, "--out"])
         .arg(out.path())
         .arg("--speedup")
@@ -105,7 +105,7 @@ fn a_foxglove_client_sees_every_channel_of_the_demo_at_its_rate_and_the_mcap_mat
         .arg(speedup.to_string())
         .output()
         .unwrap();
-    let demo_output = demo_wait(&mut demo);
+    let demo_output = demo.wait_with_output().unwrap();
     let (client_ok, client_report) = report(&client);
     assert!(client_ok, "the live view: {client_report:#}");
     let channels = client_report["channels"].as_array().unwrap();
@@ -142,19 +142,6 @@ fn a_foxglove_client_sees_every_channel_of_the_demo_at_its_rate_and_the_mcap_mat
         );
     }
     assert!(mcap_report["setpoint_rows"].as_u64().unwrap() > 1000);
-}
-
-fn demo_wait(child: &mut Child) -> Output {
-    let status = child.wait().unwrap();
-    let mut stdout = Vec::new();
-    let mut stderr = Vec::new();
-    std::io::Read::read_to_end(&mut child.stdout.take().unwrap(), &mut stdout).unwrap();
-    std::io::Read::read_to_end(&mut child.stderr.take().unwrap(), &mut stderr).unwrap();
-    Output {
-        status,
-        stdout,
-        stderr,
-    }
 }
 
 /// Rows in `file` (a CSV with a header), 0 before it exists.
@@ -257,7 +244,7 @@ fn the_sim_records_its_flight_and_replays_it_live_to_a_client() {
     python_has_the_clients();
     let out = tempfile::tempdir().unwrap();
     let address = format!("127.0.0.1:{}", free_port());
-    let mut sim = Command::new(env!("CARGO_BIN_EXE_slungload"))
+    let sim = Command::new(env!("CARGO_BIN_EXE_slungload"))
         .args([
             "sim",
             "--scenario",
@@ -282,7 +269,7 @@ fn the_sim_records_its_flight_and_replays_it_live_to_a_client() {
         ])
         .output()
         .unwrap();
-    let sim_output = demo_wait(&mut sim);
+    let sim_output = sim.wait_with_output().unwrap();
     assert!(
         sim_output.status.success(),
         "{}",
