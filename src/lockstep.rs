@@ -86,8 +86,13 @@ pub struct PhysicsReport {
     pub bad_packets: u64,
     /// Packets sent again by the firmware (same frame): answered, not stepped.
     pub repeated_packets: u64,
-    /// Gaps in the firmware's frame count, or steps the firmware did not answer in time.
+    /// Gaps in the firmware's frame count (ArduPilot's JSON interface).
     pub missed_frames: u64,
+    /// Sensor frames the firmware left unanswered, after which the physics stepped on with the last
+    /// controls (PX4's lockstep, which can lose a wake-up: `px4_hil`'s `STALL_TIMEOUT`).
+    pub unanswered_frames: u64,
+    /// The longest wall time the firmware took to answer a sensor frame it did answer, s.
+    pub slowest_answer_s: f64,
     /// When the scheduled pushes started, s of sim time.
     pub force_profile_origin_s: Option<f64>,
     /// Load-tracker ODOMETRY sent.

@@ -74,8 +74,15 @@ async fn the_bridge_flies_the_paper_scenario_on_the_px4_firmware() {
         s.hover_thrust
     );
     assert!((s.calibrated_max_thrust_n / 60.0 - 1.0).abs() < 0.03);
-    // Lockstep: every sensor frame answered, nothing foreign on the simulator link.
+    // Lockstep: every sensor frame answered but for the few PX4's lockstep loses (px4_hil's
+    // STALL_TIMEOUT: up to 0.13 % measured), nothing foreign on the simulator link.
     assert_eq!(s.physics.missed_frames, 0);
+    assert!(
+        s.physics.unanswered_frames * 200 <= s.physics.steps,
+        "{} of {} frames unanswered",
+        s.physics.unanswered_frames,
+        s.physics.steps
+    );
     assert_eq!(s.physics.bad_packets, 0);
     assert!(s.physics.real_time_factor > 1.0);
     assert!(

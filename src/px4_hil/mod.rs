@@ -48,8 +48,17 @@ pub const IMU_PERIOD_US: u64 = 4000;
 /// PX4's thrust model factor in our parameter set (THR_MDL_FAC): thrust linear in the output.
 pub const THR_MDL_FAC: f64 = 0.0;
 /// Once PX4 answers every sensor frame (lockstep), how long the physics waits for an answer before
-/// it counts a miss and steps on, wall time. Generous: a loaded machine may starve PX4 for a while.
-const ANSWER_TIMEOUT: Duration = Duration::from_secs(2);
+/// it steps on with the controls it has, wall time.
+///
+/// PX4's lockstep can lose a wake-up. Its simulator thread sends HIL_ACTUATOR_CONTROLS only once
+/// every lockstep component has progressed, and a work queue (which registers as a component when
+/// work is queued on it, as MAVLink traffic arriving in wall time does) unregisters when its work is
+/// done without always releasing that wait. Then every PX4 thread sleeps until the next HIL_SENSOR:
+/// PX4 waits for us while we wait for it, and that frame's controls are never sent: up to 0.13 % of
+/// a flight's frames, measured (docs/px4.md). The slowest answers PX4 did give were 1-16 ms; a wait
+/// of seconds (Gazebo's plugin polls in 1 s steps) starves the bridge, which runs on wall time, of
+/// vehicle states.
+const STALL_TIMEOUT: Duration = Duration::from_millis(50);
 /// The component the physics speaks as on the simulator link.
 const SIMULATOR_COMPONENT: u8 = 51;
 
@@ -185,10 +194,11 @@ struct Firmware {
 }
 
 impl Firmware {
-    /// Reads what PX4 sent. With `until_us`, waits (up to [`ANSWER_TIMEOUT`]) for the
+    /// Reads what PX4 sent. With `until_us`, waits (up to [`STALL_TIMEOUT`]) for the
     /// HIL_ACTUATOR_CONTROLS that answers the sensors stamped `until_us`; returns whether it came.
     fn read(&mut self, until_us: Option<u64>, shared: &Shared, report: &mut PhysicsReport) -> bool {
-        let deadline = Instant::now() + ANSWER_TIMEOUT;
+        let asked = Instant::now();
+        let deadline = asked + STALL_TIMEOUT;
         let mut buf = [0u8; 4096];
         loop {
             let waiting = until_us.is_some();
@@ -230,6 +240,8 @@ impl Firmware {
                         if until_us.is_none() {
                             continue; // drain what else is there
                         }
+                        report.slowest_answer_s =
+                            report.slowest_answer_s.max(asked.elapsed().as_secs_f64());
                         return true;
                     }
                 }
@@ -244,10 +256,11 @@ impl Firmware {
                     }
                     if Instant::now() >= deadline {
                         if !shared.firmware_stopping.load(Ordering::Relaxed) {
-                            report.missed_frames += 1;
+                            report.unanswered_frames += 1;
                             tracing::warn!(
                                 t_us = until_us,
-                                "PX4 did not answer the sensors in time"
+                                "PX4 left a sensor frame unanswered (its lockstep lost a wake-up): \
+                                 stepping on with the last controls"
                             );
                         }
                         return false;

@@ -308,9 +308,12 @@ pub fn describe_firmware_flight(
         .map(|h| (h.estimation_error_n, h.compliance_error_ratio))
         .collect();
     eprintln!(
-        "{name}: tracking {tracking_rms_m:.4} m, holds {holds:?}, hover thrust {hover_thrust:.4}, RTF {:.1}, {} missed frames, {} companion waits ({:.2} s), {wall_s:.1} s wall",
+        "{name}: tracking {tracking_rms_m:.4} m, holds {holds:?}, hover thrust {hover_thrust:.4}, RTF {:.1}, {} missed and {} unanswered of {} frames (slowest answer {:.1} ms), {} companion waits ({:.2} s), {wall_s:.1} s wall",
         physics.real_time_factor,
         physics.missed_frames,
+        physics.unanswered_frames,
+        physics.steps,
+        physics.slowest_answer_s * 1e3,
         physics.companion_waits,
         physics.companion_wait_s,
     );
