@@ -28,6 +28,27 @@ const COAST_AFTER_S: f64 = 0.025;
 /// How often the bridge measures the autopilot's (and an own-clock tracker's) clock, wall s.
 const TIMESYNC_PERIOD_S: f64 = 0.2;
 
+/// How long a round of stream requests (SET_MESSAGE_INTERVAL) waits for the autopilot's
+/// COMMAND_ACKs before it is sent again, wall s. A request lost on the link leaves a stream at the
+/// autopilot's default rate (PX4's ODOMETRY: 30 Hz) until the next round; the vehicle's samples
+/// 33-100 ms apart then put a relative load sample's `w x r` metres per second off in a manoeuvre.
+const STREAM_ACK_TIMEOUT_S: f64 = 0.25;
+/// Rounds sent in a row before the bridge leaves the requests to their periodic repeat, and says so.
+const STREAM_REQUEST_ROUNDS: u32 = 5;
+/// How often the stream requests are repeated once acknowledged (an autopilot that rebooted), wall s.
+const STREAM_REQUEST_PERIOD_S: f64 = 2.0;
+
+/// A round of stream requests waiting for its acknowledgements. A COMMAND_ACK does not say which
+/// message's interval it answers, so the round counts its answers whole; the requests are
+/// idempotent, so a round sent again whose first answers were only late costs a few packets.
+#[derive(Debug, Clone, Copy)]
+struct StreamRequests {
+    sent_wall_s: f64,
+    commands: usize,
+    answers: usize,
+    round: u32,
+}
+
 /// MAV_CMD_USER_2 to the bridge re-arms automatic engagement after a pilot took control back.
 pub const REARM_AUTO_ENGAGE: MavCmd = MavCmd::MAV_CMD_USER_2;
 
@@ -205,6 +226,8 @@ pub struct Engine {
     replies: Vec<MavMessage>,
     next_heartbeat_s: f64,
     next_request_s: f64,
+    /// The latest round of stream requests, until every request in it is answered.
+    stream_requests: Option<StreamRequests>,
     next_timesync_s: f64,
     streams: StreamWatch,
     refused_logged: bool,
@@ -307,6 +330,7 @@ impl Engine {
             replies: Vec::new(),
             next_heartbeat_s: 0.0,
             next_request_s: 0.0,
+            stream_requests: None,
             next_timesync_s: 0.0,
             streams: StreamWatch::default(),
             refused_logged: false,
@@ -386,9 +410,26 @@ impl Engine {
                 ..Default::default()
             }));
         }
+        let unanswered = self
+            .stream_requests
+            .filter(|r| wall_s - r.sent_wall_s >= STREAM_ACK_TIMEOUT_S);
+        if let Some(r) = unanswered {
+            if r.round < STREAM_REQUEST_ROUNDS {
+                self.request_streams(r.round + 1);
+            } else {
+                self.stream_requests = None;
+                tracing::warn!(
+                    answered = r.answers,
+                    requested = r.commands,
+                    rounds = r.round,
+                    "the autopilot did not answer every stream request (SET_MESSAGE_INTERVAL): \
+                     the vehicle's state may come slower than vehicle_odometry_hz; asking again \
+                     every {STREAM_REQUEST_PERIOD_S} s"
+                );
+            }
+        }
         if self.autopilot.seen && wall_s >= self.next_request_s {
-            self.next_request_s = wall_s + 2.0;
-            self.request_streams();
+            self.request_streams(1);
         }
         if self.autopilot.seen && wall_s >= self.next_timesync_s {
             self.next_timesync_s = wall_s + TIMESYNC_PERIOD_S;
@@ -495,7 +536,10 @@ impl Engine {
         }
     }
 
-    fn request_streams(&mut self) {
+    /// Round `round` of the stream requests (1: a new one); see [`StreamRequests`].
+    fn request_streams(&mut self, round: u32) {
+        self.next_request_s = self.wall_s + STREAM_REQUEST_PERIOD_S;
+        let before = self.outbox.len();
         let us = |hz: f64| (1e6 / hz) as f32;
         // ArduPilot has no ODOMETRY stream: ATTITUDE_QUATERNION (31) and LOCAL_POSITION_NED (32).
         let vehicle_streams: &[f32] = if self.autopilot.ardupilot {
@@ -525,6 +569,12 @@ impl Engine {
             MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL,
             [245.0, us(10.0), 0.0, 0.0, 0.0, 0.0, 0.0],
         );
+        self.stream_requests = Some(StreamRequests {
+            sent_wall_s: self.wall_s,
+            commands: self.outbox.len() - before,
+            answers: 0,
+            round,
+        });
         if self.autopilot.ardupilot && self.autopilot.guid_thrust_ok != Some(true) {
             self.outbox
                 .push(MavMessage::PARAM_REQUEST_READ(PARAM_REQUEST_READ_DATA {
@@ -533,6 +583,24 @@ impl Engine {
                     target_component: self.config.autopilot_component,
                     param_id: "GUID_OPTIONS".into(),
                 }));
+        }
+    }
+
+    /// An answer to a stream request. A refusal is an answer too: asking again would not help, so
+    /// it is said, once a round.
+    fn stream_request_answered(&mut self, ack: &COMMAND_ACK_DATA) {
+        let Some(r) = self.stream_requests.as_mut() else {
+            return; // a late answer to a round already complete
+        };
+        r.answers += 1;
+        if ack.result != MavResult::MAV_RESULT_ACCEPTED {
+            tracing::warn!(result = ?ack.result, "the autopilot refused a stream request (SET_MESSAGE_INTERVAL)");
+        }
+        if r.answers >= r.commands {
+            if r.round > 1 {
+                tracing::info!(round = r.round, "stream requests answered");
+            }
+            self.stream_requests = None;
         }
     }
 
@@ -568,6 +636,14 @@ impl Engine {
                 self.heartbeat(&hb)
             }
             MavMessage::TIMESYNC(t) => self.timesync_received(&t, from_autopilot, from_tracker),
+            MavMessage::COMMAND_ACK(a)
+                if from_autopilot
+                    && a.command == MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL
+                    && (a.target_component == 0
+                        || a.target_component == self.config.component_id) =>
+            {
+                self.stream_request_answered(&a)
+            }
             MavMessage::SET_POSITION_TARGET_LOCAL_NED(t)
                 if t.target_system == self.config.autopilot_system
                     && t.target_component == self.config.component_id =>
@@ -947,7 +1023,7 @@ impl Engine {
         };
         if first {
             tracing::info!(ardupilot = self.autopilot.ardupilot, "autopilot found");
-            self.request_streams();
+            self.request_streams(1);
         }
         if let Some(count) = self.untold_tuned_values.take() {
             // Once, to the first autopilot heard (it forwards to the ground station): values saved
@@ -1620,6 +1696,71 @@ mod tests {
         rig.fly(6.0);
         let end = rig.references().last().unwrap().1;
         assert!((end - Vec3::new(1.0, 1.0, -3.5)).norm() < 1e-6, "{end:?}");
+    }
+
+    #[test]
+    fn stream_requests_are_sent_again_until_the_autopilot_answers_them() {
+        let requests = |rig: &mut Rig| -> usize {
+            rig.engine
+                .take_outbox()
+                .iter()
+                .filter(|(_, m)| {
+                    matches!(m, MavMessage::COMMAND_LONG(c)
+                        if c.command == MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL)
+                })
+                .count()
+        };
+        let answer = |rig: &mut Rig, result| {
+            let to = rig.engine.config().component_id;
+            rig.frame(
+                1,
+                MavMessage::COMMAND_ACK(COMMAND_ACK_DATA {
+                    command: MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL,
+                    result,
+                    target_system: 1,
+                    target_component: to,
+                    ..Default::default()
+                }),
+            );
+        };
+        let rounds = STREAM_REQUEST_ROUNDS as usize;
+
+        // Never answered: a round every STREAM_ACK_TIMEOUT_S up to STREAM_REQUEST_ROUNDS, then only
+        // the periodic repeat, 2 s after the last round.
+        let mut rig = Rig::new(|_| {});
+        rig.fly(0.1);
+        let round = requests(&mut rig);
+        assert_eq!(round, 3, "ODOMETRY, HEARTBEAT, EXTENDED_SYS_STATE");
+        rig.fly(1.5);
+        assert_eq!(requests(&mut rig), round * (rounds - 1));
+        rig.fly(1.3);
+        assert_eq!(requests(&mut rig), 0);
+        rig.fly(0.2);
+        assert_eq!(requests(&mut rig), round);
+
+        // Answered (a refusal is an answer too): no round again before the periodic repeat.
+        let mut rig = Rig::new(|_| {});
+        rig.fly(0.1);
+        assert_eq!(requests(&mut rig), round);
+        answer(&mut rig, MavResult::MAV_RESULT_ACCEPTED);
+        answer(&mut rig, MavResult::MAV_RESULT_ACCEPTED);
+        answer(&mut rig, MavResult::MAV_RESULT_DENIED);
+        rig.fly(1.8);
+        assert_eq!(requests(&mut rig), 0);
+
+        // One answer lost: the whole round again, once.
+        let mut rig = Rig::new(|_| {});
+        rig.fly(0.1);
+        assert_eq!(requests(&mut rig), round);
+        answer(&mut rig, MavResult::MAV_RESULT_ACCEPTED);
+        answer(&mut rig, MavResult::MAV_RESULT_ACCEPTED);
+        rig.fly(0.3);
+        assert_eq!(requests(&mut rig), round);
+        for _ in 0..round {
+            answer(&mut rig, MavResult::MAV_RESULT_ACCEPTED);
+        }
+        rig.fly(1.5);
+        assert_eq!(requests(&mut rig), 0);
     }
 
     #[test]
