@@ -6,6 +6,7 @@ use super::announce::{Activity, Announcement, Announcer};
 use super::config::{BridgeConfig, Engage, ReferenceKind};
 use super::frames::FrameCheck;
 use super::state::{Peer, Rejected, StateTracker};
+use super::stream_requests::{self, Request, StreamRequests, Trouble};
 use super::supervisor::{Decision, Health, HoldReason, Supervisor};
 use super::tuning;
 use crate::record::{Row, RowParts};
@@ -28,25 +29,12 @@ const COAST_AFTER_S: f64 = 0.025;
 /// How often the bridge measures the autopilot's (and an own-clock tracker's) clock, wall s.
 const TIMESYNC_PERIOD_S: f64 = 0.2;
 
-/// How long a round of stream requests (SET_MESSAGE_INTERVAL) waits for the autopilot's
-/// COMMAND_ACKs before it is sent again, wall s. A request lost on the link leaves a stream at the
-/// autopilot's default rate (PX4's ODOMETRY: 30 Hz) until the next round; the vehicle's samples
-/// 33-100 ms apart then put a relative load sample's `w x r` metres per second off in a manoeuvre.
-const STREAM_ACK_TIMEOUT_S: f64 = 0.25;
-/// Rounds sent in a row before the bridge leaves the requests to their periodic repeat, and says so.
-const STREAM_REQUEST_ROUNDS: u32 = 5;
-/// How often the stream requests are repeated once acknowledged (an autopilot that rebooted), wall s.
+/// How often the stream requests are asked again once answered (an autopilot that rebooted), wall s.
 const STREAM_REQUEST_PERIOD_S: f64 = 2.0;
 
-/// A round of stream requests waiting for its acknowledgements. A COMMAND_ACK does not say which
-/// message's interval it answers, so the round counts its answers whole; the requests are
-/// idempotent, so a round sent again whose first answers were only late costs a few packets.
-#[derive(Debug, Clone, Copy)]
-struct StreamRequests {
-    sent_wall_s: f64,
-    commands: usize,
-    answers: usize,
-    round: u32,
+/// Whether a PX4 `custom_mode` (HEARTBEAT, CURRENT_MODE) is OFFBOARD: main mode 6.
+fn px4_offboard(custom_mode: u32) -> bool {
+    (custom_mode >> 16) & 0xFF == 6
 }
 
 /// MAV_CMD_USER_2 to the bridge re-arms automatic engagement after a pilot took control back.
@@ -174,6 +162,10 @@ struct Autopilot {
     seen: bool,
     armed: bool,
     external: bool,
+    /// PX4 sends CURRENT_MODE at once when its mode changes (HEARTBEAT only comes at 1 Hz): once
+    /// it has come, the mode is taken from it alone, so that a HEARTBEAT sent before a change and
+    /// delivered after it cannot undo it.
+    current_mode_seen: bool,
     in_air: bool,
     /// ArduPilot's GUID_OPTIONS has bit 3 (thrust as thrust).
     guid_thrust_ok: Option<bool>,
@@ -226,8 +218,8 @@ pub struct Engine {
     replies: Vec<MavMessage>,
     next_heartbeat_s: f64,
     next_request_s: f64,
-    /// The latest round of stream requests, until every request in it is answered.
-    stream_requests: Option<StreamRequests>,
+    /// The stream requests, one at a time until each is answered.
+    stream_requests: StreamRequests,
     next_timesync_s: f64,
     streams: StreamWatch,
     refused_logged: bool,
@@ -330,7 +322,7 @@ impl Engine {
             replies: Vec::new(),
             next_heartbeat_s: 0.0,
             next_request_s: 0.0,
-            stream_requests: None,
+            stream_requests: StreamRequests::default(),
             next_timesync_s: 0.0,
             streams: StreamWatch::default(),
             refused_logged: false,
@@ -410,26 +402,15 @@ impl Engine {
                 ..Default::default()
             }));
         }
-        let unanswered = self
-            .stream_requests
-            .filter(|r| wall_s - r.sent_wall_s >= STREAM_ACK_TIMEOUT_S);
-        if let Some(r) = unanswered {
-            if r.round < STREAM_REQUEST_ROUNDS {
-                self.request_streams(r.round + 1);
-            } else {
-                self.stream_requests = None;
-                tracing::warn!(
-                    answered = r.answers,
-                    requested = r.commands,
-                    rounds = r.round,
-                    "the autopilot did not answer every stream request (SET_MESSAGE_INTERVAL): \
-                     the vehicle's state may come slower than vehicle_odometry_hz; asking again \
-                     every {STREAM_REQUEST_PERIOD_S} s"
-                );
-            }
-        }
-        if self.autopilot.seen && wall_s >= self.next_request_s {
-            self.request_streams(1);
+        let (trouble, next) = self.stream_requests.poll(wall_s);
+        self.stream_request_step(trouble, next);
+        // The periodic round waits for the last to end: an autopilot that never answers still gets
+        // every request.
+        if self.autopilot.seen
+            && wall_s >= self.next_request_s
+            && self.stream_requests.pending() == 0
+        {
+            self.request_streams();
         }
         if self.autopilot.seen && wall_s >= self.next_timesync_s {
             self.next_timesync_s = wall_s + TIMESYNC_PERIOD_S;
@@ -536,45 +517,35 @@ impl Engine {
         }
     }
 
-    /// Round `round` of the stream requests (1: a new one); see [`StreamRequests`].
-    fn request_streams(&mut self, round: u32) {
+    /// A new round of stream requests ([`StreamRequests`]): the vehicle's state at
+    /// `vehicle_odometry_hz`, HEARTBEAT (and PX4's CURRENT_MODE) at `heartbeat_hz` and
+    /// EXTENDED_SYS_STATE at 10 Hz.
+    fn request_streams(&mut self) {
         self.next_request_s = self.wall_s + STREAM_REQUEST_PERIOD_S;
-        let before = self.outbox.len();
-        let us = |hz: f64| (1e6 / hz) as f32;
-        // ArduPilot has no ODOMETRY stream: ATTITUDE_QUATERNION (31) and LOCAL_POSITION_NED (32).
-        let vehicle_streams: &[f32] = if self.autopilot.ardupilot {
-            &[31.0, 32.0]
-        } else {
-            &[331.0]
+        let request = |message_id: u32, hz: f64| Request {
+            message_id,
+            interval_us: (1e6 / hz) as f32,
         };
-        for &id in vehicle_streams {
-            self.command(
-                MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL,
-                [
-                    id,
-                    us(self.config.vehicle_odometry_hz),
-                    0.0,
-                    0.0,
-                    0.0,
-                    0.0,
-                    0.0,
-                ],
-            );
-        }
-        self.command(
-            MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL,
-            [0.0, us(self.config.heartbeat_hz), 0.0, 0.0, 0.0, 0.0, 0.0],
-        );
-        self.command(
-            MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL,
-            [245.0, us(10.0), 0.0, 0.0, 0.0, 0.0, 0.0],
-        );
-        self.stream_requests = Some(StreamRequests {
-            sent_wall_s: self.wall_s,
-            commands: self.outbox.len() - before,
-            answers: 0,
-            round,
-        });
+        // ArduPilot has no ODOMETRY stream: ATTITUDE_QUATERNION (31) and LOCAL_POSITION_NED (32).
+        let vehicle: &[u32] = if self.autopilot.ardupilot {
+            &[31, 32]
+        } else {
+            &[331]
+        };
+        // PX4's HEARTBEAT stays at 1 Hz whatever is asked; its CURRENT_MODE comes at each change.
+        let mode: &[u32] = if self.autopilot.ardupilot {
+            &[0]
+        } else {
+            &[0, 436]
+        };
+        let requests: Vec<Request> = vehicle
+            .iter()
+            .map(|&id| request(id, self.config.vehicle_odometry_hz))
+            .chain(mode.iter().map(|&id| request(id, self.config.heartbeat_hz)))
+            .chain([request(245, 10.0)])
+            .collect();
+        let first = self.stream_requests.start(requests, self.wall_s);
+        self.stream_request_step(None, first);
         if self.autopilot.ardupilot && self.autopilot.guid_thrust_ok != Some(true) {
             self.outbox
                 .push(MavMessage::PARAM_REQUEST_READ(PARAM_REQUEST_READ_DATA {
@@ -586,21 +557,29 @@ impl Engine {
         }
     }
 
-    /// An answer to a stream request. A refusal is an answer too: asking again would not help, so
-    /// it is said, once a round.
-    fn stream_request_answered(&mut self, ack: &COMMAND_ACK_DATA) {
-        let Some(r) = self.stream_requests.as_mut() else {
-            return; // a late answer to a round already complete
-        };
-        r.answers += 1;
-        if ack.result != MavResult::MAV_RESULT_ACCEPTED {
-            tracing::warn!(result = ?ack.result, "the autopilot refused a stream request (SET_MESSAGE_INTERVAL)");
+    /// Says what went wrong with a stream request, and sends the next one.
+    fn stream_request_step(&mut self, trouble: Option<Trouble>, next: Option<Request>) {
+        let name =
+            |id: u32| MavMessage::default_message_from_id(id).map_or("?", |m| m.message_name());
+        match trouble {
+            Some(Trouble::Refused { message_id, result }) => tracing::warn!(
+                ?result,
+                "the autopilot refused SET_MESSAGE_INTERVAL for {} ({message_id})",
+                name(message_id)
+            ),
+            Some(Trouble::Unanswered { message_id }) => tracing::warn!(
+                tries = stream_requests::TRIES,
+                "no answer to SET_MESSAGE_INTERVAL for {} ({message_id}): it may stream at the \
+                 autopilot's default rate; asked again every {STREAM_REQUEST_PERIOD_S} s",
+                name(message_id)
+            ),
+            None => {}
         }
-        if r.answers >= r.commands {
-            if r.round > 1 {
-                tracing::info!(round = r.round, "stream requests answered");
-            }
-            self.stream_requests = None;
+        if let Some(r) = next {
+            self.command(
+                MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL,
+                [r.message_id as f32, r.interval_us, 0.0, 0.0, 0.0, 0.0, 0.0],
+            );
         }
     }
 
@@ -636,13 +615,18 @@ impl Engine {
                 self.heartbeat(&hb)
             }
             MavMessage::TIMESYNC(t) => self.timesync_received(&t, from_autopilot, from_tracker),
+            MavMessage::CURRENT_MODE(c) if from_autopilot && !self.autopilot.ardupilot => {
+                self.autopilot.current_mode_seen = true;
+                self.mode_seen(px4_offboard(c.custom_mode));
+            }
             MavMessage::COMMAND_ACK(a)
                 if from_autopilot
                     && a.command == MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL
                     && (a.target_component == 0
                         || a.target_component == self.config.component_id) =>
             {
-                self.stream_request_answered(&a)
+                let (trouble, next) = self.stream_requests.answered(a.result, wall);
+                self.stream_request_step(trouble, next);
             }
             MavMessage::SET_POSITION_TARGET_LOCAL_NED(t)
                 if t.target_system == self.config.autopilot_system
@@ -1019,11 +1003,11 @@ impl Engine {
         let external = if self.autopilot.ardupilot {
             hb.custom_mode == 4
         } else {
-            (hb.custom_mode >> 16) & 0xFF == 6
+            px4_offboard(hb.custom_mode)
         };
         if first {
             tracing::info!(ardupilot = self.autopilot.ardupilot, "autopilot found");
-            self.request_streams(1);
+            self.request_streams();
         }
         if let Some(count) = self.untold_tuned_values.take() {
             // Once, to the first autopilot heard (it forwards to the ground station): values saved
@@ -1033,6 +1017,14 @@ impl Engine {
                 &tuning::applied_text(count),
             );
         }
+        if !self.autopilot.current_mode_seen {
+            self.mode_seen(external);
+        }
+    }
+
+    /// The autopilot's mode, as HEARTBEAT or CURRENT_MODE gives it: `external` is OFFBOARD or
+    /// GUIDED, where the bridge flies.
+    fn mode_seen(&mut self, external: bool) {
         if self.autopilot.external && !external {
             // The pilot or the autopilot took control back: passive at once, never re-request.
             self.report.disengagements += 1;
@@ -1699,16 +1691,20 @@ mod tests {
     }
 
     #[test]
-    fn stream_requests_are_sent_again_until_the_autopilot_answers_them() {
-        let requests = |rig: &mut Rig| -> usize {
+    fn stream_requests_go_one_at_a_time_and_again_until_answered() {
+        let requested = |rig: &mut Rig| -> Vec<u32> {
             rig.engine
                 .take_outbox()
                 .iter()
-                .filter(|(_, m)| {
-                    matches!(m, MavMessage::COMMAND_LONG(c)
-                        if c.command == MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL)
+                .filter_map(|(_, m)| match m {
+                    MavMessage::COMMAND_LONG(c)
+                        if c.command == MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL =>
+                    {
+                        Some(c.param1 as u32)
+                    }
+                    _ => None,
                 })
-                .count()
+                .collect()
         };
         let answer = |rig: &mut Rig, result| {
             let to = rig.engine.config().component_id;
@@ -1723,44 +1719,48 @@ mod tests {
                 }),
             );
         };
-        let rounds = STREAM_REQUEST_ROUNDS as usize;
-
-        // Never answered: a round every STREAM_ACK_TIMEOUT_S up to STREAM_REQUEST_ROUNDS, then only
-        // the periodic repeat, 2 s after the last round.
         let mut rig = Rig::new(|_| {});
         rig.fly(0.1);
-        let round = requests(&mut rig);
-        assert_eq!(round, 3, "ODOMETRY, HEARTBEAT, EXTENDED_SYS_STATE");
-        rig.fly(1.5);
-        assert_eq!(requests(&mut rig), round * (rounds - 1));
-        rig.fly(1.3);
-        assert_eq!(requests(&mut rig), 0);
-        rig.fly(0.2);
-        assert_eq!(requests(&mut rig), round);
-
-        // Answered (a refusal is an answer too): no round again before the periodic repeat.
-        let mut rig = Rig::new(|_| {});
-        rig.fly(0.1);
-        assert_eq!(requests(&mut rig), round);
+        // ODOMETRY first, alone; unanswered, it goes again every 0.25 s.
+        assert_eq!(requested(&mut rig), vec![331]);
+        rig.fly(0.5);
+        assert_eq!(requested(&mut rig), vec![331, 331]);
+        // Each answer (a refusal too, as PX4's to HEARTBEAT) sends the next at once: HEARTBEAT,
+        // CURRENT_MODE, then EXTENDED_SYS_STATE.
         answer(&mut rig, MavResult::MAV_RESULT_ACCEPTED);
+        assert_eq!(requested(&mut rig), vec![0]);
+        answer(&mut rig, MavResult::MAV_RESULT_FAILED);
+        assert_eq!(requested(&mut rig), vec![436]);
         answer(&mut rig, MavResult::MAV_RESULT_ACCEPTED);
-        answer(&mut rig, MavResult::MAV_RESULT_DENIED);
-        rig.fly(1.8);
-        assert_eq!(requests(&mut rig), 0);
-
-        // One answer lost: the whole round again, once.
-        let mut rig = Rig::new(|_| {});
-        rig.fly(0.1);
-        assert_eq!(requests(&mut rig), round);
+        assert_eq!(requested(&mut rig), vec![245]);
         answer(&mut rig, MavResult::MAV_RESULT_ACCEPTED);
-        answer(&mut rig, MavResult::MAV_RESULT_ACCEPTED);
+        // Then nothing until the periodic round, 2 s after the round began.
+        rig.fly(1.2);
+        assert_eq!(requested(&mut rig), Vec::<u32>::new());
         rig.fly(0.3);
-        assert_eq!(requests(&mut rig), round);
-        for _ in 0..round {
-            answer(&mut rig, MavResult::MAV_RESULT_ACCEPTED);
-        }
-        rig.fly(1.5);
-        assert_eq!(requests(&mut rig), 0);
+        assert_eq!(requested(&mut rig), vec![331]);
+    }
+
+    #[test]
+    fn px4s_current_mode_hands_back_at_once_and_a_late_heartbeat_cannot_undo_it() {
+        let mut rig = Rig::new(|_| {});
+        rig.fly(1.0);
+        assert!(rig.engine.engaged());
+        let current_mode = |custom_mode: u32| {
+            MavMessage::CURRENT_MODE(CURRENT_MODE_DATA {
+                standard_mode: MavStandardMode::MAV_STANDARD_MODE_NON_STANDARD,
+                custom_mode,
+                intended_custom_mode: custom_mode,
+            })
+        };
+        // AUTO.LOITER (main 4, sub 3), between two 1 Hz HEARTBEATs: passive at once.
+        rig.frame(1, current_mode(3 << 24 | 4 << 16));
+        assert!(!rig.engine.engaged());
+        assert_eq!(rig.engine.report().disengagements, 1);
+        // A HEARTBEAT sent before the change and delivered after it changes nothing.
+        rig.frame(1, crate::loadgen::px4_offboard_heartbeat());
+        assert!(!rig.engine.engaged());
+        assert_eq!(rig.engine.report().disengagements, 1);
     }
 
     #[test]

@@ -23,6 +23,7 @@ pub mod host;
 pub mod log_writer;
 pub mod service;
 pub mod state;
+pub mod stream_requests;
 pub mod supervisor;
 pub mod tuning;
 

@@ -208,8 +208,13 @@ fn default_streams() -> Vec<(u32, f64)> {
         (242, 0.5),  // HOME_POSITION
         (245, 5.0),  // EXTENDED_SYS_STATE
         (331, 30.0), // ODOMETRY
+        (436, 2.0),  // CURRENT_MODE (PX4 flavour only; and at once on each change)
     ]
 }
+
+/// PX4 streams CURRENT_MODE every 0.5 s and sends it at once when its mode changes; a request for
+/// 100 Hz was accepted and left it at 0.5 s (measured, docs/px4.md). ArduPilot's flavour has none.
+const CURRENT_MODE: u32 = 436;
 
 struct Stream {
     interval_s: Option<f64>,
@@ -228,6 +233,8 @@ struct Sitl {
     tracker_next_s: f64,
     truth_next_s: f64,
     tracker_heartbeat_next_s: f64,
+    /// The custom mode CURRENT_MODE last told (PX4 flavour).
+    told_custom_mode: Option<u32>,
     log: Option<std::sync::mpsc::SyncSender<Row>>,
     rejected_notice_s: f64,
 }
@@ -268,6 +275,7 @@ pub async fn run_in(
     };
     let defaults: HashMap<u32, f64> = default_streams()
         .into_iter()
+        .filter(|&(id, _)| id != CURRENT_MODE || config.flavor == Flavor::Px4)
         .map(|(id, hz)| (id, 1.0 / hz))
         .collect();
     let mut sitl = Sitl {
@@ -294,6 +302,7 @@ pub async fn run_in(
         tracker_next_s: 0.0,
         truth_next_s: 0.0,
         tracker_heartbeat_next_s: 0.0,
+        told_custom_mode: None,
         log,
         rejected_notice_s: f64::NEG_INFINITY,
         config,
@@ -769,6 +778,14 @@ impl Sitl {
     }
 
     fn set_interval(&mut self, id: u32, interval_us: f32) -> MavResult {
+        if id == CURRENT_MODE && self.streams.contains_key(&id) {
+            return MavResult::MAV_RESULT_ACCEPTED; // and left at 0.5 s, as PX4 does
+        }
+        if id == 0 && self.config.flavor == Flavor::Px4 {
+            // PX4's HEARTBEAT goes at its own constant 1 Hz: the real firmware answers a request
+            // for another interval with MAV_RESULT_FAILED (measured, docs/px4.md).
+            return MavResult::MAV_RESULT_FAILED;
+        }
         let Some(stream) = self.streams.get_mut(&id) else {
             return MavResult::MAV_RESULT_DENIED;
         };
@@ -999,7 +1016,11 @@ impl Sitl {
             self.statustext(severity, &n.text);
         }
         let now = self.vehicle.time_s();
-        let due: Vec<u32> = self
+        let custom_mode = modes::custom_mode(self.config.flavor, self.vehicle.autopilot.mode());
+        let mode_changed = self
+            .told_custom_mode
+            .is_some_and(|told| told != custom_mode);
+        let mut due: Vec<u32> = self
             .streams
             .iter_mut()
             .filter_map(|(&id, s)| {
@@ -1010,6 +1031,13 @@ impl Sitl {
                 })
             })
             .collect();
+        if mode_changed && self.streams.contains_key(&CURRENT_MODE) && !due.contains(&CURRENT_MODE)
+        {
+            due.push(CURRENT_MODE);
+        }
+        if due.contains(&CURRENT_MODE) || self.told_custom_mode.is_none() {
+            self.told_custom_mode = Some(custom_mode);
+        }
         for id in due {
             if let Some(m) = self.telemetry(id) {
                 self.send(None, AUTOPILOT_COMPONENT, &m);
@@ -1107,6 +1135,14 @@ impl Sitl {
         let ap = &self.vehicle.autopilot;
         let (p, v) = (est.position_ned_m, est.velocity_ned_mps);
         Some(match id {
+            CURRENT_MODE => {
+                let custom_mode = modes::custom_mode(self.config.flavor, ap.mode());
+                MavMessage::CURRENT_MODE(CURRENT_MODE_DATA {
+                    standard_mode: MavStandardMode::MAV_STANDARD_MODE_NON_STANDARD,
+                    custom_mode,
+                    intended_custom_mode: custom_mode,
+                })
+            }
             0 => {
                 let mut base = MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
                     | MavModeFlag::MAV_MODE_FLAG_STABILIZE_ENABLED;
