@@ -377,6 +377,20 @@ async fn telemetry_streams_intervals_params_timesync_load_tracker_and_truth_log(
         .await;
     let n = c.heard.attitude_times.len();
     assert!((18..=22).contains(&n), "{n} ATTITUDE in 2 s at 10 Hz");
+    // As on PX4, HEARTBEAT's interval is not to be set (docs/px4.md): its mode changes come by
+    // CURRENT_MODE, whose request is taken.
+    let heartbeat = [0.0, 10_000.0, 0.0, 0.0, 0.0, 0.0, 0.0];
+    assert_eq!(
+        c.command(1, MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL, heartbeat)
+            .await,
+        MavResult::MAV_RESULT_FAILED
+    );
+    let current_mode = [436.0, 10_000.0, 0.0, 0.0, 0.0, 0.0, 0.0];
+    assert_eq!(
+        c.command(1, MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL, current_mode)
+            .await,
+        MavResult::MAV_RESULT_ACCEPTED
+    );
 
     // REQUEST_MESSAGE for HOME_POSITION; unsupported command.
     assert_eq!(
