@@ -32,6 +32,87 @@ pub struct SyntheticAutopilot {
     cmsg: Vec<u8>,
 }
 
+/// One instant read on both clocks: the monotonic one that every figure is on, and the wall clock
+/// (CLOCK_REALTIME) that the kernel stamps datagrams with. The two advance at one rate (an NTP
+/// slew moves both), so the wall clock's lead is constant, except across a step of the wall clock
+/// (NTP's or a hypervisor's correction, common just after a VM boots).
+#[derive(Clone, Copy, Debug)]
+pub struct Moment {
+    pub monotonic: Instant,
+    /// The wall clock's lead on the monotonic clock, ns (any sign).
+    wall_lead_ns: i128,
+}
+
+impl Moment {
+    /// Now. The wall clock is read between two reads of the monotonic one, and the tightest of a
+    /// few tries is kept: a thread preempted between two reads (a stolen vCPU) would otherwise
+    /// put the lead off by as long as it waited.
+    pub fn now() -> Self {
+        let mut best: Option<(Duration, Moment)> = None;
+        for _ in 0..4 {
+            let before = Instant::now();
+            let wall = std::time::SystemTime::now();
+            let after = Instant::now();
+            let gap = after - before;
+            let midpoint = before + gap / 2;
+            let moment = Moment {
+                monotonic: after,
+                wall_lead_ns: wall_ns(wall) - monotonic_ns(midpoint),
+            };
+            if best.is_none_or(|(tightest, _)| gap < tightest) {
+                best = Some((gap, moment));
+            }
+            if gap < Duration::from_micros(20) {
+                break;
+            }
+        }
+        best.map(|(_, m)| m).expect("at least one try")
+    }
+}
+
+/// Nanoseconds since the Unix epoch (negative before it).
+fn wall_ns(wall: std::time::SystemTime) -> i128 {
+    match wall.duration_since(std::time::UNIX_EPOCH) {
+        Ok(after) => after.as_nanos() as i128,
+        Err(before) => -(before.duration().as_nanos() as i128),
+    }
+}
+
+/// Nanoseconds on the monotonic clock, from a fixed origin of this process.
+fn monotonic_ns(t: Instant) -> i128 {
+    static ORIGIN: std::sync::OnceLock<Instant> = std::sync::OnceLock::new();
+    let origin = *ORIGIN.get_or_init(Instant::now);
+    match t.checked_duration_since(origin) {
+        Some(after) => after.as_nanos() as i128,
+        None => -(origin.duration_since(t).as_nanos() as i128),
+    }
+}
+
+/// When a datagram that the kernel stamped `stamp_wall_ns` (the wall clock, ns since the epoch)
+/// came, on the monotonic clock. It came after `asked` (it answers a request sent then) and before
+/// `read`. The stamp is brought over with the wall clock's lead at each end: without a step the
+/// two agree; with one between them, the one that falls inside the window is right, and where
+/// both do, the later is taken (a latency over-, never under-stated; a lead read late is too
+/// large, and maps early). Where neither does, or the kernel gave no stamp, it is the time it
+/// was read.
+fn arrival(stamp_wall_ns: Option<i128>, asked: Moment, read: Moment) -> Instant {
+    let Some(stamp) = stamp_wall_ns else {
+        return read.monotonic;
+    };
+    let read_ns = monotonic_ns(read.monotonic);
+    let inside = |lead: i128| {
+        let ago = read_ns - (stamp - lead);
+        let at = u64::try_from(ago)
+            .ok()
+            .and_then(|ago| read.monotonic.checked_sub(Duration::from_nanos(ago)))?;
+        (at >= asked.monotonic).then_some(at)
+    };
+    match (inside(asked.wall_lead_ns), inside(read.wall_lead_ns)) {
+        (Some(a), Some(b)) => a.max(b),
+        (a, b) => a.or(b).unwrap_or(read.monotonic),
+    }
+}
+
 /// The HEARTBEAT of a PX4 armed in OFFBOARD: what a fake autopilot sends to engage the bridge.
 pub fn px4_offboard_heartbeat() -> MavMessage {
     MavMessage::HEARTBEAT(HEARTBEAT_DATA {
@@ -141,28 +222,34 @@ impl SyntheticAutopilot {
     /// `time_boot_ms` the setpoint answering it will carry, and when the load's state was sent (the
     /// latency is measured from it: the setpoint answers the load's state, and the two datagrams
     /// before it would add the peer's wake-ups for them).
-    pub fn send_cycle(&mut self) -> std::io::Result<(u32, Instant)> {
+    pub fn send_cycle(&mut self) -> std::io::Result<(u32, Moment)> {
         self.t_us += self.clock_step_us;
         self.send(1, &px4_offboard_heartbeat())?;
         self.send(1, &self.odometry(-5.0, false))?;
         // The paper's cable is 1.2 m.
-        let load_sent = Instant::now();
+        let load_sent = Moment::now();
         self.send(25, &self.odometry(-3.8, true))?;
         Ok(((self.t_us / 1000) as u32, load_sent))
     }
 
-    /// Waits until `deadline` for the SET_ATTITUDE_TARGET answering `key` (`None`: any); others
-    /// are skipped. Returns when it came: when the kernel put it in this socket's queue, so that a
-    /// harness thread that wakes late (its vCPU taken, say) does not charge its own lateness to the
-    /// peer. Past the deadline, what is already queued is still looked at, for the same reason.
-    pub fn answer(&mut self, key: Option<u32>, deadline: Instant) -> Option<Instant> {
+    /// Waits until `deadline` for the SET_ATTITUDE_TARGET answering `key` (`None`: any), asked for
+    /// at `asked`; others are skipped. Returns when it came: when the kernel put it in this
+    /// socket's queue, so that a harness thread that wakes late (its vCPU taken, say) does not
+    /// charge its own lateness to the peer. Past the deadline, what is already queued is still
+    /// looked at, for the same reason.
+    pub fn answer(
+        &mut self,
+        key: Option<u32>,
+        asked: Moment,
+        deadline: Instant,
+    ) -> Option<Instant> {
         loop {
             let left = deadline.saturating_duration_since(Instant::now());
             // A zero timeout would block forever.
             self.socket
                 .set_read_timeout(Some(left.max(Duration::from_micros(1))))
                 .ok()?;
-            let (n, arrived) = self.receive_stamped().ok()?;
+            let (n, arrived) = self.receive_stamped(asked).ok()?;
             let answered = wire::decode(&self.buf[..n]).frames.iter().any(|f| {
                 matches!(&f.message, MavMessage::SET_ATTITUDE_TARGET(sp)
                     if key.is_none_or(|k| sp.time_boot_ms == k))
@@ -173,9 +260,9 @@ impl SyntheticAutopilot {
         }
     }
 
-    /// One datagram into `buf`: its length, and when the kernel received it (SO_TIMESTAMPNS, on
-    /// CLOCK_REALTIME, brought onto the monotonic clock; where the kernel gives no stamp, now).
-    fn receive_stamped(&mut self) -> std::io::Result<(usize, Instant)> {
+    /// One datagram into `buf`, asked for at `asked`: its length, and when the kernel received it
+    /// (SO_TIMESTAMPNS, on CLOCK_REALTIME, brought onto the monotonic clock by [`arrival`]).
+    fn receive_stamped(&mut self, asked: Moment) -> std::io::Result<(usize, Instant)> {
         use nix::sys::socket::{recvmsg, ControlMessageOwned, MsgFlags, SockaddrStorage};
         use std::os::fd::AsRawFd;
         let mut iov = [std::io::IoSliceMut::new(&mut self.buf)];
@@ -189,33 +276,27 @@ impl SyntheticAutopilot {
             .map_err(std::io::Error::from)?;
             let stamp = msg.cmsgs().ok().and_then(|mut c| {
                 c.find_map(|c| match c {
-                    ControlMessageOwned::ScmTimestampns(ts) => Some(Duration::from(ts)),
+                    ControlMessageOwned::ScmTimestampns(ts) => {
+                        Some(Duration::from(ts).as_nanos() as i128)
+                    }
                     _ => None,
                 })
             });
             (msg.bytes, stamp)
         };
-        let (now, wall) = (Instant::now(), std::time::SystemTime::now());
-        let ago = stamp
-            .and_then(|at| {
-                wall.duration_since(std::time::UNIX_EPOCH)
-                    .ok()?
-                    .checked_sub(at)
-            })
-            .unwrap_or_default();
-        Ok((n, now.checked_sub(ago).unwrap_or(now)))
+        Ok((n, arrival(stamp, asked, Moment::now())))
     }
 
     /// Cycles until a setpoint comes back (the bridge is up), for at most `limit`.
     pub fn wait_for_bridge(&mut self, limit: Duration) -> bool {
         let give_up = Instant::now() + limit;
         while Instant::now() < give_up {
-            if self.send_cycle().is_err() {
+            let Ok((_, asked)) = self.send_cycle() else {
                 std::thread::sleep(Duration::from_millis(50));
                 continue;
-            }
+            };
             if self
-                .answer(None, Instant::now() + Duration::from_millis(50))
+                .answer(None, asked, Instant::now() + Duration::from_millis(50))
                 .is_some()
             {
                 return true;
@@ -253,14 +334,14 @@ impl SyntheticAutopilot {
             next += period;
             figures.states += 1;
             match self.send_cycle() {
-                Ok((key, sent)) => match self.answer(Some(key), sent + period) {
+                Ok((key, sent)) => match self.answer(Some(key), sent, sent.monotonic + period) {
                     Some(at) => {
-                        latencies[answered] = at - sent;
+                        latencies[answered] = at - sent.monotonic;
                         answered += 1;
                     }
                     None => {
                         figures.missed += 1;
-                        figures.missed_at.push(sent);
+                        figures.missed_at.push(sent.monotonic);
                     }
                 },
                 Err(_) => {
@@ -317,7 +398,7 @@ impl SyntheticAutopilot {
             let due = (started.elapsed().as_secs_f64() * rate_hz) as usize;
             while sent.len() < due {
                 match self.send_cycle() {
-                    Ok((key, at)) => sent.push((key, at)),
+                    Ok((key, at)) => sent.push((key, at.monotonic)),
                     Err(_) => break, // the socket's buffer is full: this is a flood
                 }
             }
@@ -437,27 +518,57 @@ mod tests {
             });
             wire::encode(&wire::header(1, 191, 0), &m)
         };
-        let sent = Instant::now();
+        let sent = Moment::now();
         peer.send_to(&setpoint(7), to).unwrap();
         peer.send_to(&setpoint(8), to).unwrap();
         // The harness reads them 20 ms late, after a 4 ms deadline: both came in time.
         std::thread::sleep(Duration::from_millis(20));
-        let arrived = ap.answer(Some(8), sent + PERIOD).expect("queued in time");
-        assert!(
-            arrived >= sent && arrived < sent + Duration::from_millis(10),
-            "{:?}",
-            arrived - sent
-        );
+        let arrived = ap
+            .answer(Some(8), sent, sent.monotonic + PERIOD)
+            .expect("queued in time");
+        let took = arrived - sent.monotonic;
+        assert!(took < Duration::from_millis(10), "{took:?}");
         // One that comes after the deadline is late, whenever it is read.
-        let deadline = Instant::now();
+        let asked = Moment::now();
+        let deadline = asked.monotonic;
         std::thread::sleep(Duration::from_millis(5));
         peer.send_to(&setpoint(9), to).unwrap();
         std::thread::sleep(Duration::from_millis(5));
-        assert_eq!(ap.answer(Some(9), deadline), None);
+        assert_eq!(ap.answer(Some(9), asked, deadline), None);
         // And nothing at all: none, at the deadline.
-        let started = Instant::now();
-        assert_eq!(ap.answer(Some(10), started + PERIOD), None);
-        assert!(started.elapsed() >= PERIOD);
+        let started = Moment::now();
+        let none = ap.answer(Some(10), started, started.monotonic + PERIOD);
+        assert_eq!(none, None);
+        assert!(started.monotonic.elapsed() >= PERIOD);
+    }
+
+    #[test]
+    fn a_stamp_is_brought_onto_the_monotonic_clock_across_a_step_of_the_wall_clock() {
+        let t0 = Instant::now();
+        let lead = 1_765_000_000_000_000_000i128;
+        let ms = |n: u64| Duration::from_millis(n);
+        let asked = Moment {
+            monotonic: t0,
+            wall_lead_ns: lead,
+        };
+        let came = t0 + ms(1);
+        let stamp = Some(monotonic_ns(came) + lead);
+        let read = |step_ns: i128| Moment {
+            monotonic: t0 + ms(20),
+            wall_lead_ns: lead + step_ns,
+        };
+        // No step: the stamp, exactly.
+        assert_eq!(arrival(stamp, asked, read(0)), came);
+        // The wall clock stepped 5 s on, or back, between the stamp and the read: still the stamp.
+        assert_eq!(arrival(stamp, asked, read(5_000_000_000)), came);
+        assert_eq!(arrival(stamp, asked, read(-5_000_000_000)), came);
+        // A step of 10 ms between request and stamp leaves two candidates inside: the later.
+        let stepped = Some(monotonic_ns(came) + lead + 10_000_000);
+        assert_eq!(arrival(stepped, asked, read(10_000_000)), came + ms(10));
+        // No stamp, or one that fits nowhere in the window: the time it was read.
+        assert_eq!(arrival(None, asked, read(0)), t0 + ms(20));
+        let before_asking = Some(monotonic_ns(t0) - 1_000_000 + lead);
+        assert_eq!(arrival(before_asking, asked, read(0)), t0 + ms(20));
     }
 
     #[test]

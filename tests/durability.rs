@@ -271,8 +271,8 @@ fn kill_9_loses_at_most_the_last_second_and_the_logs_parse() {
     let mut answered_at: Vec<Instant> = Vec::new();
     while started.elapsed() < Duration::from_secs(3) {
         let sent = Instant::now();
-        let (key, _) = ap.send_cycle().unwrap();
-        if let Some(at) = ap.answer(Some(key), sent + PERIOD) {
+        let (key, asked) = ap.send_cycle().unwrap();
+        if let Some(at) = ap.answer(Some(key), asked, sent + PERIOD) {
             answered_at.push(at);
         }
         std::thread::sleep((sent + PERIOD).saturating_duration_since(Instant::now()));
