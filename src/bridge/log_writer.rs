@@ -134,19 +134,29 @@ fn sample_setpoint() -> SetpointRow {
     }
 }
 
+fn sample_status() -> Status {
+    Status {
+        autopilot_time_s: 0.0,
+        mode: String::new(),
+        reason: Some(String::new()),
+    }
+}
+
+fn sample_health() -> super::engine::HealthRow {
+    super::engine::HealthRow {
+        wall_time_s: 0.0,
+        report: super::engine::BridgeReport {
+            kernel_drops: Some(0),
+            ..Default::default()
+        },
+        downlink_latency_ms: Some(0.0),
+        log_lines_dropped: 0,
+    }
+}
+
 impl BridgeView {
     fn new(context: &Arc<Context>, unix_start_ns: u64) -> Result<Self, foxglove::FoxgloveError> {
-        let status = Status {
-            autopilot_time_s: 0.0,
-            mode: String::new(),
-            reason: Some(String::new()),
-        };
-        let health = super::engine::HealthRow {
-            wall_time_s: 0.0,
-            report: Default::default(),
-            downlink_latency_ms: Some(0.0),
-            log_lines_dropped: 0,
-        };
+        let (status, health) = (sample_status(), sample_health());
         Ok(BridgeView {
             rows: RowView::new(context, "/bridge", "/tf", view::scene::BODY_FRAME)?,
             log: LogView::new(context),
@@ -386,6 +396,18 @@ fn write_until_closed(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn every_channel_sample_is_typed_in_full() {
+        let samples = [
+            serde_json::to_value(sample_setpoint()).unwrap(),
+            serde_json::to_value(sample_status()).unwrap(),
+            serde_json::to_value(sample_health()).unwrap(),
+        ];
+        for sample in samples {
+            assert_eq!(crate::view::json::has_null(&sample), None, "{sample}");
+        }
+    }
 
     #[test]
     fn a_row_file_holds_only_whole_rows_and_one_header() {

@@ -8,8 +8,10 @@ use serde_json::{json, Map, Value};
 use std::sync::Arc;
 
 /// The JSON Schema of `sample`'s shape: a number, string or boolean per field, nested objects as
-/// objects. A field that is `null` in the sample (an `Option` not set) is a number or null: our rows'
-/// optional fields are all numbers or vectors of numbers.
+/// objects. One type per field: the JSON Schema readers of Foxglove and Lichtblick take a single
+/// `type` string, and refuse the whole channel on a list of types (`["number", "null"]`). So each
+/// channel's sample has every optional field set ([`has_null`] finds one that is not); a field
+/// `null` in the sample is taken as a number, as our rows' optional scalars are.
 pub fn schema_of(sample: &Value) -> Value {
     match sample {
         Value::Object(fields) => {
@@ -23,7 +25,24 @@ pub fn schema_of(sample: &Value) -> Value {
         Value::String(_) => json!({"type": "string"}),
         Value::Bool(_) => json!({"type": "boolean"}),
         Value::Array(_) => json!({"type": "array"}),
-        Value::Null => json!({"type": ["number", "object", "null"]}),
+        Value::Null => json!({"type": "number"}),
+    }
+}
+
+/// The path of a `null` field in `sample`, if any: a field whose type [`schema_of`] must guess.
+pub fn has_null(sample: &Value) -> Option<String> {
+    match sample {
+        Value::Null => Some(String::new()),
+        Value::Object(fields) => fields.iter().find_map(|(k, v)| {
+            has_null(v).map(|inner| {
+                if inner.is_empty() {
+                    k.clone()
+                } else {
+                    format!("{k}.{inner}")
+                }
+            })
+        }),
+        _ => None,
     }
 }
 
@@ -120,10 +139,10 @@ mod tests {
         assert_eq!(p["mode"]["type"], "string");
         assert_eq!(p["saturated"]["type"], "boolean");
         assert_eq!(p["error"]["properties"]["x"]["type"], "number");
-        assert!(p["f_hat"]["type"]
-            .as_array()
-            .unwrap()
-            .contains(&json!("null")));
+        assert_eq!(p["f_hat"]["type"], "number");
+        assert_eq!(has_null(&sample).as_deref(), Some("f_hat"));
+        assert_eq!(has_null(&json!({"a": {"b": 1.0}})), None);
+        assert_eq!(has_null(&json!({"a": {"b": null}})).as_deref(), Some("a.b"));
         assert_eq!(p.as_object().unwrap().len(), 5);
     }
 

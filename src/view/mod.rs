@@ -254,6 +254,17 @@ mod tests {
     use super::*;
 
     #[test]
+    fn the_row_channels_samples_are_typed_in_full() {
+        let row = sample_row();
+        for sample in [
+            serde_json::to_value(&row).unwrap(),
+            serde_json::to_value(scene::series(&row)).unwrap(),
+        ] {
+            assert_eq!(json::has_null(&sample), None, "{sample}");
+        }
+    }
+
+    #[test]
     fn the_decimator_passes_one_instant_per_period_whatever_the_rows_rate() {
         let mut d = Decimator::new(25.0);
         // Rows at 100 Hz for 2 s: 50 pass, one per 40 ms.
