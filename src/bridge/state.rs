@@ -44,10 +44,19 @@ struct VehicleSample {
 /// How far back the attitude is turned to an instant older than every vehicle sample kept, s.
 const ATTITUDE_SPAN_S: f64 = 0.03;
 
-/// The longest a relative load sample waits for a vehicle sample at or after its instant, s: a
-/// vehicle sample lost on the link (10 ms at 100 Hz) and its jitter. Beyond, it is made absolute
-/// with the latest vehicle state brought forward.
-const RELATIVE_WAIT_S: f64 = 0.025;
+/// The longest a relative load sample waits for a vehicle sample at or after its instant, s: three
+/// vehicle samples lost in a row at 100 Hz, and the link's jitter. Beyond, it is made absolute with
+/// the latest vehicle state brought forward. Brought forward, a vehicle's body rates are off by
+/// their angular acceleration's error: in the fault grid's cell of 20 % loss, 20 ms and dropouts
+/// (motion capture in the relative form, so the sensor adds nothing), a fifth of the load samples
+/// were brought forward with a wait of 25 ms, and their velocity was 0.08-0.10 m/s off (RMS),
+/// against 0.007 m/s for those between two vehicle samples; with 50 ms and the samples queued,
+/// almost none were, and all the samples' error was 0.009-0.015 m/s.
+const RELATIVE_WAIT_S: f64 = 0.05;
+
+/// At most this many relative load samples wait at once (50 ms at 250 Hz, and more): beyond, the
+/// oldest is made absolute with what there is.
+const RELATIVE_QUEUE: usize = 16;
 
 /// How many vehicle samples are kept before the latest: 256 ms at 250 Hz, 640 ms at 100 Hz. A
 /// load sample's instant lags the vehicle's by 10-20 ms, but the thrust over a gap in the load's
@@ -142,9 +151,10 @@ pub struct StateTracker {
     /// The vehicle samples before the latest, oldest first, [`VEHICLE_HISTORY`] at most: a load
     /// sample's instant, and the start of a gap in the load's samples, lie between two of them.
     earlier_vehicle: VecDeque<VehicleSample>,
-    /// A relative load sample newer than every vehicle sample, waiting for the vehicle's state at
-    /// its instant: (stamp on the autopilot's clock, offset, relative velocity, body FRD).
-    waiting_relative: Option<(f64, Vec3, Vec3)>,
+    /// The relative load samples newer than every vehicle sample, oldest first, waiting for the
+    /// vehicle's state at their instants: (time on the autopilot's clock, offset, relative
+    /// velocity, body FRD).
+    waiting_relative: VecDeque<(f64, Vec3, Vec3)>,
     load: Option<LoadSample>,
     /// Wall time of the last vehicle sample, and the autopilot clock's rate against the wall
     /// (1 on a real vehicle, the speedup in SITL), from the samples' stamps: the fallback until
@@ -257,11 +267,10 @@ impl StateTracker {
             rates_frd: self.body_rates_frd,
             angular_acceleration_frd,
         });
-        if self.waiting_relative.is_some_and(|(t, _, _)| t <= t_s) {
-            if let Some(waiting) = self.waiting_relative.take() {
-                // Between two vehicle samples now. Refused only if a newer load came meanwhile.
-                let _ = self.make_absolute(waiting);
-            }
+        // Those now between two vehicle samples. Refused only if a newer load came meanwhile.
+        while let Some(&waiting) = self.waiting_relative.front().filter(|w| w.0 <= t_s) {
+            self.waiting_relative.pop_front();
+            let _ = self.make_absolute(waiting);
         }
         Ok(())
     }
@@ -280,8 +289,9 @@ impl StateTracker {
     /// looking down): `offset_body_m` from the vehicle's body origin to the load and
     /// `velocity_rel_body_mps` the load's velocity relative to the vehicle, both in body FRD,
     /// stamped as [`Self::load`]'s. Made absolute with the vehicle's state at the sample's instant
-    /// ([`Self::make_absolute`]); a sample newer than the vehicle's latest waits for the next
-    /// vehicle sample (at most [`RELATIVE_WAIT_S`]), and is taken when it comes.
+    /// ([`Self::make_absolute`]); a sample newer than the vehicle's latest waits, in turn, for the
+    /// vehicle sample at or after its instant (at most [`RELATIVE_WAIT_S`]), and is taken when it
+    /// comes.
     pub fn load_relative(
         &mut self,
         stamp_s: f64,
@@ -293,19 +303,29 @@ impl StateTracker {
         }
         let t_s = self.load_time_on_autopilot_clock(stamp_s)?;
         let latest = self.vehicle.ok_or(Rejected::NoVehicle)?;
-        if let Some(waiting) = self.waiting_relative.take() {
-            // Its vehicle sample never came: it goes with what there is.
-            self.make_absolute(waiting)?;
+        if self.waiting_relative.back().is_some_and(|w| t_s <= w.0) {
+            return Err(Rejected::OutOfOrder);
+        }
+        // Those whose vehicle samples never came go with what there is.
+        while let Some(&waiting) = self.waiting_relative.front().filter(|w| {
+            t_s - w.0 > RELATIVE_WAIT_S || self.waiting_relative.len() >= RELATIVE_QUEUE
+        }) {
+            self.waiting_relative.pop_front();
+            let _ = self.make_absolute(waiting);
         }
         let sample = (t_s, offset_body_m, velocity_rel_body_mps);
         if t_s > latest.t_s && t_s - latest.t_s <= RELATIVE_WAIT_S {
             // Newer than the vehicle's state (its sample was lost, or is late): it waits for the
-            // next one rather than being made absolute with an attitude and rates extrapolated
-            // over the gap. At 1.2 m below a vehicle turning at 5 rad/s, `w x r` is 6 m/s, and
-            // an extrapolated rate a tenth off put the load's velocity 0.5 m/s off (measured,
-            // 20 % loss).
-            self.waiting_relative = Some(sample);
+            // vehicle's sample after it rather than being made absolute with an attitude and rates
+            // extrapolated over the gap. At 1.2 m below a vehicle turning at 5 rad/s, `w x r` is
+            // 6 m/s, and an extrapolated rate a tenth off put the load's velocity 0.5 m/s off
+            // (measured, 20 % loss). Later samples queue behind it, so a vehicle stream that
+            // always comes later than the load's delays the load's samples and loses none.
+            self.waiting_relative.push_back(sample);
             return Ok(());
+        }
+        while let Some(waiting) = self.waiting_relative.pop_front() {
+            let _ = self.make_absolute(waiting);
         }
         self.make_absolute(sample)
     }
@@ -659,6 +679,59 @@ mod tests {
         )
         .unwrap();
         assert_eq!(s.load_time_s(), Some(1.02 + 2.0 * RELATIVE_WAIT_S));
+    }
+
+    /// A load tracker faster than the autopilot's telemetry: each relative sample comes 15 ms
+    /// before the vehicle sample of its instant. Each waits for it, behind the others, and is
+    /// taken when it comes, with that sample's state: none is lost, none is brought forward.
+    #[test]
+    fn relative_samples_queue_for_a_vehicle_stream_that_comes_later() {
+        let mut s = StateTracker::default();
+        let vehicle = |s: &mut StateTracker, k: u32| {
+            let t = f64::from(k) * 0.01;
+            // Moving north at t m/s, rolling at 1 rad/s.
+            s.body_rates(Vec3::new(1.0, 0.0, 0.0));
+            s.vehicle(
+                t,
+                Vec3::zeros(),
+                Vec3::new(t, 0.0, 0.0),
+                Quat::identity(),
+                t,
+            )
+            .unwrap();
+        };
+        let below = Vec3::new(0.0, 0.0, 1.2);
+        vehicle(&mut s, 0);
+        for k in 1..50 {
+            s.load_relative(f64::from(k) * 0.01, below, Vec3::zeros())
+                .unwrap();
+            if k >= 2 {
+                vehicle(&mut s, k - 1);
+                let taken = s.load_time_s().unwrap();
+                assert!(
+                    (taken - f64::from(k - 1) * 0.01).abs() < 1e-12,
+                    "{k}: {taken}"
+                );
+                // w x r: (1, 0, 0) x (0, 0, 1.2) = (0, -1.2, 0), and the vehicle's own velocity.
+                let m = s.measurement_at(taken).unwrap();
+                let expected = Vec3::new(taken, -1.2, 0.0);
+                assert!((m.load_velocity_ned_mps - expected).norm() < 1e-9, "{k}");
+            }
+        }
+        // A vehicle sample lost: the two load samples it would have released wait for the next.
+        s.load_relative(0.50, below, Vec3::zeros()).unwrap();
+        vehicle(&mut s, 49);
+        assert!((s.load_time_s().unwrap() - 0.49).abs() < 1e-12);
+        s.load_relative(0.51, below, Vec3::zeros()).unwrap();
+        assert!((s.load_time_s().unwrap() - 0.49).abs() < 1e-12);
+        vehicle(&mut s, 51);
+        assert!((s.load_time_s().unwrap() - 0.51).abs() < 1e-12);
+        // One that comes out of order behind a waiting one is refused.
+        s.load_relative(0.53, below, Vec3::zeros()).unwrap();
+        assert_eq!(
+            s.load_relative(0.52, below, Vec3::zeros()),
+            Err(Rejected::OutOfOrder)
+        );
     }
 
     /// A vehicle rolling at a rate that grows (an attitude loop at work) and accelerating north,
