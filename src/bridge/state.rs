@@ -50,8 +50,9 @@ const ATTITUDE_SPAN_S: f64 = 0.03;
 /// their angular acceleration's error: in the fault grid's cell of 20 % loss, 20 ms and dropouts
 /// (motion capture in the relative form, so the sensor adds nothing), a fifth of the load samples
 /// were brought forward with a wait of 25 ms, and their velocity was 0.08-0.10 m/s off (RMS),
-/// against 0.007 m/s for those between two vehicle samples; with 50 ms and the samples queued,
-/// almost none were, and all the samples' error was 0.009-0.015 m/s.
+/// against 0.007 m/s for those between two vehicle samples, 0.036-0.045 m/s for all; with 50 ms
+/// and the samples queued, 0-5 of 3300 a flight were, and all were 0.012-0.028 m/s off (4 flights
+/// each).
 const RELATIVE_WAIT_S: f64 = 0.05;
 
 /// At most this many relative load samples wait at once (50 ms at 250 Hz, and more): beyond, the
