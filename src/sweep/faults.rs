@@ -517,7 +517,7 @@ fn markdown(report: &SweepReport) -> String {
     let margin = |m: Option<f64>| m.map_or("none".into(), |m| format!("**{m:.0} ms**"));
     let _ = writeln!(
         md,
-        "| | latency margin (loop delay added) |\n|---|---|\n| before: no prediction | {} |\n| after: prediction on (default gains, default `[prediction]`) | {} |\n",
+        "| | latency margin (loop delay added) |\n|---|---|\n| prediction off | {} |\n| prediction on (default gains, default `[prediction]`) | {} |\n",
         margin(report.margin_without_prediction_ms),
         margin(report.margin_with_prediction_ms)
     );
@@ -838,10 +838,8 @@ mod tests {
             rows[1]
         );
         assert!(rows[2].starts_with("| 10 % |") && rows[2].ends_with("/ **out** |"));
-        assert!(md.contains("| before: no prediction | **0 ms** |"));
-        assert!(
-            md.contains("| after: prediction on (default gains, default `[prediction]`) | none |")
-        );
+        assert!(md.contains("| prediction off | **0 ms** |"));
+        assert!(md.contains("| prediction on (default gains, default `[prediction]`) | none |"));
         assert_eq!(cells(rows[6]), cells(rows[7]));
         assert!(rows[8].starts_with("| 20 ms | off |") && rows[8].ends_with("| **no** |"));
         assert!(!md.contains("Load-tracker dropouts"));
