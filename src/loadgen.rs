@@ -70,6 +70,10 @@ impl Moment {
     }
 }
 
+/// How far before its request an answer's mapped stamp may fall and still be taken (as at the
+/// request): the error of reading the two clocks' offset, far below any step of the wall clock.
+const LEAD_TOLERANCE: Duration = Duration::from_millis(1);
+
 /// Nanoseconds since the Unix epoch (negative before it).
 fn wall_ns(wall: std::time::SystemTime) -> i128 {
     match wall.duration_since(std::time::UNIX_EPOCH) {
@@ -93,8 +97,9 @@ fn monotonic_ns(t: Instant) -> i128 {
 /// `read`. The stamp is brought over with the wall clock's lead at each end: without a step the
 /// two agree; with one between them, the one that falls inside the window is right, and where
 /// both do, the later is taken (a latency over-, never under-stated; a lead read late is too
-/// large, and maps early). Where neither does, or the kernel gave no stamp, it is the time it
-/// was read.
+/// large, and maps early). Each lead is read to within a few µs, so a candidate up to
+/// [`LEAD_TOLERANCE`] before `asked` counts as at `asked`. Where neither fits, or the kernel gave no
+/// stamp, it is the time it was read.
 fn arrival(stamp_wall_ns: Option<i128>, asked: Moment, read: Moment) -> Instant {
     let Some(stamp) = stamp_wall_ns else {
         return read.monotonic;
@@ -105,7 +110,7 @@ fn arrival(stamp_wall_ns: Option<i128>, asked: Moment, read: Moment) -> Instant 
         let at = u64::try_from(ago)
             .ok()
             .and_then(|ago| read.monotonic.checked_sub(Duration::from_nanos(ago)))?;
-        (at >= asked.monotonic).then_some(at)
+        (at + LEAD_TOLERANCE >= asked.monotonic).then(|| at.max(asked.monotonic))
     };
     match (inside(asked.wall_lead_ns), inside(read.wall_lead_ns)) {
         (Some(a), Some(b)) => a.max(b),
@@ -567,8 +572,11 @@ mod tests {
         assert_eq!(arrival(stepped, asked, read(10_000_000)), came + ms(10));
         // No stamp, or one that fits nowhere in the window: the time it was read.
         assert_eq!(arrival(None, asked, read(0)), t0 + ms(20));
-        let before_asking = Some(monotonic_ns(t0) - 1_000_000 + lead);
+        let before_asking = Some(monotonic_ns(t0) - 5_000_000 + lead);
         assert_eq!(arrival(before_asking, asked, read(0)), t0 + ms(20));
+        // One a few µs before the request, within the offset's reading error: at the request.
+        let just_before = Some(monotonic_ns(t0) - 5_000 + lead);
+        assert_eq!(arrival(just_before, asked, read(0)), t0);
     }
 
     #[test]
