@@ -269,10 +269,7 @@ impl StateTracker {
             angular_acceleration_frd,
         });
         // Those now between two vehicle samples. Refused only if a newer load came meanwhile.
-        while let Some(&waiting) = self.waiting_relative.front().filter(|w| w.0 <= t_s) {
-            self.waiting_relative.pop_front();
-            let _ = self.make_absolute(waiting);
-        }
+        self.release_waiting(|t, _| t <= t_s);
         Ok(())
     }
 
@@ -308,12 +305,7 @@ impl StateTracker {
             return Err(Rejected::OutOfOrder);
         }
         // Those whose vehicle samples never came go with what there is.
-        while let Some(&waiting) = self.waiting_relative.front().filter(|w| {
-            t_s - w.0 > RELATIVE_WAIT_S || self.waiting_relative.len() >= RELATIVE_QUEUE
-        }) {
-            self.waiting_relative.pop_front();
-            let _ = self.make_absolute(waiting);
-        }
+        self.release_waiting(|t, waiting| t_s - t > RELATIVE_WAIT_S || waiting >= RELATIVE_QUEUE);
         let sample = (t_s, offset_body_m, velocity_rel_body_mps);
         if t_s > latest.t_s && t_s - latest.t_s <= RELATIVE_WAIT_S {
             // Newer than the vehicle's state (its sample was lost, or is late): it waits for the
@@ -325,10 +317,21 @@ impl StateTracker {
             self.waiting_relative.push_back(sample);
             return Ok(());
         }
-        while let Some(waiting) = self.waiting_relative.pop_front() {
+        self.release_waiting(|_, _| true);
+        self.make_absolute(sample)
+    }
+
+    /// Makes the waiting relative samples absolute, oldest first, while `due(its time, how many
+    /// wait)` holds.
+    fn release_waiting(&mut self, due: impl Fn(f64, usize) -> bool) {
+        while let Some(&waiting) = self
+            .waiting_relative
+            .front()
+            .filter(|w| due(w.0, self.waiting_relative.len()))
+        {
+            self.waiting_relative.pop_front();
             let _ = self.make_absolute(waiting);
         }
-        self.make_absolute(sample)
     }
 
     /// A relative load sample made absolute with the vehicle's state at its instant:
