@@ -353,9 +353,11 @@ pub struct PredictionConfig {
     /// Longest horizon predicted over, s: a longer delay is predicted over this much only (the model's
     /// error grows with the horizon), and the stale-state failsafe deals with the rest.
     pub max_horizon_s: f64,
-    /// The part of the loop's delay the timestamps cannot see, s: from a setpoint leaving to the
-    /// autopilot acting on it (the uplink's transit and the autopilot's setpoint handling). The
-    /// downlink's part is measured, as the age of the state on the autopilot's clock.
+    /// The part of the loop's delay the timestamps cannot see, s: the link's latency both ways
+    /// (the uplink's transit, and the downlink's, since the bridge's clock runs on the vehicle
+    /// samples' arrivals; TIMESYNC measures it, `downlink_latency_ms` in the health log) and the
+    /// autopilot's setpoint handling. The load tracker's lag behind the vehicle's stream is in the
+    /// state's age.
     pub actuation_delay_s: f64,
     /// The autopilot attitude loop's time constant, s (about `1/MC_ROLL_P` plus the rate loop's lag).
     pub attitude_time_constant_s: f64,

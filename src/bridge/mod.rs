@@ -14,6 +14,7 @@
 //! - `service`: the MAVLink service around the engine, `run(config, shutdown)`.
 
 pub mod announce;
+pub mod arrival_clock;
 pub mod check;
 pub mod clock;
 pub mod config;

@@ -1,6 +1,7 @@
 //! The bridge's picture of the two bodies, from the autopilot's and the load tracker's messages,
 //! on the autopilot's clock. Pure: wall time comes in as an argument.
 
+use super::arrival_clock::ArrivalClock;
 use super::clock::ClockSync;
 use super::config::{AutopilotClock, LoadClock};
 use slungload_core::{Measurement, Quat, Vec3};
@@ -157,11 +158,9 @@ pub struct StateTracker {
     /// velocity, body FRD).
     waiting_relative: VecDeque<(f64, Vec3, Vec3)>,
     load: Option<LoadSample>,
-    /// Wall time of the last vehicle sample, and the autopilot clock's rate against the wall
-    /// (1 on a real vehicle, the speedup in SITL), from the samples' stamps: the fallback until
-    /// TIMESYNC has measured the clock.
-    wall_at_vehicle_s: f64,
-    clock_rate: Option<f64>,
+    /// The autopilot's time now, and its clock's rate against the wall (1 on a real vehicle, the
+    /// speedup in SITL), from the vehicle samples' stamps and arrivals.
+    arrival_clock: ArrivalClock,
     /// The autopilot's clock, by TIMESYNC.
     autopilot_clock: ClockSync,
     /// The load tracker's clock, by TIMESYNC, when it stamps with a clock of its own ...
@@ -243,16 +242,11 @@ impl StateTracker {
             }
             acceleration = (velocity - last.velocity) / (t_s - last.t_s);
             angular_acceleration_frd = (self.body_rates_frd - last.rates_frd) / (t_s - last.t_s);
-            let wall = wall_s - self.wall_at_vehicle_s;
-            if wall > 1e-4 {
-                let rate = ((t_s - last.t_s) / wall).clamp(0.1, 10_000.0);
-                self.clock_rate = Some(self.clock_rate.map_or(rate, |r| 0.9 * r + 0.1 * rate));
-            }
         }
         if let Some(now) = self.autopilot_clock.remote_s(wall_s) {
             self.vehicle_latency_s = Some(now - t_s);
         }
-        self.wall_at_vehicle_s = wall_s;
+        self.arrival_clock.arrived(t_s, wall_s);
         if let Some(last) = self.vehicle {
             if self.earlier_vehicle.len() == VEHICLE_HISTORY {
                 self.earlier_vehicle.pop_front();
@@ -455,12 +449,15 @@ impl StateTracker {
 
     /// The autopilot clock's rate against the wall: from the samples' stamps, else by TIMESYNC, else 1.
     pub fn clock_rate(&self) -> f64 {
-        self.clock_rate
+        self.arrival_clock
+            .rate()
             .or(self.autopilot_clock.rate())
             .unwrap_or(1.0)
     }
 
-    /// The autopilot's time now, extrapolated from its last sample at the rate its stamps show.
+    /// The autopilot's time now, extrapolated at the rate its stamps show from the vehicle samples
+    /// that arrived with the least delay ([`ArrivalClock`]), so that it carries the downlink's least
+    /// latency and not each sample's jitter.
     ///
     /// Not by TIMESYNC: a SITL that stalls stops its clock, which no wall-clock model foresees, and
     /// the staleness failsafes must not fire on the model's error. The latency this leaves out is
@@ -473,7 +470,7 @@ impl StateTracker {
         if self.lockstep {
             return Some(self.load.map_or(v.t_s, |l| l.t_s.max(v.t_s)));
         }
-        Some(v.t_s + (wall_s - self.wall_at_vehicle_s).max(0.0) * self.clock_rate.unwrap_or(1.0))
+        self.arrival_clock.now_s(wall_s).map(|now| now.max(v.t_s))
     }
 
     /// Ages of both states at autopilot time `now_s`.
@@ -829,6 +826,29 @@ mod tests {
         let now = s.now_s(0.19 + 0.005).unwrap();
         assert!((now - 1.95).abs() < 1e-6, "{now}");
         assert_eq!(s.ages(now).load_s, None);
+    }
+
+    #[test]
+    fn a_sample_that_came_late_is_as_old_as_its_lateness() {
+        let mut s = StateTracker::default();
+        // At 100 Hz, every other sample 8 ms later than the rest (a jitter), for 2 s.
+        let arrival = |k: u32| 0.01 * f64::from(k) + if k % 2 == 1 { 0.008 } else { 0.0 };
+        for k in 0..200 {
+            s.vehicle(
+                0.01 * f64::from(k),
+                Vec3::zeros(),
+                Vec3::zeros(),
+                Quat::identity(),
+                arrival(k),
+            )
+            .unwrap();
+            let age = s.ages(s.now_s(arrival(k)).unwrap()).vehicle_s.unwrap();
+            if k > 100 {
+                // Anchored on the last sample alone, every age at arrival would be 0.
+                let late = if k % 2 == 1 { 0.008 } else { 0.0 };
+                assert!((age - late).abs() < 1e-3, "sample {k}: age {age}");
+            }
+        }
     }
 
     #[test]
