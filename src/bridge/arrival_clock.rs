@@ -18,7 +18,7 @@
 use std::collections::VecDeque;
 
 /// A sample later than the envelope by more than this (autopilot s) starts it again.
-pub const STEP_S: f64 = 0.03;
+const STEP_S: f64 = 0.03;
 /// The fraction of a late sample's lateness the envelope gives up to it: at 100 Hz, a time
 /// constant of 0.5 s.
 const LEAK: f64 = 0.02;
