@@ -470,7 +470,8 @@ impl StateTracker {
         if self.lockstep {
             return Some(self.load.map_or(v.t_s, |l| l.t_s.max(v.t_s)));
         }
-        self.arrival_clock.now_s(wall_s).map(|now| now.max(v.t_s))
+        // Fed every vehicle sample taken, the clock is never behind the latest one's stamp.
+        self.arrival_clock.now_s(wall_s)
     }
 
     /// Ages of both states at autopilot time `now_s`.
