@@ -26,6 +26,7 @@
 #![warn(missing_docs)]
 
 pub mod admittance;
+pub mod cable_filter;
 pub mod controller;
 pub mod error;
 pub mod estimator;

@@ -4,6 +4,7 @@
 use crate::airframe::{self, LoadModel, VehicleModel};
 use crate::config_file::{ConfigError, ConfigFile};
 use serde::{Deserialize, Serialize};
+use slungload_core::cable_filter::CableFilterConfig;
 use slungload_core::prediction::PredictionConfig;
 use slungload_core::thrust::ThrustCurve;
 use slungload_core::trajectory::HoverThenCircle;
@@ -318,6 +319,10 @@ pub struct BridgeConfig {
     /// of [`PredictionConfig`], prediction on).
     #[serde(default)]
     pub prediction: PredictionConfig,
+    /// The load's samples filtered on the two-body model (absent: the defaults of
+    /// [`CableFilterConfig`], on).
+    #[serde(default)]
+    pub cable_filter: CableFilterConfig,
 }
 
 fn record_flight_mcap() -> bool {
@@ -535,6 +540,12 @@ impl BridgeConfig {
         }
         if let Some(signing) = &c.signing {
             signing.key().map_err(|e| file.invalid("signing", e))?;
+        }
+        if !c.cable_filter.is_valid() {
+            return Err(file.invalid(
+                "cable_filter",
+                "accel_noise_mps2_per_sqrt_hz, position_noise_m, velocity_noise_mps and max_gap_s must be positive",
+            ));
         }
         if !c.prediction.is_valid() {
             return Err(file.invalid("prediction", "horizons and delays must be non-negative, the attitude time constant positive, delay_smoothing in (0, 1], the schedule's scale positive and min_ratio in (0, 1]"));

@@ -13,6 +13,7 @@ use crate::record::{Row, RowParts};
 use crate::wire::{dialect::*, Frame, MavMessage};
 use mavlink::{MavHeader, Message};
 use serde::Serialize;
+use slungload_core::cable_filter::CableFilter;
 use slungload_core::flat::FlatReference;
 use slungload_core::model::{CableMap, LoadState};
 use slungload_core::prediction::DelayCompensation;
@@ -226,6 +227,8 @@ pub struct Engine {
     health: LinkHealth,
     /// The loop's delay, and the state brought forward over it.
     delay: DelayCompensation,
+    /// The load's samples, filtered on the model.
+    cable_filter: CableFilter,
     /// The latest force estimate, for the prediction, N, NED.
     last_force: Option<Vec3>,
 }
@@ -290,6 +293,7 @@ impl Engine {
         }
         Self {
             delay,
+            cable_filter: CableFilter::new(config.cable_filter),
             last_force: None,
             supervisor: Supervisor::new(config.failsafe),
             controller,
@@ -1256,6 +1260,9 @@ impl Engine {
             None => Some(LoadInterval::of(dt)),
         };
         self.last_load_taken_s = Some(load_s);
+        if fresh_load.is_some() {
+            self.filter_load(load_s);
+        }
         self.report.control_steps += 1;
         let ages = self.tracker.ages(now);
         if !self.engaged() {
@@ -1381,6 +1388,41 @@ impl Engine {
                 [1.0, number, 0.0, 0.0, 0.0, 0.0, 0.0],
             );
         }
+    }
+
+    /// The load's new sample, taken at `load_s`, with its cable filtered on the model
+    /// ([`CableFilter`]): the commands the vehicle flew since the sample before, and the latest
+    /// force estimate. Every later use of the sample takes it as filtered.
+    fn filter_load(&mut self, load_s: f64) {
+        let Some(measured) = self.tracker.measurement_at(load_s) else {
+            return;
+        };
+        // The model is of a taut cable. A load that is not a cable length away (on the ground
+        // beside a landed vehicle, in a hand) is taken as it comes, and the filter starts again
+        // once it is: a prior that flies a vehicle on the ground had a load 8 mm from it filtered
+        // to under 1 mm, where the cable has no direction.
+        let cable_m = (measured.load_position_ned_m - measured.vehicle_position_ned_m).norm();
+        let taut = (cable_m - self.config.controller.system.cable_length_m).abs()
+            <= self.config.failsafe.cable_length_tolerance_m;
+        if !taut {
+            self.cable_filter.reset();
+            return;
+        }
+        // The commands are kept by when they were sent, on the bridge's clock; the vehicle flies
+        // each of them the actuation delay later (the link both ways), so the prior, which must
+        // fly what the vehicle flew, looks them up that much earlier.
+        let lead_s = self.delay.config().actuation_delay_s;
+        let (delay, force) = (&self.delay, self.last_force);
+        let filtered = self
+            .cable_filter
+            .update(load_s, &measured, |state, from_s, dt_s| {
+                delay.predict(state, from_s - lead_s, dt_s, force.as_ref())
+            });
+        self.tracker.refine_load(
+            load_s,
+            filtered.load_position_ned_m,
+            filtered.load_velocity_ned_mps,
+        );
     }
 
     /// The core's step on measurement `m`, sampled at `sample_s`, brought forward over the loop's
@@ -1564,16 +1606,29 @@ mod tests {
 
         /// `seconds` of 100 Hz vehicle and load samples, with the PX4 heartbeat at 10 Hz.
         fn fly(&mut self, seconds: f64) {
+            self.fly_with_load_velocity(seconds, |_| [0.0; 3]);
+        }
+
+        /// As [`Self::fly`], the load's velocity at step `k` given by `velocity(k)` (NED, m/s),
+        /// as a noisy sensor would give it around a load at rest.
+        fn fly_with_load_velocity(
+            &mut self,
+            seconds: f64,
+            mut velocity: impl FnMut(usize) -> [f32; 3],
+        ) {
             let steps = (seconds * 100.0).round() as usize;
             for k in 0..steps {
                 self.t_s += 0.01;
                 if k % 10 == 0 {
                     self.frame(1, crate::loadgen::px4_offboard_heartbeat());
                 }
-                let odometry = |z: f32, child| {
+                let odometry = |z: f32, [vx, vy, vz]: [f32; 3], child| {
                     MavMessage::ODOMETRY(ODOMETRY_DATA {
                         time_usec: (self.t_s * 1e6) as u64,
                         z,
+                        vx,
+                        vy,
+                        vz,
                         q: [1.0, 0.0, 0.0, 0.0],
                         frame_id: MavFrame::MAV_FRAME_LOCAL_NED,
                         child_frame_id: child,
@@ -1581,8 +1636,8 @@ mod tests {
                     })
                 };
                 let (vehicle, load) = (
-                    odometry(-4.2, MavFrame::MAV_FRAME_BODY_FRD),
-                    odometry(-3.0, MavFrame::MAV_FRAME_LOCAL_NED),
+                    odometry(-4.2, [0.0; 3], MavFrame::MAV_FRAME_BODY_FRD),
+                    odometry(-3.0, velocity(k), MavFrame::MAV_FRAME_LOCAL_NED),
                 );
                 self.frame(1, vehicle);
                 self.frame(25, load);
@@ -1843,6 +1898,44 @@ mod tests {
         assert!(
             (at_second - Vec3::new(1.0, -1.0, -3.5)).norm() < 1e-6,
             "{at_second:?}"
+        );
+    }
+
+    /// A load sensor whose velocity is noisy (0.02 m/s, as the bundled encoder's): through the
+    /// cable filter, its noise moves the setpoints less than a third of what it moves them
+    /// unfiltered (a sixth, measured).
+    #[test]
+    fn a_noisy_load_velocity_is_filtered_before_it_reaches_the_setpoints() {
+        let thrust_steps_n = |enabled: bool| {
+            let mut rig = Rig::new(|c| c.cable_filter.enabled = enabled);
+            rig.fly(2.0);
+            let _ = rig.engine.take_logs();
+            // A repeatable noise: a uniform draw of 0.02 m/s standard deviation on each axis.
+            let mut seed = 0x9E37_79B9_7F4A_7C15_u64;
+            let mut draw = move || {
+                seed ^= seed << 13;
+                seed ^= seed >> 7;
+                seed ^= seed << 17;
+                ((seed >> 11) as f64 / (1u64 << 53) as f64 - 0.5) as f32 * 0.02 * 12f32.sqrt()
+            };
+            rig.fly_with_load_velocity(2.0, |_| [draw(), draw(), draw()]);
+            let thrusts: Vec<f64> = rig
+                .engine
+                .take_logs()
+                .into_iter()
+                .filter_map(|line| match line {
+                    LogLine::Setpoint(r) => Some(r.thrust_n),
+                    LogLine::State(_) | LogLine::Event(_) | LogLine::Health(_) => None,
+                })
+                .collect();
+            let steps: Vec<f64> = thrusts.windows(2).map(|w| w[1] - w[0]).collect();
+            assert!(steps.len() > 150, "{} setpoints", thrusts.len());
+            (steps.iter().map(|d| d * d).sum::<f64>() / steps.len() as f64).sqrt()
+        };
+        let (filtered, raw) = (thrust_steps_n(true), thrust_steps_n(false));
+        assert!(
+            filtered < 0.3 * raw,
+            "thrust steps {filtered} N RMS filtered, {raw} N unfiltered"
         );
     }
 

@@ -483,6 +483,18 @@ impl StateTracker {
     }
 
     /// The time of the latest load sample.
+    /// Puts the latest load sample, taken at `t_s`, at `position` and `velocity` (NED): the
+    /// sample as filtered. Nothing changes unless the latest sample is of `t_s`, or if a value is
+    /// not finite.
+    pub fn refine_load(&mut self, t_s: f64, position: Vec3, velocity: Vec3) {
+        if let Some(load) = self.load.as_mut().filter(|l| l.t_s == t_s) {
+            if finite(&position) && finite(&velocity) {
+                load.position = position;
+                load.velocity = velocity;
+            }
+        }
+    }
+
     pub fn load_time_s(&self) -> Option<f64> {
         self.load.map(|l| l.t_s)
     }
@@ -595,6 +607,25 @@ mod tests {
         let m = s.measurement().unwrap();
         // Heading east, forward is east.
         assert!((m.vehicle_velocity_ned_mps - Vec3::new(0.0, 1.0, 0.0)).norm() < 1e-12);
+    }
+
+    #[test]
+    fn a_refined_load_is_the_latest_sample_only_and_never_a_non_finite_one() {
+        let mut s = StateTracker::default();
+        s.vehicle(1.0, Vec3::zeros(), Vec3::zeros(), Quat::identity(), 0.0)
+            .unwrap();
+        s.load(1.0, Vec3::new(0.0, 0.0, 1.2), Vec3::zeros())
+            .unwrap();
+        let filtered = (Vec3::new(0.01, 0.0, 1.2), Vec3::new(0.02, 0.0, 0.0));
+        // Of another instant, or not finite: nothing changes.
+        s.refine_load(0.99, filtered.0, filtered.1);
+        s.refine_load(1.0, filtered.0, Vec3::new(f64::NAN, 0.0, 0.0));
+        let m = s.measurement().unwrap();
+        assert_eq!(m.load_position_ned_m, Vec3::new(0.0, 0.0, 1.2));
+        assert_eq!(m.load_velocity_ned_mps, Vec3::zeros());
+        s.refine_load(1.0, filtered.0, filtered.1);
+        let m = s.measurement().unwrap();
+        assert_eq!((m.load_position_ned_m, m.load_velocity_ned_mps), filtered);
     }
 
     #[test]
