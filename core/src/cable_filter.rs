@@ -6,9 +6,10 @@
 //! `dc/dt` with `c = p_L - p_V`. A sensor gives its position precisely and its velocity noisily: the
 //! two-axis encoder at the hook (`sitl_server::cable_angle`) reads the angles to half a milliradian,
 //! but its velocity, a line fitted over 20 ms, carries 0.02 m/s of noise. Through the cable loop's
-//! rate gain and the estimator's `k_I m_L`, that noise made the thrust setpoint jump by 0.45 N from
-//! one setpoint to the next, and the attitude setpoint by 5 degrees. A lost setpoint or a lost
-//! vehicle sample turns each jump into an error of the force estimate.
+//! rate gain and the estimator's `k_I m_L`, that noise moves the thrust setpoint by 0.46 N from one
+//! setpoint to the next and the attitude setpoint by 7.5 degrees (RMS, the paper flight through the
+//! bundled SITL; filtered, 0.064 N and 1.1 degrees, as with motion capture). A lost setpoint or a
+//! lost vehicle sample turns each jump into an error of the force estimate.
 //!
 //! The motion of the cable is known far better than the sensor's velocity: it follows the thrust
 //! the vehicle was commanded, which [`crate::prediction::Predictor`] integrates through the two
