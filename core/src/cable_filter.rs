@@ -113,11 +113,6 @@ impl CableFilter {
         Self { config, last: None }
     }
 
-    /// Its config.
-    pub fn config(&self) -> &CableFilterConfig {
-        &self.config
-    }
-
     /// Forgets what it knew: the next sample is taken as it comes.
     pub fn reset(&mut self) {
         self.last = None;
