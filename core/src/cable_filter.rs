@@ -29,6 +29,7 @@
 //! `max_gap_s`, or a step back in time, starts the filter again from the sample.
 
 use crate::controller::Measurement;
+use crate::math::is_finite;
 use crate::Vec3;
 use nalgebra::{Matrix2, Vector2};
 use serde::{Deserialize, Serialize};
@@ -148,7 +149,7 @@ impl CableFilter {
             return *measured;
         }
         let (c_meas, rate_meas) = cable(measured);
-        if !(t_s.is_finite() && all_finite(&c_meas) && all_finite(&rate_meas)) {
+        if !(t_s.is_finite() && is_finite(&c_meas) && is_finite(&rate_meas)) {
             self.last = None;
             return *measured;
         }
@@ -160,7 +161,7 @@ impl CableFilter {
             return start_again(self);
         }
         let (c_prior, rate_prior) = cable(&predict(&last.state, last.t_s, dt_s));
-        if !(all_finite(&c_prior) && all_finite(&rate_prior)) {
+        if !(is_finite(&c_prior) && is_finite(&rate_prior)) {
             return start_again(self);
         }
 
@@ -195,10 +196,6 @@ impl CableFilter {
         });
         state
     }
-}
-
-fn all_finite(v: &Vec3) -> bool {
-    v.iter().all(|x| x.is_finite())
 }
 
 #[cfg(test)]

@@ -4,9 +4,10 @@
 //! the last sample alone, "now" would carry that sample's jitter: with a jitter of U(0, 10 ms) it
 //! moves by up to 10 ms from one sample to the next. Every setpoint is then timed by it (when it
 //! acts, for the prediction and for the force estimator's thrust), and the estimator reads a
-//! setpoint timed one control period wrong as a force. With the encoder, whose setpoints differ by
-//! about 0.8 N from one to the next, 3 of 6 flights of the fault grid's two worst cells at 50 ms
-//! one-way left the compliance bound; on this clock, none of 6 did (docs/robustness.md).
+//! setpoint timed one control period wrong as a force. With the encoder unfiltered (no cable filter),
+//! whose setpoints then differ by about 0.8 N from one to the next, 3 of 6 flights of the fault
+//! grid's two worst cells at 50 ms one-way left the compliance bound; on this clock, none of 6 did
+//! (docs/robustness.md).
 //!
 //! So the clock follows the lower envelope of the arrivals: the line, at the clock's rate, through
 //! the samples that came with the least delay. A sample earlier than the line moves it up at once;

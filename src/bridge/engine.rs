@@ -1284,8 +1284,7 @@ impl Engine {
             let cable = m.load_position_ned_m - m.vehicle_position_ned_m;
             self.cable_vector_ned_m = Some(cable);
             let distance = cable.norm();
-            cable_plausible = (distance - params.cable_length_m).abs()
-                <= self.config.failsafe.cable_length_tolerance_m;
+            cable_plausible = self.a_cable_length_away(distance);
             // q, vehicle to load, NED: straight down is +z.
             let q = (m.load_position_ned_m - m.vehicle_position_ned_m) / distance.max(1e-6);
             cable_angle_rad = Some(q.z.clamp(-1.0, 1.0).acos());
@@ -1390,6 +1389,13 @@ impl Engine {
         }
     }
 
+    /// Whether a load `distance_m` from the vehicle hangs on the cable as configured, within
+    /// `failsafe.cable_length_tolerance_m`.
+    fn a_cable_length_away(&self, distance_m: f64) -> bool {
+        (distance_m - self.config.controller.system.cable_length_m).abs()
+            <= self.config.failsafe.cable_length_tolerance_m
+    }
+
     /// The load's new sample, taken at `load_s`, with its cable filtered on the model
     /// ([`CableFilter`]): the commands the vehicle flew since the sample before, and the latest
     /// force estimate. Every later use of the sample takes it as filtered.
@@ -1402,9 +1408,7 @@ impl Engine {
         // once it is: a prior that flies a vehicle on the ground had a load 8 mm from it filtered
         // to under 1 mm, where the cable has no direction.
         let cable_m = (measured.load_position_ned_m - measured.vehicle_position_ned_m).norm();
-        let taut = (cable_m - self.config.controller.system.cable_length_m).abs()
-            <= self.config.failsafe.cable_length_tolerance_m;
-        if !taut {
+        if !self.a_cable_length_away(cable_m) {
             self.cable_filter.reset();
             return;
         }

@@ -482,7 +482,6 @@ impl StateTracker {
         }
     }
 
-    /// The time of the latest load sample.
     /// Puts the latest load sample, taken at `t_s`, at `position` and `velocity` (NED): the
     /// sample as filtered. Nothing changes unless the latest sample is of `t_s`, or if a value is
     /// not finite.
@@ -495,6 +494,7 @@ impl StateTracker {
         }
     }
 
+    /// The time of the latest load sample.
     pub fn load_time_s(&self) -> Option<f64> {
         self.load.map(|l| l.t_s)
     }
