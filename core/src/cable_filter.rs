@@ -67,13 +67,20 @@ impl Default for CableFilterConfig {
 }
 
 impl CableFilterConfig {
-    /// Whether every value is in range: noises positive and finite, the gap positive.
-    pub fn is_valid(&self) -> bool {
-        let positive = |x: f64| x.is_finite() && x > 0.0;
-        positive(self.accel_noise_mps2_per_sqrt_hz)
-            && positive(self.position_noise_m)
-            && positive(self.velocity_noise_mps)
-            && positive(self.max_gap_s)
+    /// The first field out of range, if any: every noise and the gap must be positive and finite.
+    pub fn invalid_field(&self) -> Option<&'static str> {
+        [
+            (
+                "accel_noise_mps2_per_sqrt_hz",
+                self.accel_noise_mps2_per_sqrt_hz,
+            ),
+            ("position_noise_m", self.position_noise_m),
+            ("velocity_noise_mps", self.velocity_noise_mps),
+            ("max_gap_s", self.max_gap_s),
+        ]
+        .into_iter()
+        .find(|(_, x)| !(x.is_finite() && *x > 0.0))
+        .map(|(name, _)| name)
     }
 
     fn measurement_covariance(&self) -> Matrix2<f64> {

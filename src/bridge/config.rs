@@ -541,10 +541,10 @@ impl BridgeConfig {
         if let Some(signing) = &c.signing {
             signing.key().map_err(|e| file.invalid("signing", e))?;
         }
-        if !c.cable_filter.is_valid() {
+        if let Some(field) = c.cable_filter.invalid_field() {
             return Err(file.invalid(
-                "cable_filter",
-                "accel_noise_mps2_per_sqrt_hz, position_noise_m, velocity_noise_mps and max_gap_s must be positive",
+                &format!("cable_filter.{field}"),
+                "must be a positive number",
             ));
         }
         if !c.prediction.is_valid() {
@@ -673,13 +673,32 @@ mod tests {
         let px4 = BridgeConfig::built_in(false);
         assert_eq!(px4.prediction, PredictionConfig::default());
         assert!(px4.prediction.enabled);
-        // An older config without the section (the last in the file) gets the defaults.
+        // An older config without the section (and those after it) gets the defaults.
         let without = &PX4[..PX4.find("\n[prediction]").unwrap()];
         let old = BridgeConfig::parse(without, "old").unwrap();
         assert_eq!(old.prediction, PredictionConfig::default());
         let bad = PX4.replace("actuation_delay_s = 0.005", "actuation_delay_s = -0.1");
         let e = BridgeConfig::parse(&bad, "bad").unwrap_err().to_string();
         assert!(e.contains("prediction"), "{e}");
+    }
+
+    #[test]
+    fn the_cable_filter_is_on_by_default_and_a_bad_noise_is_named() {
+        let px4 = BridgeConfig::built_in(false);
+        assert_eq!(px4.cable_filter, CableFilterConfig::default());
+        assert!(px4.cable_filter.enabled);
+        let without = &PX4[..PX4.find("\n[cable_filter]").unwrap()];
+        let old = BridgeConfig::parse(without, "old").unwrap();
+        assert_eq!(old.cable_filter, CableFilterConfig::default());
+        for field in ["position_noise_m = 0.0005", "velocity_noise_mps = 0.02"] {
+            let (name, _) = field.split_once(" = ").unwrap();
+            let bad = PX4.replace(field, &format!("{name} = 0.0"));
+            let e = BridgeConfig::parse(&bad, "bad").unwrap_err().to_string();
+            assert!(
+                e.contains(&format!("cable_filter.{name}")) && e.contains("positive"),
+                "{e}"
+            );
+        }
     }
 
     #[test]
