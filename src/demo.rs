@@ -5,6 +5,7 @@
 
 use crate::bridge::config::AutopilotClock;
 use crate::bridge::{self, BridgeConfig, BridgeReport};
+use crate::flight_figures::{EstimateErrors, SetpointSteps};
 use crate::output;
 use crate::record::Row;
 use crate::scenario::Scenario;
@@ -80,6 +81,10 @@ pub struct DemoSummary {
     pub estimate_tracking_rms_m: f64,
     /// Per push: estimation and compliance at the end of its hold.
     pub holds: Vec<HoldFigures>,
+    /// How much the engaged setpoints moved from one to the next.
+    pub setpoint_steps: SetpointSteps,
+    /// The vehicle's state the bridge flew on, against the truth.
+    pub vehicle_estimate: EstimateErrors,
     /// The bridge's report.
     pub bridge: BridgeReport,
     /// The SITL's report.
@@ -547,6 +552,83 @@ pub fn airframe_configs(
     Ok((sitl, bridge))
 }
 
+/// What a firmware flight flies: the plant and its sensors (the SITL config: scenario, seed, the
+/// load's sensor and frame, where the vehicle's state comes from), the bridge's config, where the
+/// bridge runs, and the live view. [`airframe_configs`] gives the first two, as the bundled SITL's
+/// demo takes them.
+#[derive(Debug, Clone)]
+pub struct Flight {
+    /// The plant, its pushes and its sensors.
+    pub sitl: SitlConfig,
+    /// The bridge's config.
+    pub bridge: BridgeConfig,
+    /// The bridge as a process of its own, this command line before `bridge` (another build, an
+    /// aarch64 one under qemu-user); none: the bridge runs in this process.
+    pub bridge_command: Option<Vec<String>>,
+    /// Serve the flight live to Foxglove: the ground truth and the in-process bridge's channels (a
+    /// bridge process serves its own channels there instead).
+    pub live: Option<crate::view::LiveConfig>,
+}
+
+impl Flight {
+    /// The paper's airframe with motion capture, on `flavor`'s bridge config.
+    pub fn paper(flavor: Flavor) -> Result<Self, DemoError> {
+        let (sitl, bridge) = default_configs(flavor)?;
+        Ok(Self {
+            sitl,
+            bridge,
+            bridge_command: None,
+            live: None,
+        })
+    }
+
+    /// Starts the bridge with `config` (this flight's, made ready for its links): in this process,
+    /// its view in `view`, or as the process of [`Self::bridge_command`], which loads `config` as
+    /// written to `out/bridge/bridge.toml`.
+    pub(crate) fn start_bridge(
+        &self,
+        config: BridgeConfig,
+        view: Arc<foxglove::Context>,
+        out: &Path,
+    ) -> Result<RunningBridge, DemoError> {
+        let process = match &self.bridge_command {
+            None => None,
+            Some(command) => {
+                let path = out.join("bridge").join("bridge.toml");
+                std::fs::create_dir_all(out.join("bridge"))?;
+                let text = toml::to_string(&config)
+                    .map_err(|e| DemoError::Config(format!("the bridge's config: {e}")))?;
+                std::fs::write(&path, text)?;
+                Some(BridgeProcess {
+                    command: command.clone(),
+                    config: path,
+                    scenario: self.sitl.scenario.clone(),
+                })
+            }
+        };
+        RunningBridge::start(config, process, view, self.live.as_ref())
+    }
+}
+
+/// A firmware flight's view: a context for the truth and the in-process bridge's channels, served
+/// live with `flight.live` (the sinks, to close when the flight is over).
+pub(crate) async fn flight_view(
+    flight: &Flight,
+) -> Result<(Arc<foxglove::Context>, Option<crate::view::Sinks>), DemoError> {
+    let view = foxglove::Context::new();
+    let Some(live) = &flight.live else {
+        return Ok((view, None));
+    };
+    let mut sinks = crate::view::Sinks::default();
+    if flight.bridge_command.is_none() {
+        sinks
+            .add_live(&view, live)
+            .await
+            .map_err(|e| DemoError::Config(format!("live view at {}: {e}", live.address)))?;
+    }
+    Ok((view, Some(sinks)))
+}
+
 /// What the figures of a flight are measured against: the pushes of the SITL's scenario, and the
 /// bridge's admittance.
 pub(crate) struct Yardstick {
@@ -622,8 +704,8 @@ pub async fn run_with_bridge_process(
     summary
 }
 
-/// The bridge the demo flies with, running.
-enum RunningBridge {
+/// The bridge a flight flies with, running.
+pub(crate) enum RunningBridge {
     /// The bridge's view goes to the demo's context, beside the SITL's truth.
     InProcess(
         tokio::sync::oneshot::Sender<()>,
@@ -675,7 +757,7 @@ impl RunningBridge {
     }
 
     /// Stops it and returns its report.
-    async fn stop(self) -> Result<BridgeReport, DemoError> {
+    pub(crate) async fn stop(self) -> Result<BridgeReport, DemoError> {
         match self {
             Self::InProcess(stop, task) => {
                 let _ = stop.send(());
@@ -881,6 +963,8 @@ fn measure(
         tracking_rms_m: flight.tracking_rms_m,
         estimate_tracking_rms_m: flight.estimate_tracking_rms_m,
         holds: flight.holds,
+        setpoint_steps: flight.setpoint_steps,
+        vehicle_estimate: flight.vehicle_estimate,
         bridge,
         sitl,
     };
@@ -901,6 +985,10 @@ pub(crate) struct FlightFigures {
     pub estimate_tracking_rms_m: f64,
     /// Per push: estimation and compliance at the end of its hold.
     pub holds: Vec<HoldFigures>,
+    /// How much the engaged setpoints moved from one to the next over the same window.
+    pub setpoint_steps: SetpointSteps,
+    /// The vehicle's state the bridge flew on, against the truth, over the same window.
+    pub vehicle_estimate: EstimateErrors,
 }
 
 /// Measures a firmware flight, whose physics started the scenario's pushes at `pushes_started_s`
@@ -988,12 +1076,18 @@ pub(crate) fn measure_flight(
         .into_iter()
         .filter(|r| r.t >= bridge_engaged_s - 2.0 && r.t <= origin + fly_s + 2.0)
         .collect();
+    let setpoint_steps = SetpointSteps::read(&out.join("bridge/setpoints.csv"), window)
+        .map_err(|e| DemoError::Flight(format!("bridge/setpoints.csv: {e}")))?;
+    let engaged_states = engaged.iter().filter(|r| r.mode == "engaged");
+    let vehicle_estimate = EstimateErrors::of(engaged_states, &truth, window);
     crate::plots::write_all(out, &engaged).map_err(|e| DemoError::Flight(e.to_string()))?;
     Ok(FlightFigures {
         engaged_at_s: bridge_engaged_s,
         tracking_rms_m,
         estimate_tracking_rms_m,
         holds,
+        setpoint_steps,
+        vehicle_estimate,
     })
 }
 

@@ -18,6 +18,7 @@ pub mod bridge;
 pub mod config_file;
 pub mod demo;
 pub mod faults;
+pub mod flight_figures;
 pub mod fuzz;
 pub mod loadgen;
 pub mod lockstep;

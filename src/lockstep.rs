@@ -19,9 +19,9 @@
 //! companion that has never answered, or has been silent for [`COMPANION_GONE`] of wall time, holds
 //! nothing back: the firmware flies alone, as it does after losing its companion.
 
-use crate::scenario::ScenarioError;
+use crate::scenario::{Scenario, ScenarioError};
 use crate::sitl_server::config::SitlConfig;
-use crate::sitl_server::server::{load_odometry, spawn_truth_log, PUSH_COMMAND};
+use crate::sitl_server::server::{load_tracker_odometry, spawn_truth_writer, PUSH_COMMAND};
 use crate::sitl_server::vehicle::SimVehicle;
 use crate::sitl_server::SitlError;
 use crate::wire::{self, dialect::*, MavMessage};
@@ -117,6 +117,8 @@ pub struct PhysicsOptions {
     /// How far the physics may run past the last load sample the companion answered, s of sim time
     /// (`None`: it never waits for the companion).
     pub max_companion_lead_s: Option<f64>,
+    /// Where the ground truth is published as `/truth/...` besides `state.csv` (the live view).
+    pub view: Option<Arc<foxglove::Context>>,
 }
 
 /// The companion's default lead: none. The physics steps past a load sample only once the
@@ -127,16 +129,55 @@ pub struct PhysicsOptions {
 pub const DEFAULT_COMPANION_LEAD_S: f64 = 0.0;
 
 impl PhysicsOptions {
-    /// `sitl` with the default rotors, the tracker sending to 127.0.0.1:`tracker_port` and
-    /// listening on the port after it, and the default companion lead.
-    pub fn new(sitl: SitlConfig, tracker_port: u16) -> Self {
+    /// `sitl` flying `scenario`'s airframe on its rotors ([`QuadParams::for_airframe`]), the tracker
+    /// sending to 127.0.0.1:`tracker_port` and listening on the port after it, the default
+    /// companion lead, and no view.
+    ///
+    /// [`QuadParams::for_airframe`]: slungload_sitl::QuadParams::for_airframe
+    pub fn new(sitl: SitlConfig, scenario: &Scenario, tracker_port: u16) -> Self {
+        let plant = &scenario.plant;
         Self {
             sitl,
-            quad: slungload_sitl::QuadParams::default(),
+            quad: slungload_sitl::QuadParams::for_airframe(
+                plant.max_thrust_n,
+                plant.rotor_time_constant_s,
+            ),
             tracker_to: SocketAddr::from(([127, 0, 0, 1], tracker_port)),
             tracker_bind: SocketAddr::from(([127, 0, 0, 1], tracker_port + 1)),
             max_companion_lead_s: Some(DEFAULT_COMPANION_LEAD_S),
+            view: None,
         }
+    }
+}
+
+/// The airframe a firmware flies, for its parameters: the plant's rotors, mass and inertia.
+#[derive(Debug, Clone, Copy)]
+pub struct Airframe {
+    /// The rotors.
+    pub quad: slungload_sitl::QuadParams,
+    /// Vehicle plus load, kg: what the rotors carry in hover once the load hangs.
+    pub hover_mass_kg: f64,
+    /// Vehicle inertia, body FRD, kg m^2.
+    pub inertia_kgm2: [f64; 3],
+    /// Gravity, m/s^2.
+    pub gravity_mps2: f64,
+}
+
+impl Airframe {
+    /// The airframe of `options`' rotors and `scenario`'s plant.
+    pub fn of(options: &PhysicsOptions, scenario: &Scenario) -> Self {
+        let plant = &scenario.plant;
+        Self {
+            quad: options.quad,
+            hover_mass_kg: plant.vehicle_mass_kg + plant.load_mass_kg,
+            inertia_kgm2: plant.vehicle_inertia_kgm2,
+            gravity_mps2: plant.gravity_mps2,
+        }
+    }
+
+    /// The fraction of full thrust that holds vehicle and load in hover.
+    pub fn hover_thrust(&self) -> f64 {
+        self.hover_mass_kg * self.gravity_mps2 / (4.0 * self.quad.rotor_max_thrust_n)
     }
 }
 
@@ -380,21 +421,24 @@ impl Tracker {
                     .load_tracker_dropouts
                     .iter()
                     .any(|d| now >= d.start_s && now < d.end_s);
-            if !dropped {
-                let stamp_s = now + clock_offset_s;
-                let mut load = vehicle.measured_load();
+            let sample = (!dropped)
+                .then(|| load_tracker_odometry(vehicle, config, now, clock_offset_s))
+                .flatten();
+            if let Some(mut odometry) = sample {
                 if let Some(offset) = shared.tracker_offset_ned_m.lock().ok().and_then(|o| *o) {
-                    load.position_ned_m += offset;
+                    // In the sample's own frame: the tracker is wrong by this much.
+                    odometry.x += offset.x as f32;
+                    odometry.y += offset.y as f32;
+                    odometry.z += offset.z as f32;
                 }
-                let mut odometry = load_odometry(stamp_s, &load, &config.noise);
                 if shared.tracker_nan_once.swap(false, Ordering::Relaxed) {
                     (odometry.x, odometry.vx) = (f32::NAN, f32::NAN);
                 }
+                let stamp_ns = odometry.time_usec as i64 * 1000;
                 self.send(self.to, &MavMessage::ODOMETRY(odometry));
                 self.sent += 1;
                 if self.max_lead_s.is_some() {
                     // Answered once the companion has read the sample before it.
-                    let stamp_ns = (stamp_s * 1e9) as i64;
                     let request = TIMESYNC_DATA {
                         tc1: 0,
                         ts1: stamp_ns,
@@ -503,11 +547,12 @@ pub(crate) struct TruthLog {
 }
 
 impl TruthLog {
-    /// A log into `config.log_dir`, if set.
-    pub(crate) fn start(config: &SitlConfig) -> Result<Self, PhysicsError> {
-        let log = match &config.log_dir {
-            Some(dir) => Some(spawn_truth_log(dir.clone())?),
-            None => None,
+    /// A log into `options`' `log_dir`, if set, and to its view, if any.
+    pub(crate) fn start(options: &PhysicsOptions) -> Result<Self, PhysicsError> {
+        let config = &options.sitl;
+        let log = match (&config.log_dir, &options.view) {
+            (None, None) => None,
+            (dir, view) => Some(spawn_truth_writer(dir.clone(), view.clone())?),
         };
         Ok(Self {
             log,

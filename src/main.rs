@@ -148,20 +148,22 @@ struct DemoArgs {
     /// PX4 folder with bin/px4 and etc/ (default: ../shared/px4).
     #[arg(long)]
     firmware: Option<PathBuf>,
-    /// The frame of the bundled SITL's load tracker: absolute in the EKF's frame (motion capture),
-    /// or relative to the vehicle in its body frame (a sensor on the vehicle).
+    /// The frame of the load tracker's samples: absolute in the EKF's frame (motion capture), or
+    /// relative to the vehicle in its body frame (a sensor on the vehicle).
     #[arg(long, value_enum, default_value = "local-ned")]
     load_frame: slungload::sitl_server::config::LoadTrackerFrame,
-    /// What senses the load in the bundled SITL: motion capture, or an encoder at the hook that
-    /// publishes the relative form (`[load_tracker.cable_angle]` in config/sitl.toml).
+    /// What senses the load: motion capture, or an encoder at the hook that publishes the relative
+    /// form (`[load_tracker.cable_angle]` in config/sitl.toml).
     #[arg(long, value_enum, default_value = "mocap")]
     load_sensor: slungload::sitl_server::config::LoadTrackerKind,
-    /// The vehicle's state estimate in the bundled SITL: exact, or an outdoor GPS/EKF's noise and
-    /// drift (`SensorNoise::OUTDOOR_GPS`).
+    /// Where the vehicle's state comes from: indoors (`exact`), or outdoors on GPS
+    /// (`outdoor-gps`): a firmware's EKF fuses config/sitl.toml's `[gps]` receiver and `[imu]`, and
+    /// the bundled SITL gives an outdoor EKF's errors (`SensorNoise::OUTDOOR_GPS`).
     #[arg(long, value_enum, default_value = "exact")]
-    vehicle_state: VehicleStateArg,
-    /// The airframe the SITL simulates, with its pushes: a scenario under config/ or a path
-    /// (default: the SITL config's, the paper's). With `--config`, fly your own airframe first here.
+    vehicle_state: slungload::sitl_server::config::VehicleState,
+    /// The airframe the plant simulates, with its pushes: a scenario under config/ or a path
+    /// (default: the SITL config's, the paper's). With `--config`, fly your own airframe first here;
+    /// the firmware's parameters follow its mass, inertia and thrust.
     #[arg(long)]
     scenario: Option<String>,
     /// The bridge config the bridge flies with (default: the built-in config/px4.toml or
@@ -177,14 +179,6 @@ struct DemoArgs {
     /// port 0: a free port, which the log says).
     #[arg(long, value_name = "ADDR", num_args = 0..=1, default_missing_value = slungload::view::sinks::DEFAULT_ADDRESS)]
     live: Option<std::net::SocketAddr>,
-}
-
-#[derive(Clone, Copy, PartialEq, Eq, ValueEnum)]
-enum VehicleStateArg {
-    /// The config's `[noise]` (none in config/sitl.toml), as motion capture of the vehicle gives.
-    Exact,
-    /// A GPS/EKF vehicle outdoors: noise and a slow drift of position, noise of velocity and attitude.
-    OutdoorGps,
 }
 
 #[derive(Clone, Copy, PartialEq, Eq, ValueEnum)]
@@ -261,6 +255,16 @@ struct SitlArgs {
     /// port 0: a free port, which the log says).
     #[arg(long, value_name = "ADDR", num_args = 0..=1, default_missing_value = slungload::view::sinks::DEFAULT_ADDRESS)]
     live: Option<std::net::SocketAddr>,
+    /// What senses the load (default: the config's `[load_tracker]`).
+    #[arg(long, value_enum)]
+    load_sensor: Option<slungload::sitl_server::config::LoadTrackerKind>,
+    /// The frame of the load tracker's samples (default: the config's).
+    #[arg(long, value_enum)]
+    load_frame: Option<slungload::sitl_server::config::LoadTrackerFrame>,
+    /// Where the vehicle's state comes from: `outdoor-gps` gives a firmware's EKF the config's
+    /// `[gps]` receiver and `[imu]` (default: the config's `vehicle_state`).
+    #[arg(long, value_enum)]
+    vehicle_state: Option<slungload::sitl_server::config::VehicleState>,
 }
 
 #[derive(Clone, Copy, PartialEq, Eq, ValueEnum)]
@@ -583,35 +587,13 @@ fn demo_command(args: DemoArgs) -> Result<()> {
     if !(speedup.is_finite() && speedup > 0.0 && args.fly.is_finite() && args.fly > 0.0) {
         anyhow::bail!("--speedup and --fly must be positive");
     }
-    let own_sitl_only = args.scenario.is_some()
-        || args.config.is_some()
-        || args.load_sensor != slungload::sitl_server::config::LoadTrackerKind::Mocap
-        || args.vehicle_state != VehicleStateArg::Exact
-        || args.load_frame != slungload::sitl_server::config::LoadTrackerFrame::LocalNed
-        || args.bridge_exe.is_some();
-    if args.autopilot != AutopilotArg::Own && own_sitl_only {
-        anyhow::bail!(
-            "--scenario, --config, --load-sensor, --vehicle-state, --load-frame and --bridge-exe apply to the bundled SITL (--autopilot own); the firmware flights fly the paper's airframe with motion capture"
-        );
-    }
-    if args.autopilot == AutopilotArg::ArdupilotSitl {
-        return firmware_demo_command(&args, speedup);
-    }
-    if args.autopilot == AutopilotArg::Px4Sitl {
-        return px4_demo_command(&args, speedup);
-    }
-    let flavor = match args.flavor {
-        FlavorArg::Px4 => slungload_sitl::stock::Flavor::Px4,
-        FlavorArg::Ardupilot => slungload_sitl::stock::Flavor::Ardupilot,
-    };
-    let options = slungload::demo::DemoOptions {
-        speedup,
-        out: args.out.clone(),
-        fly_s: args.fly,
-        flavor,
-        live: args
-            .live
-            .map(|address| slungload::view::LiveConfig { address }),
+    let flavor = match (args.autopilot, args.flavor) {
+        (AutopilotArg::ArdupilotSitl, _) | (AutopilotArg::Own, FlavorArg::Ardupilot) => {
+            slungload_sitl::stock::Flavor::Ardupilot
+        }
+        (AutopilotArg::Px4Sitl, _) | (AutopilotArg::Own, FlavorArg::Px4) => {
+            slungload_sitl::stock::Flavor::Px4
+        }
     };
     let (mut sitl, bridge) = slungload::demo::airframe_configs(
         flavor,
@@ -620,13 +602,32 @@ fn demo_command(args: DemoArgs) -> Result<()> {
     )?;
     sitl.load_tracker_frame = args.load_frame;
     sitl.load_tracker.kind = args.load_sensor;
-    if args.vehicle_state == VehicleStateArg::OutdoorGps {
-        sitl.noise = slungload::sitl_server::config::SensorNoise {
-            load_position_m: sitl.noise.load_position_m,
-            load_velocity_mps: sitl.noise.load_velocity_mps,
-            ..slungload::sitl_server::config::SensorNoise::OUTDOOR_GPS
+    sitl.set_vehicle_state(args.vehicle_state);
+    let live = args
+        .live
+        .map(|address| slungload::view::LiveConfig { address });
+    if args.autopilot != AutopilotArg::Own {
+        let flight = slungload::demo::Flight {
+            sitl,
+            bridge,
+            bridge_command: args
+                .bridge_exe
+                .as_deref()
+                .map(|c| c.split_whitespace().map(str::to_string).collect()),
+            live,
+        };
+        return match args.autopilot {
+            AutopilotArg::ArdupilotSitl => firmware_demo_command(&args, speedup, flight),
+            _ => px4_demo_command(&args, speedup, flight),
         };
     }
+    let options = slungload::demo::DemoOptions {
+        speedup,
+        out: args.out.clone(),
+        fly_s: args.fly,
+        flavor,
+        live,
+    };
     let scenario_name = sitl.scenario.clone();
     let summary = match args.bridge_exe {
         None => runtime()?.block_on(slungload::demo::run_with(options, sitl, bridge))?,
@@ -721,7 +722,11 @@ fn print_lockstep_flight(
     );
 }
 
-fn firmware_demo_command(args: &DemoArgs, speedup: f64) -> Result<()> {
+fn firmware_demo_command(
+    args: &DemoArgs,
+    speedup: f64,
+    flight: slungload::demo::Flight,
+) -> Result<()> {
     use slungload::ardupilot_json::{demo, firmware};
     let options = demo::FirmwareDemoOptions {
         firmware: firmware::resolve(args.firmware.as_deref())?,
@@ -729,6 +734,7 @@ fn firmware_demo_command(args: &DemoArgs, speedup: f64) -> Result<()> {
         out: args.out.clone(),
         fly_s: args.fly,
         ending: demo::Ending::Land,
+        flight,
     };
     // Ctrl-C or SIGTERM: the demo's future is dropped, which stops the firmware and its physics.
     let s = runtime()?.block_on(async {
@@ -816,9 +822,6 @@ fn push_command(args: PushArgs) -> Result<()> {
 }
 
 fn sitl_command(args: SitlArgs) -> Result<()> {
-    if args.live.is_some() && args.backend != BackendArg::Own {
-        anyhow::bail!("--live serves the bundled SITL's truth (--backend own) only");
-    }
     use slungload::sitl_server::{self, SitlConfig};
     let mut config = SitlConfig::load(args.config.as_deref())?;
     if let Some(f) = args.flavor {
@@ -830,8 +833,8 @@ fn sitl_command(args: SitlArgs) -> Result<()> {
     if let Some(x) = args.speedup {
         config.speedup = x;
     }
-    if let Some(s) = args.scenario {
-        config.scenario = s;
+    if let Some(s) = &args.scenario {
+        config.scenario = s.clone();
     }
     if let Some(s) = args.seed {
         config.seed = s;
@@ -839,42 +842,34 @@ fn sitl_command(args: SitlArgs) -> Result<()> {
     if let Some(i) = args.instance {
         config.instance = i;
     }
-    if let Some(d) = args.log_dir {
-        config.log_dir = Some(d);
+    if let Some(d) = &args.log_dir {
+        config.log_dir = Some(d.clone());
+    }
+    if let Some(kind) = args.load_sensor {
+        config.load_tracker.kind = kind;
+    }
+    if let Some(frame) = args.load_frame {
+        config.load_tracker_frame = frame;
+    }
+    if let Some(source) = args.vehicle_state {
+        config.set_vehicle_state(source);
     }
     config
         .validate()
         .map_err(|e| anyhow::anyhow!("sitl config: {e}"))?;
-    if args.backend == BackendArg::Px4Hil {
-        let firmware = slungload::px4_hil::firmware::resolve(args.firmware.as_deref())?;
-        let options = slungload::px4_hil::physics_options(config);
-        let runtime = tokio::runtime::Builder::new_current_thread()
-            .enable_all()
-            .build()?;
-        let report = runtime.block_on(slungload::px4_hil::run_standalone(
-            options,
-            &firmware,
-            args.ulog,
-            shutdown_signal(),
-        ))?;
-        println!("{}", serde_json::to_string_pretty(&report)?);
-        println!(
-            "real-time factor {:.1} ({:.1} s of sim time in {:.1} s)",
-            report.real_time_factor, report.sim_time_s, report.wall_time_s
-        );
-        return Ok(());
-    }
-    if args.backend == BackendArg::ArdupilotJson {
-        let firmware = slungload::ardupilot_json::firmware::resolve(args.firmware.as_deref())?;
-        let options = slungload::ardupilot_json::physics_options(config);
-        let runtime = tokio::runtime::Builder::new_current_thread()
-            .enable_all()
-            .build()?;
-        let report = runtime.block_on(slungload::ardupilot_json::run_standalone(
-            options,
-            &firmware,
-            shutdown_signal(),
-        ))?;
+    // With --live, the ground truth as /truth/..., served from the SDK's runtime: not the physics'.
+    let mut live_view = slungload::view::Sinks::default();
+    let view = match args.live {
+        Some(address) => {
+            let context = foxglove::Context::new();
+            live_view.add_live_blocking(&context, &slungload::view::LiveConfig { address })?;
+            Some(context)
+        }
+        None => None,
+    };
+    if args.backend != BackendArg::Own {
+        let report = firmware_backend(&args, config, view)?;
+        live_view.close()?;
         println!("{}", serde_json::to_string_pretty(&report)?);
         println!(
             "real-time factor {:.1} ({:.1} s of sim time in {:.1} s)",
@@ -886,16 +881,6 @@ fn sitl_command(args: SitlArgs) -> Result<()> {
         .worker_threads(1)
         .enable_all()
         .build()?;
-    // With --live, the ground truth as /truth/..., served from the SDK's runtime: not the physics'.
-    let mut live_view = slungload::view::Sinks::default();
-    let view = match args.live {
-        Some(address) => {
-            let context = foxglove::Context::new();
-            live_view.add_live_blocking(&context, &slungload::view::LiveConfig { address })?;
-            Some(context)
-        }
-        None => None,
-    };
     let report = runtime.block_on(async {
         let links = sitl_server::bind(&config).await?;
         let counters = std::sync::Arc::new(sitl_server::Counters::default());
@@ -905,6 +890,38 @@ fn sitl_command(args: SitlArgs) -> Result<()> {
     live_view.close()?;
     println!("{}", serde_json::to_string_pretty(&report)?);
     Ok(())
+}
+
+/// `sitl --backend px4-hil|ardupilot-json`: our plant as the physics of the real firmware, until
+/// Ctrl-C or the firmware exits; the truth also to `view`, if any.
+fn firmware_backend(
+    args: &SitlArgs,
+    config: slungload::sitl_server::SitlConfig,
+    view: Option<std::sync::Arc<foxglove::Context>>,
+) -> Result<slungload::lockstep::PhysicsReport> {
+    let scenario = Scenario::load(&config.scenario)?;
+    let runtime = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()?;
+    if args.backend == BackendArg::Px4Hil {
+        let firmware = slungload::px4_hil::firmware::resolve(args.firmware.as_deref())?;
+        let mut options = slungload::px4_hil::physics_options(config, &scenario);
+        options.view = view;
+        return Ok(runtime.block_on(slungload::px4_hil::run_standalone(
+            options,
+            &firmware,
+            args.ulog,
+            shutdown_signal(),
+        ))?);
+    }
+    let firmware = slungload::ardupilot_json::firmware::resolve(args.firmware.as_deref())?;
+    let mut options = slungload::ardupilot_json::physics_options(config, &scenario);
+    options.view = view;
+    Ok(runtime.block_on(slungload::ardupilot_json::run_standalone(
+        options,
+        &firmware,
+        shutdown_signal(),
+    ))?)
 }
 
 /// Resolves on Ctrl-C or SIGTERM.
@@ -1055,7 +1072,7 @@ fn sim_command(args: SimArgs) -> Result<()> {
     Ok(())
 }
 
-fn px4_demo_command(args: &DemoArgs, speedup: f64) -> Result<()> {
+fn px4_demo_command(args: &DemoArgs, speedup: f64, flight: slungload::demo::Flight) -> Result<()> {
     use slungload::px4_hil::{demo, firmware};
     let options = demo::Px4DemoOptions {
         firmware: firmware::resolve(args.firmware.as_deref())?,
@@ -1065,6 +1082,7 @@ fn px4_demo_command(args: &DemoArgs, speedup: f64) -> Result<()> {
         ending: demo::Ending::HandBack,
         signing: None,
         tracker_own_clock_s: None,
+        flight,
     };
     // Ctrl-C or SIGTERM: the demo's future is dropped, which stops PX4 and its physics.
     let s = runtime()?.block_on(async {

@@ -9,6 +9,8 @@ mod common;
 
 use slungload::ardupilot_json::demo::{self, Ending, FirmwareDemoOptions, FirmwareDemoSummary};
 use slungload::ardupilot_json::firmware;
+use slungload::demo::Flight;
+use slungload_sitl::stock::Flavor;
 use std::time::Instant;
 use tokio::sync::Mutex;
 
@@ -41,6 +43,7 @@ async fn paper_flight(name: &str) -> Option<(FirmwareDemoSummary, tempfile::Temp
         out: out.path().to_path_buf(),
         fly_s: 30.0,
         ending: Ending::Land,
+        flight: Flight::paper(Flavor::Ardupilot).unwrap(),
     })
     .await
     .unwrap();
@@ -130,6 +133,7 @@ async fn when_the_bridge_stops_the_firmware_levels_and_holds_height() {
         out: out.path().to_path_buf(),
         fly_s: 6.0,
         ending: Ending::CompanionLost,
+        flight: Flight::paper(Flavor::Ardupilot).unwrap(),
     })
     .await
     .unwrap();

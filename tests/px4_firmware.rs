@@ -10,8 +10,10 @@
 mod common;
 
 use slungload::bridge::config::Signing;
+use slungload::demo::Flight;
 use slungload::px4_hil::demo::{self, Ending, LoadFault, Px4DemoOptions, Px4DemoSummary};
 use slungload::px4_hil::firmware;
+use slungload_sitl::stock::Flavor;
 use std::time::Instant;
 use tokio::sync::Mutex;
 
@@ -45,6 +47,7 @@ async fn fly_with(
         ending,
         signing: None,
         tracker_own_clock_s: None,
+        flight: Flight::paper(Flavor::Px4).unwrap(),
     };
     edit(&mut options);
     let s = demo::run(options).await.unwrap();

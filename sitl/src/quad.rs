@@ -70,6 +70,18 @@ impl Default for QuadParams {
 }
 
 impl QuadParams {
+    /// The rotors of an airframe whose full collective thrust is `max_thrust_n` and whose rotors lag
+    /// by `rotor_time_constant_s` (a scenario's `[plant]`): four equal rotors sharing that thrust, with
+    /// the arms, drag torque, curve and PWM range of [`Default`]. The paper's airframe (60 N, 20 ms)
+    /// gets the default rotors exactly.
+    pub fn for_airframe(max_thrust_n: f64, rotor_time_constant_s: f64) -> Self {
+        Self {
+            rotor_max_thrust_n: max_thrust_n / 4.0,
+            motor_time_constant_s: rotor_time_constant_s,
+            ..Self::default()
+        }
+    }
+
     /// Steady thrust of one rotor at `pwm_us`, N.
     pub fn rotor_thrust_n(&self, pwm_us: f64) -> f64 {
         let actuator = (pwm_us - self.pwm_min_us) / (self.pwm_max_us - self.pwm_min_us);
@@ -217,6 +229,15 @@ mod tests {
             r.step(&pwm, 1e-3);
         }
         r
+    }
+
+    /// An airframe's rotors make its full thrust at full output, and lag as it says.
+    #[test]
+    fn an_airframes_rotors_make_its_full_thrust() {
+        let q = QuadParams::for_airframe(32.0, 0.03);
+        assert!((4.0 * q.rotor_thrust_n(q.pwm_max_us) - 32.0).abs() < 1e-9);
+        assert_eq!(q.motor_time_constant_s, 0.03);
+        assert_eq!(QuadParams::for_airframe(60.0, 0.02), QuadParams::default());
     }
 
     /// Equal outputs: thrust and no torque.

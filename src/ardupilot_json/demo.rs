@@ -12,17 +12,16 @@
 
 use super::firmware::{self, Firmware, FirmwareOptions};
 use super::{JSON_PORT, MAVLINK_TCP_PORT};
-use crate::bridge::{self, BridgeReport};
+use crate::bridge::BridgeReport;
 use crate::demo::{
-    default_configs, free_udp_port, measure_clock_offset, measure_hover, measure_pushed_flight,
-    DemoError, Pilot, PilotLink, Yardstick,
+    free_udp_port, measure_clock_offset, measure_hover, measure_pushed_flight, DemoError, Pilot,
+    PilotLink, Yardstick,
 };
-use crate::lockstep::PhysicsReport;
+use crate::lockstep::{Airframe, PhysicsReport};
 use crate::sitl_server::config::ForceStart;
 use crate::summary::HoldFigures;
 use crate::wire::dialect::*;
 use serde::Serialize;
-use slungload_sitl::stock::Flavor;
 use std::net::{SocketAddr, TcpListener, UdpSocket};
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
@@ -44,6 +43,8 @@ pub struct FirmwareDemoOptions {
     pub fly_s: f64,
     /// How the bridge's flight ends.
     pub ending: Ending,
+    /// What flies: the airframe and its sensors, the bridge's config, where it runs, the live view.
+    pub flight: crate::demo::Flight,
 }
 
 /// How the bridge's flight ends.
@@ -84,6 +85,12 @@ pub struct FirmwareDemoSummary {
     pub tracking_rms_m: f64,
     /// Per push: estimation and compliance at the end of its hold.
     pub holds: Vec<HoldFigures>,
+    /// The same with the bridge's own `p_L`: tracking in the EKF's frame, m.
+    pub estimate_tracking_rms_m: f64,
+    /// How much the engaged setpoints moved from one to the next.
+    pub setpoint_steps: crate::flight_figures::SetpointSteps,
+    /// The vehicle's state the bridge flew on (the EKF's), against the truth.
+    pub vehicle_estimate: crate::flight_figures::EstimateErrors,
     /// The hover thrust the firmware commanded, with the load, before the bridge started: the mean
     /// of its ATTITUDE_TARGET thrust over 10 s of steady hover.
     pub hover_thrust: f64,
@@ -122,7 +129,7 @@ fn free_instance() -> Result<u16, DemoError> {
 /// `out/firmware.log`, the plots and `out/summary.json`.
 pub async fn run(options: FirmwareDemoOptions) -> Result<FirmwareDemoSummary, DemoError> {
     let started = Instant::now();
-    let (mut sitl, bridge_config) = default_configs(Flavor::Ardupilot)?;
+    let (mut sitl, bridge_config) = (options.flight.sitl.clone(), options.flight.bridge.clone());
     sitl.instance = free_instance()?;
     sitl.external_force_start = ForceStart::External;
     sitl.log_dir = Some(options.out.join("sitl"));
@@ -130,15 +137,20 @@ pub async fn run(options: FirmwareDemoOptions) -> Result<FirmwareDemoSummary, De
     let yardstick = Yardstick::of(&sitl, &bridge_config)?;
     let scenario_system = yardstick.scenario.controller.system;
     let tracker_port = free_udp_port()?;
-    let mut physics_options = super::physics_options(sitl.clone());
+    let mut physics_options = super::physics_options(sitl.clone(), &yardstick.scenario);
     physics_options.tracker_to = SocketAddr::from(([127, 0, 0, 1], tracker_port));
     physics_options.tracker_bind = SocketAddr::from(([127, 0, 0, 1], 0));
+    let (view, live_view) = crate::demo::flight_view(&options.flight).await?;
+    physics_options.view = live_view.is_some().then(|| view.clone());
     let firmware_options = FirmwareOptions {
         path: options.firmware.clone(),
         instance: sitl.instance,
         speedup: options.speedup,
         home: sitl.home,
-        parameters: firmware::parameters(&physics_options.quad),
+        parameters: firmware::parameters(
+            &Airframe::of(&physics_options, &yardstick.scenario),
+            &sitl,
+        ),
         log: Some(options.out.join("firmware.log")),
     };
     let physics = super::start_physics(physics_options).map_err(super::JsonError::from)?;
@@ -211,11 +223,12 @@ pub async fn run(options: FirmwareDemoOptions) -> Result<FirmwareDemoSummary, De
             &options.out,
             max_thrust_n,
         );
-        let (stop_bridge, bridge_stopped) = tokio::sync::oneshot::channel::<()>();
-        let mut stop_bridge = Some(stop_bridge);
-        let bridge_task = tokio::spawn(bridge::run(bridge_config, async {
-            let _ = bridge_stopped.await;
-        }));
+        let mut bridge = Some(
+            options
+                .flight
+                .start_bridge(bridge_config, view.clone(), &options.out)?,
+        );
+        let mut stopped_report = None;
         // The bridge finds the firmware, reads GUID_OPTIONS, sees GUIDED in the air and engages.
         pilot.wait_sim(3.0, wall(3.0)).await?;
         physics.start_force_profile();
@@ -226,8 +239,8 @@ pub async fn run(options: FirmwareDemoOptions) -> Result<FirmwareDemoSummary, De
                 Ending::Land => None,
                 Ending::CompanionLost => {
                     tracing::info!("the companion stops in GUIDED: GUID_TIMEOUT's turn");
-                    if let Some(stop) = stop_bridge.take() {
-                        let _ = stop.send(());
+                    if let Some(running) = bridge.take() {
+                        stopped_report = Some(running.stop().await);
                     }
                     let (stopped_at_s, height) = (pilot.time_ms as f64 * 1e-3, pilot.altitude_m);
                     let (mut drift, mut hold, mut guided) = (0.0f32, 0.0f32, true);
@@ -253,12 +266,11 @@ pub async fn run(options: FirmwareDemoOptions) -> Result<FirmwareDemoSummary, De
             Ok::<_, DemoError>(lost)
         }
         .await;
-        if let Some(stop) = stop_bridge.take() {
-            let _ = stop.send(());
-        }
-        let bridge_report = bridge_task
-            .await
-            .map_err(|e| DemoError::Flight(e.to_string()))??;
+        let bridge_report = match (bridge, stopped_report) {
+            (Some(running), _) => running.stop().await?,
+            (None, Some(report)) => report?,
+            (None, None) => unreachable!("the bridge is stopped once, and its report kept"),
+        };
         let lost = flown?;
         Ok::<_, DemoError>((
             hover_thrust,
@@ -273,6 +285,11 @@ pub async fn run(options: FirmwareDemoOptions) -> Result<FirmwareDemoSummary, De
     // The firmware acts on SIGTERM in its main loop, which waits on the physics: stop it first.
     tokio::task::block_in_place(|| fw.stop(Duration::from_secs(3)));
     let physics_report = physics.stop()?;
+    if let Some(live) = live_view {
+        if let Err(e) = live.close() {
+            tracing::warn!("live view: {e}");
+        }
+    }
     let (hover_thrust, mot_thst_hover, calibrated_max_thrust_n, clock_offset_s, bridge, lost) =
         flight?;
     let (force_origin_s, figures) = measure_pushed_flight(
@@ -325,6 +342,9 @@ pub async fn run(options: FirmwareDemoOptions) -> Result<FirmwareDemoSummary, De
         engaged_at_s: figures.engaged_at_s,
         force_origin_s,
         tracking_rms_m: figures.tracking_rms_m,
+        estimate_tracking_rms_m: figures.estimate_tracking_rms_m,
+        setpoint_steps: figures.setpoint_steps,
+        vehicle_estimate: figures.vehicle_estimate,
         holds: figures.holds,
         hover_thrust,
         mot_thst_hover,

@@ -6,9 +6,9 @@
 //! [`FirmwareProcess::stop`] asks first (SIGTERM, with the physics still answering) and kills only
 //! after a grace period.
 
+use crate::lockstep::Airframe;
 use crate::lockstep::{FirmwareProcess, Spawned};
-use crate::sitl_server::config::Home;
-use slungload_sitl::QuadParams;
+use crate::sitl_server::config::{GpsReceiver, Home, SitlConfig, VehicleState};
 use std::path::{Path, PathBuf};
 use std::process::Command;
 use thiserror::Error;
@@ -62,21 +62,26 @@ pub fn resolve(given: Option<&Path>) -> Result<PathBuf, FirmwareError> {
         .ok_or_else(|| FirmwareError::NotFound(DEFAULT_FIRMWARE.into()))
 }
 
-/// J_y / J_x of the paper's airframe (config/paper.toml).
-const PITCH_OVER_ROLL_INERTIA: f64 = 0.0636 / 0.025;
-
-/// The parameters the firmware needs to fly our plant with the bridge, as a parameter file.
+/// The parameters the firmware needs to fly `airframe` with the bridge, with the sensors of
+/// `sitl`'s vehicle state, as a parameter file.
 ///
 /// - FRAME_CLASS 1, FRAME_TYPE 1: the quad-X of [`slungload_sitl::quad`].
 /// - GUID_OPTIONS 8 (SET_ATTITUDE_TARGET thrust is thrust) and ATC_ANGLE_BOOST 0 (the bridge's thrust
 ///   is not divided by cos(tilt)).
 /// - MOT_THST_EXPO, MOT_SPIN_MIN, MOT_SPIN_MAX, MOT_PWM_MIN, MOT_PWM_MAX from the rotor model, so that
-///   the firmware's thrust linearization inverts the rotors' curve exactly.
+///   the firmware's thrust linearization inverts the rotors' curve exactly; MOT_THST_HOVER what
+///   vehicle and load need of the airframe's thrust (ArduCopter learns it from there).
 /// - MOT_BAT_VOLT_MAX 0: no battery-voltage compensation (the simulated battery sags, the rotors here
 ///   do not).
+/// - The rate loop: ArduCopter's default gains (P = I = 0.135, D = 0.0036, per unit of motor
+///   output) on roll; pitch's scaled by J_y / J_x, so that pitch has the bandwidth roll has, as a
+///   tune of the airframe would (the paper's airframe pitches 2.5 times heavier than it rolls).
 /// - SERIAL1 and SERIAL2 speak MAVLink 2 (TCP 5762 and 5763), a GCS or a companion's link.
-pub fn parameters(quad: &QuadParams) -> String {
-    let lines = [
+/// - Outdoors ([`VehicleState::OutdoorGps`]): [`gps_parameters`].
+pub fn parameters(airframe: &Airframe, sitl: &SitlConfig) -> String {
+    let quad = &airframe.quad;
+    let pitch_over_roll = airframe.inertia_kgm2[1] / airframe.inertia_kgm2[0];
+    let mut lines = vec![
         ("FRAME_CLASS", 1.0),
         ("FRAME_TYPE", 1.0),
         ("GUID_OPTIONS", 8.0),
@@ -86,21 +91,54 @@ pub fn parameters(quad: &QuadParams) -> String {
         ("MOT_SPIN_MAX", quad.spin_max),
         ("MOT_PWM_MIN", quad.pwm_min_us),
         ("MOT_PWM_MAX", quad.pwm_max_us),
+        // ArduCopter's own bounds on the hover throttle.
+        (
+            "MOT_THST_HOVER",
+            airframe.hover_thrust().clamp(0.125, 0.6875),
+        ),
         ("MOT_BAT_VOLT_MAX", 0.0),
-        // The paper's airframe pitches 2.5 times harder than it rolls (J_y / J_x = 0.0636 / 0.025):
-        // ArduCopter's default rate gains (P = I = 0.135, D = 0.0036, per unit of motor output)
-        // scaled by that ratio give pitch the bandwidth roll has, as a tune of this airframe would.
-        ("ATC_RAT_PIT_P", 0.135 * PITCH_OVER_ROLL_INERTIA),
-        ("ATC_RAT_PIT_I", 0.135 * PITCH_OVER_ROLL_INERTIA),
-        ("ATC_RAT_PIT_D", 0.0036 * PITCH_OVER_ROLL_INERTIA),
+        ("ATC_RAT_PIT_P", 0.135 * pitch_over_roll),
+        ("ATC_RAT_PIT_I", 0.135 * pitch_over_roll),
+        ("ATC_RAT_PIT_D", 0.0036 * pitch_over_roll),
         ("SERIAL1_PROTOCOL", 2.0),
         ("SERIAL2_PROTOCOL", 2.0),
     ];
+    if sitl.vehicle_state == VehicleState::OutdoorGps {
+        lines.extend(gps_parameters(&sitl.gps));
+    }
     let mut text = String::from("# written by slungload for its plant (JSON physics)\n");
     for (name, value) in lines {
-        text.push_str(&format!("{name} {value}\n"));
+        text.push_str(&format!("{name} {}\n", round6(value)));
     }
     text
+}
+
+/// ArduCopter's own GPS simulation set to `receiver`, as near as its parameters go. Its errors are
+/// not random processes but sines, so each is set to give the receiver's deviation:
+/// - SIM_GPS1_HZ and SIM_GPS1_LAG_MS: the rate and the latency;
+/// - SIM_GPS1_DRFTALT: the slow altitude error, a sine of 314 s and amplitude `sqrt(2) sigma`;
+/// - SIM_GPS1_NOISE: the altitude's faster error, a sine of 12.6 s, for the white noise;
+/// - SIM_GPS1_VERR: the velocity's noise, uniform in +-VERR on each axis at each fix, so
+///   `sqrt(3) sigma`;
+/// - SIM_GPS1_ACC: the accuracy it reports.
+///
+/// This build has no horizontal error of its own (no SIM_GPS1_HNSE): the physics adds the
+/// receiver's horizontal error to the position it reports (`ardupilot_json`'s lockstep).
+pub fn gps_parameters(receiver: &GpsReceiver) -> Vec<(&'static str, f64)> {
+    vec![
+        ("SIM_GPS1_HZ", receiver.rate_hz.round()),
+        ("SIM_GPS1_LAG_MS", (receiver.latency_s * 1e3).round()),
+        ("SIM_GPS1_DRFTALT", 2f64.sqrt() * receiver.drift_vertical_m),
+        ("SIM_GPS1_NOISE", 2f64.sqrt() * receiver.white_vertical_m),
+        ("SIM_GPS1_VERR_X", 3f64.sqrt() * receiver.velocity_mps),
+        ("SIM_GPS1_VERR_Y", 3f64.sqrt() * receiver.velocity_mps),
+        ("SIM_GPS1_VERR_Z", 3f64.sqrt() * receiver.velocity_mps),
+        ("SIM_GPS1_ACC", receiver.reported_horizontal_m),
+    ]
+}
+
+fn round6(x: f64) -> f64 {
+    (x * 1e6).round() / 1e6
 }
 
 /// How to start the firmware.
@@ -176,9 +214,19 @@ impl FirmwareProcess {
 mod tests {
     use super::*;
 
+    fn paper() -> Airframe {
+        Airframe {
+            quad: slungload_sitl::QuadParams::default(),
+            hover_mass_kg: 3.0,
+            inertia_kgm2: [0.025, 0.0636, 0.0809],
+            gravity_mps2: 9.80665,
+        }
+    }
+
     #[test]
     fn parameter_file_sets_what_the_bridge_and_the_rotors_need() {
-        let text = parameters(&QuadParams::default());
+        let sitl = SitlConfig::load(None).unwrap();
+        let text = parameters(&paper(), &sitl);
         for line in [
             "FRAME_CLASS 1\n",
             "FRAME_TYPE 1\n",
@@ -189,6 +237,36 @@ mod tests {
             "MOT_PWM_MAX 2000\n",
         ] {
             assert!(text.contains(line), "{line:?} missing from\n{text}");
+        }
+        // Indoors the firmware's GPS is as it comes.
+        assert!(!text.contains("SIM_GPS"), "{text}");
+    }
+
+    /// The airframe's figures reach the firmware: its hover thrust and its pitch inertia; outdoors,
+    /// the receiver's figures in the firmware's GPS simulation.
+    #[test]
+    fn parameters_follow_the_airframe_and_the_receiver() {
+        let mut sitl = SitlConfig::load(None).unwrap();
+        let paper = parameters(&paper(), &sitl);
+        assert!(paper.contains("MOT_THST_HOVER 0.49033"), "{paper}");
+        assert!(paper.contains("ATC_RAT_PIT_P 0.3434"), "{paper}");
+        let long_cable = Airframe {
+            quad: slungload_sitl::QuadParams::for_airframe(32.0, 0.02),
+            hover_mass_kg: 2.0,
+            inertia_kgm2: [0.029125, 0.029125, 0.055225],
+            gravity_mps2: 9.80665,
+        };
+        let text = parameters(&long_cable, &sitl);
+        assert!(text.contains("MOT_THST_HOVER 0.612916\n"), "{text}");
+        assert!(text.contains("ATC_RAT_PIT_P 0.135\n"), "{text}");
+        sitl.set_vehicle_state(VehicleState::OutdoorGps);
+        let outdoor = parameters(&long_cable, &sitl);
+        for line in [
+            "SIM_GPS1_HZ 5\n",
+            "SIM_GPS1_LAG_MS 110\n",
+            "SIM_GPS1_VERR_X 0.121244\n",
+        ] {
+            assert!(outdoor.contains(line), "{line:?} missing from\n{outdoor}");
         }
     }
 

@@ -19,15 +19,17 @@ pub mod firmware;
 pub mod protocol;
 
 use crate::lockstep::{
-    finish_report, specific_force_frd, Physics, PhysicsError, PhysicsOptions, PhysicsReport,
-    Shared, Tracker, TruthLog,
+    finish_report, specific_force_frd, Airframe, Physics, PhysicsError, PhysicsOptions,
+    PhysicsReport, Shared, Tracker, TruthLog,
 };
 use crate::scenario::Scenario;
-use crate::sitl_server::config::SitlConfig;
+use crate::sitl_server::config::{SitlConfig, VehicleState};
+use crate::sitl_server::outdoor::{GpsErrors, RotorVibration};
 use crate::sitl_server::vehicle::SimVehicle;
 use protocol::SensorFrame;
 use protocol::ServoPacket;
 use slungload_sitl::QuadRotors;
+use slungload_sitl::Vec3;
 use std::net::{SocketAddr, UdpSocket};
 use std::sync::atomic::Ordering;
 use std::time::{Duration, Instant};
@@ -53,9 +55,9 @@ pub enum JsonError {
 
 /// `sitl` with the default rotors, the tracker sending to 127.0.0.1:14560 and listening on
 /// 127.0.0.1:14561 (+10 per instance).
-pub fn physics_options(sitl: SitlConfig) -> PhysicsOptions {
+pub fn physics_options(sitl: SitlConfig, scenario: &Scenario) -> PhysicsOptions {
     let port = LOAD_TRACKER_PORT + 10 * sitl.instance;
-    PhysicsOptions::new(sitl, port)
+    PhysicsOptions::new(sitl, scenario, port)
 }
 
 /// The UDP address the firmware sends its servo packets to.
@@ -83,7 +85,8 @@ pub async fn run_standalone(
     shutdown: impl std::future::Future<Output = ()>,
 ) -> Result<PhysicsReport, JsonError> {
     let instance = options.sitl.instance;
-    let parameters = firmware::parameters(&options.quad);
+    let scenario = Scenario::load(&options.sitl.scenario).map_err(PhysicsError::from)?;
+    let parameters = firmware::parameters(&Airframe::of(&options, &scenario), &options.sitl);
     let fw_options = firmware::FirmwareOptions {
         path: firmware.to_path_buf(),
         instance,
@@ -131,9 +134,19 @@ fn lockstep(
         .set_read_timeout(Some(Duration::from_millis(50)))
         .map_err(PhysicsError::socket("JSON socket"))?;
     let mut tracker = Tracker::bind(&options)?;
-    let mut truth = TruthLog::start(config)?;
+    let mut truth = TruthLog::start(&options)?;
     let mut vehicle = SimVehicle::new(config, &scenario);
     let mut rotors = QuadRotors::new(options.quad);
+    let mut outdoor = (config.vehicle_state == VehicleState::OutdoorGps).then(|| Outdoor {
+        gps: GpsErrors::new(config.gps, config.seed),
+        vibration: RotorVibration::new(
+            config.imu,
+            Airframe::of(&options, &scenario).hover_thrust(),
+            config.seed,
+        ),
+        fix: (Vec3::zeros(), Vec3::zeros()),
+        next_fix_s: 0.0,
+    });
     let gravity = scenario.plant.gravity_mps2;
     let mut report = PhysicsReport::default();
     let mut last_count: Option<u32> = None;
@@ -190,7 +203,7 @@ fn lockstep(
         let before = vehicle.plant.state().vehicle_velocity_ned_mps;
         vehicle.step_driven(rotors.collective_n(), rotors.torque_frd_nm(), dt);
         let s = *vehicle.plant.state();
-        let frame = SensorFrame {
+        let mut frame = SensorFrame {
             timestamp_s: vehicle.time_s(),
             gyro_frd_radps: s.vehicle_rate_frd_radps,
             accel_frd_mps2: specific_force_frd(&vehicle, before, dt, gravity),
@@ -198,6 +211,11 @@ fn lockstep(
             velocity_ned_mps: s.vehicle_velocity_ned_mps,
             attitude: s.vehicle_attitude,
         };
+        if let Some(o) = &mut outdoor {
+            let max_thrust_n = options.quad.rotor_max_thrust_n;
+            let fractions = rotors.rotor_thrust_n().map(|t| t / max_thrust_n);
+            o.sense(&mut frame, &fractions, dt);
+        }
         last_reply = frame.to_json_line();
         if let Err(e) = socket.send_to(last_reply.as_bytes(), from) {
             tracing::warn!("cannot answer the firmware at {from}: {e}");
@@ -212,4 +230,36 @@ fn lockstep(
     report.force_profile_origin_s = vehicle.force_profile_origin_s();
     tracker.report(&mut report);
     Ok(report)
+}
+
+/// Outdoors: the receiver's horizontal error, which this firmware's own GPS simulation lacks (its
+/// altitude, velocity, rate and latency are its own, set by `firmware::gps_parameters`), and the
+/// IMU's noise and the rotors' vibration.
+struct Outdoor {
+    gps: GpsErrors,
+    vibration: RotorVibration,
+    /// The error of the receiver's latest fix: horizontal position, NED, m (the altitude's is
+    /// the firmware's), and velocity (the firmware's too: unused here).
+    fix: (Vec3, Vec3),
+    /// When the next fix is taken, s.
+    next_fix_s: f64,
+}
+
+impl Outdoor {
+    /// Puts the sensors' errors into `frame`, a step of `dt_s` with the rotors at `thrust_fraction`
+    /// of full thrust. The position's error changes at the receiver's rate, as its fixes do: the
+    /// firmware samples the position at that rate for its GPS (and only for it: the barometer reads
+    /// the altitude, which is left as it is).
+    fn sense(&mut self, frame: &mut SensorFrame, thrust_fraction: &[f64; 4], dt_s: f64) {
+        self.gps.advance(dt_s);
+        if frame.timestamp_s >= self.next_fix_s {
+            self.next_fix_s += 1.0 / self.gps.receiver().rate_hz;
+            self.fix = self.gps.fix();
+        }
+        frame.position_ned_m += Vec3::new(self.fix.0.x, self.fix.0.y, 0.0);
+        let shake = self.vibration.shake(thrust_fraction, dt_s);
+        let white = self.vibration.white();
+        frame.accel_frd_mps2 += shake.accel_frd_mps2 + white.accel_frd_mps2;
+        frame.gyro_frd_radps += shake.gyro_frd_radps + white.gyro_frd_radps;
+    }
 }

@@ -15,15 +15,14 @@ use super::shoves::{shove_the_load, ShoveEvents, Shoved};
 use super::{firmware, Px4Error, GCS_PORT, ONBOARD_PORT, ONBOARD_REMOTE_PORT, SIMULATOR_PORT};
 use crate::bridge::{self, BridgeReport};
 use crate::demo::{
-    default_configs, free_udp_port, measure_clock_offset, measure_hover, measure_pushed_flight,
-    DemoError, Pilot, PilotLink, Yardstick,
+    free_udp_port, measure_clock_offset, measure_hover, measure_pushed_flight, DemoError, Pilot,
+    PilotLink, Yardstick,
 };
-use crate::lockstep::PhysicsReport;
+use crate::lockstep::{Airframe, PhysicsReport};
 use crate::sitl_server::config::ForceStart;
 use crate::summary::HoldFigures;
 use crate::wire::{self, dialect::*, MavMessage};
 use serde::Serialize;
-use slungload_sitl::stock::Flavor;
 use std::net::{SocketAddr, TcpListener, UdpSocket};
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
@@ -90,6 +89,8 @@ pub struct Px4DemoOptions {
     /// PC): it answers TIMESYNC on it, and the bridge runs with `load_clock = "own"`. `None`: it
     /// stamps on PX4's clock.
     pub tracker_own_clock_s: Option<f64>,
+    /// What flies: the airframe and its sensors, the bridge's config, where it runs, the live view.
+    pub flight: crate::demo::Flight,
 }
 
 /// How the bridge's flight ends.
@@ -153,6 +154,12 @@ pub struct Px4DemoSummary {
     pub tracking_rms_m: f64,
     /// Per push: estimation and compliance at the end of its hold.
     pub holds: Vec<HoldFigures>,
+    /// The same with the bridge's own `p_L`: tracking in the EKF's frame, m.
+    pub estimate_tracking_rms_m: f64,
+    /// How much the engaged setpoints moved from one to the next.
+    pub setpoint_steps: crate::flight_figures::SetpointSteps,
+    /// The vehicle's state the bridge flew on (the EKF's), against the truth.
+    pub vehicle_estimate: crate::flight_figures::EstimateErrors,
     /// The hover thrust PX4 commanded in AUTO.LOITER with the load: mean ATTITUDE_TARGET thrust.
     pub hover_thrust: f64,
     /// PX4's MPC_THR_HOVER then.
@@ -206,7 +213,8 @@ fn free_instance() -> Result<u16, DemoError> {
 /// `out/px4.log` (PX4's console), the plots and `out/summary.json`.
 pub async fn run(options: Px4DemoOptions) -> Result<Px4DemoSummary, DemoError> {
     let started = Instant::now();
-    let (mut sitl, mut bridge_config) = default_configs(Flavor::Px4)?;
+    let (mut sitl, mut bridge_config) =
+        (options.flight.sitl.clone(), options.flight.bridge.clone());
     if options.ending == Ending::Shoved {
         bridge_config.failsafe.max_force_estimate_n = super::shoves::FREEZE_BOUND_N;
     }
@@ -221,13 +229,15 @@ pub async fn run(options: Px4DemoOptions) -> Result<Px4DemoSummary, DemoError> {
     let yardstick = Yardstick::of(&sitl, &bridge_config)?;
     let scenario = &yardstick.scenario;
     let tracker_port = free_udp_port()?;
-    let mut physics_options = super::physics_options(sitl.clone());
+    let mut physics_options = super::physics_options(sitl.clone(), scenario);
     physics_options.tracker_to = SocketAddr::from(([127, 0, 0, 1], tracker_port));
     physics_options.tracker_bind = SocketAddr::from(([127, 0, 0, 1], 0));
+    let (view, live_view) = crate::demo::flight_view(&options.flight).await?;
+    physics_options.view = live_view.is_some().then(|| view.clone());
     let firmware_options = firmware::FirmwareOptions {
         folder: options.firmware.clone(),
         instance,
-        parameters: firmware::parameters(&super::airframe(&physics_options, scenario), false),
+        parameters: firmware::parameters(&Airframe::of(&physics_options, scenario), false),
         console_log: Some(options.out.join("px4.log")),
         keep_folder: None,
     };
@@ -307,10 +317,9 @@ pub async fn run(options: Px4DemoOptions) -> Result<Px4DemoSummary, DemoError> {
         if options.tracker_own_clock_s.is_some() {
             bridge_config.load_clock = crate::bridge::config::LoadClock::Own;
         }
-        let (stop_bridge, bridge_stopped) = tokio::sync::oneshot::channel::<()>();
-        let bridge_task = tokio::spawn(bridge::run(bridge_config, async {
-            let _ = bridge_stopped.await;
-        }));
+        let bridge = options
+            .flight
+            .start_bridge(bridge_config, view.clone(), &options.out)?;
         let flown = async {
             // PX4 takes OFFBOARD only once the stream has run (more than 1 s at 2 Hz or faster).
             pilot.wait_sim(3.0, wall(3.0)).await?;
@@ -413,10 +422,7 @@ pub async fn run(options: Px4DemoOptions) -> Result<Px4DemoSummary, DemoError> {
             Ok::<_, DemoError>((tuned, lost, shoves, unsigned_answered))
         }
         .await;
-        let _ = stop_bridge.send(());
-        let bridge_report = bridge_task
-            .await
-            .map_err(|e| DemoError::Flight(e.to_string()))??;
+        let bridge_report = bridge.stop().await?;
         let (tuned, lost, shoves, unsigned_answered) = flown?;
         let px4_modes = pilot
             .mode_changes
@@ -448,6 +454,11 @@ pub async fn run(options: Px4DemoOptions) -> Result<Px4DemoSummary, DemoError> {
     physics.firmware_stopping();
     tokio::task::block_in_place(|| fw.stop(Duration::from_secs(5)));
     let physics_report = physics.stop()?;
+    if let Some(live) = live_view {
+        if let Err(e) = live.close() {
+            tracing::warn!("live view: {e}");
+        }
+    }
     let flight = flight?;
     let (force_origin_s, figures) = measure_pushed_flight(
         &options.out,
@@ -477,6 +488,9 @@ pub async fn run(options: Px4DemoOptions) -> Result<Px4DemoSummary, DemoError> {
         engaged_at_s: figures.engaged_at_s,
         force_origin_s,
         tracking_rms_m: figures.tracking_rms_m,
+        estimate_tracking_rms_m: figures.estimate_tracking_rms_m,
+        setpoint_steps: figures.setpoint_steps,
+        vehicle_estimate: figures.vehicle_estimate,
         holds: figures.holds,
         hover_thrust: flight.hover_thrust,
         mpc_thr_hover: flight.mpc_thr_hover,

@@ -2,9 +2,8 @@
 //! generic quadrotor of airframe 10016 (`none_iris`, whose simulator is `simulator_mavlink`, the
 //! MAVLink HIL interface), with the parameters of our plant, and stopped.
 
-use crate::lockstep::{FirmwareProcess, Spawned};
+use crate::lockstep::{Airframe, FirmwareProcess, Spawned};
 use slungload_sitl::quad::QUAD_X;
-use slungload_sitl::QuadParams;
 use std::path::{Path, PathBuf};
 use std::process::Command;
 use thiserror::Error;
@@ -63,19 +62,6 @@ pub fn resolve(given: Option<&Path>) -> Result<PathBuf, FirmwareError> {
 /// The airframe the firmware starts as: 10016 `none_iris`, the generic quadrotor on
 /// `simulator_mavlink`. Its geometry is replaced by ours in [`parameters`].
 pub const AIRFRAME: &str = "none_iris";
-
-/// The plant's mass and inertia, for the parameter set.
-#[derive(Debug, Clone, Copy)]
-pub struct Airframe {
-    /// The rotors.
-    pub quad: QuadParams,
-    /// Vehicle plus load, kg: what the rotors carry in hover once the load hangs.
-    pub hover_mass_kg: f64,
-    /// Vehicle inertia, body FRD, kg m^2.
-    pub inertia_kgm2: [f64; 3],
-    /// Gravity, m/s^2.
-    pub gravity_mps2: f64,
-}
 
 /// PX4's default rate gains (MC_*RATE_P, _I, _D) for roll, pitch and yaw.
 const DEFAULT_RATE_GAINS: [[f64; 3]; 3] = [[0.15, 0.2, 0.003], [0.15, 0.2, 0.003], [0.2, 0.1, 0.0]];
@@ -244,6 +230,7 @@ fn module_links(from: &Path, into: &Path) -> std::io::Result<PathBuf> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use slungload_sitl::QuadParams;
 
     fn paper() -> Airframe {
         Airframe {

@@ -18,11 +18,11 @@ pub mod sensors;
 pub mod shoves;
 
 use crate::lockstep::{
-    finish_report, specific_force_frd, Physics, PhysicsError, PhysicsOptions, PhysicsReport,
-    Shared, Tracker, TruthLog,
+    finish_report, specific_force_frd, Airframe, Physics, PhysicsError, PhysicsOptions,
+    PhysicsReport, Shared, Tracker, TruthLog,
 };
 use crate::scenario::Scenario;
-use crate::sitl_server::config::SitlConfig;
+use crate::sitl_server::config::{SitlConfig, VehicleState};
 use crate::sitl_server::vehicle::SimVehicle;
 use crate::wire::{self, MavMessage, StreamDecoder};
 use rand::SeedableRng;
@@ -73,27 +73,16 @@ pub enum Px4Error {
     Firmware(#[from] firmware::FirmwareError),
 }
 
-/// `sitl` with the default rotors, the tracker sending to 127.0.0.1:14560 and listening on
+/// `sitl` on `scenario`'s rotors, the tracker sending to 127.0.0.1:14560 and listening on
 /// 127.0.0.1:14561 (+10 per instance), as with ArduPilot.
-pub fn physics_options(sitl: SitlConfig) -> PhysicsOptions {
+pub fn physics_options(sitl: SitlConfig, scenario: &Scenario) -> PhysicsOptions {
     let port = crate::lockstep::LOAD_TRACKER_PORT + 10 * sitl.instance;
-    PhysicsOptions::new(sitl, port)
+    PhysicsOptions::new(sitl, scenario, port)
 }
 
 /// The TCP address PX4's `simulator_mavlink` connects to.
 pub fn simulator_addr(instance: u16) -> SocketAddr {
     SocketAddr::from(([127, 0, 0, 1], SIMULATOR_PORT + instance))
-}
-
-/// The airframe of `options` and `scenario`, for the firmware's parameters.
-pub fn airframe(options: &PhysicsOptions, scenario: &Scenario) -> firmware::Airframe {
-    let plant = &scenario.plant;
-    firmware::Airframe {
-        quad: options.quad,
-        hover_mass_kg: plant.vehicle_mass_kg + plant.load_mass_kg,
-        inertia_kgm2: plant.vehicle_inertia_kgm2,
-        gravity_mps2: plant.gravity_mps2,
-    }
 }
 
 /// Listens on the simulator port and starts answering PX4 once it connects.
@@ -121,7 +110,7 @@ pub async fn run_standalone(
     let fw_options = firmware::FirmwareOptions {
         folder: firmware_folder.to_path_buf(),
         instance,
-        parameters: firmware::parameters(&airframe(&options, &scenario), ulog),
+        parameters: firmware::parameters(&Airframe::of(&options, &scenario), ulog),
         console_log: options.sitl.log_dir.as_ref().map(|d| d.join("px4.log")),
         keep_folder: ulog.then(|| options.sitl.log_dir.clone()).flatten(),
     };
@@ -304,14 +293,22 @@ fn lockstep(
         closed: false,
     };
     let mut tracker = Tracker::bind(&options)?;
-    let mut truth = TruthLog::start(config)?;
+    let mut truth = TruthLog::start(&options)?;
     let mut vehicle = SimVehicle::new(config, &scenario);
     let mut rotors = QuadRotors::new(options.quad);
-    let mut sensors = Sensors::new(
-        config.home,
-        SensorNoise::default(),
-        rand_chacha::ChaCha8Rng::seed_from_u64(config.seed),
-    );
+    let rng = rand_chacha::ChaCha8Rng::seed_from_u64(config.seed);
+    let mut sensors = match config.vehicle_state {
+        VehicleState::Exact => Sensors::new(config.home, SensorNoise::default(), rng),
+        VehicleState::OutdoorGps => Sensors::outdoors(
+            config.home,
+            SensorNoise::default(),
+            config.gps,
+            config.imu,
+            Airframe::of(&options, &scenario).hover_thrust(),
+            config.seed,
+            rng,
+        ),
+    };
     let gravity = scenario.plant.gravity_mps2;
     let substeps = ((IMU_PERIOD_US as f64 * 1e-6) * scenario.physics_rate_hz)
         .round()
@@ -332,6 +329,9 @@ fn lockstep(
             truth.record(&vehicle);
         }
         frame += 1;
+        let max_thrust_n = options.quad.rotor_max_thrust_n;
+        let fractions = rotors.rotor_thrust_n().map(|t| t / max_thrust_n);
+        sensors.advance(&fractions, IMU_PERIOD_US as f64 * 1e-6);
         let s = *vehicle.plant.state();
         let now_us = frame * IMU_PERIOD_US;
         let seen = Truth {
@@ -360,8 +360,8 @@ fn lockstep(
         for id in [1, 2, 0] {
             put(MavMessage::HIL_SENSOR(sensors.hil_sensor(&seen, id)));
         }
-        if frame.is_multiple_of(25) {
-            put(MavMessage::HIL_GPS(sensors.hil_gps(&seen))); // 10 Hz
+        if let Some(fix) = sensors.hil_gps_due(&seen) {
+            put(MavMessage::HIL_GPS(fix));
         }
         if frame.is_multiple_of(5) {
             put(MavMessage::HIL_STATE_QUATERNION(sensors.hil_state(&seen))); // 50 Hz

@@ -5,11 +5,13 @@
 //! PX4 marks a sensor stale after 100 identical values (its DataValidator), so every sensor is
 //! noisy, with a MEMS IMU's figures by default.
 
-use crate::sitl_server::config::Home;
+use crate::sitl_server::config::{GpsReceiver, Home, ImuModel};
+use crate::sitl_server::outdoor::{GpsErrors, ImuErrors, RotorVibration};
 use crate::wire::dialect::*;
 use rand::Rng;
 use rand_distr::{Distribution, Normal};
 use slungload_sitl::{Quat, Vec3};
+use std::collections::VecDeque;
 
 /// HIL_SENSOR's `fields_updated` for an IMU: accelerometer (0x7) and gyroscope (0x38).
 pub const IMU_FIELDS: u32 = 0x3F;
@@ -116,22 +118,117 @@ pub struct Truth {
     pub velocity_ned_mps: Vec3,
 }
 
-/// The sensor suite: noise, the field and home.
+/// The sensor suite: noise, the field and home, the GPS's fixes in flight to PX4, and outdoors the
+/// receiver's errors and the rotors' vibration.
 pub struct Sensors<R> {
     home: Home,
     field_ned_gauss: Vec3,
     noise: SensorNoise,
     rng: R,
+    /// Fixes per second and how late each reaches PX4.
+    gps_period_us: u64,
+    gps_latency_us: u64,
+    /// When the next fix is taken, µs.
+    next_fix_us: u64,
+    /// Fixes taken, waiting out the latency: (due, fix).
+    in_flight: VecDeque<(u64, HIL_GPS_DATA)>,
+    /// The accuracy the fixes report, cm.
+    reported_cm: (u16, u16),
+    outdoor: Option<Outdoor>,
+    /// The rotors' shaking in this IMU period, shared by the three IMUs.
+    shake: ImuErrors,
 }
 
+/// Outdoors: the receiver's errors and the rotors' vibration.
+struct Outdoor {
+    gps: GpsErrors,
+    vibration: RotorVibration,
+}
+
+/// Indoors: a fix every 100 ms, at once (the fix is motion capture's).
+const INDOOR_GPS_PERIOD_US: u64 = 100_000;
+
 impl<R: Rng> Sensors<R> {
-    /// Sensors at `home` with `noise`, drawing from `rng`.
+    /// Sensors at `home` with `noise`, drawing from `rng`: indoors, a fix at 10 Hz with no latency
+    /// and `noise`'s white GPS noise.
     pub fn new(home: Home, noise: SensorNoise, rng: R) -> Self {
         Self {
             field_ned_gauss: magnetic_field_ned_gauss(&home),
             home,
             noise,
             rng,
+            gps_period_us: INDOOR_GPS_PERIOD_US,
+            gps_latency_us: 0,
+            next_fix_us: 0,
+            in_flight: VecDeque::new(),
+            reported_cm: (GPS_EPH_CM, GPS_EPV_CM),
+            outdoor: None,
+            shake: ImuErrors {
+                accel_frd_mps2: Vec3::zeros(),
+                gyro_frd_radps: Vec3::zeros(),
+            },
+        }
+    }
+
+    /// Sensors outdoors: `receiver`'s fixes at its rate and latency with its errors, and `imu`'s
+    /// noise and vibration on rotors that make `hover_fraction` of their thrust in hover. The
+    /// magnetometer and the barometer keep `noise`'s figures.
+    pub fn outdoors(
+        home: Home,
+        noise: SensorNoise,
+        receiver: GpsReceiver,
+        imu: ImuModel,
+        hover_fraction: f64,
+        seed: u64,
+        rng: R,
+    ) -> Self {
+        let noise = SensorNoise {
+            accel_mps2: imu.accel_noise_mps2,
+            gyro_radps: imu.gyro_noise_radps,
+            gps_horizontal_m: 0.0,
+            gps_vertical_m: 0.0,
+            gps_velocity_mps: 0.0,
+            ..noise
+        };
+        let cm = |m: f64| (m * 100.0).round().clamp(1.0, 65534.0) as u16;
+        Self {
+            gps_period_us: (1e6 / receiver.rate_hz).round() as u64,
+            gps_latency_us: (receiver.latency_s * 1e6).round() as u64,
+            reported_cm: (
+                cm(receiver.reported_horizontal_m),
+                cm(receiver.reported_vertical_m),
+            ),
+            outdoor: Some(Outdoor {
+                gps: GpsErrors::new(receiver, seed),
+                vibration: RotorVibration::new(imu, hover_fraction, seed),
+            }),
+            ..Self::new(home, noise, rng)
+        }
+    }
+
+    /// Moves the sensors on by one IMU period of `period_s`, with the rotors at `thrust_fraction`
+    /// of full thrust: the receiver's slow error drifts, the frame shakes.
+    pub fn advance(&mut self, thrust_fraction: &[f64; 4], period_s: f64) {
+        if let Some(o) = &mut self.outdoor {
+            o.gps.advance(period_s);
+            self.shake = o.vibration.shake(thrust_fraction, period_s);
+        }
+    }
+
+    /// The HIL_GPS that reaches PX4 at `truth`'s instant, if one does: a fix is taken at the
+    /// receiver's rate, of the truth then, and arrives its latency later.
+    pub fn hil_gps_due(&mut self, truth: &Truth) -> Option<HIL_GPS_DATA> {
+        if truth.time_us >= self.next_fix_us {
+            self.next_fix_us += self.gps_period_us;
+            let fix = self.hil_gps(truth);
+            self.in_flight
+                .push_back((truth.time_us + self.gps_latency_us, fix));
+        }
+        match self.in_flight.front() {
+            Some(&(due_us, _)) if due_us <= truth.time_us => {
+                self.in_flight.pop_front().map(|(_, fix)| fix)
+            }
+            _ => None,
         }
     }
 
@@ -148,8 +245,14 @@ impl<R: Rng> Sensors<R> {
     /// HIL_SENSOR of IMU `id` (0 is PX4's clock and primary IMU): accelerometer and gyroscope,
     /// with the magnetometer on ids 0 and 1 and the barometer on id 0. Each IMU draws its own noise.
     pub fn hil_sensor(&mut self, truth: &Truth, id: u8) -> HIL_SENSOR_DATA {
-        let accel = self.noisy(truth.specific_force_frd_mps2, self.noise.accel_mps2);
-        let gyro = self.noisy(truth.rate_frd_radps, self.noise.gyro_radps);
+        let accel = self.noisy(
+            truth.specific_force_frd_mps2 + self.shake.accel_frd_mps2,
+            self.noise.accel_mps2,
+        );
+        let gyro = self.noisy(
+            truth.rate_frd_radps + self.shake.gyro_frd_radps,
+            self.noise.gyro_radps,
+        );
         let mut fields = IMU_FIELDS;
         let mut sensor = HIL_SENSOR_DATA {
             time_usec: truth.time_us,
@@ -180,15 +283,23 @@ impl<R: Rng> Sensors<R> {
         sensor
     }
 
-    /// HIL_GPS: a 3D fix with 12 satellites; `eph`/`epv` are in cm (PX4 reads them as metres
-    /// times 100, not as DOP).
+    /// HIL_GPS of `truth` now: a 3D fix with 12 satellites, with the receiver's errors outdoors;
+    /// `eph`/`epv` are in cm (PX4 reads them as metres times 100, not as DOP). HIL_GPS carries no
+    /// speed accuracy: PX4 takes 0.25 m/s for every fix.
     pub fn hil_gps(&mut self, truth: &Truth) -> HIL_GPS_DATA {
-        let p = truth.position_ned_m;
+        let (position_error, velocity_error) = match &mut self.outdoor {
+            Some(o) => o.gps.fix(),
+            None => (Vec3::zeros(), Vec3::zeros()),
+        };
+        let p = truth.position_ned_m + position_error;
         let north = p.x + self.gauss(self.noise.gps_horizontal_m);
         let east = p.y + self.gauss(self.noise.gps_horizontal_m);
         let (lat, lon) = geodetic(&self.home, north, east);
         let altitude = self.home.altitude_m - p.z + self.gauss(self.noise.gps_vertical_m);
-        let v = self.noisy(truth.velocity_ned_mps, self.noise.gps_velocity_mps);
+        let v = self.noisy(
+            truth.velocity_ned_mps + velocity_error,
+            self.noise.gps_velocity_mps,
+        );
         let ground_speed = v.x.hypot(v.y);
         let course = if ground_speed > 0.1 {
             (v.y.atan2(v.x).to_degrees().rem_euclid(360.0) * 100.0) as u16
@@ -203,8 +314,8 @@ impl<R: Rng> Sensors<R> {
             lat: (lat * 1e7).round() as i32,
             lon: (lon * 1e7).round() as i32,
             alt: (altitude * 1e3).round() as i32,
-            eph: GPS_EPH_CM,
-            epv: GPS_EPV_CM,
+            eph: self.reported_cm.0,
+            epv: self.reported_cm.1,
             vel: (ground_speed * 100.0).round().min(65534.0) as u16,
             vn: cm(v.x),
             ve: cm(v.y),
@@ -246,7 +357,7 @@ impl<R: Rng> Sensors<R> {
     }
 }
 
-/// The accuracy the GPS reports, cm: a u-blox M8's 0.3 m horizontal and 0.4 m vertical.
+/// The accuracy the GPS reports indoors, cm: 0.3 m horizontal and 0.4 m vertical.
 const GPS_EPH_CM: u16 = 30;
 const GPS_EPV_CM: u16 = 40;
 
@@ -358,5 +469,92 @@ mod tests {
         assert_eq!((g.vn, g.ve, g.vd, g.vel), (0, 200, -50, 200));
         assert_eq!(g.cog, 9000); // east
         assert_eq!((g.eph, g.epv, g.fix_type), (30, 40, 3));
+    }
+
+    /// Outdoors a fix is taken at the receiver's rate and reaches PX4 its latency later, with the
+    /// receiver's slow error in it and its accuracy reported; indoors, at 10 Hz at once.
+    #[test]
+    fn outdoor_fixes_come_at_the_receivers_rate_and_latency() {
+        let receiver = GpsReceiver {
+            rate_hz: 5.0,
+            latency_s: 0.12,
+            white_horizontal_m: 0.0,
+            white_vertical_m: 0.0,
+            velocity_mps: 0.0,
+            ..GpsReceiver::default()
+        };
+        let mut s = Sensors::outdoors(
+            home(),
+            SensorNoise::default(),
+            receiver,
+            ImuModel::default(),
+            0.5,
+            9,
+            rand_chacha::ChaCha8Rng::seed_from_u64(4),
+        );
+        let mut indoor = sensors();
+        let (mut arrivals, mut indoor_arrivals) = (Vec::new(), 0);
+        let mut north_errors = Vec::new();
+        for frame in 0..250u64 {
+            let mut truth = at_rest(0.0);
+            truth.time_us = frame * 4000;
+            s.advance(&[0.5; 4], 0.004);
+            if let Some(fix) = s.hil_gps_due(&truth) {
+                arrivals.push(truth.time_us);
+                // Taken latency earlier, with the slow error then (which drifts by mm in 0.12 s).
+                assert_eq!(fix.time_usec - GPS_EPOCH_US, truth.time_us - 120_000);
+                assert_eq!((fix.eph, fix.epv), (80, 120));
+                north_errors.push(
+                    (f64::from(fix.lat) * 1e-7 - home().latitude_deg).to_radians() * 6_378_137.0,
+                );
+            }
+            indoor_arrivals += usize::from(indoor.hil_gps_due(&truth).is_some());
+        }
+        assert_eq!(arrivals.first(), Some(&120_000));
+        assert!(
+            arrivals.windows(2).all(|w| w[1] - w[0] == 200_000),
+            "{arrivals:?}"
+        );
+        assert_eq!(indoor_arrivals, 10);
+        // The slow error is there, and moves by centimetres from one fix to the next: a
+        // Gauss-Markov process of 0.5 m and 100 s steps by 0.5 sqrt(2 0.2 / 100) = 3.2 cm RMS.
+        assert!(
+            north_errors.iter().any(|e| e.abs() > 0.02),
+            "{north_errors:?}"
+        );
+        let steps: Vec<f64> = north_errors.windows(2).map(|w| w[1] - w[0]).collect();
+        let step_rms = (steps.iter().map(|d| d * d).sum::<f64>() / steps.len() as f64).sqrt();
+        assert!(step_rms > 0.01 && step_rms < 0.06, "{step_rms}");
+    }
+
+    /// Outdoors the IMU shakes with the rotors: stopped, only its white noise is left.
+    #[test]
+    fn outdoors_the_imu_shakes_with_the_rotors() {
+        let spread = |fraction: f64| {
+            let mut s = Sensors::outdoors(
+                home(),
+                SensorNoise::default(),
+                GpsReceiver::default(),
+                ImuModel::default(),
+                0.5,
+                1,
+                rand_chacha::ChaCha8Rng::seed_from_u64(5),
+            );
+            let n = 2000;
+            let sum: f64 = (0..n)
+                .map(|_| {
+                    s.advance(&[fraction; 4], 0.004);
+                    let a = s.hil_sensor(&at_rest(0.0), 0);
+                    f64::from(a.xacc).powi(2)
+                })
+                .sum();
+            (sum / f64::from(n)).sqrt()
+        };
+        let stopped = spread(0.0);
+        assert!(
+            (stopped / ImuModel::default().accel_noise_mps2 - 1.0).abs() < 0.1,
+            "{stopped}"
+        );
+        assert!(spread(0.5) > 3.0 * stopped);
     }
 }

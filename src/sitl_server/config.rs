@@ -78,6 +78,156 @@ impl SensorNoise {
     };
 }
 
+/// Where the vehicle's state estimate comes from (`--vehicle-state`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "kebab-case")]
+pub enum VehicleState {
+    /// Indoors: the bundled SITL's estimate is `[noise]`'s (none in config/sitl.toml), and a
+    /// firmware gets a fix that jitters by millimetres, as motion capture of the vehicle gives.
+    #[default]
+    Exact,
+    /// Outdoors on GPS: a firmware's EKF fuses `[gps]`'s receiver and `[imu]`'s noisy, vibrating
+    /// IMU; the bundled SITL, which has no EKF, gives [`SensorNoise::OUTDOOR_GPS`] instead.
+    OutdoorGps,
+}
+
+/// A GPS receiver as a firmware gets it outdoors (`[gps]`, with `--vehicle-state outdoor-gps`):
+/// by default a u-blox M8/M9-class receiver without RTK. Its error is mostly slow: the satellites'
+/// geometry, the atmosphere and multipath change over minutes, so each axis is a first-order
+/// Gauss-Markov process, with a few centimetres of white noise on top. Velocity comes from the
+/// Doppler shift, white, and is good to a few cm/s.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct GpsReceiver {
+    /// Fixes per second, Hz.
+    pub rate_hz: f64,
+    /// From the antenna's instant to the fix reaching the autopilot, s (PX4's EKF2_GPS_DELAY is
+    /// 110 ms by default).
+    pub latency_s: f64,
+    /// The slow error: standard deviation per horizontal axis, m.
+    pub drift_horizontal_m: f64,
+    /// The slow error: standard deviation of the altitude, m.
+    pub drift_vertical_m: f64,
+    /// The slow error's correlation time, s.
+    pub drift_time_s: f64,
+    /// White position noise per horizontal axis, m.
+    pub white_horizontal_m: f64,
+    /// White altitude noise, m.
+    pub white_vertical_m: f64,
+    /// Doppler velocity noise per axis, white, m/s.
+    pub velocity_mps: f64,
+    /// The horizontal accuracy it reports (HIL_GPS `eph`, ArduPilot SIM_GPS1_ACC), m.
+    pub reported_horizontal_m: f64,
+    /// The vertical accuracy it reports (HIL_GPS `epv`), m.
+    pub reported_vertical_m: f64,
+}
+
+impl Default for GpsReceiver {
+    /// A u-blox M8N/M9N without RTK, at 5 Hz: 0.5 m per axis wandering over 100 s (0.8 m in
+    /// altitude), 3 cm and 5 cm of white noise, 0.07 m/s of Doppler velocity noise, 110 ms of
+    /// latency; it reports 0.8 m and 1.2 m, as such a receiver's hAcc and vAcc read with a clear sky.
+    fn default() -> Self {
+        Self {
+            rate_hz: 5.0,
+            latency_s: 0.11,
+            drift_horizontal_m: 0.5,
+            drift_vertical_m: 0.8,
+            drift_time_s: 100.0,
+            white_horizontal_m: 0.03,
+            white_vertical_m: 0.05,
+            velocity_mps: 0.07,
+            reported_horizontal_m: 0.8,
+            reported_vertical_m: 1.2,
+        }
+    }
+}
+
+impl GpsReceiver {
+    /// Checks ranges.
+    pub fn validate(&self) -> Result<(), String> {
+        let finite_non_negative = [
+            self.latency_s,
+            self.drift_horizontal_m,
+            self.drift_vertical_m,
+            self.white_horizontal_m,
+            self.white_vertical_m,
+            self.velocity_mps,
+        ];
+        let positive = [
+            self.rate_hz,
+            self.drift_time_s,
+            self.reported_horizontal_m,
+            self.reported_vertical_m,
+        ];
+        if !(finite_non_negative
+            .iter()
+            .all(|x| x.is_finite() && *x >= 0.0)
+            && positive.iter().all(|x| x.is_finite() && *x > 0.0))
+        {
+            return Err("gps: rate_hz, drift_time_s and the reported accuracies must be positive, the rest finite and >= 0".into());
+        }
+        if !(1.0..=50.0).contains(&self.rate_hz) || self.latency_s > 1.0 {
+            return Err("gps: rate_hz must be in 1..50 and latency_s at most 1 s".into());
+        }
+        Ok(())
+    }
+}
+
+/// The IMU as a firmware gets it outdoors (`[imu]`, with `--vehicle-state outdoor-gps`): a MEMS
+/// IMU's white noise, and the rotors' vibration. Each rotor shakes the frame at its own speed, with
+/// an amplitude that grows with its thrust; the IMU's sample is the mean over its period, as an
+/// IMU that integrates at kHz gives its autopilot.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ImuModel {
+    /// White accelerometer noise per axis, per sample, m/s^2.
+    pub accel_noise_mps2: f64,
+    /// White gyroscope noise per axis, per sample, rad/s.
+    pub gyro_noise_radps: f64,
+    /// One rotor's speed at full thrust, revolutions per second (Hz).
+    pub rotor_max_hz: f64,
+    /// One rotor's vibration amplitude at hover thrust, as acceleration, m/s^2 (it grows with the
+    /// rotor's thrust).
+    pub vibration_accel_mps2: f64,
+    /// The same as a body rate, rad/s.
+    pub vibration_gyro_radps: f64,
+}
+
+impl Default for ImuModel {
+    /// An ICM-42688-class IMU on a soft-mounted flight controller of a 2 kg quad: 0.03 m/s^2 and
+    /// 0.003 rad/s of noise, 10-inch props at up to 140 rev/s, and 0.5 m/s^2 (0.02 rad/s) of
+    /// vibration from each rotor at hover: PX4's vibration metric reads well under its 1.5 m/s^2
+    /// warning with such a frame.
+    fn default() -> Self {
+        Self {
+            accel_noise_mps2: 0.03,
+            gyro_noise_radps: 0.003,
+            rotor_max_hz: 140.0,
+            vibration_accel_mps2: 0.5,
+            vibration_gyro_radps: 0.02,
+        }
+    }
+}
+
+impl ImuModel {
+    /// Checks ranges.
+    pub fn validate(&self) -> Result<(), String> {
+        let all = [
+            self.accel_noise_mps2,
+            self.gyro_noise_radps,
+            self.vibration_accel_mps2,
+            self.vibration_gyro_radps,
+        ];
+        if !(all.iter().all(|x| x.is_finite() && *x >= 0.0)
+            && self.rotor_max_hz.is_finite()
+            && self.rotor_max_hz > 0.0)
+        {
+            return Err("imu: rotor_max_hz must be positive, the noises finite and >= 0".into());
+        }
+        Ok(())
+    }
+}
+
 /// A period with no load-tracker output.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -158,6 +308,15 @@ pub struct SitlConfig {
     /// Load-tracker dropouts.
     #[serde(default)]
     pub load_tracker_dropouts: Vec<Dropout>,
+    /// Where the vehicle's state estimate comes from.
+    #[serde(default)]
+    pub vehicle_state: VehicleState,
+    /// The GPS receiver a firmware gets outdoors.
+    #[serde(default)]
+    pub gps: GpsReceiver,
+    /// The IMU a firmware gets outdoors.
+    #[serde(default)]
+    pub imu: ImuModel,
 }
 
 /// What senses the load.
@@ -296,6 +455,8 @@ impl SitlConfig {
         {
             return Err("noise: a drift needs a positive vehicle_position_drift_time_s".into());
         }
+        self.gps.validate()?;
+        self.imu.validate()?;
         for (name, link) in [("gcs", &self.gcs), ("offboard", &self.offboard)] {
             link.inbound
                 .validate()
@@ -320,6 +481,20 @@ impl SitlConfig {
         self.offboard.remote = None;
         self.log_dir = None;
         self
+    }
+
+    /// The vehicle's state from `source`: outdoors, the bundled SITL's estimate gets
+    /// [`SensorNoise::OUTDOOR_GPS`] (the load's noise terms stay as they are: they belong to the
+    /// load's sensor), and a firmware backend gives its EKF `gps` and `imu`.
+    pub fn set_vehicle_state(&mut self, source: VehicleState) {
+        self.vehicle_state = source;
+        if source == VehicleState::OutdoorGps {
+            self.noise = SensorNoise {
+                load_position_m: self.noise.load_position_m,
+                load_velocity_mps: self.noise.load_velocity_mps,
+                ..SensorNoise::OUTDOOR_GPS
+            };
+        }
     }
 
     /// The system id of this instance.

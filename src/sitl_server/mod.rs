@@ -4,11 +4,13 @@
 //! - `vehicle`: the simulated vehicle in simulated time (no IO).
 //! - `cable_angle`: an encoder at the hook that senses the load from the vehicle (no IO).
 //! - `modes`: flight modes on the wire.
+//! - `outdoor`: a GPS receiver's errors and the rotors' vibration, for a firmware's EKF (no IO).
 //! - `server`: the UDP service: `bind`, then `run(links, counters, shutdown)`.
 
 pub mod cable_angle;
 pub mod config;
 pub mod modes;
+pub mod outdoor;
 pub mod pacer;
 pub mod server;
 pub mod vehicle;

@@ -395,6 +395,37 @@ pub async fn run_in(
     Ok(report)
 }
 
+/// What the load tracker sends at sim time `now_s`, stamped on a clock `clock_offset_s` ahead of
+/// the sim's: the encoder at the hook's latest sample (the cable's offset and rate, body FRD,
+/// stamped when it was read), or motion capture's, absolute in its frame or relative to the vehicle
+/// in the vehicle's body frame. `None` while the encoder has not read a window yet. The bundled
+/// SITL and the firmware backends send the same.
+pub(crate) fn load_tracker_odometry(
+    vehicle: &mut SimVehicle,
+    config: &SitlConfig,
+    now_s: f64,
+    clock_offset_s: f64,
+) -> Option<ODOMETRY_DATA> {
+    let noise = &config.noise;
+    let body = MavFrame::MAV_FRAME_BODY_FRD;
+    Some(
+        match (config.load_tracker.kind, config.load_tracker_frame) {
+            (LoadTrackerKind::CableAngle, _) => {
+                let s = vehicle.cable_angle_sample()?;
+                let stamp_s = s.read_at_s + clock_offset_s;
+                odometry_of_a_point(stamp_s, &s.offset_frd_m, &s.velocity_frd_mps, body, noise)
+            }
+            (LoadTrackerKind::Mocap, LoadTrackerFrame::LocalNed) => {
+                load_odometry(now_s + clock_offset_s, &vehicle.measured_load(), noise)
+            }
+            (LoadTrackerKind::Mocap, LoadTrackerFrame::BodyFrd) => {
+                let (offset, velocity) = vehicle.measured_load_relative();
+                odometry_of_a_point(now_s + clock_offset_s, &offset, &velocity, body, noise)
+            }
+        },
+    )
+}
+
 /// The load tracker's ODOMETRY of `load` at sim time `now_s`: local NED position and velocity, with
 /// the variances of `noise`; the attitude of a point mass is not measured.
 /// The load tracker's ODOMETRY of the load at `now_s`, absolute in the EKF's local frame (NED).
@@ -454,11 +485,6 @@ pub(crate) type TruthLog = (
     std::sync::mpsc::SyncSender<Row>,
     std::thread::JoinHandle<Result<(), String>>,
 );
-
-/// A thread that writes the truth rows to `dir/state.csv`, so the sim never waits on the disk.
-pub(crate) fn spawn_truth_log(dir: PathBuf) -> Result<TruthLog, SitlError> {
-    spawn_truth_writer(Some(dir), None)
-}
 
 /// A thread that writes the truth rows to `dir/state.csv` and publishes them on `view`'s context
 /// as `/truth/...` (the live view and the demo's MCAP), whichever is given.
@@ -1090,31 +1116,10 @@ impl Sitl {
         {
             return;
         }
-        let stamp_s = self.tracker_time_s(now);
-        let odometry = match (
-            self.config.load_tracker.kind,
-            self.config.load_tracker_frame,
-        ) {
-            (LoadTrackerKind::CableAngle, _) => {
-                let Some(s) = self.vehicle.cable_angle_sample() else {
-                    return;
-                };
-                odometry_of_a_point(
-                    self.tracker_time_s(s.read_at_s),
-                    &s.offset_frd_m,
-                    &s.velocity_frd_mps,
-                    MavFrame::MAV_FRAME_BODY_FRD,
-                    &self.config.noise,
-                )
-            }
-            (LoadTrackerKind::Mocap, LoadTrackerFrame::LocalNed) => {
-                load_odometry(stamp_s, &self.vehicle.measured_load(), &self.config.noise)
-            }
-            (LoadTrackerKind::Mocap, LoadTrackerFrame::BodyFrd) => {
-                let (offset, velocity) = self.vehicle.measured_load_relative();
-                let frame = MavFrame::MAV_FRAME_BODY_FRD;
-                odometry_of_a_point(stamp_s, &offset, &velocity, frame, &self.config.noise)
-            }
+        let offset_s = self.config.load_tracker_clock_offset_s;
+        let Some(odometry) = load_tracker_odometry(&mut self.vehicle, &self.config, now, offset_s)
+        else {
+            return;
         };
         self.send(None, component, &MavMessage::ODOMETRY(odometry));
     }
