@@ -82,6 +82,14 @@ pub struct Row {
     /// Thrust the rotors make per newton commanded, as identified online.
     #[serde(default)]
     pub thrust_scale_hat: Option<f64>,
+    /// The air's velocity at the vehicle, NED, m/s: the wind whose drag acts on both bodies (0 in
+    /// still air; empty where the writer does not know it, as in the bridge's log).
+    #[serde(default)]
+    pub wind_n_mps: Option<f64>,
+    #[serde(default)]
+    pub wind_e_mps: Option<f64>,
+    #[serde(default)]
+    pub wind_d_mps: Option<f64>,
 }
 
 /// The parts of a row, named for what they are.
@@ -163,6 +171,9 @@ impl From<RowParts<'_>> for Row {
             m_l_adapting: None,
             cable_length_meas_m: None,
             thrust_scale_hat: None,
+            wind_n_mps: None,
+            wind_e_mps: None,
+            wind_d_mps: None,
         }
     }
 }
@@ -174,6 +185,20 @@ impl Row {
         self.m_l_adapting = status.map(|s| s.adapting as u8);
         self.cable_length_meas_m = status.map(|s| s.cable_length_measured_m);
         self.thrust_scale_hat = status.map(|s| s.thrust_scale);
+    }
+    /// Fills the wind's columns (the simulator and the SITL know the air; the bridge does not).
+    pub fn set_wind(&mut self, wind_ned_mps: Option<&Vec3>) {
+        self.wind_n_mps = wind_ned_mps.map(|w| w.x);
+        self.wind_e_mps = wind_ned_mps.map(|w| w.y);
+        self.wind_d_mps = wind_ned_mps.map(|w| w.z);
+    }
+    /// The wind at the vehicle, where the writer knew it.
+    pub fn wind(&self) -> Option<Vec3> {
+        Some(Vec3::new(
+            self.wind_n_mps?,
+            self.wind_e_mps?,
+            self.wind_d_mps?,
+        ))
     }
     /// Load position.
     pub fn load_position(&self) -> Vec3 {

@@ -6,7 +6,7 @@ use crate::sim::Actuation;
 use serde::{Deserialize, Serialize};
 use slungload_core::trajectory::HoverThenCircle;
 use slungload_core::ControllerConfig;
-use slungload_sitl::{DisturbanceConfig, ForceProfile, PlantParams};
+use slungload_sitl::{DisturbanceConfig, ForceProfile, PlantParams, WindConfig};
 use std::path::{Path, PathBuf};
 use thiserror::Error;
 
@@ -36,6 +36,11 @@ pub struct Scenario {
     pub disturbance: Option<DisturbanceConfig>,
     /// The physical plant.
     pub plant: PlantParams,
+    /// The air the plant flies in: a mean wind and its turbulence (absent: still air). It blows
+    /// whether or not `d1`, `d2` act (`--no-disturbance` leaves it on), and its drag needs the drag
+    /// areas of `[plant]`.
+    #[serde(default)]
+    pub wind: Option<WindConfig>,
     /// How the airframe carries out setpoints beyond the plant's loops (thrust scale, attitude delay).
     #[serde(default)]
     pub actuation: Actuation,
@@ -177,6 +182,9 @@ impl Scenario {
         self.plant
             .validate()
             .map_err(|name| format!("plant.{name} is out of range"))?;
+        if let Some(wind) = &self.wind {
+            wind.validate().map_err(|e| e.to_string())?;
+        }
         self.actuation.validate()?;
         self.controller
             .validate()
@@ -234,6 +242,56 @@ mod tests {
             .1
             .replace("load_mass_kg = 1.0", "load_mass_kg = -1.0");
         assert!(Scenario::parse(&text, "x.toml").is_err());
+    }
+
+    #[test]
+    fn still_air_and_no_drag_unless_a_scenario_says() {
+        let s = Scenario::parse(BUILT_IN[0].1, "built-in").unwrap();
+        assert_eq!(s.wind, None);
+        assert_eq!(s.plant.vehicle_drag_area_m2, 0.0);
+        assert_eq!(s.plant.load_drag_area_m2, 0.0);
+        assert_eq!(s.plant.air_density_kgpm3, 1.225);
+    }
+
+    #[test]
+    fn the_windy_scenarios_parse_with_their_wind_and_drag() {
+        use slungload_sitl::Turbulence;
+        for (file, pushes) in [("config/windy.toml", 2), ("config/windy_hover.toml", 0)] {
+            let s = Scenario::load(file).unwrap();
+            let wind = s.wind.unwrap();
+            assert_eq!(wind.mean_speed_mps, 5.0, "{file}");
+            assert_eq!(wind.from_deg, 270.0, "{file}");
+            assert_eq!(wind.turbulence, Turbulence::Light, "{file}");
+            assert!(
+                (wind.mean_ned_mps() - slungload_sitl::Vec3::new(0.0, 5.0, 0.0)).norm() < 1e-12
+            );
+            assert_eq!(s.plant.vehicle_drag_area_m2, 0.05, "{file}");
+            assert_eq!(s.plant.load_drag_area_m2, 0.025, "{file}");
+            assert_eq!(s.external_force.pushes.len(), pushes, "{file}");
+        }
+        // The hover has neither pushes nor d1/d2: the wind alone moves the load.
+        assert_eq!(
+            Scenario::load("config/windy_hover.toml")
+                .unwrap()
+                .disturbance,
+            None
+        );
+    }
+
+    #[test]
+    fn a_bad_wind_or_drag_is_a_clear_error() {
+        let windy = format!("{}\n[wind]\nmean_speed_mps = -5.0\n", BUILT_IN[0].1);
+        let err = Scenario::parse(&windy, "x.toml").unwrap_err().to_string();
+        assert!(err.contains("wind.mean_speed_mps"), "{err}");
+        let windy = format!("{}\n[wind]\nturbulence = \"gale\"\n", BUILT_IN[0].1);
+        let err = Scenario::parse(&windy, "x.toml").unwrap_err().to_string();
+        assert!(err.contains("gale"), "{err}");
+        let text = BUILT_IN[0].1.replace(
+            "rotor_time_constant_s = 0.02\n\n# A stock",
+            "rotor_time_constant_s = 0.02\nload_drag_area_m2 = -0.1\n\n# A stock",
+        );
+        let err = Scenario::parse(&text, "x.toml").unwrap_err().to_string();
+        assert!(err.contains("plant.load_drag_area_m2"), "{err}");
     }
 
     #[test]

@@ -8,7 +8,7 @@ use serde::{Deserialize, Serialize};
 use slungload_core::prediction::{DelayCompensation, PredictionConfig};
 use slungload_core::{CompliantController, CoreError, Measurement};
 use slungload_sitl::plant::ExternalInputs;
-use slungload_sitl::{AttitudeTarget, Disturbances, Plant, PlantState, Quat, Vec3};
+use slungload_sitl::{AttitudeTarget, Disturbances, Plant, PlantState, Quat, Vec3, Wind};
 use std::collections::VecDeque;
 
 /// How to run a scenario.
@@ -140,6 +140,20 @@ fn run_delayed_observed(
         .then_some(scenario.disturbance)
         .flatten()
         .map(|cfg| Disturbances::new(cfg, options.seed));
+    // The air: the scenario's wind, its gusts seeded with the run's seed (still air without one).
+    let mut wind = scenario.wind.map(|cfg| Wind::new(cfg, options.seed));
+    let ground_down_m = scenario.plant.ground_down_m.unwrap_or(0.0);
+    // The wind at the vehicle at `t`, advanced to it: the altitude above the ground (z = 0 when the
+    // plant has none) and the vehicle's velocity set the Dryden scales and the airspeed.
+    let mut wind_at = |t: f64, s: &PlantState| {
+        wind.as_mut().map_or(Vec3::zeros(), |w| {
+            w.at(
+                t,
+                ground_down_m - s.vehicle_position_ned_m.z,
+                &s.vehicle_velocity_ned_mps,
+            )
+        })
+    };
     let actuation = scenario.actuation;
     let attitude_delay_steps = (actuation.attitude_delay_s / dt_physics).round() as usize;
     // The attitude targets of the last `attitude_delay_steps` physics steps, oldest first.
@@ -240,6 +254,7 @@ fn run_delayed_observed(
             saturated: out.setpoint.saturated,
         });
         row.set_load_identification(out.load_identification.as_ref());
+        row.set_wind(Some(&wind_at(t, &s)));
         rows.push(row);
         if k == steps {
             break;
@@ -273,6 +288,7 @@ fn run_delayed_observed(
             let external = ExternalInputs {
                 load_force_ned_n: scenario.external_force.force_at(tp) + d1,
                 cable_accel_disturbance_radps2: d2,
+                wind_ned_mps: wind_at(tp, plant.state()),
             };
             let before = *plant.state();
             plant.step(&target, &external, dt_physics);
@@ -348,6 +364,98 @@ mod tests {
             5.0,
         );
         assert_ne!(default.last(), delayed.last());
+    }
+
+    /// The mean of `f` over the rows in `[from_s, to_s]`.
+    fn average(rows: &[Row], from_s: f64, to_s: f64, f: impl Fn(&Row) -> Vec3) -> Vec3 {
+        let window: Vec<&Row> = rows
+            .iter()
+            .filter(|r| r.t >= from_s && r.t <= to_s)
+            .collect();
+        window.iter().map(|r| f(r)).sum::<Vec3>() / window.len() as f64
+    }
+
+    fn windy_hover(turbulence: slungload_sitl::Turbulence, seconds: f64) -> (Scenario, Vec<Row>) {
+        let mut scenario = Scenario::load("config/windy_hover.toml").unwrap();
+        scenario.duration_s = seconds;
+        if let Some(w) = scenario.wind.as_mut() {
+            w.turbulence = turbulence;
+        }
+        let rows = run(
+            &scenario,
+            RunOptions {
+                seed: 1,
+                disturbances: true,
+            },
+        )
+        .unwrap();
+        (scenario, rows)
+    }
+
+    /// A steady 5 m/s wind from the west pushes both bodies east with their drag, 1.15 N in all
+    /// (0.77 N on the vehicle, 0.38 N on the load); the total-momentum estimator sees their sum as
+    /// the external force, and the admittance moves `p_des` by F / K = 0.29 m downwind.
+    ///
+    /// The load itself moves less, 0.16 m: the controller's model puts the whole external force on
+    /// the load, so it tilts the cable to hold the load against the vehicle's share too, which does
+    /// not act on the load. Measured here, with the drags apart: the load's drag alone moves load
+    /// and `p_des` alike (0.096 m = 0.38 N / K); the vehicle's alone moves `p_des` 0.17 m and the load
+    /// 0.04 m.
+    #[test]
+    fn a_steady_wind_yields_the_load_downwind_by_its_drag_over_the_stiffness() {
+        let (scenario, rows) = windy_hover(slungload_sitl::Turbulence::None, 20.0);
+        let p = scenario.plant;
+        let drag_n =
+            0.5 * p.air_density_kgpm3 * (p.vehicle_drag_area_m2 + p.load_drag_area_m2) * 25.0;
+        let k = scenario.controller.admittance.stiffness_npm[1];
+        let offset = average(&rows, 15.0, 20.0, |r| {
+            r.desired().unwrap() - r.reference().unwrap()
+        });
+        let estimate = average(&rows, 15.0, 20.0, |r| r.force_estimate().unwrap());
+        let moved = average(&rows, 15.0, 20.0, |r| {
+            r.load_position() - r.reference().unwrap()
+        });
+        assert!((estimate.y - drag_n).abs() < 0.02 * drag_n, "{estimate}");
+        assert!(
+            (offset.y - drag_n / k).abs() < 0.02 * drag_n / k,
+            "{offset}"
+        );
+        assert!(offset.x.abs() < 0.01 && offset.z.abs() < 0.01, "{offset}");
+        assert!(
+            moved.y > 0.4 * drag_n / k && moved.y < 0.7 * drag_n / k,
+            "{moved}"
+        );
+        // The rows carry the wind; a flight in still air logs zeros.
+        assert!(rows
+            .iter()
+            .all(|r| (r.wind().unwrap() - Vec3::new(0.0, 5.0, 0.0)).norm() < 1e-12));
+        assert!(fly(Actuation::default(), 1.0)
+            .iter()
+            .all(|r| r.wind() == Some(Vec3::zeros())));
+    }
+
+    /// Light turbulence on top (sigma 1.5 m/s along and across, 0.77 m/s vertical): the load
+    /// wanders about its downwind offset. With seed 1 over t in [10, 60] s its RMS offset from
+    /// `p_ref` is 0.19 m (seeds 2 and 3: 0.13, 0.21 m), its mean 0.16 m east.
+    #[test]
+    fn the_gusts_move_the_load_about_its_downwind_offset() {
+        let (_, rows) = windy_hover(slungload_sitl::Turbulence::Light, 60.0);
+        let window: Vec<&Row> = rows.iter().filter(|r| r.t >= 10.0).collect();
+        let n = window.len() as f64;
+        let offset = |r: &Row| r.load_position() - r.reference().unwrap();
+        let rms = (window.iter().map(|r| offset(r).norm_squared()).sum::<f64>() / n).sqrt();
+        let mean = window.iter().map(|r| offset(r)).sum::<Vec3>() / n;
+        assert!(rms > 0.1 && rms < 0.3, "RMS offset {rms} m");
+        assert!(mean.y > 0.1, "downwind: {mean}");
+        let wind = window.iter().map(|r| r.wind().unwrap()).collect::<Vec<_>>();
+        let wind_mean = wind.iter().sum::<Vec3>() / n;
+        let wind_sd = (wind
+            .iter()
+            .map(|w| (w - wind_mean).norm_squared())
+            .sum::<f64>()
+            / n)
+            .sqrt();
+        assert!(wind_sd > 1.0 && wind_sd < 3.5, "gusts {wind_sd} m/s");
     }
 
     #[test]

@@ -9,6 +9,9 @@
 //! external force acts on the load and changes the tension and the cable's swing as physics says.
 //! It shares no model code with the control core, so the two can check each other.
 //!
+//! The air moves too ([`wind`]): a mean wind with Dryden turbulence, whose drag acts on both bodies
+//! through the plant's drag areas.
+//!
 //! Conventions: NED world, FRD body, quaternions rotate body to NED, SI units; the cable direction
 //! `q` points from the vehicle to the load.
 
@@ -20,11 +23,13 @@ pub mod disturbance;
 pub mod plant;
 pub mod quad;
 pub mod stock;
+pub mod wind;
 
 pub use autopilot::{AttitudeGains, AttitudeTarget};
 pub use disturbance::{DisturbanceConfig, Disturbances, ForceProfile, Push};
 pub use plant::{Plant, PlantParams, PlantState};
 pub use quad::{QuadParams, QuadRotors};
+pub use wind::{Turbulence, Wind, WindConfig, WindError};
 
 /// 3-vector, in the frame its name says.
 pub type Vec3 = nalgebra::Vector3<f64>;

@@ -12,6 +12,25 @@ const E3: Vec3 = Vec3::new(0.0, 0.0, 1.0);
 const TAUT_TOLERANCE_M: f64 = 1e-7;
 /// A radial relative speed (m/s) above minus this, on a cable that was pulling, is integrator drift.
 const DRIFT_SPEED_MPS: f64 = 1e-5;
+/// The ISA's air density at sea level, kg/m^3.
+pub const SEA_LEVEL_AIR_DENSITY_KGPM3: f64 = 1.225;
+
+fn sea_level_air_density() -> f64 {
+    SEA_LEVEL_AIR_DENSITY_KGPM3
+}
+
+/// The air's drag on a body of drag area `drag_area_m2` (`Cd A`) moving at `body_velocity_ned_mps`
+/// in air moving at `wind_ned_mps`: `0.5 rho CdA |v_air - v_body| (v_air - v_body)`, N, NED.
+/// Quadratic, as for a bluff body at the Reynolds numbers of a multirotor and a parcel.
+pub fn drag_ned_n(
+    air_density_kgpm3: f64,
+    drag_area_m2: f64,
+    wind_ned_mps: &Vec3,
+    body_velocity_ned_mps: &Vec3,
+) -> Vec3 {
+    let relative = wind_ned_mps - body_velocity_ned_mps;
+    relative * (0.5 * air_density_kgpm3 * drag_area_m2 * relative.norm())
+}
 
 /// Physical parameters of the plant (the truth, which the controller's config may get wrong).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -38,13 +57,24 @@ pub struct PlantParams {
     /// Height of the ground as a NED down coordinate, m (`None`: no ground, free flight only).
     #[serde(default)]
     pub ground_down_m: Option<f64>,
+    /// The vehicle's drag area `Cd A`, m^2. Default 0: no drag, as before the plant had air; drag
+    /// damps every motion even in still air, so a flight without wind changes once it is set.
+    #[serde(default)]
+    pub vehicle_drag_area_m2: f64,
+    /// The load's drag area `Cd A`, m^2 (default 0: no drag).
+    #[serde(default)]
+    pub load_drag_area_m2: f64,
+    /// Air density, kg/m^3 (default: the ISA's at sea level, 1.225).
+    #[serde(default = "sea_level_air_density")]
+    pub air_density_kgpm3: f64,
 }
 
 impl PlantParams {
     /// Checks the parameters' ranges; returns the name of the first bad one.
     pub fn validate(&self) -> Result<(), &'static str> {
         let ok = |x: f64| x.is_finite() && x > 0.0;
-        let checks: [(&'static str, bool); 7] = [
+        let non_negative = |x: f64| x.is_finite() && x >= 0.0;
+        let checks: [(&'static str, bool); 10] = [
             ("vehicle_mass_kg", ok(self.vehicle_mass_kg)),
             (
                 "vehicle_inertia_kgm2",
@@ -58,6 +88,12 @@ impl PlantParams {
                 "rotor_time_constant_s",
                 self.rotor_time_constant_s.is_finite() && self.rotor_time_constant_s >= 0.0,
             ),
+            (
+                "vehicle_drag_area_m2",
+                non_negative(self.vehicle_drag_area_m2),
+            ),
+            ("load_drag_area_m2", non_negative(self.load_drag_area_m2)),
+            ("air_density_kgpm3", ok(self.air_density_kgpm3)),
         ];
         match checks.iter().find(|(_, good)| !good) {
             Some((name, _)) => Err(name),
@@ -104,6 +140,10 @@ pub struct ExternalInputs {
     pub load_force_ned_n: Vec3,
     /// Cable angular-acceleration disturbance `d2`, rad/s^2, NED (applied as an internal force pair).
     pub cable_accel_disturbance_radps2: Vec3,
+    /// The air's velocity at both bodies, m/s, NED (default: still air). The plant computes each
+    /// body's drag from it and from its own velocity at every stage of the step, so the drag
+    /// damps as the body moves; with the drag areas at 0 it does nothing.
+    pub wind_ned_mps: Vec3,
 }
 
 /// The plant: state, rotors, autopilot.
@@ -188,6 +228,30 @@ impl Plant {
             - self.params.cable_length_m
     }
 
+    /// The air's drag on the vehicle and on the load now, under the last step's wind, N, NED.
+    pub fn drag_ned_n(&self) -> (Vec3, Vec3) {
+        self.drag(&self.state, &self.last_external.wind_ned_mps)
+    }
+
+    /// The drag on (vehicle, load) at state `s` in `wind`, N, NED.
+    fn drag(&self, s: &PlantState, wind: &Vec3) -> (Vec3, Vec3) {
+        let p = &self.params;
+        (
+            drag_ned_n(
+                p.air_density_kgpm3,
+                p.vehicle_drag_area_m2,
+                wind,
+                &s.vehicle_velocity_ned_mps,
+            ),
+            drag_ned_n(
+                p.air_density_kgpm3,
+                p.load_drag_area_m2,
+                wind,
+                &s.load_velocity_ned_mps,
+            ),
+        )
+    }
+
     /// The thrust vector `T r3` that acts now, NED, N.
     pub fn thrust_vector_ned_n(&self) -> Vec3 {
         self.state.vehicle_attitude * E3 * self.thrust_n
@@ -268,16 +332,21 @@ impl Plant {
         self.last_external = *external;
     }
 
-    /// Forces on each body other than the cable's: (vehicle, load), N, NED.
+    /// Forces on each body other than the cable's: (vehicle, load), N, NED. The drag is each body's
+    /// own, from its velocity at `s`; the tension that follows from these forces carries the load's
+    /// drag to the vehicle as physics does.
     fn forces(&self, s: &PlantState, external: &ExternalInputs, q: &Vec3) -> (Vec3, Vec3) {
         let p = &self.params;
         // d2 as the internal pair +/- mu l (d2 x q): q x (F/m_L + F/m_V)/l = (d2)_perp.
         let mu = p.vehicle_mass_kg * p.load_mass_kg / (p.vehicle_mass_kg + p.load_mass_kg);
         let pair = external.cable_accel_disturbance_radps2.cross(q) * (mu * p.cable_length_m);
+        let (drag_vehicle, drag_load) = self.drag(s, &external.wind_ned_mps);
         let vehicle = -(s.vehicle_attitude * E3) * self.thrust_n
             + E3 * (p.vehicle_mass_kg * p.gravity_mps2)
-            - pair;
-        let load = E3 * (p.load_mass_kg * p.gravity_mps2) + external.load_force_ned_n + pair;
+            - pair
+            + drag_vehicle;
+        let load =
+            E3 * (p.load_mass_kg * p.gravity_mps2) + external.load_force_ned_n + pair + drag_load;
         (vehicle, load)
     }
 
@@ -416,6 +485,9 @@ mod tests {
             max_torque_nm: [2.0, 2.0, 1.0],
             rotor_time_constant_s: 0.02,
             ground_down_m: None,
+            vehicle_drag_area_m2: 0.0,
+            load_drag_area_m2: 0.0,
+            air_density_kgpm3: SEA_LEVEL_AIR_DENSITY_KGPM3,
             autopilot: AttitudeGains {
                 attitude_p: [6.5, 6.5, 2.8],
                 max_rate_radps: [3.8, 3.8, 3.5],
@@ -599,6 +671,202 @@ mod tests {
             "fell {fallen} m, expected {expected} m"
         );
         assert_eq!(plant.tension_n(), 0.0);
+    }
+
+    /// `params` with the drag areas of the windy scenario: Cd A 0.05 m^2 (vehicle), 0.025 m^2 (load).
+    fn draggy(gravity: f64) -> PlantParams {
+        PlantParams {
+            vehicle_drag_area_m2: 0.05,
+            load_drag_area_m2: 0.025,
+            ..params(gravity)
+        }
+    }
+
+    /// The drag is 0.5 rho CdA |v_rel| v_rel: along the air's velocity relative to the body, against
+    /// the body's velocity relative to the air, zero when the two move together.
+    #[test]
+    fn drag_opposes_the_velocity_through_the_air() {
+        let wind = Vec3::new(3.0, -1.0, 0.5);
+        for body in [
+            Vec3::zeros(),
+            Vec3::new(1.0, 2.0, -3.0),
+            Vec3::new(-4.0, 0.0, 0.0),
+            wind,
+        ] {
+            let f = drag_ned_n(1.225, 0.05, &wind, &body);
+            let relative = wind - body;
+            assert!(f.dot(&relative) >= 0.0);
+            assert!(f.cross(&relative).norm() < 1e-12);
+            assert!((f.norm() - 0.5 * 1.225 * 0.05 * relative.norm_squared()).abs() < 1e-12);
+        }
+        assert_eq!(
+            drag_ned_n(1.225, 0.05, &wind, &wind),
+            Vec3::zeros(),
+            "moving with the air"
+        );
+        assert_eq!(
+            drag_ned_n(1.225, 0.0, &wind, &Vec3::zeros()),
+            Vec3::zeros(),
+            "no area"
+        );
+    }
+
+    /// Still air and still bodies: no drag, and the hover of `autopilot_holds_level_hover` holds
+    /// with the drag areas set.
+    #[test]
+    fn no_drag_when_the_air_and_the_bodies_are_still() {
+        let p = draggy(9.81);
+        let s = PlantState::hanging(Vec3::new(0.0, 0.0, -3.0), p.cable_length_m);
+        let mut plant = Plant::new(p, s);
+        assert_eq!(plant.drag_ned_n(), (Vec3::zeros(), Vec3::zeros()));
+        let target = AttitudeTarget {
+            attitude: Quat::identity(),
+            thrust_n: 3.0 * 9.81,
+            body_rate_ff_radps: None,
+        };
+        for _ in 0..2000 {
+            plant.step(&target, &ExternalInputs::default(), 1e-3);
+        }
+        // The integrator's rounding leaves speeds of 1e-16 m/s, drags of 1e-32 N.
+        let (v, l) = plant.drag_ned_n();
+        assert!(v.norm() < 1e-20 && l.norm() < 1e-20, "{v} {l}");
+        assert!((plant.state().vehicle_position_ned_m - s.vehicle_position_ned_m).norm() < 1e-9);
+    }
+
+    /// A released load falls from rest in still air as `v = v_t tanh(g t / v_t)`, towards its
+    /// terminal speed `v_t = sqrt(2 m g / (rho CdA))`; the vehicle coasting level in still air
+    /// slows as `v0 / (1 + k v0 t / m)`, `k = rho CdA / 2`.
+    #[test]
+    fn drag_slows_each_body_as_the_analytic_solution() {
+        let p = draggy(9.81);
+        let mut s = PlantState::hanging(Vec3::new(0.0, 0.0, -3.0), p.cable_length_m);
+        s.vehicle_velocity_ned_mps = Vec3::new(8.0, 0.0, 0.0);
+        s.load_velocity_ned_mps = Vec3::zeros();
+        let mut plant = Plant::new(p, s);
+        plant.release_load();
+        // Thrust equal to the vehicle's weight: only the drag acts on it.
+        let hover = p.vehicle_mass_kg * p.gravity_mps2;
+        let t = 3.0;
+        for _ in 0..3000 {
+            plant.step_mechanics(hover, Vec3::zeros(), &ExternalInputs::default(), 1e-3);
+        }
+        let k = |area: f64| 0.5 * p.air_density_kgpm3 * area;
+        let v_t = (p.load_mass_kg * p.gravity_mps2 / k(p.load_drag_area_m2)).sqrt();
+        let falling = v_t * (p.gravity_mps2 * t / v_t).tanh();
+        let v = plant.state().load_velocity_ned_mps;
+        assert!((v.z - falling).abs() < 1e-8, "{} vs {falling}", v.z);
+        let coasting = 8.0 / (1.0 + k(p.vehicle_drag_area_m2) * 8.0 * t / p.vehicle_mass_kg);
+        let v = plant.state().vehicle_velocity_ned_mps;
+        assert!((v.x - coasting).abs() < 1e-8, "{} vs {coasting}", v.x);
+        assert!(v.z.abs() < 1e-12);
+    }
+
+    /// In a steady wind, with the thrust vector that balances the weight and both drags, the
+    /// constrained equilibrium is both bodies still, the load hanging downwind at
+    /// `tan(theta) = |D_L| / (m_L g)` (the load's balance of weight, drag and tension). Started
+    /// there, the plant stays; started with the load hanging straight down, the swing and the
+    /// drift die out by the drag and it settles there.
+    #[test]
+    fn a_load_in_a_steady_wind_hangs_at_the_equilibrium_angle() {
+        let p = draggy(9.81);
+        let wind = Vec3::new(0.0, 5.0, 0.0); // from the west
+        let external = ExternalInputs {
+            wind_ned_mps: wind,
+            ..Default::default()
+        };
+        let still = Vec3::zeros();
+        let drag_load = drag_ned_n(p.air_density_kgpm3, p.load_drag_area_m2, &wind, &still);
+        let drag_vehicle = drag_ned_n(p.air_density_kgpm3, p.vehicle_drag_area_m2, &wind, &still);
+        let theta = (drag_load.norm() / (p.load_mass_kg * p.gravity_mps2)).atan();
+        // 5 m/s on 0.025 m^2: 0.383 N, 2.24 deg.
+        assert!((drag_load.norm() - 0.3828125).abs() < 1e-9);
+        assert!(
+            (theta.to_degrees() - 2.2353).abs() < 1e-3,
+            "{}",
+            theta.to_degrees()
+        );
+        // T r3 = total weight + total drag (the rotors push up and upwind).
+        let weight = E3 * ((p.vehicle_mass_kg + p.load_mass_kg) * p.gravity_mps2);
+        let thrust = weight + drag_vehicle + drag_load;
+        let attitude = Quat::rotation_between(&E3, &(thrust / thrust.norm())).unwrap();
+        let thrust_n = thrust.norm();
+        let at_rest = |cable: Vec3| PlantState {
+            vehicle_position_ned_m: Vec3::new(0.0, 0.0, -4.2),
+            vehicle_velocity_ned_mps: Vec3::zeros(),
+            vehicle_attitude: attitude,
+            vehicle_rate_frd_radps: Vec3::zeros(),
+            load_position_ned_m: Vec3::new(0.0, 0.0, -4.2) + cable * p.cable_length_m,
+            load_velocity_ned_mps: Vec3::zeros(),
+        };
+        let downwind = Vec3::new(0.0, theta.sin(), theta.cos());
+        let mut plant = Plant::new(p, at_rest(downwind));
+        for _ in 0..20_000 {
+            plant.step_mechanics(thrust_n, Vec3::zeros(), &external, 1e-3);
+        }
+        let s = plant.state();
+        assert!(s.vehicle_velocity_ned_mps.norm() < 1e-9);
+        assert!(s.load_velocity_ned_mps.norm() < 1e-9);
+        assert!((s.vehicle_position_ned_m - Vec3::new(0.0, 0.0, -4.2)).norm() < 1e-8);
+        assert!((plant.tension_n() - (p.load_mass_kg * p.gravity_mps2) / theta.cos()).abs() < 1e-9);
+
+        let mut plant = Plant::new(p, at_rest(E3));
+        for _ in 0..200_000 {
+            plant.step_mechanics(thrust_n, Vec3::zeros(), &external, 1e-3);
+        }
+        let s = plant.state();
+        let cable = (s.load_position_ned_m - s.vehicle_position_ned_m).normalize();
+        let angle = cable.y.atan2(cable.z);
+        assert!(
+            (angle - theta).abs() < 1e-4,
+            "settled at {} deg, expected {} deg",
+            angle.to_degrees(),
+            theta.to_degrees()
+        );
+        assert!(cable.x.abs() < 1e-6);
+        assert!(s.vehicle_velocity_ned_mps.norm() < 1e-4);
+    }
+
+    /// Falling and whirling in a wind with no thrust, the total momentum changes by the weight's
+    /// impulse plus the drags' (trapezoid over each step); the cable's forces are internal.
+    #[test]
+    fn the_momentum_changes_by_the_impulse_of_gravity_and_drag() {
+        let p = draggy(9.81);
+        let mut s = PlantState::hanging(Vec3::new(0.0, 0.0, -3.0), p.cable_length_m);
+        s.load_velocity_ned_mps = Vec3::new(1.5, 0.7, 0.0);
+        s.vehicle_velocity_ned_mps = Vec3::new(-0.5, 0.1, 0.0);
+        let external = ExternalInputs {
+            wind_ned_mps: Vec3::new(4.0, -3.0, 0.5),
+            ..Default::default()
+        };
+        let mut plant = Plant::new(p, s);
+        let m0 = momentum(&p, plant.state());
+        let drag_now = |plant: &Plant| {
+            let (v, l) = plant.drag(plant.state(), &external.wind_ned_mps);
+            v + l
+        };
+        let dt = 1e-3;
+        let mut impulse = Vec3::zeros();
+        let mut before = drag_now(&plant);
+        for _ in 0..2000 {
+            plant.step_mechanics(0.0, Vec3::zeros(), &external, dt);
+            let after = drag_now(&plant);
+            impulse += (before + after) * (0.5 * dt);
+            before = after;
+        }
+        let (v, l) = plant.drag_ned_n();
+        assert_eq!(
+            v + l,
+            before,
+            "drag_ned_n is the drag under the last step's wind"
+        );
+        let weight = E3 * ((p.vehicle_mass_kg + p.load_mass_kg) * p.gravity_mps2 * 2.0);
+        let change = momentum(&p, plant.state()) - m0;
+        assert!(impulse.norm() > 1.0, "the drag does act: {impulse}");
+        assert!(
+            (change - weight - impulse).norm() < 1e-6,
+            "{change} vs {} + {impulse}",
+            weight
+        );
     }
 
     /// A tilt step is tracked like a stock autopilot: within 10 % by 0.5 s, no overshoot beyond 20 %.

@@ -22,6 +22,21 @@ pub const MIN_CABLE_DAMPING: f64 = 0.8;
 /// Hover above this normalized thrust leaves too little to tilt, climb and resist a push.
 pub const MAX_HOVER_THRUST: f64 = 0.7;
 
+/// The steady wind of the wind figure, m/s: a fresh breeze that a small multirotor still flies in.
+pub const WIND_FIGURE_SPEED_MPS: f64 = 5.0;
+/// The drag areas `Cd A` the wind figure assumes, m^2: a bridge config has none. Those of the
+/// paper's 2 kg quad and its 1 kg load, a box about 0.16 m a side (config/windy.toml says why).
+pub const WIND_FIGURE_DRAG_AREA_M2: [f64; 2] = [0.05, 0.025];
+/// Sea level's air density, kg/m^3.
+pub const WIND_FIGURE_AIR_DENSITY_KGPM3: f64 = 1.225;
+
+/// The drag of a steady wind of `speed_mps` on a still vehicle and load, N: `0.5 rho CdA v^2` on
+/// each, in the wind's direction. The total-momentum estimator takes their sum for an external
+/// force, as it takes a push.
+pub fn steady_wind_drag_n(speed_mps: f64, drag_areas_m2: [f64; 2], air_density_kgpm3: f64) -> f64 {
+    0.5 * air_density_kgpm3 * (drag_areas_m2[0] + drag_areas_m2[1]) * speed_mps * speed_mps
+}
+
 /// One figure: what it is, and its value with its unit.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Figure {
@@ -162,6 +177,30 @@ pub fn check(config: &BridgeConfig) -> Findings {
             config.targets.max_distance_m
         ),
     );
+    // A steady wind is a steady force to the estimator: the admittance yields by F / K. Along the
+    // softest horizontal axis, the wind's direction being anyone's.
+    let horizontal_k = c.admittance.stiffness_npm[0].min(c.admittance.stiffness_npm[1]);
+    let wind_n = steady_wind_drag_n(
+        WIND_FIGURE_SPEED_MPS,
+        WIND_FIGURE_DRAG_AREA_M2,
+        WIND_FIGURE_AIR_DENSITY_KGPM3,
+    );
+    let vehicle_share_n = steady_wind_drag_n(
+        WIND_FIGURE_SPEED_MPS,
+        [WIND_FIGURE_DRAG_AREA_M2[0], 0.0],
+        WIND_FIGURE_AIR_DENSITY_KGPM3,
+    );
+    figure(
+        // As long as the longest name before it: `check` aligns the values on the names.
+        "5 m/s wind, CdA 0.05 + 0.025 m^2",
+        format!(
+            "{wind_n:.2} N of drag (vehicle {} m^2, load {} m^2, sea level), p_des {:.2} m downwind ({:.3} m per N of steady wind force, K {horizontal_k:.2} N/m on the softest horizontal axis); the controller takes the vehicle's {vehicle_share_n:.2} N for a force on the load, and the load moves less",
+            WIND_FIGURE_DRAG_AREA_M2[0],
+            WIND_FIGURE_DRAG_AREA_M2[1],
+            wind_n / horizontal_k,
+            1.0 / horizontal_k
+        ),
+    );
 
     let mut warn = |text: String| found.warnings.push(text);
     if loops.attitude_radps < ATTITUDE_OVER_CABLE * loops.cable_radps {
@@ -257,6 +296,40 @@ mod tests {
             "so soft",
         );
         warned(|c| c.thrust_curve.max_thrust_n = 35.0, "hover takes");
+    }
+
+    #[test]
+    fn a_steady_wind_yields_by_its_drag_over_the_stiffness() {
+        // 5 m/s on 0.075 m^2 at 1.225 kg/m^3: 0.5 x 1.225 x 0.075 x 25 = 1.148 N.
+        let drag = steady_wind_drag_n(5.0, [0.05, 0.025], 1.225);
+        assert!((drag - 1.1484375).abs() < 1e-12);
+        let figure = |config: &BridgeConfig| {
+            check(config)
+                .figures
+                .into_iter()
+                .find(|f| f.name.starts_with("5 m/s wind"))
+                .unwrap()
+                .value
+        };
+        let f = figure(&BridgeConfig::built_in(false));
+        // K = 4 N/m: 1.148 / 4 = 0.287 m. The name fits the alignment of the others.
+        assert!(check(&BridgeConfig::built_in(false))
+            .figures
+            .iter()
+            .all(|f| f.name.len() <= "displacement at the largest push".len()));
+        assert!(
+            f.starts_with("1.15 N of drag (vehicle 0.05 m^2, load 0.025 m^2, sea level), p_des 0.29 m downwind (0.250 m per N"),
+            "{f}"
+        );
+        assert!(f.contains("vehicle's 0.77 N"), "{f}");
+        // The softest horizontal axis counts; the vertical does not.
+        let mut config = BridgeConfig::built_in(false);
+        config.controller.admittance.stiffness_npm = [8.0, 2.0, 1.0];
+        assert!(
+            figure(&config).contains("p_des 0.57 m downwind (0.500 m per N"),
+            "{}",
+            figure(&config)
+        );
     }
 
     #[test]

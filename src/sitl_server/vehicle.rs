@@ -10,7 +10,9 @@ use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, Normal};
 use slungload_sitl::plant::ExternalInputs;
 use slungload_sitl::stock::{LandedState, Mode, StockAutopilot};
-use slungload_sitl::{AttitudeTarget, Disturbances, ForceProfile, Plant, PlantState, Quat, Vec3};
+use slungload_sitl::{
+    AttitudeTarget, Disturbances, ForceProfile, Plant, PlantState, Quat, Vec3, Wind,
+};
 
 /// What a sensor reports about one body, NED.
 #[derive(Debug, Clone, Copy)]
@@ -35,6 +37,8 @@ pub struct SimVehicle {
     /// The simulated stock autopilot.
     pub autopilot: StockAutopilot,
     disturbances: Option<Disturbances>,
+    /// The scenario's wind (none: still air).
+    wind: Option<Wind>,
     profile: ForceProfile,
     force_start: ForceStart,
     profile_origin_s: Option<f64>,
@@ -83,6 +87,7 @@ impl SimVehicle {
             disturbances: scenario
                 .disturbance
                 .map(|d| Disturbances::new(d, config.seed)),
+            wind: scenario.wind.map(|w| Wind::new(w, config.seed)),
             profile: scenario.external_force.clone(),
             force_start: config.external_force_start,
             profile_origin_s: match config.external_force_start {
@@ -220,16 +225,35 @@ impl SimVehicle {
         self.profile_origin_s
     }
 
-    /// The forces on the load this step: profile, manual push and `d1`, and `d2` (none on the ground).
+    /// The forces on the load this step: profile, manual push and `d1`, and `d2` (none on the
+    /// ground); and the wind at the vehicle's altitude, which the plant turns into drag. On the
+    /// ground the plant is given still air: its ground has no static friction, and a resting vehicle
+    /// would creep downwind. The wind itself goes on (and [`SimVehicle::wind_ned_mps`] reports it).
     fn external_inputs(&mut self) -> ExternalInputs {
-        let (d1, d2) = match (&mut self.disturbances, self.plant.vehicle_on_ground()) {
+        let on_ground = self.plant.vehicle_on_ground();
+        let (d1, d2) = match (&mut self.disturbances, on_ground) {
             (Some(d), false) => d.at(self.time_s),
             _ => (Vec3::zeros(), Vec3::zeros()),
         };
+        let s = self.plant.state();
+        // The ground is at z = 0 (`new`); the Dryden model floors the altitude at 10 ft.
+        let altitude_m =
+            self.plant.params().ground_down_m.unwrap_or(0.0) - s.vehicle_position_ned_m.z;
+        let wind = self.wind.as_mut().map_or(Vec3::zeros(), |w| {
+            w.at(self.time_s, altitude_m, &s.vehicle_velocity_ned_mps)
+        });
         ExternalInputs {
             load_force_ned_n: self.external_force_ned_n() + d1,
             cable_accel_disturbance_radps2: d2,
+            wind_ned_mps: if on_ground { Vec3::zeros() } else { wind },
         }
+    }
+
+    /// The air's velocity at the vehicle now (as of the last step), NED, m/s: zero in still air.
+    pub fn wind_ned_mps(&self) -> Vec3 {
+        self.wind
+            .as_ref()
+            .map_or(Vec3::zeros(), Wind::velocity_ned_mps)
     }
 
     /// The ground truth now, as a row of `state.csv` (controller-only columns empty), with `mode`.
@@ -244,7 +268,7 @@ impl SimVehicle {
             (dv - q * q.dot(&dv)) / distance
         };
         let cable_rate = q.cross(&q_dot);
-        Row::from(RowParts {
+        let mut row = Row::from(RowParts {
             t: self.time_s,
             load_position: &s.load_position_ned_m,
             load_velocity: &s.load_velocity_ned_mps,
@@ -264,7 +288,9 @@ impl SimVehicle {
             mode,
             cable_dir_desired: None,
             saturated: false,
-        })
+        });
+        row.set_wind(Some(&self.wind_ned_mps()));
+        row
     }
 
     fn gaussian_scalar(&mut self, sigma: f64) -> f64 {

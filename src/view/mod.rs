@@ -246,6 +246,7 @@ fn sample_row() -> Row {
     row.m_l_adapting = Some(0);
     row.cable_length_meas_m = Some(0.0);
     row.thrust_scale_hat = Some(0.0);
+    row.set_wind(Some(&zero));
     row
 }
 
