@@ -375,9 +375,16 @@ mod tests {
         window.iter().map(|r| f(r)).sum::<Vec3>() / window.len() as f64
     }
 
-    fn windy_hover(turbulence: slungload_sitl::Turbulence, seconds: f64) -> (Scenario, Vec<Row>) {
+    /// `config/windy_hover.toml` for `seconds`, its turbulence `turbulence`, its steady force learnt
+    /// as wind or not.
+    fn windy_hover(
+        turbulence: slungload_sitl::Turbulence,
+        seconds: f64,
+        steady_force: bool,
+    ) -> (Scenario, Vec<Row>) {
         let mut scenario = Scenario::load("config/windy_hover.toml").unwrap();
         scenario.duration_s = seconds;
+        scenario.controller.steady_force.enabled = steady_force;
         if let Some(w) = scenario.wind.as_mut() {
             w.turbulence = turbulence;
         }
@@ -394,16 +401,19 @@ mod tests {
 
     /// A steady 5 m/s wind from the west pushes both bodies east with their drag, 1.15 N in all
     /// (0.77 N on the vehicle, 0.38 N on the load); the total-momentum estimator sees their sum as
-    /// the external force, and the admittance moves `p_des` by F / K = 0.29 m downwind.
+    /// the external force.
     ///
-    /// The load itself moves less, 0.16 m: the controller's model puts the whole external force on
-    /// the load, so it tilts the cable to hold the load against the vehicle's share too, which does
-    /// not act on the load. Measured here, with the drags apart: the load's drag alone moves load
-    /// and `p_des` alike (0.096 m = 0.38 N / K); the vehicle's alone moves `p_des` 0.17 m and the load
-    /// 0.04 m.
+    /// Not told from a push (steady_force off), the admittance moves `p_des` by F / K = 0.29 m
+    /// downwind, and the load itself less, 0.16 m: the controller's model then puts the whole force
+    /// on the load, and tilts the cable to hold the load against the vehicle's share too. Measured
+    /// with the drags apart: the load's drag alone moves load and `p_des` alike (0.096 m =
+    /// 0.38 N / K); the vehicle's alone moves `p_des` 0.17 m and the load 0.04 m.
+    ///
+    /// Learnt as wind (steady_force on, the shipped windy configs), it is compensated, a third on
+    /// the load and the rest by the vehicle's thrust, and not yielded to: the load holds `p_ref`.
     #[test]
-    fn a_steady_wind_yields_the_load_downwind_by_its_drag_over_the_stiffness() {
-        let (scenario, rows) = windy_hover(slungload_sitl::Turbulence::None, 20.0);
+    fn a_steady_wind_is_yielded_to_unless_it_is_learnt() {
+        let (scenario, rows) = windy_hover(slungload_sitl::Turbulence::None, 20.0, false);
         let p = scenario.plant;
         let drag_n =
             0.5 * p.air_density_kgpm3 * (p.vehicle_drag_area_m2 + p.load_drag_area_m2) * 25.0;
@@ -432,21 +442,39 @@ mod tests {
         assert!(fly(Actuation::default(), 1.0)
             .iter()
             .all(|r| r.wind() == Some(Vec3::zeros())));
+
+        let (_, learnt) = windy_hover(slungload_sitl::Turbulence::None, 20.0, true);
+        let offset = average(&learnt, 10.0, 20.0, |r| {
+            r.desired().unwrap() - r.reference().unwrap()
+        });
+        let moved = average(&learnt, 10.0, 20.0, |r| {
+            r.load_position() - r.reference().unwrap()
+        });
+        let estimate = average(&learnt, 10.0, 20.0, |r| r.force_estimate().unwrap());
+        assert!((estimate.y - drag_n).abs() < 0.02 * drag_n, "{estimate}");
+        assert!(offset.norm() < 0.01, "p_des still yields: {offset}");
+        assert!(moved.norm() < 0.01, "the load does not hold p_ref: {moved}");
     }
 
-    /// Light turbulence on top (sigma 1.5 m/s along and across, 0.77 m/s vertical): the load
-    /// wanders about its downwind offset. With seed 1 over t in [10, 60] s its RMS offset from
-    /// `p_ref` is 0.19 m (seeds 2 and 3: 0.13, 0.21 m), its mean 0.16 m east.
+    /// Light turbulence on top (sigma 1.5 m/s along and across, 0.77 m/s vertical): the load yields
+    /// to the gusts, as to pushes, about `p_ref` once the steady wind is learnt. With seed 1 over t in
+    /// [10, 60] s its RMS offset from `p_ref` is 0.11 m learnt; not learnt, 0.21 m about a downwind
+    /// offset of 0.16 m (seeds 2 and 3: 0.13, 0.21 m).
     #[test]
-    fn the_gusts_move_the_load_about_its_downwind_offset() {
-        let (_, rows) = windy_hover(slungload_sitl::Turbulence::Light, 60.0);
-        let window: Vec<&Row> = rows.iter().filter(|r| r.t >= 10.0).collect();
-        let n = window.len() as f64;
-        let offset = |r: &Row| r.load_position() - r.reference().unwrap();
-        let rms = (window.iter().map(|r| offset(r).norm_squared()).sum::<f64>() / n).sqrt();
-        let mean = window.iter().map(|r| offset(r)).sum::<Vec3>() / n;
+    fn the_gusts_move_the_load_about_its_reference() {
+        let offsets = |steady_force: bool| {
+            let (_, rows) = windy_hover(slungload_sitl::Turbulence::Light, 60.0, steady_force);
+            let window: Vec<Row> = rows.into_iter().filter(|r| r.t >= 10.0).collect();
+            let n = window.len() as f64;
+            let offset = |r: &Row| r.load_position() - r.reference().unwrap();
+            let rms = (window.iter().map(|r| offset(r).norm_squared()).sum::<f64>() / n).sqrt();
+            let mean = window.iter().map(offset).sum::<Vec3>() / n;
+            (rms, mean, window)
+        };
+        let (rms, mean, window) = offsets(false);
         assert!(rms > 0.1 && rms < 0.3, "RMS offset {rms} m");
         assert!(mean.y > 0.1, "downwind: {mean}");
+        let n = window.len() as f64;
         let wind = window.iter().map(|r| r.wind().unwrap()).collect::<Vec<_>>();
         let wind_mean = wind.iter().sum::<Vec3>() / n;
         let wind_sd = (wind
@@ -456,6 +484,12 @@ mod tests {
             / n)
             .sqrt();
         assert!(wind_sd > 1.0 && wind_sd < 3.5, "gusts {wind_sd} m/s");
+        let (learnt_rms, learnt_mean, _) = offsets(true);
+        assert!(
+            learnt_rms < 0.7 * rms,
+            "learnt {learnt_rms} m against {rms} m"
+        );
+        assert!(learnt_mean.y.abs() < 0.06, "{learnt_mean}");
     }
 
     #[test]

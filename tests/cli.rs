@@ -266,20 +266,36 @@ fn check_prints_an_airframe_s_figures_and_warns_of_a_soft_cable_loop() {
     assert!(e.contains(": vehicle.mass_kg: invalid type"), "{e}");
 }
 
-/// The options of the bundled SITL's demo are refused with a firmware autopilot, not ignored.
+/// A firmware flight takes the bundled SITL's options and reads them, before any firmware starts:
+/// a scenario or a bridge config that is not there is named.
 #[test]
-fn demo_refuses_the_bundled_sitl_s_options_for_a_firmware_flight() {
-    let o = slungload(&[
-        "demo",
-        "--autopilot",
-        "px4-sitl",
-        "--load-sensor",
-        "cable-angle",
-    ]);
-    assert!(!o.status.success());
-    assert!(
-        stderr(&o).contains("apply to the bundled SITL (--autopilot own)"),
-        "{}",
-        stderr(&o)
-    );
+fn a_firmware_flight_reads_the_bundled_sitl_s_options() {
+    for autopilot in ["px4-sitl", "ardupilot-sitl"] {
+        let o = slungload(&[
+            "demo",
+            "--autopilot",
+            autopilot,
+            "--load-sensor",
+            "cable-angle",
+            "--vehicle-state",
+            "outdoor-gps",
+            "--scenario",
+            "no_such_airframe",
+        ]);
+        assert!(!o.status.success());
+        assert!(stderr(&o).contains("no_such_airframe"), "{}", stderr(&o));
+        let o = slungload(&[
+            "demo",
+            "--autopilot",
+            autopilot,
+            "--config",
+            "/nonexistent/bridge.toml",
+        ]);
+        assert!(!o.status.success());
+        assert!(
+            stderr(&o).contains("/nonexistent/bridge.toml"),
+            "{}",
+            stderr(&o)
+        );
+    }
 }

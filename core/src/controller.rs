@@ -7,10 +7,12 @@ use crate::estimator::{EstimatorInput, ForceEstimator, MomentumKind};
 use crate::flat::FlatReference;
 use crate::flight_controller::{AnyFlightController, FlightControllerKind, Gains};
 use crate::load_identification::{
-    IdentificationInput, LoadIdentification, LoadIdentificationConfig, LoadIdentificationStatus,
+    IdentificationInput, IdentificationPhase, LoadIdentification, LoadIdentificationConfig,
+    LoadIdentificationStatus,
 };
 use crate::model::{LoadState, SystemParams};
 use crate::setpoint::{limit, AttitudeSetpoint, Limits};
+use crate::steady_force::{SteadyForce, SteadyForceConfig};
 use crate::transfer::{ForceCompensation, Transfer};
 use crate::{Quat, Vec3, E3};
 use num_traits::Float;
@@ -90,6 +92,10 @@ pub struct ControllerConfig {
     /// default; `core/src/load_identification.rs`).
     #[serde(default)]
     pub load_identification: LoadIdentificationConfig,
+    /// A steady horizontal force learnt as wind, which the admittance filter does not yield to
+    /// (off by default; `core/src/steady_force.rs`).
+    #[serde(default)]
+    pub steady_force: SteadyForceConfig,
 }
 
 impl ControllerConfig {
@@ -98,6 +104,12 @@ impl ControllerConfig {
         self.system.validate()?;
         self.limits.validate()?;
         self.load_identification.validate()?;
+        self.steady_force
+            .validate()
+            .map_err(|name| CoreError::InvalidParameter {
+                name,
+                reason: "must be positive and finite",
+            })?;
         let positive = |name, values: &[f64]| {
             if values.iter().all(|x| x.is_finite() && *x > 0.0) {
                 Ok(())
@@ -188,6 +200,9 @@ pub struct StepOutput {
     pub thrust_believed_n: f64,
     /// What the load identification knows now (`None` in the baseline, which runs no estimator).
     pub load_identification: Option<LoadIdentificationStatus>,
+    /// The steady force learnt as wind, NED, N: the part of the estimate the admittance filter does
+    /// not yield to (zero with `steady_force` off).
+    pub steady_force_ned_n: Vec3,
 }
 
 /// The control core: owns the estimator, the admittance filter and the transferred controller.
@@ -208,6 +223,8 @@ pub struct CompliantController {
     thrust_lagged_command_n: Option<f64>,
     /// While set, the admittance filter holds its offset (the force estimate is not trusted).
     admittance_frozen: bool,
+    /// The wind learnt from the estimate.
+    steady_force: SteadyForce,
 }
 
 impl CompliantController {
@@ -231,6 +248,7 @@ impl CompliantController {
             last_thrust_command_n: None,
             thrust_lagged_command_n: None,
             admittance_frozen: false,
+            steady_force: SteadyForce::new(config.steady_force),
             config,
         })
     }
@@ -265,6 +283,7 @@ impl CompliantController {
         self.estimator
             .set_gain(Vec3::from(config.estimator.gain_per_s));
         self.admittance.set_params(config.admittance);
+        self.steady_force.set_config(config.steady_force);
         self.config = config;
         Ok(())
     }
@@ -293,6 +312,7 @@ impl CompliantController {
         self.identification.restart();
         self.estimator.reset();
         self.admittance.reset();
+        self.steady_force.reset();
         self.position_error_integral = Vec3::zeros();
         self.last_thrust_command_n = None;
         self.thrust_lagged_command_n = None;
@@ -440,8 +460,12 @@ impl CompliantController {
         };
         // ...of which the admittance filter sees only the interaction, not weight still being learnt.
         let interaction = force_estimate.map(|f| self.identification.interaction_force(&f));
-        let desired = match interaction {
-            Some(_) if self.admittance_frozen => reference.shifted(&self.admittance.freeze()),
+        // ...and of that, not the steady force learnt as wind.
+        let frozen = self.admittance_frozen;
+        let settling = self.identification.phase() == IdentificationPhase::Settling;
+        let yielded_to = interaction.map(|f| self.steady_force.step(&f, dt_s, frozen, settling));
+        let desired = match yielded_to {
+            Some(_) if frozen => reference.shifted(&self.admittance.freeze()),
             Some(f) => reference.shifted(&self.admittance.step(&f, dt_s)),
             None => *reference,
         };
@@ -471,12 +495,16 @@ impl CompliantController {
             }
             Mode::Transferred => Vec3::zeros(),
         };
+        // The wind's share on the vehicle is the vehicle's thrust's to meet, not the cable's.
+        let on_vehicle = self.steady_force.on_vehicle_ned_n();
+        let on_load = force_estimate.map(|f| f - on_vehicle);
         let out = self
             .transfer
-            .step(load, &desired, force_estimate.as_ref(), &integral_force);
+            .step(load, &desired, on_load.as_ref(), &integral_force);
+        let thrust_vector_ned_n = out.thrust_vector_ned_n + on_vehicle;
         // Commanded newtons are what the rotors make divided by their identified scale.
         let setpoint = limit(
-            &(out.thrust_vector_ned_n / self.identification.thrust_scale()),
+            &(thrust_vector_ned_n / self.identification.thrust_scale()),
             desired.yaw_rad,
             &cfg.limits,
         )?;
@@ -489,6 +517,7 @@ impl CompliantController {
             cable_dir_desired_ned: out.cable_dir_desired_ned,
             thrust_believed_n,
             load_identification,
+            steady_force_ned_n: self.steady_force.bias_ned_n(),
         })
     }
 
@@ -590,6 +619,7 @@ mod tests {
             },
             rotor_time_constant_s: 0.02,
             load_identification: LoadIdentificationConfig::default(),
+            steady_force: SteadyForceConfig::default(),
         }
     }
 

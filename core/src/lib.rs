@@ -39,6 +39,7 @@ pub mod model;
 pub mod prediction;
 pub mod setpoint;
 pub mod smooth_move;
+pub mod steady_force;
 pub mod thrust;
 pub mod trajectory;
 pub mod transfer;

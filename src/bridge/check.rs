@@ -190,16 +190,29 @@ pub fn check(config: &BridgeConfig) -> Findings {
         [WIND_FIGURE_DRAG_AREA_M2[0], 0.0],
         WIND_FIGURE_AIR_DENSITY_KGPM3,
     );
+    // A gust changes the drag by rho CdA V per m/s; it is yielded to, as a push is.
+    let gust_n_per_mps = 2.0 * wind_n / WIND_FIGURE_SPEED_MPS;
+    let steady = c.steady_force;
     figure(
         // As long as the longest name before it: `check` aligns the values on the names.
         "5 m/s wind, CdA 0.05 + 0.025 m^2",
-        format!(
-            "{wind_n:.2} N of drag (vehicle {} m^2, load {} m^2, sea level), p_des {:.2} m downwind ({:.3} m per N of steady wind force, K {horizontal_k:.2} N/m on the softest horizontal axis); the controller takes the vehicle's {vehicle_share_n:.2} N for a force on the load, and the load moves less",
-            WIND_FIGURE_DRAG_AREA_M2[0],
-            WIND_FIGURE_DRAG_AREA_M2[1],
-            wind_n / horizontal_k,
-            1.0 / horizontal_k
-        ),
+        if steady.enabled {
+            format!(
+                "{wind_n:.2} N of drag (vehicle {} m^2, load {} m^2, sea level), learnt as steady wind (steady_force, {:.0} s) and not yielded to: the load holds p_ref; a gust yields {:.3} m per m/s",
+                WIND_FIGURE_DRAG_AREA_M2[0],
+                WIND_FIGURE_DRAG_AREA_M2[1],
+                steady.time_constant_s,
+                gust_n_per_mps / horizontal_k,
+            )
+        } else {
+            format!(
+                "{wind_n:.2} N of drag (vehicle {} m^2, load {} m^2, sea level), p_des {:.2} m downwind ({:.3} m per N of steady wind force, K {horizontal_k:.2} N/m on the softest horizontal axis); the controller takes the vehicle's {vehicle_share_n:.2} N for a force on the load, and the load moves less (steady_force off)",
+                WIND_FIGURE_DRAG_AREA_M2[0],
+                WIND_FIGURE_DRAG_AREA_M2[1],
+                wind_n / horizontal_k,
+                1.0 / horizontal_k
+            )
+        },
     );
 
     let mut warn = |text: String| found.warnings.push(text);
@@ -311,7 +324,9 @@ mod tests {
                 .unwrap()
                 .value
         };
-        let f = figure(&BridgeConfig::built_in(false));
+        let mut off = BridgeConfig::built_in(false);
+        off.controller.steady_force.enabled = false;
+        let f = figure(&off);
         // K = 4 N/m: 1.148 / 4 = 0.287 m. The name fits the alignment of the others.
         assert!(check(&BridgeConfig::built_in(false))
             .figures
@@ -323,13 +338,23 @@ mod tests {
         );
         assert!(f.contains("vehicle's 0.77 N"), "{f}");
         // The softest horizontal axis counts; the vertical does not.
-        let mut config = BridgeConfig::built_in(false);
+        let mut config = off.clone();
         config.controller.admittance.stiffness_npm = [8.0, 2.0, 1.0];
         assert!(
             figure(&config).contains("p_des 0.57 m downwind (0.500 m per N"),
             "{}",
             figure(&config)
         );
+        // Learnt as wind, it is not yielded to; a gust of 1 m/s in 5 m/s changes the drag by
+        // 2 x 1.148 / 5 = 0.459 N, 0.115 m on K = 4 N/m.
+        let mut on = off;
+        on.controller.steady_force.enabled = true;
+        let learnt = figure(&on);
+        assert!(
+            learnt.contains("not yielded to: the load holds p_ref"),
+            "{learnt}"
+        );
+        assert!(learnt.contains("a gust yields 0.115 m per m/s"), "{learnt}");
     }
 
     #[test]
