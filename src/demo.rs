@@ -79,6 +79,8 @@ pub struct DemoSummary {
     pub tracking_rms_m: f64,
     /// The same with the bridge's own `p_L`, in the vehicle estimator's frame, m.
     pub estimate_tracking_rms_m: f64,
+    /// RMS of |p_L (truth) - p_ref| over the same window, m.
+    pub reference_offset_rms_m: f64,
     /// Per push: estimation and compliance at the end of its hold.
     pub holds: Vec<HoldFigures>,
     /// How much the engaged setpoints moved from one to the next.
@@ -962,6 +964,7 @@ fn measure(
         engaged_at_s: flight.engaged_at_s,
         tracking_rms_m: flight.tracking_rms_m,
         estimate_tracking_rms_m: flight.estimate_tracking_rms_m,
+        reference_offset_rms_m: flight.reference_offset_rms_m,
         holds: flight.holds,
         setpoint_steps: flight.setpoint_steps,
         vehicle_estimate: flight.vehicle_estimate,
@@ -983,6 +986,9 @@ pub(crate) struct FlightFigures {
     pub tracking_rms_m: f64,
     /// The same with the bridge's own `p_L`: tracking in the vehicle estimator's frame, m.
     pub estimate_tracking_rms_m: f64,
+    /// RMS of |p_L (truth) - p_ref| over the same window: how far the load strays from its
+    /// reference, pushes, compliance and wind together, m.
+    pub reference_offset_rms_m: f64,
     /// Per push: estimation and compliance at the end of its hold.
     pub holds: Vec<HoldFigures>,
     /// How much the engaged setpoints moved from one to the next over the same window.
@@ -1059,6 +1065,12 @@ pub(crate) fn measure_flight(
         .filter_map(|r| Some((r.load_position() - r.desired()?).norm()))
         .collect();
     let estimate_tracking_rms_m = crate::summary::rms(&in_estimate);
+    let from_reference: Vec<f64> = rows
+        .iter()
+        .filter(|r| r.mode == "engaged" && r.t >= window.0 && r.t <= window.1)
+        .filter_map(|r| Some((truth_at(&truth, r.t)?.load_position() - r.reference()?).norm()))
+        .collect();
+    let reference_offset_rms_m = crate::summary::rms(&from_reference);
     let stiffness = Vec3::from(yardstick.stiffness_npm);
     let holds = scenario
         .external_force
@@ -1085,6 +1097,7 @@ pub(crate) fn measure_flight(
         engaged_at_s: bridge_engaged_s,
         tracking_rms_m,
         estimate_tracking_rms_m,
+        reference_offset_rms_m,
         holds,
         setpoint_steps,
         vehicle_estimate,

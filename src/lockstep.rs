@@ -179,7 +179,27 @@ impl Airframe {
     pub fn hover_thrust(&self) -> f64 {
         self.hover_mass_kg * self.gravity_mps2 / (4.0 * self.quad.rotor_max_thrust_n)
     }
+
+    /// What each axis' rate gains are multiplied by, roll, pitch, yaw: a firmware's rate gains are
+    /// per unit of its normalized torque, and its default ones fly the paper's airframe on roll
+    /// (measured: docs/px4.md, docs/ardupilot.md). The same bandwidth on another axis or airframe
+    /// takes gains in proportion to its inertia over its torque at full output (one rotor's thrust
+    /// times its arm, and for yaw its drag torque, which scales with the thrust too).
+    pub fn rate_gain_scale(&self) -> [f64; 3] {
+        let authority =
+            PAPER_ROTOR_TORQUE_NM / (self.quad.rotor_max_thrust_n * self.quad.arm_length_m);
+        self.inertia_kgm2
+            .map(|inertia| inertia / PAPER_ROLL_INERTIA_KGM2 * authority)
+    }
 }
+
+/// The paper's airframe (config/paper.toml), whose roll the firmwares' default rate gains fly:
+/// its roll inertia, kg m^2...
+const PAPER_ROLL_INERTIA_KGM2: f64 = 0.025;
+/// ...and one rotor's thrust at full output times its arm, N m (15 N on 0.25 m).
+const PAPER_ROTOR_TORQUE_NM: f64 = 15.0 * 0.25;
+
+impl Airframe {}
 
 /// What the physics thread and its owner share.
 #[derive(Debug, Default)]

@@ -652,10 +652,16 @@ fn demo_command(args: DemoArgs) -> Result<()> {
         "demo: the bridge flew scenario '{}' on the SITL ({flavor:?} flavour) from t = {:.2} s",
         scenario_name, summary.engaged_at_s
     );
-    print_flight_figures(args.fly, summary.tracking_rms_m, &summary.holds);
-    println!(
-        "  tracking RMS in the vehicle estimator's frame (the bridge's p_L - p_des): {:.4} m",
-        summary.estimate_tracking_rms_m
+    print_flight_figures(
+        args.fly,
+        summary.tracking_rms_m,
+        &summary.holds,
+        &MoreFigures {
+            estimate_tracking_rms_m: summary.estimate_tracking_rms_m,
+            reference_offset_rms_m: summary.reference_offset_rms_m,
+            setpoint_steps: &summary.setpoint_steps,
+            vehicle_estimate: &summary.vehicle_estimate,
+        },
     );
     println!(
         "  setpoints sent {} (logged {}), holds {}, rejected states {}",
@@ -668,13 +674,27 @@ fn demo_command(args: DemoArgs) -> Result<()> {
     Ok(())
 }
 
-/// The demo's figures: tracking, and per push estimation, compliance and displacement.
+/// A demo's figures beyond the pushes': in the estimator's frame, against the reference, the
+/// setpoints' steps and the vehicle estimate's errors.
+struct MoreFigures<'a> {
+    estimate_tracking_rms_m: f64,
+    reference_offset_rms_m: f64,
+    setpoint_steps: &'a slungload::flight_figures::SetpointSteps,
+    vehicle_estimate: &'a slungload::flight_figures::EstimateErrors,
+}
+
+/// The demo's figures: tracking, per push estimation, compliance and displacement, then `more`.
 fn print_flight_figures(
     fly_s: f64,
     tracking_rms_m: f64,
     holds: &[slungload::summary::HoldFigures],
+    more: &MoreFigures,
 ) {
     println!("  tracking RMS |p_L (truth) - p_des| over [+5, +{fly_s}] s: {tracking_rms_m:.4} m");
+    println!(
+        "  tracking RMS in the vehicle estimator's frame (the bridge's p_L - p_des): {:.4} m; the load's RMS offset from p_ref: {:.4} m",
+        more.estimate_tracking_rms_m, more.reference_offset_rms_m
+    );
     for (i, h) in holds.iter().enumerate() {
         println!(
             "  push {}: |f_hat - f_ext| = {}, p_des - p_ref off K^-1 f by {:.1} %, load displaced {:.3} m",
@@ -684,6 +704,21 @@ fn print_flight_figures(
             h.load_displacement_m
         );
     }
+    let (s, e) = (more.setpoint_steps, more.vehicle_estimate);
+    println!(
+        "  setpoints from one to the next: attitude {:.2} deg RMS (p99 {:.2} deg), thrust {:.3} N RMS",
+        s.attitude_rms_deg, s.attitude_p99_deg, s.thrust_rms_n
+    );
+    println!(
+        "  the vehicle state flown on, against the truth: position {:.3} m RMS ({:.3} m horizontal), velocity {:.4} m/s RMS, step to step {:.4} m / {:.4} m/s, correlation {:.2} s / {:.2} s",
+        e.position_rms_m,
+        e.horizontal_position_rms_m,
+        e.velocity_rms_mps,
+        e.position_step_rms_m,
+        e.velocity_step_rms_mps,
+        e.position_correlation_s,
+        e.velocity_correlation_s
+    );
 }
 
 /// A firmware flight's attitude comparison, lockstep and bridge figures.
@@ -728,6 +763,7 @@ fn firmware_demo_command(
     flight: slungload::demo::Flight,
 ) -> Result<()> {
     use slungload::ardupilot_json::{demo, firmware};
+    let scenario_name = flight.sitl.scenario.clone();
     let options = demo::FirmwareDemoOptions {
         firmware: firmware::resolve(args.firmware.as_deref())?,
         speedup,
@@ -744,14 +780,24 @@ fn firmware_demo_command(
         }
     })?;
     println!(
-        "demo: the bridge flew the paper scenario on the ArduCopter SITL firmware from t = {:.2} s (pushes from {:.2} s)",
-        s.engaged_at_s, s.force_origin_s
+        "demo: the bridge flew scenario '{}' on the ArduCopter SITL firmware from t = {:.2} s (pushes from {:.2} s)",
+        scenario_name, s.engaged_at_s, s.force_origin_s
     );
     println!(
         "  hover thrust commanded by the firmware {:.4} (its MOT_THST_HOVER {:.3}) -> bridge thrust curve {:.2} N at full thrust",
         s.hover_thrust, s.mot_thst_hover, s.calibrated_max_thrust_n
     );
-    print_flight_figures(args.fly, s.tracking_rms_m, &s.holds);
+    print_flight_figures(
+        args.fly,
+        s.tracking_rms_m,
+        &s.holds,
+        &MoreFigures {
+            estimate_tracking_rms_m: s.estimate_tracking_rms_m,
+            reference_offset_rms_m: s.reference_offset_rms_m,
+            setpoint_steps: &s.setpoint_steps,
+            vehicle_estimate: &s.vehicle_estimate,
+        },
+    );
     print_lockstep_flight(
         "ArduCopter",
         s.attitude.as_ref(),
@@ -1074,6 +1120,7 @@ fn sim_command(args: SimArgs) -> Result<()> {
 
 fn px4_demo_command(args: &DemoArgs, speedup: f64, flight: slungload::demo::Flight) -> Result<()> {
     use slungload::px4_hil::{demo, firmware};
+    let scenario_name = flight.sitl.scenario.clone();
     let options = demo::Px4DemoOptions {
         firmware: firmware::resolve(args.firmware.as_deref())?,
         speedup,
@@ -1092,14 +1139,24 @@ fn px4_demo_command(args: &DemoArgs, speedup: f64, flight: slungload::demo::Flig
         }
     })?;
     println!(
-        "demo: the bridge flew the paper scenario on the PX4 SITL firmware from t = {:.2} s (pushes from {:.2} s)",
-        s.engaged_at_s, s.force_origin_s
+        "demo: the bridge flew scenario '{}' on the PX4 SITL firmware from t = {:.2} s (pushes from {:.2} s)",
+        scenario_name, s.engaged_at_s, s.force_origin_s
     );
     println!(
         "  hover thrust commanded by PX4 {:.4} (its MPC_THR_HOVER {:.3}) -> bridge thrust curve {:.2} N at full thrust",
         s.hover_thrust, s.mpc_thr_hover, s.calibrated_max_thrust_n
     );
-    print_flight_figures(args.fly, s.tracking_rms_m, &s.holds);
+    print_flight_figures(
+        args.fly,
+        s.tracking_rms_m,
+        &s.holds,
+        &MoreFigures {
+            estimate_tracking_rms_m: s.estimate_tracking_rms_m,
+            reference_offset_rms_m: s.reference_offset_rms_m,
+            setpoint_steps: &s.setpoint_steps,
+            vehicle_estimate: &s.vehicle_estimate,
+        },
+    );
     print_lockstep_flight(
         "PX4",
         s.attitude.as_ref(),

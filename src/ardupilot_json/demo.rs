@@ -87,6 +87,8 @@ pub struct FirmwareDemoSummary {
     pub holds: Vec<HoldFigures>,
     /// The same with the bridge's own `p_L`: tracking in the EKF's frame, m.
     pub estimate_tracking_rms_m: f64,
+    /// RMS of |p_L (truth) - p_ref| over the same window, m.
+    pub reference_offset_rms_m: f64,
     /// How much the engaged setpoints moved from one to the next.
     pub setpoint_steps: crate::flight_figures::SetpointSteps,
     /// The vehicle's state the bridge flew on (the EKF's), against the truth.
@@ -343,6 +345,7 @@ pub async fn run(options: FirmwareDemoOptions) -> Result<FirmwareDemoSummary, De
         force_origin_s,
         tracking_rms_m: figures.tracking_rms_m,
         estimate_tracking_rms_m: figures.estimate_tracking_rms_m,
+        reference_offset_rms_m: figures.reference_offset_rms_m,
         setpoint_steps: figures.setpoint_steps,
         vehicle_estimate: figures.vehicle_estimate,
         holds: figures.holds,

@@ -74,13 +74,15 @@ pub fn resolve(given: Option<&Path>) -> Result<PathBuf, FirmwareError> {
 /// - MOT_BAT_VOLT_MAX 0: no battery-voltage compensation (the simulated battery sags, the rotors here
 ///   do not).
 /// - The rate loop: ArduCopter's default gains (P = I = 0.135, D = 0.0036, per unit of motor
-///   output) on roll; pitch's scaled by J_y / J_x, so that pitch has the bandwidth roll has, as a
-///   tune of the airframe would (the paper's airframe pitches 2.5 times heavier than it rolls).
+///   output) fly the paper's airframe on roll; every axis of every airframe gets them scaled by its
+///   inertia over its torque at full output ([`Airframe::rate_gain_scale`]), so that each has the
+///   bandwidth the paper's roll has, as a tune of the airframe would (the paper's pitch by J_y / J_x:
+///   it pitches 2.5 times heavier than it rolls). Yaw keeps its defaults on the paper's airframe.
 /// - SERIAL1 and SERIAL2 speak MAVLink 2 (TCP 5762 and 5763), a GCS or a companion's link.
 /// - Outdoors ([`VehicleState::OutdoorGps`]): [`gps_parameters`].
 pub fn parameters(airframe: &Airframe, sitl: &SitlConfig) -> String {
     let quad = &airframe.quad;
-    let pitch_over_roll = airframe.inertia_kgm2[1] / airframe.inertia_kgm2[0];
+    let [roll, pitch, yaw] = airframe.rate_gain_scale();
     let mut lines = vec![
         ("FRAME_CLASS", 1.0),
         ("FRAME_TYPE", 1.0),
@@ -97,9 +99,16 @@ pub fn parameters(airframe: &Airframe, sitl: &SitlConfig) -> String {
             airframe.hover_thrust().clamp(0.125, 0.6875),
         ),
         ("MOT_BAT_VOLT_MAX", 0.0),
-        ("ATC_RAT_PIT_P", 0.135 * pitch_over_roll),
-        ("ATC_RAT_PIT_I", 0.135 * pitch_over_roll),
-        ("ATC_RAT_PIT_D", 0.0036 * pitch_over_roll),
+        ("ATC_RAT_RLL_P", 0.135 * roll),
+        ("ATC_RAT_RLL_I", 0.135 * roll),
+        ("ATC_RAT_RLL_D", 0.0036 * roll),
+        ("ATC_RAT_PIT_P", 0.135 * pitch),
+        ("ATC_RAT_PIT_I", 0.135 * pitch),
+        ("ATC_RAT_PIT_D", 0.0036 * pitch),
+        // Yaw's defaults (P 0.18, I 0.018) fly the paper's airframe; scaled like the others but
+        // for its own inertia, over roll's: yaw is not the light axis its defaults were set on.
+        ("ATC_RAT_YAW_P", 0.18 * yaw / PAPER_YAW_OVER_ROLL),
+        ("ATC_RAT_YAW_I", 0.018 * yaw / PAPER_YAW_OVER_ROLL),
         ("SERIAL1_PROTOCOL", 2.0),
         ("SERIAL2_PROTOCOL", 2.0),
     ];
@@ -136,6 +145,9 @@ pub fn gps_parameters(receiver: &GpsReceiver) -> Vec<(&'static str, f64)> {
         ("SIM_GPS1_ACC", receiver.reported_horizontal_m),
     ]
 }
+
+/// The paper's J_z / J_x: its yaw's scale, on which ArduCopter's default yaw gains stay as they are.
+const PAPER_YAW_OVER_ROLL: f64 = 0.0809 / 0.025;
 
 fn round6(x: f64) -> f64 {
     (x * 1e6).round() / 1e6
@@ -258,7 +270,10 @@ mod tests {
         };
         let text = parameters(&long_cable, &sitl);
         assert!(text.contains("MOT_THST_HOVER 0.612916\n"), "{text}");
-        assert!(text.contains("ATC_RAT_PIT_P 0.135\n"), "{text}");
+        // Its lighter rotors (8 N on 0.25 m against 15 N) and Iris-like inertia: roll and pitch
+        // gains 0.029125 / 0.025 x 3.75 / 2.0 = 2.18 times the defaults.
+        assert!(text.contains("ATC_RAT_PIT_P 0.294891\n"), "{text}");
+        assert!(text.contains("ATC_RAT_RLL_P 0.294891\n"), "{text}");
         sitl.set_vehicle_state(VehicleState::OutdoorGps);
         let outdoor = parameters(&long_cable, &sitl);
         for line in [

@@ -80,11 +80,13 @@ pub const ATTITUDE_P: f64 = 12.0;
 ///   thrust PX4 asks for is linear, and SET_ATTITUDE_TARGET's normalized thrust is `T / (4 T_max)`.
 /// - **Hover**: MPC_THR_HOVER is what vehicle and load need, `(m_V + m_L) g / (4 T_max)`; PX4's hover
 ///   thrust estimator adapts it in flight.
-/// - **Rate loop**: PX4's default gains on roll, the light axis; pitch's scaled by J_y / J_x (the
-///   paper's airframe pitches 2.5 times heavier than it rolls, with the same arms), as the ArduPilot
-///   set does; yaw's by J_z / J_x. Measured with a 5 deg attitude step in OFFBOARD (docs/px4.md, "The airframe's attitude
-///   loop, measured"): with
-///   rate gains scaled down for roll's lighter inertia the step overshot by 21 %, with these by 5-10 %.
+/// - **Rate loop**: PX4's default gains fly the paper's airframe on roll, its light axis; every
+///   axis of every airframe gets them scaled by its inertia over its torque at full output
+///   ([`Airframe::rate_gain_scale`]): the paper's pitch by J_y / J_x (it pitches 2.5 times heavier
+///   than it rolls, with the same arms), as the ArduPilot set does, and a lighter airframe on
+///   weaker rotors by its inertia and thrust. Measured with a 5 deg attitude step in OFFBOARD
+///   (docs/px4.md, "The airframe's attitude loop, measured"): with rate gains scaled down for roll's
+///   lighter inertia the step overshot by 21 %, with these by 5-10 %.
 /// - **Attitude loop**: MC_ROLL_P = MC_PITCH_P = 12. With PX4's 6.5 a 5 deg step reached 63 % in
 ///   0.26-0.28 s on this airframe, and the bridge's cable loop (6 rad/s, config/paper.toml's gains) went unstable
 ///   within seconds of OFFBOARD; 12 reaches it in 0.12 s, the lag ArduCopter's attitude loop shows on
@@ -106,9 +108,9 @@ pub fn parameters(airframe: &Airframe, log: bool) -> Vec<(String, f64)> {
     set("THR_MDL_FAC", 0.0);
     let hover = airframe.hover_mass_kg * airframe.gravity_mps2 / (4.0 * q.rotor_max_thrust_n);
     set("MPC_THR_HOVER", round6(hover));
-    let inertia = airframe.inertia_kgm2;
+    let scales = airframe.rate_gain_scale();
     for (axis, name) in ["ROLL", "PITCH", "YAW"].iter().enumerate() {
-        let scale = inertia[axis] / inertia[0];
+        let scale = scales[axis];
         let [p, i, d] = DEFAULT_RATE_GAINS[axis];
         set(&format!("MC_{name}RATE_P"), round6(p * scale));
         set(&format!("MC_{name}RATE_I"), round6(i * scale));

@@ -59,6 +59,12 @@ pub struct SensorNoise {
     pub vehicle_position_drift_m: f64,
     /// Its correlation time, s.
     pub vehicle_position_drift_time_s: f64,
+    /// The vehicle velocity's slow error, as an EKF's output carries it (smooth from one sample to
+    /// the next): a first-order Gauss-Markov process per axis with this standard deviation, m/s
+    /// (0: none).
+    pub vehicle_velocity_drift_mps: f64,
+    /// Its correlation time, s.
+    pub vehicle_velocity_drift_time_s: f64,
 }
 
 impl SensorNoise {
@@ -75,6 +81,8 @@ impl SensorNoise {
         load_velocity_mps: 0.0,
         vehicle_position_drift_m: 0.3,
         vehicle_position_drift_time_s: 100.0,
+        vehicle_velocity_drift_mps: 0.0,
+        vehicle_velocity_drift_time_s: 1.0,
     };
 }
 
@@ -444,6 +452,7 @@ impl SitlConfig {
             n.load_position_m,
             n.load_velocity_mps,
             n.vehicle_position_drift_m,
+            n.vehicle_velocity_drift_mps,
         ];
         // A NaN deviation panicked the vehicle's noise source (found by `slungload fuzz`).
         if !sigmas.iter().all(|s| s.is_finite() && *s >= 0.0) {
@@ -454,6 +463,12 @@ impl SitlConfig {
                 && n.vehicle_position_drift_time_s > 0.0)
         {
             return Err("noise: a drift needs a positive vehicle_position_drift_time_s".into());
+        }
+        if n.vehicle_velocity_drift_mps > 0.0
+            && !(n.vehicle_velocity_drift_time_s.is_finite()
+                && n.vehicle_velocity_drift_time_s > 0.0)
+        {
+            return Err("noise: a drift needs a positive vehicle_velocity_drift_time_s".into());
         }
         self.gps.validate()?;
         self.imu.validate()?;

@@ -49,6 +49,8 @@ pub struct SimVehicle {
     cable_angle: Option<CableAngleSensor>,
     /// How far the vehicle's position estimate has drifted from the truth, NED, m.
     drift_ned_m: Vec3,
+    /// How far the vehicle's velocity estimate has drifted from the truth, NED, m/s.
+    velocity_drift_ned_mps: Vec3,
     /// Motion capture's frame: its origin in the EKF's (NED, m) and its rotation from it.
     mocap_frame: (Vec3, Quat),
     time_s: f64,
@@ -102,6 +104,7 @@ impl SimVehicle {
                 CableAngleSensor::new(config.load_tracker.cable_angle, params.cable_length_m)
             }),
             drift_ned_m: Vec3::zeros(),
+            velocity_drift_ned_mps: Vec3::zeros(),
             mocap_frame: (
                 Vec3::from(config.load_tracker.mocap_origin_ned_m),
                 Quat::from_axis_angle(
@@ -185,16 +188,17 @@ impl SimVehicle {
 
     /// The sensors that read at the physics rate, and the estimate's drift.
     fn read_sensors(&mut self) {
-        let (sigma, tau) = (
-            self.noise.vehicle_position_drift_m,
-            self.noise.vehicle_position_drift_time_s,
+        let n = self.noise;
+        self.drift_ned_m = self.markov_step(
+            self.drift_ned_m,
+            n.vehicle_position_drift_m,
+            n.vehicle_position_drift_time_s,
         );
-        if sigma > 0.0 {
-            // First-order Gauss-Markov, exact over the step: stationary deviation sigma.
-            let decay = (-self.dt_s / tau).exp();
-            let kick = sigma * (1.0 - decay * decay).sqrt();
-            self.drift_ned_m = self.drift_ned_m * decay + self.gaussian(kick);
-        }
+        self.velocity_drift_ned_mps = self.markov_step(
+            self.velocity_drift_ned_mps,
+            n.vehicle_velocity_drift_mps,
+            n.vehicle_velocity_drift_time_s,
+        );
         let Some(mut sensor) = self.cable_angle.take() else {
             return;
         };
@@ -293,6 +297,17 @@ impl SimVehicle {
         row
     }
 
+    /// A first-order Gauss-Markov process per axis one physics step on, exact over the step: its
+    /// stationary deviation is `sigma` (0: none), its correlation time `tau_s`.
+    fn markov_step(&mut self, x: Vec3, sigma: f64, tau_s: f64) -> Vec3 {
+        if sigma <= 0.0 {
+            return x;
+        }
+        let decay = (-self.dt_s / tau_s).exp();
+        let kick = sigma * (1.0 - decay * decay).sqrt();
+        x * decay + self.gaussian(kick)
+    }
+
     fn gaussian_scalar(&mut self, sigma: f64) -> f64 {
         if sigma <= 0.0 {
             return 0.0;
@@ -322,7 +337,9 @@ impl SimVehicle {
             position_ned_m: s.vehicle_position_ned_m
                 + self.drift_ned_m
                 + self.gaussian(n.vehicle_position_m),
-            velocity_ned_mps: s.vehicle_velocity_ned_mps + self.gaussian(n.vehicle_velocity_mps),
+            velocity_ned_mps: s.vehicle_velocity_ned_mps
+                + self.velocity_drift_ned_mps
+                + self.gaussian(n.vehicle_velocity_mps),
         };
         let tilt = self.gaussian(n.attitude_rad);
         (
