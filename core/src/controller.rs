@@ -472,15 +472,20 @@ impl CompliantController {
         let load_identification = match force_estimate {
             // Like the estimator, the identification learns from real samples only.
             Some(f) if fresh_load.is_some() => {
+                // Less the wind learnt: a steady wind is no interaction, and the identification
+                // adapts only while nothing interacts (with the raw estimate, a 5 m/s wind kept it
+                // from ever adapting after settling, and a vertical residual of 0.6 N stayed).
+                let without_wind = f - self.steady_force.bias_ned_n();
                 self.identify_load(
                     &IdentificationInput {
-                        force_estimate_ned_n: &f,
+                        force_estimate_ned_n: &without_wind,
                         admittance_offset_m: &(desired.position_ned_m - reference.position_ned_m),
                         admittance_frozen: self.admittance_frozen,
                         cable_ned_m: &(estimated.load_position_ned_m
                             - estimated.vehicle_position_ned_m),
                         vehicle_velocity_ned_mps: &estimated.vehicle_velocity_ned_mps,
                         thrust_command_vector_ned_n: &thrust_command_vector,
+                        vehicle_known_force_ned_n: &self.steady_force.on_vehicle_ned_n(),
                     },
                     fresh_load.map_or(dt_s, |interval| interval.dt_s),
                 );

@@ -238,6 +238,9 @@ pub struct IdentificationInput<'a> {
     /// The thrust vector acting now in *commanded* newtons: the rotor-lagged command along the
     /// measured body z axis (`T r3`, down in hover), N.
     pub thrust_command_vector_ned_n: &'a Vec3,
+    /// A force on the vehicle known besides the thrust and the cable, N: the wind's share on it
+    /// (`steady_force`), which the thrust-scale fit would otherwise take for thrust.
+    pub vehicle_known_force_ned_n: &'a Vec3,
 }
 
 /// The least-squares fit of the thrust scale on the vehicle's motion across the cable.
@@ -427,7 +430,9 @@ impl LoadIdentification {
 
         let q = input.cable_ned_m.normalize();
         let across = |x: Vec3| x - q * q.dot(&x);
-        let y = across((accel - E3 * p.gravity_mps2) * p.vehicle_mass_kg);
+        let y = across(
+            (accel - E3 * p.gravity_mps2) * p.vehicle_mass_kg - input.vehicle_known_force_ned_n,
+        );
         let phi = -across(fit.thrust);
         let forget = Float::exp(-dt_s / c.thrust_window_s.max(dt_s));
         fit.phi_phi = forget * fit.phi_phi + phi.dot(&phi) * dt_s;
@@ -488,6 +493,7 @@ mod tests {
                 cable_ned_m: &(E3 * cable_m),
                 vehicle_velocity_ned_mps: &Vec3::zeros(),
                 thrust_command_vector_ned_n: &(E3 * 29.4),
+                vehicle_known_force_ned_n: &Vec3::zeros(),
             },
             DT,
         );
@@ -632,6 +638,7 @@ mod tests {
                         cable_ned_m: &(q * 1.2),
                         vehicle_velocity_ned_mps: &v,
                         thrust_command_vector_ned_n: &command,
+                        vehicle_known_force_ned_n: &Vec3::zeros(),
                     },
                     DT,
                 );
@@ -708,6 +715,7 @@ mod tests {
                         cable_ned_m: &Vec3::new(0.1, 0.0, 1.2),
                         vehicle_velocity_ned_mps: &Vec3::new(vx, vy, 0.0),
                         thrust_command_vector_ned_n: &(r3 * 30.0),
+                        vehicle_known_force_ned_n: &Vec3::zeros(),
                     },
                     DT,
                 );
