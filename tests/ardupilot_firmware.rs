@@ -28,6 +28,15 @@ struct SetpointRow {
 
 /// The paper flight on the firmware, or `None` (and why) without the firmware.
 async fn paper_flight(name: &str) -> Option<(FirmwareDemoSummary, tempfile::TempDir)> {
+    fly(name, Flight::paper(Flavor::Ardupilot).unwrap(), 30.0).await
+}
+
+/// `flight` on the firmware for `fly_s` after the pushes start, or `None` without the firmware.
+async fn fly(
+    name: &str,
+    flight: Flight,
+    fly_s: f64,
+) -> Option<(FirmwareDemoSummary, tempfile::TempDir)> {
     let firmware = match firmware::resolve(None) {
         Ok(path) => path,
         Err(e) => {
@@ -41,9 +50,9 @@ async fn paper_flight(name: &str) -> Option<(FirmwareDemoSummary, tempfile::Temp
         firmware,
         speedup: 10.0,
         out: out.path().to_path_buf(),
-        fly_s: 30.0,
+        fly_s,
         ending: Ending::Land,
-        flight: Flight::paper(Flavor::Ardupilot).unwrap(),
+        flight,
     })
     .await
     .unwrap();
@@ -111,6 +120,34 @@ async fn the_ardupilot_paper_flight_holds_on_a_loaded_machine() {
     };
     common::assert_firmware_paper_flight(s.tracking_rms_m, &s.holds);
     assert_eq!(s.physics.bad_packets, 0);
+}
+
+/// A steady 5 m/s wind (config/windy_hover.toml without its turbulence) on the real ArduCopter: the
+/// bridge learns the drag as wind and compensates it, so the load holds its reference instead of
+/// yielding 0.29 m downwind as to a push.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn in_a_steady_wind_the_load_holds_its_reference_on_ardupilot() {
+    let _one = FIRMWARE.lock().await;
+    let scenario = common::steady_wind_scenario();
+    let (sitl, bridge) =
+        slungload::demo::airframe_configs(Flavor::Ardupilot, scenario.path().to_str(), None)
+            .unwrap();
+    let flight = Flight {
+        sitl,
+        bridge,
+        bridge_command: None,
+        live: None,
+    };
+    let Some((s, _out)) = fly("ardupilot steady wind", flight, 20.0).await else {
+        return;
+    };
+    assert!(
+        s.reference_offset_rms_m < 0.06,
+        "the load {} m RMS from p_ref",
+        s.reference_offset_rms_m
+    );
+    assert!(s.tracking_rms_m < 0.06, "tracking {}", s.tracking_rms_m);
+    assert_eq!(s.bridge.setpoint_rows, s.bridge.setpoints_sent);
 }
 
 /// The companion is lost in GUIDED: after GUID_TIMEOUT (3 s) the firmware levels the vehicle and

@@ -114,6 +114,36 @@ async fn the_bridge_flies_the_paper_scenario_on_the_px4_firmware() {
     }
 }
 
+/// A steady 5 m/s wind (config/windy_hover.toml without its turbulence) on the real PX4: the bridge
+/// learns the drag as wind and compensates it, a third on the load and the rest by the thrust, so
+/// the load holds its reference (measured 0.009 m RMS) instead of yielding 0.29 m downwind.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn in_a_steady_wind_the_load_holds_its_reference_on_px4() {
+    let _one = FIRMWARE.lock().await;
+    let scenario = common::steady_wind_scenario();
+    let (sitl, bridge) =
+        slungload::demo::airframe_configs(Flavor::Px4, scenario.path().to_str(), None).unwrap();
+    let Some(s) = fly_with("px4 steady wind", 20.0, Ending::HandBack, |o| {
+        o.flight = Flight {
+            sitl,
+            bridge,
+            bridge_command: None,
+            live: None,
+        };
+    })
+    .await
+    else {
+        return;
+    };
+    assert!(
+        s.reference_offset_rms_m < 0.05,
+        "the load {} m RMS from p_ref",
+        s.reference_offset_rms_m
+    );
+    assert!(s.tracking_rms_m < 0.05, "tracking {}", s.tracking_rms_m);
+    assert_eq!(s.bridge.setpoint_rows, s.bridge.setpoints_sent);
+}
+
 /// The same flight with two busy loops on this 2-core machine: the lockstep waits for the bridge
 /// (the companion gate), so the verdict is the idle machine's.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]

@@ -342,3 +342,13 @@ pub fn assert_firmware_paper_flight(
         assert!(h.load_displacement_m > 0.35, "the load yields");
     }
 }
+
+/// config/windy_hover.toml with a steady wind, no turbulence: a scenario file of its own.
+pub fn steady_wind_scenario() -> tempfile::NamedTempFile {
+    let text = std::fs::read_to_string("config/windy_hover.toml").unwrap();
+    let steady = text.replace("turbulence = \"light\"", "turbulence = \"none\"");
+    assert_ne!(steady, text, "windy_hover.toml has turbulence to take out");
+    let mut file = tempfile::Builder::new().suffix(".toml").tempfile().unwrap();
+    std::io::Write::write_all(&mut file, steady.as_bytes()).unwrap();
+    file
+}
