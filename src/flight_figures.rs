@@ -18,6 +18,8 @@ pub struct SetpointSteps {
     pub attitude_p99_deg: f64,
     /// RMS of the thrust's change, N.
     pub thrust_rms_n: f64,
+    /// Hold setpoints sent between the first engaged setpoint of the window and its last.
+    pub holds_while_engaged: usize,
 }
 
 /// A row of the bridge's `setpoints.csv`, as read here.
@@ -39,16 +41,31 @@ impl SetpointSteps {
         let rows: Vec<SetpointLine> = csv::Reader::from_path(setpoints_csv)?
             .deserialize()
             .collect::<Result<_, _>>()?;
-        let engaged: Vec<(Quat, f64)> = rows
+        let inside: Vec<&SetpointLine> = rows
+            .iter()
+            .filter(|r| r.autopilot_time_s >= window.0 && r.autopilot_time_s <= window.1)
+            .collect();
+        let engaged: Vec<(Quat, f64)> = inside
             .iter()
             .filter(|r| r.mode == "engaged")
-            .filter(|r| r.autopilot_time_s >= window.0 && r.autopilot_time_s <= window.1)
             .map(|r| {
                 let q = nalgebra::Quaternion::new(r.q_w, r.q_x, r.q_y, r.q_z);
                 (Quat::from_quaternion(q), r.thrust_n)
             })
             .collect();
-        Ok(Self::of(&engaged))
+        let first = inside.iter().position(|r| r.mode == "engaged");
+        let last = inside.iter().rposition(|r| r.mode == "engaged");
+        let holds_while_engaged = match (first, last) {
+            (Some(a), Some(b)) => inside[a..=b]
+                .iter()
+                .filter(|r| r.mode.starts_with("hold"))
+                .count(),
+            _ => 0,
+        };
+        Ok(Self {
+            holds_while_engaged,
+            ..Self::of(&engaged)
+        })
     }
 
     /// Over consecutive (attitude, thrust N) setpoints.
@@ -69,6 +86,7 @@ impl SetpointSteps {
             attitude_rms_deg,
             attitude_p99_deg,
             thrust_rms_n: crate::summary::rms(&thrusts),
+            holds_while_engaged: 0,
         }
     }
 }

@@ -706,8 +706,8 @@ fn print_flight_figures(
     }
     let (s, e) = (more.setpoint_steps, more.vehicle_estimate);
     println!(
-        "  setpoints from one to the next: attitude {:.2} deg RMS (p99 {:.2} deg), thrust {:.3} N RMS",
-        s.attitude_rms_deg, s.attitude_p99_deg, s.thrust_rms_n
+        "  setpoints from one to the next: attitude {:.2} deg RMS (p99 {:.2} deg), thrust {:.3} N RMS; {} hold setpoints while engaged",
+        s.attitude_rms_deg, s.attitude_p99_deg, s.thrust_rms_n, s.holds_while_engaged
     );
     println!(
         "  the vehicle state flown on, against the truth: position {:.3} m RMS ({:.3} m horizontal), velocity {:.4} m/s RMS, step to step {:.4} m / {:.4} m/s, correlation {:.2} s / {:.2} s",
