@@ -59,6 +59,9 @@ pub struct SensorNoise {
     pub vehicle_position_drift_m: f64,
     /// Its correlation time, s.
     pub vehicle_position_drift_time_s: f64,
+    /// How slowly the position estimate follows that drift, s (0: at once): an EKF follows its
+    /// GPS's error through its own lag, so its position error is smooth from one sample to the next.
+    pub vehicle_position_drift_lag_s: f64,
     /// The vehicle velocity's slow error, as an EKF's output carries it (smooth from one sample to
     /// the next): a first-order Gauss-Markov process per axis with this standard deviation, m/s
     /// (0: none).
@@ -68,21 +71,26 @@ pub struct SensorNoise {
 }
 
 impl SensorNoise {
-    /// A vehicle outdoors on GPS (a u-blox M8/M9-class receiver, PX4's EKF2 or ArduPilot's EKF3):
-    /// the estimate wanders 0.3 m (1 sigma) over minutes (correlation time 100 s), the way GPS
-    /// errors do. The EKF's output is the IMU's integration, corrected slowly, so from sample to
-    /// sample it jitters only 1 cm and 2 cm/s; its attitude is good to 0.17 deg. The load's terms
+    /// A vehicle outdoors on GPS, as PX4's EKF2 on config/sitl.toml's `[gps]` receiver and `[imu]`
+    /// gave it (docs/own-airframe.md, "Outdoors": the table it was matched to, within 1.5x on each
+    /// figure). The position follows the receiver's slow error (1 m per axis over 100 s: EKF2 takes
+    /// its height from the GPS too, and its error starts from zero at boot, where the EKF's origin
+    /// is set) through a 1-s lag, so it is smooth from one sample to the next, with 0.5 mm of white
+    /// noise; the velocity's error is slow too (0.035 m/s per axis, over 3 s). The attitude's is not
+    /// measured (the logs keep no attitude truth of the estimate) and is left exact: 0.001 rad of
+    /// white noise made the setpoints move three times as much as on the real PX4. The load's terms
     /// are zero: they belong to the load's sensor.
     pub const OUTDOOR_GPS: Self = Self {
-        vehicle_position_m: 0.01,
-        vehicle_velocity_mps: 0.02,
-        attitude_rad: 0.003,
+        vehicle_position_m: 0.0005,
+        vehicle_velocity_mps: 0.0,
+        attitude_rad: 0.0,
         load_position_m: 0.0,
         load_velocity_mps: 0.0,
-        vehicle_position_drift_m: 0.3,
+        vehicle_position_drift_m: 1.0,
         vehicle_position_drift_time_s: 100.0,
-        vehicle_velocity_drift_mps: 0.0,
-        vehicle_velocity_drift_time_s: 1.0,
+        vehicle_position_drift_lag_s: 1.0,
+        vehicle_velocity_drift_mps: 0.035,
+        vehicle_velocity_drift_time_s: 3.0,
     };
 }
 
@@ -463,6 +471,9 @@ impl SitlConfig {
                 && n.vehicle_position_drift_time_s > 0.0)
         {
             return Err("noise: a drift needs a positive vehicle_position_drift_time_s".into());
+        }
+        if !(n.vehicle_position_drift_lag_s.is_finite() && n.vehicle_position_drift_lag_s >= 0.0) {
+            return Err("noise: vehicle_position_drift_lag_s must be finite and >= 0".into());
         }
         if n.vehicle_velocity_drift_mps > 0.0
             && !(n.vehicle_velocity_drift_time_s.is_finite()

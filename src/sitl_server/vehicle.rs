@@ -49,6 +49,8 @@ pub struct SimVehicle {
     cable_angle: Option<CableAngleSensor>,
     /// How far the vehicle's position estimate has drifted from the truth, NED, m.
     drift_ned_m: Vec3,
+    /// The position estimate's error: the drift as the estimator has followed it, NED, m.
+    position_error_ned_m: Vec3,
     /// How far the vehicle's velocity estimate has drifted from the truth, NED, m/s.
     velocity_drift_ned_mps: Vec3,
     /// Motion capture's frame: its origin in the EKF's (NED, m) and its rotation from it.
@@ -105,6 +107,7 @@ impl SimVehicle {
             }),
             drift_ned_m: Vec3::zeros(),
             velocity_drift_ned_mps: Vec3::zeros(),
+            position_error_ned_m: Vec3::zeros(),
             mocap_frame: (
                 Vec3::from(config.load_tracker.mocap_origin_ned_m),
                 Quat::from_axis_angle(
@@ -194,6 +197,14 @@ impl SimVehicle {
             n.vehicle_position_drift_m,
             n.vehicle_position_drift_time_s,
         );
+        // The estimator follows the drift through its lag, exactly over the step.
+        let lag = n.vehicle_position_drift_lag_s;
+        let follow = if lag > 0.0 {
+            1.0 - (-self.dt_s / lag).exp()
+        } else {
+            1.0
+        };
+        self.position_error_ned_m += (self.drift_ned_m - self.position_error_ned_m) * follow;
         self.velocity_drift_ned_mps = self.markov_step(
             self.velocity_drift_ned_mps,
             n.vehicle_velocity_drift_mps,
@@ -335,7 +346,7 @@ impl SimVehicle {
         let n = self.noise;
         let estimate = BodyEstimate {
             position_ned_m: s.vehicle_position_ned_m
-                + self.drift_ned_m
+                + self.position_error_ned_m
                 + self.gaussian(n.vehicle_position_m),
             velocity_ned_mps: s.vehicle_velocity_ned_mps
                 + self.velocity_drift_ned_mps
