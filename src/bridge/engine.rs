@@ -231,6 +231,8 @@ pub struct Engine {
     cable_filter: CableFilter,
     /// The latest force estimate, for the prediction, N, NED.
     last_force: Option<Vec3>,
+    /// The relative load samples' alignment with the vehicle's attitude last logged, s.
+    logged_alignment_s: f64,
 }
 
 /// Whether the requested streams come: when each last arrived (wall s), and whether the lack of
@@ -243,6 +245,10 @@ struct StreamWatch {
     vehicle_missing_said: bool,
     load_missing_said: bool,
 }
+
+/// A change of the relative load samples' alignment with the vehicle's attitude this large (s) is
+/// logged.
+const ALIGNMENT_LOGGED_S: f64 = 0.001;
 
 /// A requested stream silent for this long (wall s, after the autopilot was found) is reported.
 const STREAM_MISSING_S: f64 = 3.0;
@@ -295,6 +301,7 @@ impl Engine {
             delay,
             cable_filter: CableFilter::new(config.cable_filter),
             last_force: None,
+            logged_alignment_s: 0.0,
             supervisor: Supervisor::new(config.failsafe),
             controller,
             tracker: StateTracker::new(config.load_clock, config.autopilot_clock),
@@ -792,6 +799,14 @@ impl Engine {
     /// With the control loop run on each load sample: a step, if the load's state is newer than
     /// it was at `load_before`.
     fn step_on_a_new_load(&mut self, load_before: Option<f64>) {
+        let alignment_s = self.tracker.relative_alignment_s();
+        if (alignment_s - self.logged_alignment_s).abs() >= ALIGNMENT_LOGGED_S {
+            self.logged_alignment_s = alignment_s;
+            tracing::info!(
+                alignment_ms = alignment_s * 1e3,
+                "relative load samples: the vehicle's attitude shows their instants this much after their stamps"
+            );
+        }
         let load = self.tracker.load_time_s();
         if self.config.control_rate_hz.is_none() && load.is_some() && load != load_before {
             let at = load.unwrap_or_default();

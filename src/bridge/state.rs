@@ -45,8 +45,10 @@ struct VehicleSample {
 /// How far back the attitude is turned to an instant older than every vehicle sample kept, s.
 const ATTITUDE_SPAN_S: f64 = 0.03;
 
-/// The longest a relative load sample waits for a vehicle sample at or after its instant, s: three
-/// vehicle samples lost in a row at 100 Hz, and the link's jitter. Beyond, it is made absolute with
+/// The longest a relative load sample waits for the vehicle's attitudes around its instant (the
+/// vehicle samples up to two interval middles past it, [`StateTracker::turn_at`]), counted from
+/// the latest load sample, s: three vehicle samples lost in a row at 100 Hz, and the link's jitter.
+/// Beyond, it is made absolute with
 /// the latest vehicle state brought forward. Brought forward, a vehicle's body rates are off by
 /// their angular acceleration's error: in the fault grid's cell of 20 % loss, 20 ms and dropouts
 /// (motion capture in the relative form, so the sensor adds nothing), a fifth of the load samples
@@ -65,6 +67,149 @@ const RELATIVE_QUEUE: usize = 16;
 /// samples is integrated along the vehicle's attitudes back to the gap's start, and a gap may last
 /// up to `load_stale_s` (200 ms) before the bridge holds.
 const VEHICLE_HISTORY: usize = 64;
+
+/// How many relative samples the alignment's high-pass spans (90 ms at 100 Hz): each sample's
+/// cable vector less the window's mean, at the window's middle.
+const ALIGNMENT_WINDOW: usize = 9;
+
+/// A window of relative samples spread wider than this (s) has a gap: it is not used.
+const ALIGNMENT_MAX_SPAN_S: f64 = 0.15;
+
+/// The alignment's memory, s: old samples count less, with this time constant, so that it follows
+/// an alignment that moves (PX4 SITL's moved by 6 ms in mid-flight; with a memory of 5 s, the
+/// 4 s it took put a push's estimate 2.7 N off).
+const ALIGNMENT_MEMORY_S: f64 = 1.0;
+
+/// What the alignment knows without samples, as `sum |hp(w x c)|^2`, m^2/s^2: a second of samples
+/// at 100 Hz of a vehicle turning at 0.02 rad/s with the load 1.2 m below; the paper flight on PX4
+/// gives 20 times as much a second. At first it is of no shift (the stamps as they come); what the
+/// memory forgets is given back at the shift of the moment, so that a hover or a calm hold, which
+/// tell nothing, keep the shift measured before rather than going back to none.
+const ALIGNMENT_PRIOR_M2PS2: f64 = 0.06;
+
+/// The largest shift the alignment takes, s, either way.
+const MAX_ALIGNMENT_S: f64 = 0.025;
+
+/// The alignment takes a window only while the cable keeps its length within this, m (an encoder
+/// at the hook reads angles only, and gives the cable's length as configured) ...
+const ALIGNMENT_LENGTH_TOLERANCE_M: f64 = 0.02;
+
+/// ... and hangs within 60 degrees of straight down (the cosine) ...
+const HANGING_COS: f64 = 0.5;
+
+/// ... and its high-pass moves across the vehicle's turn by at most this, m ...
+const ALIGNMENT_MAX_ACROSS_M: f64 = 0.003;
+
+/// ... while the vehicle turns the cable's end at this much at least, `|hp(w x c)|`, m/s.
+const ALIGNMENT_MIN_TURN_MPS: f64 = 0.02;
+
+/// Where a relative load sample's instant lies on the vehicle's attitude: the shift `s` such that
+/// the attitude the vehicle reported at `t + s` is the one of the load sample stamped `t`.
+///
+/// The relative form needs the vehicle's turn at the sample's own instant: the load's velocity
+/// `v_V + R (v_rel + w x r)` is the difference of two fast terms (the vehicle turns at 2-10 Hz
+/// under its attitude loop, and the sensor on it sees the cable turn the other way), and a
+/// mismatch `s` between them leaves `s R (dw/dt x r)`: an error of the load's velocity that
+/// follows the vehicle's angular acceleration. Through the estimator's `k_I m_L` it goes into the
+/// thrust, whose turn the firmware's stiff attitude loop answers with more angular acceleration: a
+/// loop. On PX4 SITL, that error added to motion capture's (absolute, exact) samples made the
+/// flight unstable for a mismatch of 2 ms (0.53 m of tracking) and left it as it was for 0.6 ms
+/// (0.037 m). The stamps alone do not give it: against the truth, PX4's ODOMETRY attitude was
+/// 2 ms late on the load tracker's stamps in some flights and 4 ms early in others (TIMESYNC reads
+/// a lockstep clock to its 4-ms frame), and moved by 6 ms within one; its body rates were 4 ms
+/// later still.
+///
+/// So it is measured, from the samples: the cable vector `c = R(t + s) r` moves smoothly (the
+/// pendulum), while the vehicle's turn moves fast; with the wrong shift, `c` carries
+/// `(s - s_true) w x c`. `s` is the least-squares shift that takes out of `c`'s high-pass what
+/// is along `w x c`'s, over about the last second ([`ALIGNMENT_MEMORY_S`]).
+#[derive(Debug, Clone)]
+struct Alignment {
+    /// The last samples: time, `c`, `dc/ds = w x c` (NED), and the shift they were made with.
+    window: VecDeque<(f64, Vec3, Vec3, f64)>,
+    /// `sum (|hp(u)|^2 s - hp(c) . hp(u))` and `sum |hp(u)|^2`, fading with [`ALIGNMENT_MEMORY_S`],
+    /// with the prior's share given back at the shift of the moment.
+    weighted: f64,
+    information: f64,
+    /// The shift, s.
+    shift_s: f64,
+}
+
+impl Default for Alignment {
+    fn default() -> Self {
+        Self {
+            window: VecDeque::with_capacity(ALIGNMENT_WINDOW),
+            weighted: 0.0,
+            information: ALIGNMENT_PRIOR_M2PS2,
+            shift_s: 0.0,
+        }
+    }
+}
+
+impl Alignment {
+    /// Takes the relative sample at `t_s`, whose cable vector `c` (NED) was made with the attitude
+    /// at `t_s + shift_s` and turns as `u = w x c` there.
+    fn take(&mut self, t_s: f64, c: Vec3, u: Vec3, shift_s: f64) {
+        if let Some(&(last_s, ..)) = self.window.back() {
+            if t_s <= last_s {
+                self.window.clear();
+            }
+        }
+        if self.window.len() == ALIGNMENT_WINDOW {
+            self.window.pop_front();
+        }
+        self.window.push_back((t_s, c, u, shift_s));
+        let (Some(first), Some(last)) = (self.window.front(), self.window.back()) else {
+            return;
+        };
+        if self.window.len() < ALIGNMENT_WINDOW || last.0 - first.0 > ALIGNMENT_MAX_SPAN_S {
+            return;
+        }
+        // The premise is a load that hangs on its cable: below the vehicle, a constant length
+        // away. One on the ground beside a landed vehicle moves as the vehicle rocks on its legs
+        // (it put the shift at its bound after a landing).
+        let lengths = self.window.iter().map(|w| w.1.norm());
+        let (shortest, longest) = lengths.fold((f64::INFINITY, 0.0f64), |(lo, hi), l| {
+            (lo.min(l), hi.max(l))
+        });
+        let hangs = |c: &Vec3| c.z > HANGING_COS * c.norm();
+        if longest - shortest > ALIGNMENT_LENGTH_TOLERANCE_M
+            || !self.window.iter().all(|w| hangs(&w.1))
+        {
+            return;
+        }
+        let n = ALIGNMENT_WINDOW as f64;
+        let mean_c = self.window.iter().map(|w| w.1).sum::<Vec3>() / n;
+        let mean_u = self.window.iter().map(|w| w.2).sum::<Vec3>() / n;
+        let (_, c_mid, u_mid, s_mid) = self.window[ALIGNMENT_WINDOW / 2];
+        let (hc, hu) = (c_mid - mean_c, u_mid - mean_u);
+        // A vehicle that barely turns tells little, and what it tells is more of the cable's own
+        // motion than of the shift (the windows that moved the shift at a landing turned at
+        // 0.003-0.008 m/s; a hover at 0.006, the paper flight at 0.11, median).
+        let turning = hu.norm_squared();
+        if turning < ALIGNMENT_MIN_TURN_MPS * ALIGNMENT_MIN_TURN_MPS {
+            return;
+        }
+        // A shift moves `c` along `u` only. What moves it across, or along by more than any
+        // shift could, is not the vehicle's turn (the load touching the ground, a hand, a jerk of
+        // the cable: 3-14 mm at a landing, against 1.3 mm at most in flight) and tells nothing of
+        // the shift.
+        let along = hc.dot(&hu) / turning;
+        if (hc - hu * along).norm() > ALIGNMENT_MAX_ACROSS_M
+            || (s_mid - along).abs() > 2.0 * MAX_ALIGNMENT_S
+        {
+            return;
+        }
+        let fade = (-(last.0 - self.window[ALIGNMENT_WINDOW - 2].0) / ALIGNMENT_MEMORY_S).exp();
+        let prior = (1.0 - fade) * ALIGNMENT_PRIOR_M2PS2;
+        self.weighted = fade * self.weighted + prior * self.shift_s + turning * (s_mid - along);
+        self.information = fade * self.information + prior + turning;
+        let shift = self.weighted / self.information;
+        if shift.is_finite() {
+            self.shift_s = shift.clamp(-MAX_ALIGNMENT_S, MAX_ALIGNMENT_S);
+        }
+    }
+}
 
 /// The vehicle brought to an instant.
 #[derive(Debug, Clone, Copy)]
@@ -157,6 +302,8 @@ pub struct StateTracker {
     /// vehicle's state at their instants: (time on the autopilot's clock, offset, relative
     /// velocity, body FRD).
     waiting_relative: VecDeque<(f64, Vec3, Vec3)>,
+    /// Where the relative samples' instants lie on the vehicle's attitude.
+    alignment: Alignment,
     load: Option<LoadSample>,
     /// The autopilot's time now, and its clock's rate against the wall (1 on a real vehicle, the
     /// speedup in SITL), from the vehicle samples' stamps and arrivals.
@@ -262,8 +409,9 @@ impl StateTracker {
             rates_frd: self.body_rates_frd,
             angular_acceleration_frd,
         });
-        // Those now between two vehicle samples. Refused only if a newer load came meanwhile.
-        self.release_waiting(|t, _| t <= t_s);
+        // Those whose instants the vehicle's attitude now covers. Refused only if a newer load came
+        // meanwhile.
+        self.release_waiting(|tracker, t, _| tracker.turn_known_at(t));
         Ok(())
     }
 
@@ -281,9 +429,10 @@ impl StateTracker {
     /// looking down): `offset_body_m` from the vehicle's body origin to the load and
     /// `velocity_rel_body_mps` the load's velocity relative to the vehicle, both in body FRD,
     /// stamped as [`Self::load`]'s. Made absolute with the vehicle's state at the sample's instant
-    /// ([`Self::make_absolute`]); a sample newer than the vehicle's latest waits, in turn, for the
-    /// vehicle sample at or after its instant (at most [`RELATIVE_WAIT_S`]), and is taken when it
-    /// comes.
+    /// ([`Self::make_absolute`]); a sample whose instant the vehicle's attitudes do not cover yet
+    /// (two interval middles past it, [`Self::turn_at`]: 10-30 ms of PX4's ODOMETRY) waits, in
+    /// turn, for the vehicle samples that do (at most [`RELATIVE_WAIT_S`]), and is taken when they
+    /// come.
     pub fn load_relative(
         &mut self,
         stamp_s: f64,
@@ -299,29 +448,32 @@ impl StateTracker {
             return Err(Rejected::OutOfOrder);
         }
         // Those whose vehicle samples never came go with what there is.
-        self.release_waiting(|t, waiting| t_s - t > RELATIVE_WAIT_S || waiting >= RELATIVE_QUEUE);
+        self.release_waiting(|_, t, waiting| {
+            t_s - t > RELATIVE_WAIT_S || waiting >= RELATIVE_QUEUE
+        });
         let sample = (t_s, offset_body_m, velocity_rel_body_mps);
-        if t_s > latest.t_s && t_s - latest.t_s <= RELATIVE_WAIT_S {
-            // Newer than the vehicle's state (its sample was lost, or is late): it waits for the
-            // vehicle's sample after it rather than being made absolute with an attitude and rates
-            // extrapolated over the gap. At 1.2 m below a vehicle turning at 5 rad/s, `w x r` is
+        let waits = !self.waiting_relative.is_empty() || !self.turn_known_at(t_s);
+        if waits && t_s - latest.t_s <= RELATIVE_WAIT_S {
+            // Not yet covered by the vehicle's attitudes (its samples are still to come, were lost,
+            // or are late): it waits for them rather than being made absolute with an attitude and
+            // rates extrapolated over the gap. At 1.2 m below a vehicle turning at 5 rad/s, `w x r` is
             // 6 m/s, and an extrapolated rate a tenth off put the load's velocity 0.5 m/s off
             // (measured, 20 % loss). Later samples queue behind it, so a vehicle stream that
             // always comes later than the load's delays the load's samples and loses none.
             self.waiting_relative.push_back(sample);
             return Ok(());
         }
-        self.release_waiting(|_, _| true);
+        self.release_waiting(|_, _, _| true);
         self.make_absolute(sample)
     }
 
-    /// Makes the waiting relative samples absolute, oldest first, while `due(its time, how many
-    /// wait)` holds.
-    fn release_waiting(&mut self, due: impl Fn(f64, usize) -> bool) {
+    /// Makes the waiting relative samples absolute, oldest first, while `due(self, its time, how
+    /// many wait)` holds.
+    fn release_waiting(&mut self, due: impl Fn(&Self, f64, usize) -> bool) {
         while let Some(&waiting) = self
             .waiting_relative
             .front()
-            .filter(|w| due(w.0, self.waiting_relative.len()))
+            .filter(|w| due(self, w.0, self.waiting_relative.len()))
         {
             self.waiting_relative.pop_front();
             let _ = self.make_absolute(waiting);
@@ -329,25 +481,53 @@ impl StateTracker {
     }
 
     /// A relative load sample made absolute with the vehicle's state at its instant:
-    /// `p_L = p_V + R r`, `v_L = v_V + R (v_rel + w x r)`, with `w` the body rates.
+    /// `p_L = p_V + R r`, `v_L = v_V + R (v_rel + w x r)`, with `w` the body rates. The vehicle's
+    /// turn (`R`, `w`) is taken where its attitude shows the sample's instant ([`Alignment`]),
+    /// and from the attitude alone ([`Self::turn_at`]); its position and velocity, which change
+    /// slowly, at the stamp.
     fn make_absolute(
         &mut self,
         (t_s, offset_body_m, velocity_rel_body_mps): (f64, Vec3, Vec3),
     ) -> Result<(), Rejected> {
         let latest = self.vehicle.ok_or(Rejected::NoVehicle)?;
-        // The attitude and the rates at the sample's instant: the rates change as fast as the
-        // attitude loop moves, and at 1.2 m below the body a rate 0.1 rad/s off is 0.12 m/s.
-        // Turned forward too, past the latest vehicle sample: the offset is made absolute with
-        // the attitude of its own instant.
         let at = self.vehicle_at(t_s).ok_or(Rejected::NoVehicle)?;
-        let attitude = if t_s > latest.t_s {
-            latest.turned_to(t_s)
-        } else {
-            at.attitude
+        let shift_s = self.alignment.shift_s;
+        let turn_s = t_s + shift_s;
+        let (attitude, rates_frd, measured) = match self.turn_at(turn_s) {
+            Some((attitude, rates)) => (attitude, rates, true),
+            // Past the attitudes kept (their samples were lost): the latest attitude turned
+            // forward, at the rates the vehicle reported.
+            None => {
+                let turned = self.vehicle_at(turn_s).ok_or(Rejected::NoVehicle)?;
+                let attitude = if turn_s > latest.t_s {
+                    latest.turned_to(turn_s)
+                } else {
+                    turned.attitude
+                };
+                (attitude, turned.rates_frd, false)
+            }
         };
-        let position = at.position + attitude * offset_body_m;
-        let relative = velocity_rel_body_mps + at.rates_frd.cross(&offset_body_m);
-        self.take_load(t_s, position, at.velocity + attitude * relative)
+        let cable = attitude * offset_body_m;
+        let position = at.position + cable;
+        let relative = velocity_rel_body_mps + rates_frd.cross(&offset_body_m);
+        let taken = self.take_load(t_s, position, at.velocity + attitude * relative);
+        if taken.is_ok() && measured {
+            let turning = attitude * rates_frd.cross(&offset_body_m);
+            self.alignment.take(t_s, cable, turning, shift_s);
+        }
+        taken
+    }
+
+    /// Whether the vehicle's attitude is known well enough around `t_s` (a relative sample's stamp,
+    /// shifted by the alignment) to turn the sample with: [`Self::turn_at`] has its samples.
+    fn turn_known_at(&self, t_s: f64) -> bool {
+        self.turn_at(t_s + self.alignment.shift_s).is_some()
+    }
+
+    /// The estimated shift between the relative load samples' stamps and the vehicle's attitude, s:
+    /// the attitude the vehicle reported at `t + shift` is the one at the sample stamped `t`.
+    pub fn relative_alignment_s(&self) -> f64 {
+        self.alignment.shift_s
     }
 
     /// The vehicle's body rates, FRD, rad/s, as its attitude message gives them: they go with the
@@ -540,6 +720,71 @@ impl StateTracker {
         Some(later.at(t_s))
     }
 
+    /// The `i`-th vehicle sample kept, oldest first; the latest is the last.
+    fn kept(&self, i: usize) -> Option<&VehicleSample> {
+        match i.cmp(&self.earlier_vehicle.len()) {
+            std::cmp::Ordering::Less => self.earlier_vehicle.get(i),
+            std::cmp::Ordering::Equal => self.vehicle.as_ref(),
+            std::cmp::Ordering::Greater => None,
+        }
+    }
+
+    /// The vehicle's mean body rates (FRD) over the `i`-th interval between the samples kept, from
+    /// their two attitudes, and the interval's middle.
+    fn interval_turn(&self, i: usize) -> Option<(f64, Vec3)> {
+        let (a, b) = (self.kept(i)?, self.kept(i + 1)?);
+        let h = b.t_s - a.t_s;
+        (h > 0.0).then(|| {
+            (
+                0.5 * (a.t_s + b.t_s),
+                (a.attitude.inverse() * b.attitude).scaled_axis() / h,
+            )
+        })
+    }
+
+    /// The vehicle's attitude and body rates (FRD) at `t_s`, from its attitudes alone: `None`
+    /// unless the middles of two intervals between samples lie on either side of it.
+    ///
+    /// The rates are the attitude's: the mean rate over each interval, at its middle, and a cubic
+    /// through them (slopes by central differences); the attitude is the nearer sample's, turned
+    /// at the rate half-way. Not the rates the autopilot reports: how far they lag its attitude is
+    /// the firmware's (PX4 SITL's ODOMETRY rates were 4 ms later than its attitude, against the
+    /// truth, as if the mean of its last integration interval); the attitude is what the position `R r` is made with, and the rates must be its own. At the
+    /// load's instants on PX4 SITL (the 5-10 Hz of its attitude loop, samples 8-16 ms apart) these
+    /// were 0.010 rad/s off the truth (RMS, of 0.65); a straight line through the middles 0.018;
+    /// the reported rates, through the same cubic, 0.010 only when shifted by their own lag.
+    fn turn_at(&self, t_s: f64) -> Option<(Quat, Vec3)> {
+        let kept = self.earlier_vehicle.len() + usize::from(self.vehicle.is_some());
+        // Intervals 0..kept-1; the one whose middle is the last at or before t_s needs one
+        // interval before it and two after.
+        let j = (1..kept.checked_sub(3)?).rev().find(|&j| {
+            self.interval_turn(j)
+                .is_some_and(|(middle, _)| middle <= t_s)
+        })?;
+        let (m0, w0) = self.interval_turn(j - 1)?;
+        let (m1, w1) = self.interval_turn(j)?;
+        let (m2, w2) = self.interval_turn(j + 1)?;
+        let (m3, w3) = self.interval_turn(j + 2)?;
+        if t_s > m2 {
+            return None;
+        }
+        let (d1, d2) = ((w2 - w0) / (m2 - m0), (w3 - w1) / (m3 - m1));
+        let h = m2 - m1;
+        let rate = |t: f64| {
+            let s = ((t - m1) / h).clamp(0.0, 1.0);
+            let (s2, s3) = (s * s, s * s * s);
+            w1 * (2.0 * s3 - 3.0 * s2 + 1.0)
+                + d1 * (h * (s3 - 2.0 * s2 + s))
+                + w2 * (-2.0 * s3 + 3.0 * s2)
+                + d2 * (h * (s3 - s2))
+        };
+        let (a, b) = (self.kept(j)?, self.kept(j + 1)?);
+        let near = if t_s - a.t_s <= b.t_s - t_s { a } else { b };
+        let attitude =
+            near.attitude * Quat::from_scaled_axis(rate(0.5 * (near.t_s + t_s)) * (t_s - near.t_s));
+        Some((attitude, rate(t_s)))
+    }
+
     /// `int T(t) r3(t) dt` from `from_s` to `to_s`, NED, in the units of `thrust` (times s): the
     /// thrust `thrust(t)` along the body z axis the vehicle reported, by the trapezoid over its
     /// samples between the two instants. `None` where the thrust or the vehicle is unknown.
@@ -666,57 +911,61 @@ mod tests {
     #[test]
     fn a_load_relative_to_the_turning_vehicle_is_made_absolute() {
         let mut s = StateTracker::default();
-        // Heading east (90° yaw), turning at 1 rad/s, moving north at 2 m/s.
-        let yawed = Quat::from_euler_angles(0.0, 0.0, std::f64::consts::FRAC_PI_2);
-        s.body_rates(Vec3::new(0.0, 0.0, 1.0));
-        let body_velocity = yawed.inverse() * Vec3::new(2.0, 0.0, 0.0);
-        s.vehicle(1.0, Vec3::new(1.0, 2.0, -5.0), body_velocity, yawed, 0.0)
-            .unwrap();
-        // The load 0.5 m ahead of the vehicle and 1.1 m below, still relative to it.
+        // Heading east (90° yaw) at t = 1 s, turning at 1 rad/s, moving north at 2 m/s, at 100 Hz.
+        let attitude =
+            |t: f64| Quat::from_euler_angles(0.0, 0.0, std::f64::consts::FRAC_PI_2 + t - 1.0);
+        let vehicle = |s: &mut StateTracker, t: f64| {
+            s.body_rates(Vec3::new(0.0, 0.0, 1.0));
+            let position = Vec3::new(1.0 + 2.0 * (t - 1.0), 2.0, -5.0);
+            let body_velocity = attitude(t).inverse() * Vec3::new(2.0, 0.0, 0.0);
+            s.vehicle(t, position, body_velocity, attitude(t), t)
+                .unwrap();
+        };
+        for k in 90..=100 {
+            vehicle(&mut s, f64::from(k) * 0.01);
+        }
+        // The load 0.5 m ahead of the vehicle and 1.1 m below, still relative to it, of the
+        // latest vehicle sample's instant: it waits for the attitudes after it.
         s.load_relative(1.0, Vec3::new(0.5, 0.0, 1.1), Vec3::zeros())
             .unwrap();
+        vehicle(&mut s, 1.01);
+        assert_eq!(s.load_time_s(), None, "waiting for the attitude after 1.01");
+        vehicle(&mut s, 1.02);
+        assert_eq!(s.load_time_s(), Some(1.0));
         let m = s.measurement().unwrap();
         // Ahead is east; the turn carries the load toward the north-west: w x r = (0, 0.5, 0)
         // in body, which is (-0.5, 0, 0) in NED.
         assert!((m.load_position_ned_m - Vec3::new(1.0, 2.5, -3.9)).norm() < 1e-9);
         assert!((m.load_velocity_ned_mps - Vec3::new(1.5, 0.0, 0.0)).norm() < 1e-9);
         // Straight below the turning vehicle, it moves with it. Newer than the vehicle's state,
-        // the sample waits for the vehicle sample after it, and is taken then.
-        s.load_relative(1.01, Vec3::new(0.0, 0.0, 1.2), Vec3::zeros())
+        // the sample waits for the vehicle samples after it, and is taken then.
+        s.load_relative(1.027, Vec3::new(0.0, 0.0, 1.2), Vec3::zeros())
             .unwrap();
-        assert_eq!(
-            s.load_time_s(),
-            Some(1.0),
-            "waiting for the vehicle at 1.01"
-        );
-        let turned = yawed * Quat::from_scaled_axis(Vec3::new(0.0, 0.0, 0.02));
-        s.vehicle(
-            1.02,
-            Vec3::new(1.04, 2.0, -5.0),
-            turned.inverse() * Vec3::new(2.0, 0.0, 0.0),
-            turned,
-            0.02,
-        )
-        .unwrap();
-        assert_eq!(s.load_time_s(), Some(1.01));
+        for t in [1.03, 1.04] {
+            vehicle(&mut s, t);
+            assert_eq!(s.load_time_s(), Some(1.0), "waiting at {t}");
+        }
+        vehicle(&mut s, 1.05);
+        assert_eq!(s.load_time_s(), Some(1.027));
         assert!(
-            (s.measurement_at(1.01).unwrap().load_velocity_ned_mps - Vec3::new(2.0, 0.0, 0.0))
+            (s.measurement_at(1.027).unwrap().load_velocity_ned_mps - Vec3::new(2.0, 0.0, 0.0))
                 .norm()
                 < 1e-9
         );
         // Far newer than the vehicle's state (its stream stalled): taken at once, extrapolated.
         s.load_relative(
-            1.02 + 2.0 * RELATIVE_WAIT_S,
+            1.05 + 2.0 * RELATIVE_WAIT_S,
             Vec3::new(0.0, 0.0, 1.2),
             Vec3::zeros(),
         )
         .unwrap();
-        assert_eq!(s.load_time_s(), Some(1.02 + 2.0 * RELATIVE_WAIT_S));
+        assert_eq!(s.load_time_s(), Some(1.05 + 2.0 * RELATIVE_WAIT_S));
     }
 
     /// A load tracker faster than the autopilot's telemetry: each relative sample comes 15 ms
-    /// before the vehicle sample of its instant. Each waits for it, behind the others, and is
-    /// taken when it comes, with that sample's state: none is lost, none is brought forward.
+    /// before the vehicle sample of its instant. Each waits for the vehicle's attitudes around
+    /// its instant (two samples after it), behind the others, and is taken when they come: none
+    /// is lost, none is brought forward.
     #[test]
     fn relative_samples_queue_for_a_vehicle_stream_that_comes_later() {
         let mut s = StateTracker::default();
@@ -724,47 +973,170 @@ mod tests {
             let t = f64::from(k) * 0.01;
             // Moving north at t m/s, rolling at 1 rad/s.
             s.body_rates(Vec3::new(1.0, 0.0, 0.0));
-            s.vehicle(
-                t,
-                Vec3::zeros(),
-                Vec3::new(t, 0.0, 0.0),
-                Quat::identity(),
-                t,
-            )
-            .unwrap();
+            let attitude = Quat::from_euler_angles(t, 0.0, 0.0);
+            let body_velocity = attitude.inverse() * Vec3::new(t, 0.0, 0.0);
+            s.vehicle(t, Vec3::zeros(), body_velocity, attitude, t)
+                .unwrap();
         };
+        // w x r: (1, 0, 0) x (0, 0, 1.2) = (0, -1.2, 0) in body, rolled; and the vehicle's own
+        // velocity.
+        let expected = |t: f64| Vec3::new(t, -1.2 * t.cos(), -1.2 * t.sin());
         let below = Vec3::new(0.0, 0.0, 1.2);
-        vehicle(&mut s, 0);
-        for k in 1..50 {
+        for k in 0..5 {
+            vehicle(&mut s, k);
+        }
+        for k in 6..50 {
             s.load_relative(f64::from(k) * 0.01, below, Vec3::zeros())
                 .unwrap();
-            if k >= 2 {
-                vehicle(&mut s, k - 1);
+            vehicle(&mut s, k - 1);
+            if k >= 9 {
                 let taken = s.load_time_s().unwrap();
                 assert!(
-                    (taken - f64::from(k - 1) * 0.01).abs() < 1e-12,
+                    (taken - f64::from(k - 3) * 0.01).abs() < 1e-12,
                     "{k}: {taken}"
                 );
-                // w x r: (1, 0, 0) x (0, 0, 1.2) = (0, -1.2, 0), and the vehicle's own velocity.
                 let m = s.measurement_at(taken).unwrap();
-                let expected = Vec3::new(taken, -1.2, 0.0);
-                assert!((m.load_velocity_ned_mps - expected).norm() < 1e-9, "{k}");
+                assert!(
+                    (m.load_velocity_ned_mps - expected(taken)).norm() < 1e-9,
+                    "{k}: {}",
+                    m.load_velocity_ned_mps
+                );
             }
         }
-        // A vehicle sample lost: the two load samples it would have released wait for the next.
+        // Two vehicle samples lost (0.49, 0.50): the load samples wait for the attitudes after
+        // them, and are taken, in turn, when those come.
         s.load_relative(0.50, below, Vec3::zeros()).unwrap();
-        vehicle(&mut s, 49);
-        assert!((s.load_time_s().unwrap() - 0.49).abs() < 1e-12);
         s.load_relative(0.51, below, Vec3::zeros()).unwrap();
-        assert!((s.load_time_s().unwrap() - 0.49).abs() < 1e-12);
         vehicle(&mut s, 51);
-        assert!((s.load_time_s().unwrap() - 0.51).abs() < 1e-12);
+        assert!((s.load_time_s().unwrap() - 0.47).abs() < 1e-12);
+        vehicle(&mut s, 52);
+        assert!((s.load_time_s().unwrap() - 0.49).abs() < 1e-12);
+        vehicle(&mut s, 53);
+        let taken = s.load_time_s().unwrap();
+        assert!((taken - 0.51).abs() < 1e-12, "{taken}");
+        let m = s.measurement_at(taken).unwrap();
+        assert!((m.load_velocity_ned_mps - expected(taken)).norm() < 1e-9);
         // One that comes out of order behind a waiting one is refused.
         s.load_relative(0.53, below, Vec3::zeros()).unwrap();
         assert_eq!(
             s.load_relative(0.52, below, Vec3::zeros()),
             Err(Rejected::OutOfOrder)
         );
+    }
+
+    /// The vehicle's turn between its samples, from its attitudes alone: rolling at 5 Hz, as an
+    /// attitude loop does, sampled as PX4 SITL's ODOMETRY came (8, 8, 8 and 16 ms apart), with the
+    /// rates it reports a sample late. Between two samples the attitude and the rates are the
+    /// truth's within what a cubic through the samples allows; the reported rates would be far
+    /// off.
+    #[test]
+    fn the_turn_between_samples_comes_from_the_attitudes() {
+        let mut s = StateTracker::default();
+        let omega = std::f64::consts::TAU * 5.0;
+        let roll = |t: f64| 0.02 * (omega * t).sin();
+        let rate = |t: f64| 0.02 * omega * (omega * t).cos();
+        let mut t = 0.0;
+        let mut before = 0.0;
+        for k in 0..60 {
+            s.body_rates(Vec3::new(rate(before), 0.0, 0.0));
+            s.vehicle(
+                t,
+                Vec3::zeros(),
+                Vec3::zeros(),
+                Quat::from_euler_angles(roll(t), 0.0, 0.0),
+                t,
+            )
+            .unwrap();
+            before = t;
+            t += if k % 4 == 3 { 0.016 } else { 0.008 };
+        }
+        let (mut turned, mut reported) = (0.0f64, 0.0f64);
+        for i in 0..200 {
+            let t = 0.2 + 0.001 * f64::from(i);
+            let (attitude, rates) = s.turn_at(t).unwrap();
+            let (r, p, y) = attitude.euler_angles();
+            assert!((r - roll(t)).abs() < 5e-5, "{t}: roll {r} vs {}", roll(t));
+            assert!(p.abs() < 1e-12 && y.abs() < 1e-12);
+            assert!(
+                (rates.x - rate(t)).abs() < 0.02 * 0.02 * omega,
+                "{t}: {} vs {}",
+                rates.x,
+                rate(t)
+            );
+            turned = turned.max((rates.x - rate(t)).abs());
+            reported = reported.max((s.vehicle_at(t).unwrap().rates_frd.x - rate(t)).abs());
+        }
+        assert!(reported > 10.0 * turned, "{reported} vs {turned}");
+        // Not yet known past the latest samples' middles, nor before the oldest.
+        assert!(s.turn_at(before - 0.004).is_none());
+        assert!(s.turn_at(0.0).is_none());
+    }
+
+    /// The load hangs still while the vehicle rocks at 6 Hz under it, as PX4's attitude loop
+    /// rocks it, and an encoder on the vehicle reads the cable at the true instants. The
+    /// autopilot's attitude is 3 ms late on its stamps (a lockstep clock read to its frame), and
+    /// the rates it reports 4 ms later still. Made absolute with the vehicle's state at the
+    /// stamps, the still load moved at 0.2 m/s (`w x r` a few ms off, at 1.2 m); turned where the
+    /// vehicle's attitude shows the sample's instant, it stays still.
+    #[test]
+    fn a_relative_sample_is_turned_where_the_vehicle_s_attitude_shows_its_instant() {
+        let mut s = StateTracker::default();
+        let omega = std::f64::consts::TAU * 6.0;
+        let attitude = |t: f64| {
+            Quat::from_euler_angles(
+                0.02 * (omega * t).sin(),
+                0.015 * (0.8 * omega * t + 1.0).sin(),
+                0.3,
+            )
+        };
+        // Body rates: the attitude's derivative, by a central difference.
+        let rates =
+            |t: f64| (attitude(t - 1e-6).inverse() * attitude(t + 1e-6)).scaled_axis() / 2e-6;
+        let cable = Vec3::new(0.1, -0.05, 1.19);
+        let (late_s, rates_late_s) = (0.003, 0.004);
+        // Vehicle samples every 8, 8, 8 and 16 ms; load samples every 10 ms; each sent at its
+        // instant, in order.
+        let mut vehicle_t = 0.0;
+        let mut load_t = 0.005;
+        let mut k = 0;
+        let mut worst = (0.0f64, 0.0f64);
+        let mut sum = (0.0f64, 0u32);
+        while load_t < 4.0 {
+            if vehicle_t <= load_t {
+                let truth_t = vehicle_t - late_s;
+                s.body_rates(rates(truth_t - rates_late_s));
+                s.vehicle(
+                    vehicle_t,
+                    Vec3::zeros(),
+                    Vec3::zeros(),
+                    attitude(truth_t),
+                    vehicle_t,
+                )
+                .unwrap();
+                vehicle_t += if k % 4 == 3 { 0.016 } else { 0.008 };
+                k += 1;
+            } else {
+                let r = attitude(load_t).inverse() * cable;
+                let v_rel = -rates(load_t).cross(&r);
+                s.load_relative(load_t, r, v_rel).unwrap();
+                if let (Some(m), true) = (s.measurement(), load_t > 3.0) {
+                    worst.0 = worst.0.max(m.load_velocity_ned_mps.norm());
+                    sum = (sum.0 + m.load_velocity_ned_mps.norm_squared(), sum.1 + 1);
+                    worst.1 = worst.1.max((m.load_position_ned_m - cable).norm());
+                }
+                load_t += 0.01;
+            }
+        }
+        assert!(
+            (s.relative_alignment_s() - late_s).abs() < 3e-4,
+            "{}",
+            s.relative_alignment_s()
+        );
+        // The rest is the cubic's, between samples up to 16 ms apart at 6 Hz.
+        let rms = (sum.0 / f64::from(sum.1)).sqrt();
+        assert!(rms < 0.008, "the still load moves at {rms} m/s (RMS)");
+        assert!(worst.0 < 0.025, "the still load moves at {} m/s", worst.0);
+        assert!(worst.1 < 5e-4, "the still load is {} m off", worst.1);
     }
 
     /// A vehicle rolling at a rate that grows (an attitude loop at work) and accelerating north,
