@@ -10,6 +10,7 @@ mod common;
 use slungload::ardupilot_json::demo::{self, Ending, FirmwareDemoOptions, FirmwareDemoSummary};
 use slungload::ardupilot_json::firmware;
 use slungload::demo::Flight;
+use slungload::sitl_server::config::{LoadTrackerKind, VehicleState};
 use slungload_sitl::stock::Flavor;
 use std::time::Instant;
 use tokio::sync::Mutex;
@@ -147,6 +148,29 @@ async fn in_a_steady_wind_the_load_holds_its_reference_on_ardupilot() {
         s.reference_offset_rms_m
     );
     assert!(s.tracking_rms_m < 0.06, "tracking {}", s.tracking_rms_m);
+    assert_eq!(s.bridge.setpoint_rows, s.bridge.setpoints_sent);
+}
+
+/// Outdoors on the real ArduCopter: the hook encoder senses the load, and EKF3 gives the vehicle's
+/// state from the firmware's own GPS simulation set to config/sitl.toml's receiver, the receiver's
+/// horizontal error and the vibrating IMU. The setpoints move from one to the next at most twice as
+/// much as with motion capture on ArduCopter (2.58 deg and 0.188 N RMS measured, README's table).
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn outdoors_the_encoder_and_ekf3_on_gps_fly_the_paper_scenario() {
+    let _one = FIRMWARE.lock().await;
+    let mut flight = Flight::paper(Flavor::Ardupilot).unwrap();
+    flight.sitl.load_tracker.kind = LoadTrackerKind::CableAngle;
+    flight.sitl.set_vehicle_state(VehicleState::OutdoorGps);
+    let Some((s, _out)) = fly("ardupilot outdoors", flight, 30.0).await else {
+        return;
+    };
+    common::assert_outdoor_flight(
+        s.estimate_tracking_rms_m,
+        &s.holds,
+        &s.setpoint_steps,
+        [2.0 * 2.58, 2.0 * 0.188],
+    );
+    assert!(s.vehicle_estimate.horizontal_position_rms_m > 0.05);
     assert_eq!(s.bridge.setpoint_rows, s.bridge.setpoints_sent);
 }
 

@@ -13,6 +13,7 @@ use slungload::bridge::config::Signing;
 use slungload::demo::Flight;
 use slungload::px4_hil::demo::{self, Ending, LoadFault, Px4DemoOptions, Px4DemoSummary};
 use slungload::px4_hil::firmware;
+use slungload::sitl_server::config::{LoadTrackerKind, VehicleState};
 use slungload_sitl::stock::Flavor;
 use std::time::Instant;
 use tokio::sync::Mutex;
@@ -142,6 +143,35 @@ async fn in_a_steady_wind_the_load_holds_its_reference_on_px4() {
     );
     assert!(s.tracking_rms_m < 0.05, "tracking {}", s.tracking_rms_m);
     assert_eq!(s.bridge.setpoint_rows, s.bridge.setpoints_sent);
+}
+
+/// Outdoors on the real PX4: the hook encoder senses the load, and EKF2 gives the vehicle's state
+/// from config/sitl.toml's GPS receiver (0.5 m of slow error) and vibrating IMU. In the EKF's frame
+/// the flight is the paper's; against the ground it carries the receiver's error, which no
+/// controller on that EKF can see. The setpoints move from one to the next at most twice as much
+/// as with motion capture on PX4 (1.06 deg and 0.075 N RMS measured, README's table), and the
+/// bridge never holds while engaged.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn outdoors_the_encoder_and_ekf2_on_gps_fly_the_paper_scenario() {
+    let _one = FIRMWARE.lock().await;
+    let Some(s) = fly_with("px4 outdoors", 30.0, Ending::HandBack, |o| {
+        o.flight.sitl.load_tracker.kind = LoadTrackerKind::CableAngle;
+        o.flight.sitl.set_vehicle_state(VehicleState::OutdoorGps);
+    })
+    .await
+    else {
+        return;
+    };
+    common::assert_outdoor_flight(
+        s.estimate_tracking_rms_m,
+        &s.holds,
+        &s.setpoint_steps,
+        [2.0 * 1.06, 2.0 * 0.075],
+    );
+    // The receiver's slow error is in the EKF's position, and only there.
+    assert!(s.vehicle_estimate.horizontal_position_rms_m > 0.05);
+    assert_eq!(s.bridge.setpoint_rows, s.bridge.setpoints_sent);
+    assert_eq!(s.bad_attitude_targets, 0);
 }
 
 /// The same flight with two busy loops on this 2-core machine: the lockstep waits for the bridge

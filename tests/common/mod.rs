@@ -352,3 +352,33 @@ pub fn steady_wind_scenario() -> tempfile::NamedTempFile {
     std::io::Write::write_all(&mut file, steady.as_bytes()).unwrap();
     file
 }
+
+/// The outdoor flight's bounds, as docs/own-airframe.md states them: tracking in the EKF's frame
+/// within 1.5 x 0.06 m, each push's estimate within 1.5 x 0.2 N and compliance within 1.5 x 10 %,
+/// the setpoints' steps within `[attitude deg, thrust N]` (twice the motion-capture flight's on the
+/// same firmware), and no hold while engaged.
+pub fn assert_outdoor_flight(
+    estimate_tracking_rms_m: f64,
+    holds: &[slungload::summary::HoldFigures],
+    steps: &slungload::flight_figures::SetpointSteps,
+    most: [f64; 2],
+) {
+    assert!(
+        estimate_tracking_rms_m <= 1.5 * 0.06,
+        "tracking in the EKF's frame {estimate_tracking_rms_m} m"
+    );
+    assert_eq!(holds.len(), 2);
+    for h in holds {
+        let e = h.estimation_error_n.unwrap();
+        assert!(e <= 1.5 * 0.2, "estimation error {e} N");
+        assert!(
+            h.compliance_error_ratio <= 1.5 * 0.10,
+            "compliance off by {}",
+            h.compliance_error_ratio
+        );
+        assert!(h.load_displacement_m > 0.35, "the load yields");
+    }
+    assert!(steps.attitude_rms_deg <= most[0], "{steps:?}");
+    assert!(steps.thrust_rms_n <= most[1], "{steps:?}");
+    assert_eq!(steps.holds_while_engaged, 0, "{steps:?}");
+}
