@@ -1051,26 +1051,22 @@ pub(crate) fn measure_flight(
         }
     }
     let window = (origin + 5.0, origin + fly_s);
-    let errors: Vec<f64> = rows
-        .iter()
-        .filter(|r| r.mode == "engaged" && r.t >= window.0 && r.t <= window.1)
-        .filter_map(|r| Some((truth_at(&truth, r.t)?.load_position() - r.desired()?).norm()))
-        .collect();
-    let tracking_rms_m = crate::summary::rms(&errors);
+    // RMS of `error` over the engaged rows in the window.
+    let rms_engaged = |error: &dyn Fn(&Row) -> Option<f64>| {
+        let errors: Vec<f64> = rows
+            .iter()
+            .filter(|r| r.mode == "engaged" && r.t >= window.0 && r.t <= window.1)
+            .filter_map(error)
+            .collect();
+        crate::summary::rms(&errors)
+    };
+    let tracking_rms_m =
+        rms_engaged(&|r| Some((truth_at(&truth, r.t)?.load_position() - r.desired()?).norm()));
     // In the frame the vehicle's estimator keeps: the load where the bridge had it. Apart from the
     // truth by that estimator's own error (a GPS/EKF's drift), which no controller can see.
-    let in_estimate: Vec<f64> = rows
-        .iter()
-        .filter(|r| r.mode == "engaged" && r.t >= window.0 && r.t <= window.1)
-        .filter_map(|r| Some((r.load_position() - r.desired()?).norm()))
-        .collect();
-    let estimate_tracking_rms_m = crate::summary::rms(&in_estimate);
-    let from_reference: Vec<f64> = rows
-        .iter()
-        .filter(|r| r.mode == "engaged" && r.t >= window.0 && r.t <= window.1)
-        .filter_map(|r| Some((truth_at(&truth, r.t)?.load_position() - r.reference()?).norm()))
-        .collect();
-    let reference_offset_rms_m = crate::summary::rms(&from_reference);
+    let estimate_tracking_rms_m = rms_engaged(&|r| Some((r.load_position() - r.desired()?).norm()));
+    let reference_offset_rms_m =
+        rms_engaged(&|r| Some((truth_at(&truth, r.t)?.load_position() - r.reference()?).norm()));
     let stiffness = Vec3::from(yardstick.stiffness_npm);
     let holds = scenario
         .external_force
