@@ -213,7 +213,8 @@ pub(crate) struct Shared {
     tracker_silent: AtomicBool,
     /// The load tracker's next sample is NaN (a faulty tracker).
     tracker_nan_once: AtomicBool,
-    /// The load tracker reports the load this far from where it is, NED, m (a tracker gone wrong).
+    /// The load tracker reports the load this far from where it is, m, in its samples' frame (a
+    /// tracker gone wrong).
     tracker_offset_ned_m: std::sync::Mutex<Option<Vec3>>,
     /// A push on the load to apply at the next step: force NED, N, and for how long, s.
     push: std::sync::Mutex<Option<(Vec3, f64)>>,
@@ -310,7 +311,8 @@ impl Physics {
         self.shared.tracker_silent.store(silent, Ordering::Relaxed);
     }
 
-    /// Makes the load tracker report the load `offset` (NED, m) from where it is (`None`: right
+    /// Makes the load tracker report the load `offset` (m, in its samples' frame: NED for motion
+    /// capture's absolute form, body FRD for the relative forms) from where it is (`None`: right
     /// again), as a tracker that has lost its marker or its calibration would.
     pub fn offset_load_tracker(&self, offset_ned_m: Option<Vec3>) {
         if let Ok(mut o) = self.shared.tracker_offset_ned_m.lock() {
