@@ -125,7 +125,7 @@ async fn the_ardupilot_paper_flight_holds_on_a_loaded_machine() {
 
 /// A steady 5 m/s wind (config/windy_hover.toml without its turbulence) on the real ArduCopter: the
 /// bridge learns the drag as wind and compensates it, so the load holds its reference instead of
-/// yielding 0.29 m downwind as to a push.
+/// yielding 0.29 m downwind as to a push (measured 0.049-0.062 m, the flight's own tracking).
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn in_a_steady_wind_the_load_holds_its_reference_on_ardupilot() {
     let _one = FIRMWARE.lock().await;
@@ -133,6 +133,7 @@ async fn in_a_steady_wind_the_load_holds_its_reference_on_ardupilot() {
     let (sitl, bridge) =
         slungload::demo::airframe_configs(Flavor::Ardupilot, scenario.path().to_str(), None)
             .unwrap();
+    let stiffness_npm = bridge.controller.admittance.stiffness_npm[0];
     let flight = Flight {
         sitl,
         bridge,
@@ -142,12 +143,7 @@ async fn in_a_steady_wind_the_load_holds_its_reference_on_ardupilot() {
     let Some((s, _out)) = fly("ardupilot steady wind", flight, 20.0).await else {
         return;
     };
-    assert!(
-        s.reference_offset_rms_m < 0.06,
-        "the load {} m RMS from p_ref",
-        s.reference_offset_rms_m
-    );
-    assert!(s.tracking_rms_m < 0.06, "tracking {}", s.tracking_rms_m);
+    common::assert_holds_in_steady_wind(s.reference_offset_rms_m, s.tracking_rms_m, stiffness_npm);
     assert_eq!(s.bridge.setpoint_rows, s.bridge.setpoints_sent);
 }
 

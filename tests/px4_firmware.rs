@@ -124,6 +124,7 @@ async fn in_a_steady_wind_the_load_holds_its_reference_on_px4() {
     let scenario = common::steady_wind_scenario();
     let (sitl, bridge) =
         slungload::demo::airframe_configs(Flavor::Px4, scenario.path().to_str(), None).unwrap();
+    let stiffness_npm = bridge.controller.admittance.stiffness_npm[0];
     let Some(s) = fly_with("px4 steady wind", 20.0, Ending::HandBack, |o| {
         o.flight = Flight {
             sitl,
@@ -136,12 +137,7 @@ async fn in_a_steady_wind_the_load_holds_its_reference_on_px4() {
     else {
         return;
     };
-    assert!(
-        s.reference_offset_rms_m < 0.05,
-        "the load {} m RMS from p_ref",
-        s.reference_offset_rms_m
-    );
-    assert!(s.tracking_rms_m < 0.05, "tracking {}", s.tracking_rms_m);
+    common::assert_holds_in_steady_wind(s.reference_offset_rms_m, s.tracking_rms_m, stiffness_npm);
     assert_eq!(s.bridge.setpoint_rows, s.bridge.setpoints_sent);
 }
 

@@ -98,6 +98,11 @@ impl JsonChannel {
         })
     }
 
+    /// Whether a sink (a subscribed client, a file) takes this channel's messages.
+    pub fn has_sinks(&self) -> bool {
+        self.channel.has_sinks()
+    }
+
     /// Publishes `row`, logged at `ns` (ns since the Unix epoch).
     pub fn log<T: Serialize>(&self, row: &T, ns: u64) {
         if let Ok(bytes) = serde_json::to_vec(row) {

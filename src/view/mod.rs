@@ -127,6 +127,15 @@ impl RowView {
         })
     }
 
+    /// Whether every channel of the view has a sink (a client subscribed to it, or a file).
+    pub fn subscribed(&self) -> bool {
+        self.scene.has_sinks()
+            && self.transforms.has_sinks()
+            && self.load_pose.has_sinks()
+            && self.series.has_sinks()
+            && self.state.has_sinks()
+    }
+
     /// Publishes `row` (its `t` on the flight's clock), logged at `unix_ns`.
     pub fn row(&mut self, row: &Row, unix_ns: u64) {
         self.state.log(row, unix_ns);
@@ -197,14 +206,23 @@ pub fn record_rows(
     sinks.close()
 }
 
+/// How long a replay waits for a connected client to subscribe before it starts regardless.
+const SUBSCRIPTION_WAIT: std::time::Duration = std::time::Duration::from_secs(10);
+
 /// Publishes `rows` on `context` at the pace of their own clock (a replay for the live view), with
-/// the log times of now.
+/// the log times of now, from when the client has subscribed to every channel.
 pub fn replay_rows(
     context: &Arc<Context>,
     prefix: &str,
     rows: &[Row],
 ) -> Result<(), FoxgloveError> {
     let mut view = RowView::new(context, prefix, "/tf", scene::BODY_FRAME)?;
+    // A client subscribes only once it has read the channels' advertisement: wait for it, so that
+    // the replay starts at the flight's start rather than wherever the subscription caught it.
+    let asked = std::time::Instant::now();
+    while !view.subscribed() && asked.elapsed() < SUBSCRIPTION_WAIT {
+        std::thread::sleep(std::time::Duration::from_millis(10));
+    }
     let started = std::time::Instant::now();
     let t0 = rows.first().map_or(0.0, |r| r.t);
     for row in rows {

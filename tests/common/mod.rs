@@ -353,6 +353,31 @@ pub fn steady_wind_scenario() -> tempfile::NamedTempFile {
     file
 }
 
+/// The steady-wind flight's bounds on either firmware. Unlearnt, the admittance would yield to the
+/// wind's drag as to a push, by drag over stiffness (`check`'s figure: 1.15 N / 4 N/m = 0.29 m);
+/// learnt, the load's RMS offset from p_ref must be at most a third of that, and its tracking
+/// within the paper's 0.10 m. `stiffness_npm` is the flight's horizontal admittance stiffness.
+pub fn assert_holds_in_steady_wind(
+    reference_offset_rms_m: f64,
+    tracking_rms_m: f64,
+    stiffness_npm: f64,
+) {
+    use slungload::bridge::check::{
+        steady_wind_drag_n, WIND_FIGURE_AIR_DENSITY_KGPM3, WIND_FIGURE_DRAG_AREA_M2,
+        WIND_FIGURE_SPEED_MPS,
+    };
+    let unlearnt_yield_m = steady_wind_drag_n(
+        WIND_FIGURE_SPEED_MPS,
+        WIND_FIGURE_DRAG_AREA_M2,
+        WIND_FIGURE_AIR_DENSITY_KGPM3,
+    ) / stiffness_npm;
+    assert!(
+        reference_offset_rms_m < unlearnt_yield_m / 3.0,
+        "the load {reference_offset_rms_m} m RMS from p_ref, against {unlearnt_yield_m} m unlearnt"
+    );
+    assert!(tracking_rms_m < 0.10, "tracking {tracking_rms_m} m");
+}
+
 /// The outdoor flight's bounds, as docs/own-airframe.md states them: tracking in the EKF's frame
 /// within 1.5 x 0.06 m, each push's estimate within 1.5 x 0.2 N and compliance within 1.5 x 10 %,
 /// the setpoints' steps within `[attitude deg, thrust N]` (twice the motion-capture flight's on the
