@@ -11,6 +11,9 @@ use crate::wire::dialect::MavSeverity;
 pub enum Activity {
     /// The autopilot flies a mode of its own; the bridge streams for it or waits.
     Passive,
+    /// Not engaged, and holding for this reason, which is why the bridge will not fly (motion
+    /// capture's frame is not the EKF's).
+    Refusing(HoldReason),
     /// The autopilot flies the bridge's setpoints.
     Engaged,
     /// Engaged, and holding the vehicle, for this reason (the first of the hold).
@@ -34,13 +37,29 @@ pub struct Announcer {
 }
 
 impl Announcer {
+    /// The activity last announced.
+    pub fn announced(&self) -> Option<Activity> {
+        self.activity
+    }
+
     /// The announcements that `activity`, and the admittance filter `frozen` or not, call for: one
-    /// for each change since the last call, none otherwise.
+    /// for each change since the last call, none otherwise. Engaging straight into a hold says
+    /// both, the engagement first.
     pub fn update(&mut self, activity: Activity, frozen: bool) -> Vec<Announcement> {
         let mut said = Vec::new();
         let say = |severity, text: String| Announcement { severity, text };
         if self.activity != Some(activity) {
             let before = self.activity.replace(activity);
+            let was_engaged = matches!(
+                before,
+                Some(Activity::Engaged | Activity::Holding(_) | Activity::Stopped(_))
+            );
+            if let (Activity::Holding(_), false) = (activity, was_engaged) {
+                said.push(say(
+                    MavSeverity::MAV_SEVERITY_INFO,
+                    "SL: engaged, flying the load".into(),
+                ));
+            }
             said.push(match activity {
                 Activity::Passive => say(MavSeverity::MAV_SEVERITY_NOTICE, "SL: passive".into()),
                 Activity::Engaged if matches!(before, Some(Activity::Holding(_))) => say(
@@ -51,7 +70,7 @@ impl Announcer {
                     MavSeverity::MAV_SEVERITY_INFO,
                     "SL: engaged, flying the load".into(),
                 ),
-                Activity::Holding(reason) => say(
+                Activity::Holding(reason) | Activity::Refusing(reason) => say(
                     MavSeverity::MAV_SEVERITY_WARNING,
                     format!("SL: hold: {}", reason.text()),
                 ),

@@ -2,12 +2,13 @@
 //! setpoints and log rows out. Wall time comes in as an argument (seconds since the bridge started),
 //! so the same engine runs under the service, in tests and under the fuzzer.
 
-use super::announce::{Activity, Announcement, Announcer};
-use super::config::{BridgeConfig, Engage, ReferenceKind};
+use super::announce::{Activity, Announcement};
+use super::config::{BridgeConfig, ReferenceKind};
+use super::engagement::{Change, Engagement, Event, ModeRequest, Send};
 use super::frames::FrameCheck;
 use super::state::{Peer, Rejected, StateTracker};
 use super::stream_requests::{self, Request, StreamRequests, Trouble};
-use super::supervisor::{Decision, Health, HoldReason, Supervisor};
+use super::supervisor::{Health, HoldReason};
 use super::tuning;
 use crate::record::{Row, RowParts};
 use crate::wire::{dialect::*, Frame, MavMessage};
@@ -156,29 +157,13 @@ pub enum LogLine {
     Health(Box<HealthRow>),
 }
 
-/// What the autopilot says about itself.
-#[derive(Debug, Clone, Copy, Default)]
-struct Autopilot {
-    ardupilot: bool,
-    seen: bool,
-    armed: bool,
-    external: bool,
-    /// PX4 sends CURRENT_MODE at once when its mode changes (HEARTBEAT only comes at 1 Hz): once
-    /// it has come, the mode is taken from it alone, so that a HEARTBEAT sent before a change and
-    /// delivered after it cannot undo it.
-    current_mode_seen: bool,
-    in_air: bool,
-    /// ArduPilot's GUID_OPTIONS has bit 3 (thrust as thrust).
-    guid_thrust_ok: Option<bool>,
-}
-
 /// The bridge between one autopilot and one load tracker.
 pub struct Engine {
     config: BridgeConfig,
     controller: CompliantController,
-    supervisor: Supervisor,
+    /// Whether the bridge flies: engagement, holds, the stream stop, what the operator is told.
+    engagement: Engagement,
     tracker: StateTracker,
-    autopilot: Autopilot,
     /// Wall time of the call being handled, s since the bridge started.
     wall_s: f64,
     sequence: u8,
@@ -194,17 +179,10 @@ pub struct Engine {
     last_safe: Option<AttitudeSetpoint>,
     /// ArduPilot's latest ATTITUDE_QUATERNION (it has no ODOMETRY): joined to LOCAL_POSITION_NED.
     attitude: Option<Quat>,
-    auto_engage_spent: bool,
-    /// The bridge stopped streaming while the autopilot flew its setpoints (the hold ran out): it
-    /// stays silent until the operator re-arms it (MAV_CMD_USER_2) or the vehicle is disarmed. PX4
-    /// keeps OFFBOARD as the intended mode under its failsafe and goes back to it by itself when a
-    /// stream comes again, and ArduPilot's GUIDED flies any new target: without this, the state
-    /// coming back would fly the vehicle again with no one asking. Holds the reason the hold had.
-    stream_stopped: Option<HoldReason>,
+    /// The force bound has frozen the admittance filter.
     frozen: bool,
     /// How many saved tuned values fly instead of the config's, until the operator is told.
     untold_tuned_values: Option<usize>,
-    announcer: Announcer,
     /// Whether the log has said once that the load came in a frame the bridge does not take.
     said_unknown_load_frame: bool,
     /// At the last step: vehicle to load, m, NED (what the cable-length check measured).
@@ -223,7 +201,6 @@ pub struct Engine {
     stream_requests: StreamRequests,
     next_timesync_s: f64,
     streams: StreamWatch,
-    refused_logged: bool,
     health: LinkHealth,
     /// The loop's delay, and the state brought forward over it.
     delay: DelayCompensation,
@@ -302,10 +279,9 @@ impl Engine {
             cable_filter: CableFilter::new(config.cable_filter),
             last_force: None,
             logged_alignment_s: 0.0,
-            supervisor: Supervisor::new(config.failsafe),
+            engagement: Engagement::new(config.engage, config.failsafe),
             controller,
             tracker: StateTracker::new(config.load_clock, config.autopilot_clock),
-            autopilot: Autopilot::default(),
             wall_s: 0.0,
             sequence: 0,
             origin: None,
@@ -315,9 +291,6 @@ impl Engine {
             last_load_taken_s: None,
             last_safe: None,
             attitude: None,
-            auto_engage_spent: false,
-            stream_stopped: None,
-            announcer: Announcer::default(),
             said_unknown_load_frame: false,
             cable_vector_ned_m: None,
             frames: FrameCheck::new(
@@ -336,10 +309,14 @@ impl Engine {
             stream_requests: StreamRequests::default(),
             next_timesync_s: 0.0,
             streams: StreamWatch::default(),
-            refused_logged: false,
             health: LinkHealth::default(),
             config,
         }
+    }
+
+    /// Whether the autopilot flies the bridge's setpoints now.
+    pub fn engaged(&self) -> bool {
+        self.engagement.engaged()
     }
 
     /// The config it runs.
@@ -417,13 +394,13 @@ impl Engine {
         self.stream_request_step(trouble, next);
         // The periodic round waits for the last to end: an autopilot that never answers still gets
         // every request.
-        if self.autopilot.seen
+        if self.engagement.autopilot_seen()
             && wall_s >= self.next_request_s
             && self.stream_requests.pending() == 0
         {
             self.request_streams();
         }
-        if self.autopilot.seen && wall_s >= self.next_timesync_s {
+        if self.engagement.autopilot_seen() && wall_s >= self.next_timesync_s {
             self.next_timesync_s = wall_s + TIMESYNC_PERIOD_S;
             for (peer, component) in [
                 (Peer::Autopilot, self.config.autopilot_component),
@@ -538,17 +515,10 @@ impl Engine {
             interval_us: (1e6 / hz) as f32,
         };
         // ArduPilot has no ODOMETRY stream: ATTITUDE_QUATERNION (31) and LOCAL_POSITION_NED (32).
-        let vehicle: &[u32] = if self.autopilot.ardupilot {
-            &[31, 32]
-        } else {
-            &[331]
-        };
+        let ardupilot = self.engagement.ardupilot();
+        let vehicle: &[u32] = if ardupilot { &[31, 32] } else { &[331] };
         // PX4's HEARTBEAT stays at 1 Hz whatever is asked; its CURRENT_MODE comes at each change.
-        let mode: &[u32] = if self.autopilot.ardupilot {
-            &[0]
-        } else {
-            &[0, 436]
-        };
+        let mode: &[u32] = if ardupilot { &[0] } else { &[0, 436] };
         let requests: Vec<Request> = vehicle
             .iter()
             .map(|&id| request(id, self.config.vehicle_odometry_hz))
@@ -557,7 +527,7 @@ impl Engine {
             .collect();
         let first = self.stream_requests.start(requests, self.wall_s);
         self.stream_request_step(None, first);
-        if self.autopilot.ardupilot && self.autopilot.guid_thrust_ok != Some(true) {
+        if ardupilot && self.engagement.guid_options_unconfirmed() {
             self.outbox
                 .push(MavMessage::PARAM_REQUEST_READ(PARAM_REQUEST_READ_DATA {
                     param_index: -1,
@@ -626,9 +596,10 @@ impl Engine {
                 self.heartbeat(&hb)
             }
             MavMessage::TIMESYNC(t) => self.timesync_received(&t, from_autopilot, from_tracker),
-            MavMessage::CURRENT_MODE(c) if from_autopilot && !self.autopilot.ardupilot => {
-                self.autopilot.current_mode_seen = true;
-                self.mode_seen(px4_offboard(c.custom_mode));
+            MavMessage::CURRENT_MODE(c) if from_autopilot => {
+                self.engagement_event(Event::CurrentMode {
+                    external: px4_offboard(c.custom_mode),
+                });
             }
             MavMessage::COMMAND_ACK(a)
                 if from_autopilot
@@ -645,7 +616,7 @@ impl Engine {
             {
                 self.position_target(&t)
             }
-            MavMessage::ODOMETRY(o) if from_autopilot && !self.autopilot.ardupilot => {
+            MavMessage::ODOMETRY(o) if from_autopilot && !self.engagement.ardupilot() => {
                 let q = Quat::from_quaternion(nalgebra::Quaternion::new(
                     o.q[0].into(),
                     o.q[1].into(),
@@ -664,7 +635,7 @@ impl Engine {
                 self.vehicle_sample(o.time_usec as f64 * 1e-6, p, velocity_body, q, wall);
             }
             // ArduPilot sends no ODOMETRY: its EKF's attitude and local position make the sample.
-            MavMessage::ATTITUDE_QUATERNION(a) if from_autopilot && self.autopilot.ardupilot => {
+            MavMessage::ATTITUDE_QUATERNION(a) if from_autopilot && self.engagement.ardupilot() => {
                 let rates = Vec3::new(a.rollspeed.into(), a.pitchspeed.into(), a.yawspeed.into());
                 self.tracker.body_rates(rates);
                 self.attitude = Some(Quat::from_quaternion(nalgebra::Quaternion::new(
@@ -674,7 +645,7 @@ impl Engine {
                     a.q4.into(),
                 )));
             }
-            MavMessage::LOCAL_POSITION_NED(l) if from_autopilot && self.autopilot.ardupilot => {
+            MavMessage::LOCAL_POSITION_NED(l) if from_autopilot && self.engagement.ardupilot() => {
                 if let Some(q) = self.attitude {
                     let p = Vec3::new(l.x.into(), l.y.into(), l.z.into());
                     let v = Vec3::new(l.vx.into(), l.vy.into(), l.vz.into());
@@ -692,9 +663,11 @@ impl Engine {
                 let taken = match o.frame_id {
                     MavFrame::MAV_FRAME_LOCAL_NED => {
                         let taken = self.tracker.load(stamp_s, p, v);
-                        if let (Ok(()), false, Some(m)) =
-                            (&taken, self.engaged(), self.tracker.measurement())
-                        {
+                        if let (Ok(()), false, Some(m)) = (
+                            &taken,
+                            self.engagement.engaged(),
+                            self.tracker.measurement(),
+                        ) {
                             self.frames.sample(
                                 stamp_s,
                                 &m.vehicle_position_ned_m,
@@ -732,12 +705,16 @@ impl Engine {
                 }
             }
             MavMessage::EXTENDED_SYS_STATE(s) if from_autopilot => {
-                self.autopilot.in_air = s.landed_state == MavLandedState::MAV_LANDED_STATE_IN_AIR
+                self.engagement_event(Event::LandedState {
+                    in_air: s.landed_state == MavLandedState::MAV_LANDED_STATE_IN_AIR,
+                });
             }
             MavMessage::PARAM_VALUE(p) if from_autopilot => {
                 if crate::wire::text(&p.param_id) == "GUID_OPTIONS" {
                     let ok = (p.param_value as u32) & 8 != 0;
-                    self.autopilot.guid_thrust_ok = Some(ok);
+                    self.engagement_event(Event::GuidOptions {
+                        thrust_as_thrust: ok,
+                    });
                     if ok {
                         tracing::info!(
                             "ArduPilot GUID_OPTIONS = {}: thrust as thrust",
@@ -755,13 +732,7 @@ impl Engine {
                 if c.target_component == self.config.component_id
                     && c.command == REARM_AUTO_ENGAGE =>
             {
-                self.auto_engage_spent = false;
-                if self.stream_stopped.take().is_some() {
-                    tracing::warn!("stream re-armed by the operator: setpoints flow again");
-                    self.statustext("SL: re-armed, streaming");
-                } else {
-                    tracing::info!("automatic engagement re-armed by the operator");
-                }
+                self.engagement_event(Event::OperatorRearm);
             }
             _ if from_autopilot || from_tracker => {}
             _ => {
@@ -939,95 +910,159 @@ impl Engine {
         }));
     }
 
-    /// Tells the operator what changed in what the bridge does, after the supervisor's `decision`
-    /// at autopilot time `now`: in a STATUSTEXT, in the log, and in events.csv.
-    fn announce(&mut self, now: f64, decision: Decision) {
-        // Before engagement a hold is the passive stream's business, and told as such; but frames
-        // that disagree are found only then, and are why the bridge will not fly.
-        let refusing = self.supervisor.hold() == Some(HoldReason::FramesDisagree);
-        let activity = if !self.engaged() && !refusing {
-            Activity::Passive
-        } else if let Some(reason) = self.stream_stopped {
-            Activity::Stopped(reason)
-        } else if let Some(reason) = self.supervisor.hold() {
-            Activity::Holding(reason)
-        } else if let Decision::Hold(reason) = decision {
-            Activity::Holding(reason)
-        } else {
-            Activity::Engaged
+    /// Hands `event` to the engagement state machine, and acts on what it answers: the changes
+    /// (logged, counted, a disengagement restarts the controller), the mode request, and what the
+    /// operator is told. Returns what goes to the autopilot this period.
+    fn engagement_event(&mut self, event: Event) -> Send {
+        let out = self.engagement.handle(event);
+        for change in &out.changes {
+            self.engagement_change(*change);
+        }
+        if let Some(mode) = out.mode_request {
+            tracing::info!("requesting OFFBOARD/GUIDED (engage = auto)");
+            // ArduPilot's GUIDED is mode 4; PX4's OFFBOARD is main mode 6.
+            let number = match mode {
+                ModeRequest::Guided => 4.0,
+                ModeRequest::Offboard => 6.0,
+            };
+            self.command(
+                MavCmd::MAV_CMD_DO_SET_MODE,
+                [1.0, number, 0.0, 0.0, 0.0, 0.0, 0.0],
+            );
+        }
+        let now = match event {
+            Event::Period { now_s, .. } => Some(now_s),
+            _ => self.tracker.now_s(self.wall_s),
         };
-        let mut said = self.announcer.update(activity, self.frozen);
-        if let (Activity::Holding(HoldReason::ImplausibleCable), false, Some(cable)) =
-            (activity, said.is_empty(), self.cable_vector_ned_m)
-        {
-            // Name what was measured: a tracker whose frame is not the EKF's (an origin moved, a
-            // yaw between them) puts the load off where it hangs, by this much.
-            let length = self.config.controller.system.cable_length_m;
-            let off = cable - Vec3::new(0.0, 0.0, length);
-            tracing::error!(
-                distance_m = cable.norm(),
-                cable_length_m = length,
-                "the load is {:.2} m N, {:.2} m E, {:.2} m D of where it would hang: the load tracker's frame and the EKF's may disagree",
-                off.x,
-                off.y,
-                off.z
-            );
-            said.push(Announcement {
-                severity: MavSeverity::MAV_SEVERITY_WARNING,
-                text: format!("SL: load {:.2} m away, cable {length:.2} m", cable.norm()),
-            });
+        let mut told = out.told;
+        if let Some(activity) = out.new_activity {
+            told.extend(self.measured_detail(activity));
         }
-        if let (Activity::Holding(HoldReason::FramesDisagree), false, Some(off)) =
-            (activity, said.is_empty(), self.frames.disagreement())
-        {
-            tracing::error!(
-                "the load hangs still {:.2} m N, {:.2} m E, {:.2} m D of straight below the vehicle: the load tracker's frame is offset from the EKF's by that much (a shifted origin, or a yaw about an origin away from the vehicle); the bridge will not fly",
-                off.x,
-                off.y,
-                off.z
-            );
-            said.push(Announcement {
-                severity: MavSeverity::MAV_SEVERITY_ERROR,
-                text: format!(
-                    "SL: load frame off N{:.2} E{:.2} D{:.2} m",
-                    off.x, off.y, off.z
-                ),
-            });
+        for said in told {
+            self.tell(now, said);
         }
-        for said in said {
-            tracing::info!(severity = ?said.severity, "{}", said.text);
-            self.statustext_at(said.severity, &said.text);
-            if self.config.log_dir.is_some() {
-                self.logs.push(LogLine::Event(EventRow {
-                    wall_time_s: self.wall_s,
-                    autopilot_time_s: now,
-                    severity: severity_name(said.severity),
-                    text: said.text,
-                }));
+        out.send
+    }
+
+    /// What the engine does on each of the state machine's changes.
+    fn engagement_change(&mut self, change: Change) {
+        match change {
+            Change::AutopilotFound { ardupilot } => {
+                tracing::info!(ardupilot, "autopilot found");
+                self.request_streams();
+            }
+            Change::EnteredExternalMode => {
+                self.report.engaged_once = true;
+                tracing::info!("autopilot engaged the bridge");
+            }
+            Change::LeftExternalMode => {
+                self.report.disengagements += 1;
+                self.restart_passive();
+                tracing::warn!("autopilot left OFFBOARD/GUIDED: bridge passive");
+            }
+            Change::StreamStopped(reason) => {
+                self.report.stream_stops += 1;
+                tracing::error!(
+                    "{} for the whole hold: stream stopped, the autopilot's failsafe flies; it stays stopped until MAV_CMD_USER_2 to the bridge or a disarm",
+                    reason.text()
+                );
+            }
+            Change::Silent(reason) => tracing::debug!("silent: {}", reason.text()),
+            Change::StreamRearmed => {
+                tracing::warn!("stream re-armed by the operator: setpoints flow again")
+            }
+            Change::AutoEngageRearmed => {
+                tracing::info!("automatic engagement re-armed by the operator")
+            }
+            Change::StopEndedByDisarm => {
+                tracing::info!("vehicle disarmed: the stopped stream may run again")
+            }
+            Change::AwaitingGuidOptions => {
+                tracing::info!("ArduPilot: no setpoints until GUID_OPTIONS bit 3 is confirmed")
             }
         }
     }
 
-    fn heartbeat(&mut self, hb: &HEARTBEAT_DATA) {
-        let first = !self.autopilot.seen;
-        self.autopilot.seen = true;
-        self.autopilot.ardupilot = hb.autopilot == MavAutopilot::MAV_AUTOPILOT_ARDUPILOTMEGA;
-        let armed = hb
-            .base_mode
-            .contains(MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED);
-        if self.autopilot.armed && !armed && self.stream_stopped.take().is_some() {
-            tracing::info!("vehicle disarmed: the stopped stream may run again");
+    /// Passive: the controller and the reference start from scratch, so that engagement is
+    /// bumpless and holds the load where it is then.
+    fn restart_passive(&mut self) {
+        self.controller.reset();
+        self.origin = None;
+        self.follower = None;
+        self.next_waypoint = 0;
+    }
+
+    /// The measured figures that name why a hold began, said with it: a tracker whose frame is not
+    /// the EKF's (an origin moved, a yaw between them) puts the load off where it hangs.
+    fn measured_detail(&self, activity: Activity) -> Option<Announcement> {
+        match activity {
+            Activity::Holding(HoldReason::ImplausibleCable) => {
+                let cable = self.cable_vector_ned_m?;
+                let length = self.config.controller.system.cable_length_m;
+                let off = cable - Vec3::new(0.0, 0.0, length);
+                tracing::error!(
+                    distance_m = cable.norm(),
+                    cable_length_m = length,
+                    "the load is {:.2} m N, {:.2} m E, {:.2} m D of where it would hang: the load tracker's frame and the EKF's may disagree",
+                    off.x,
+                    off.y,
+                    off.z
+                );
+                Some(Announcement {
+                    severity: MavSeverity::MAV_SEVERITY_WARNING,
+                    text: format!("SL: load {:.2} m away, cable {length:.2} m", cable.norm()),
+                })
+            }
+            Activity::Holding(HoldReason::FramesDisagree)
+            | Activity::Refusing(HoldReason::FramesDisagree) => {
+                let off = self.frames.disagreement()?;
+                tracing::error!(
+                    "the load hangs still {:.2} m N, {:.2} m E, {:.2} m D of straight below the vehicle: the load tracker's frame is offset from the EKF's by that much (a shifted origin, or a yaw about an origin away from the vehicle); the bridge will not fly",
+                    off.x,
+                    off.y,
+                    off.z
+                );
+                Some(Announcement {
+                    severity: MavSeverity::MAV_SEVERITY_ERROR,
+                    text: format!(
+                        "SL: load frame off N{:.2} E{:.2} D{:.2} m",
+                        off.x, off.y, off.z
+                    ),
+                })
+            }
+            _ => None,
         }
-        self.autopilot.armed = armed;
-        let external = if self.autopilot.ardupilot {
+    }
+
+    /// One line for the operator: a STATUSTEXT, the log, and events.csv (at autopilot time `now`,
+    /// where the autopilot's clock is known).
+    fn tell(&mut self, now: Option<f64>, said: Announcement) {
+        tracing::info!(severity = ?said.severity, "{}", said.text);
+        self.statustext_at(said.severity, &said.text);
+        if let (Some(now), Some(_)) = (now, &self.config.log_dir) {
+            self.logs.push(LogLine::Event(EventRow {
+                wall_time_s: self.wall_s,
+                autopilot_time_s: now,
+                severity: severity_name(said.severity),
+                text: said.text,
+            }));
+        }
+    }
+
+    fn heartbeat(&mut self, hb: &HEARTBEAT_DATA) {
+        let ardupilot = hb.autopilot == MavAutopilot::MAV_AUTOPILOT_ARDUPILOTMEGA;
+        let external = if ardupilot {
             hb.custom_mode == 4
         } else {
             px4_offboard(hb.custom_mode)
         };
-        if first {
-            tracing::info!(ardupilot = self.autopilot.ardupilot, "autopilot found");
-            self.request_streams();
-        }
+        self.engagement_event(Event::Heartbeat {
+            ardupilot,
+            armed: hb
+                .base_mode
+                .contains(MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED),
+            external,
+        });
         if let Some(count) = self.untold_tuned_values.take() {
             // Once, to the first autopilot heard (it forwards to the ground station): values saved
             // in an earlier flight fly instead of the config's.
@@ -1036,33 +1071,11 @@ impl Engine {
                 &tuning::applied_text(count),
             );
         }
-        if !self.autopilot.current_mode_seen {
-            self.mode_seen(external);
-        }
     }
 
-    /// The autopilot's mode, as HEARTBEAT or CURRENT_MODE gives it: `external` is OFFBOARD or
-    /// GUIDED, where the bridge flies.
-    fn mode_seen(&mut self, external: bool) {
-        if self.autopilot.external && !external {
-            // The pilot or the autopilot took control back: passive at once, never re-request.
-            self.report.disengagements += 1;
-            self.auto_engage_spent = true;
-            self.origin = None;
-            self.follower = None;
-            self.next_waypoint = 0;
-            self.controller.reset();
-            tracing::warn!("autopilot left OFFBOARD/GUIDED: bridge passive");
-        }
-        if !self.autopilot.external && external {
-            self.report.engaged_once = true;
-            tracing::info!("autopilot engaged the bridge");
-        }
-        self.autopilot.external = external;
-    }
-
-    /// When the load stream has gone quiet, the supervisor still decides (so that staleness leads to
-    /// a hold), but the controller does not step: its estimator and filter integrate only real samples.
+    /// When the load stream has gone quiet, the state machine still decides (so that staleness
+    /// leads to a hold), but the controller does not step: its estimator and filter integrate only
+    /// real samples.
     fn watchdog(&mut self) {
         if self.config.control_rate_hz.is_some() {
             return; // the fixed-rate loop decides on every tick anyway
@@ -1083,65 +1096,16 @@ impl Engine {
             cable_angle_rad: None,
             frames_disagree: self.frames.disagreement().is_some(),
         };
-        let decision = self.supervisor.decide(now, &health);
-        if let Decision::Silent(reason) = decision {
-            self.silent(reason);
+        let send = self.engagement_event(Event::Period {
+            now_s: now,
+            health,
+            controller_setpoint: false,
+        });
+        if let Send::Hold { reason, .. } = send {
+            self.report.hold_setpoints += 1;
+            let sp = self.hold_setpoint(now);
+            self.send_setpoint(now, &sp, &format!("hold: {}", reason.text()));
         }
-        self.announce(now, decision);
-        match decision {
-            Decision::Fly => {}
-            Decision::Hold(reason) if self.may_send() => {
-                self.report.hold_setpoints += 1;
-                let sp = self.hold_setpoint(now);
-                self.send_setpoint(now, &sp, &format!("hold: {}", reason.text()));
-            }
-            Decision::Hold(_) => {}
-            Decision::Silent(reason) => self.silent(reason),
-        }
-    }
-
-    /// The hold ran out: no more setpoints, so the autopilot's own failsafe takes over. Stopped
-    /// while the autopilot flew them, the stream stays stopped until the operator re-arms it.
-    fn silent(&mut self, reason: HoldReason) {
-        if self.engaged() && self.stream_stopped.is_none() {
-            self.stream_stopped = Some(reason);
-            self.report.stream_stops += 1;
-            tracing::error!(
-                "{} for the whole hold: stream stopped, the autopilot's failsafe flies; it stays stopped until MAV_CMD_USER_2 to the bridge or a disarm",
-                reason.text()
-            );
-        } else {
-            tracing::debug!("silent: {}", reason.text());
-        }
-    }
-
-    /// Whether the autopilot flies the bridge's setpoints now. ArduPilot takes off in GUIDED on its own
-    /// (NAV_TAKEOFF); its GUIDED becomes the bridge's only once the vehicle is in the air.
-    fn engaged(&self) -> bool {
-        self.autopilot.external
-            && self.autopilot.armed
-            && (!self.autopilot.ardupilot || self.autopilot.in_air)
-    }
-
-    /// PX4 wants the stream before OFFBOARD; ArduPilot acts on any attitude target in GUIDED, so it gets
-    /// none until engaged, and none at all unless GUID_OPTIONS makes thrust a thrust.
-    fn may_send(&mut self) -> bool {
-        // Nothing before the autopilot has said who it is: its flavour decides what a setpoint means.
-        if !self.autopilot.seen || self.stream_stopped.is_some() {
-            return false;
-        }
-        if !self.autopilot.ardupilot {
-            return true;
-        }
-        if self.autopilot.guid_thrust_ok != Some(true) {
-            // A GUID_OPTIONS without bit 3 is an error, said when its value comes; until then, wait.
-            if !self.refused_logged {
-                self.refused_logged = true;
-                tracing::info!("ArduPilot: no setpoints until GUID_OPTIONS bit 3 is confirmed");
-            }
-            return false;
-        }
-        self.engaged()
     }
 
     /// The load's reference at `now`; the first call after engagement fixes its origin there.
@@ -1201,7 +1165,7 @@ impl Engine {
         if self.config.reference == ReferenceKind::Scenario {
             return refuse(self, "reference is the scenario");
         }
-        if !self.engaged() {
+        if !self.engagement.engaged() {
             return refuse(self, "not engaged");
         }
         let (Some(follower), Some(now)) = (self.follower.as_mut(), self.last_step_s) else {
@@ -1280,12 +1244,9 @@ impl Engine {
         }
         self.report.control_steps += 1;
         let ages = self.tracker.ages(now);
-        if !self.engaged() {
-            // Passive: start from scratch every step, so that engagement is bumpless and holds the load.
-            self.controller.reset();
-            self.origin = None;
-            self.follower = None;
-            self.next_waypoint = 0;
+        if !self.engagement.engaged() {
+            // Passive: start from scratch every step.
+            self.restart_passive();
         }
         let measurement = self.tracker.measurement_at(sample_s);
         let params = self.config.controller.system;
@@ -1322,6 +1283,7 @@ impl Engine {
                         self.frozen = too_big;
                         self.report.admittance_freezes += u64::from(too_big);
                         self.controller.set_admittance_frozen(too_big);
+                        self.engagement_event(Event::AdmittanceFrozen(too_big));
                         tracing::warn!(
                             frozen = too_big,
                             "force estimate bound: admittance filter {}",
@@ -1345,62 +1307,33 @@ impl Engine {
             cable_angle_rad,
             frames_disagree: self.frames.disagreement().is_some(),
         };
-        let decision = self.supervisor.decide(now, &health);
-        if let Decision::Silent(reason) = decision {
-            self.silent(reason);
-        }
-        self.announce(now, decision);
-        if !self.may_send() {
-            return;
-        }
-        let (setpoint, mode) = match decision {
-            Decision::Fly => match step.as_ref() {
-                Some(out) => (
-                    out.setpoint,
-                    if self.engaged() { "engaged" } else { "passive" }.to_string(),
-                ),
-                None => return,
-            },
-            Decision::Hold(reason) => {
-                self.report.hold_setpoints += 1;
-                if reason == HoldReason::BadStep {
-                    match self.last_safe {
-                        Some(sp) => (sp, format!("hold: {}", reason.text())),
-                        None => (self.hold_setpoint(now), format!("hold: {}", reason.text())),
-                    }
-                } else {
-                    (self.hold_setpoint(now), format!("hold: {}", reason.text()))
-                }
+        let send = self.engagement_event(Event::Period {
+            now_s: now,
+            health,
+            controller_setpoint: step.is_some(),
+        });
+        let (setpoint, mode) = match (send, &step) {
+            (Send::Nothing, _) => return,
+            (Send::Setpoint { engaged }, Some(out)) => {
+                self.last_safe = Some(out.setpoint);
+                let mode = if engaged { "engaged" } else { "passive" };
+                (out.setpoint, mode.to_string())
             }
-            Decision::Silent(reason) => {
-                self.silent(reason);
-                return;
+            (Send::Setpoint { .. }, None) => return,
+            (Send::Hold { reason, last_safe }, _) => {
+                self.report.hold_setpoints += 1;
+                let sp = match (last_safe, self.last_safe) {
+                    (true, Some(sp)) => sp,
+                    _ => self.hold_setpoint(now),
+                };
+                (sp, format!("hold: {}", reason.text()))
             }
         };
-        if decision == Decision::Fly {
-            self.last_safe = Some(setpoint);
-        }
         self.send_setpoint(now, &setpoint, &mode);
         if let (Some((m, for_s)), Some(out), Some(reference)) =
             (&acted_on, &step, &reference_position)
         {
             self.log_state(*for_s, m, out, reference, tension.unwrap_or(0.0), &mode);
-        }
-        if self.config.engage == Engage::Auto
-            && !self.auto_engage_spent
-            && !self.autopilot.external
-            && self.autopilot.armed
-            && self.autopilot.in_air
-            && decision == Decision::Fly
-        {
-            self.auto_engage_spent = true;
-            // ArduPilot's GUIDED is mode 4; PX4's OFFBOARD is main mode 6.
-            let number = if self.autopilot.ardupilot { 4.0 } else { 6.0 };
-            tracing::info!("requesting OFFBOARD/GUIDED (engage = auto)");
-            self.command(
-                MavCmd::MAV_CMD_DO_SET_MODE,
-                [1.0, number, 0.0, 0.0, 0.0, 0.0, 0.0],
-            );
         }
     }
 
@@ -1457,7 +1390,7 @@ impl Engine {
         dt: f64,
         fresh_load: Option<LoadInterval>,
     ) -> (Result<StepOutput, CoreError>, Measurement, f64, Vec3) {
-        if !self.engaged() {
+        if !self.engagement.engaged() {
             // Passive: the autopilot flies its own mode, so no command sent is in the pipeline.
             self.delay.reset();
             self.last_force = None;
@@ -1534,7 +1467,7 @@ impl Engine {
         });
         self.outbox.push(message);
         self.report.setpoints_sent += 1;
-        if self.engaged() {
+        if self.engagement.engaged() {
             if let Some(sent_s) = self.tracker.now_s(self.wall_s) {
                 self.delay.commanded(sent_s, &sp.thrust_vector_ned_n);
             }

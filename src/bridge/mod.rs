@@ -5,7 +5,10 @@
 //! - `check`: what follows from a config for its airframe, and its unsafe choices (pure).
 //! - `clock`: TIMESYNC, a peer's clock against the bridge's (pure).
 //! - `state`: vehicle and load state from the wire, on the autopilot's clock (pure).
-//! - `supervisor`: engagement and failsafes (pure).
+//! - `engagement`: whether the bridge flies: engagement, holds, the stream stop and what the
+//!   operator is told, as one state machine (pure).
+//! - `supervisor`: the state's health and the hold's timers, for `engagement` (pure).
+//! - `announce`: the operator's lines for each change of activity (pure).
 //! - `frames`: whether a motion-capture tracker's frame is the EKF's (pure).
 //! - `tuning`: the core's gains as MAVLink parameters of the bridge (pure).
 //! - `engine`: frames in, setpoints and log rows out, with wall time as an argument (pure).
@@ -18,6 +21,7 @@ pub mod arrival_clock;
 pub mod check;
 pub mod clock;
 pub mod config;
+pub mod engagement;
 pub mod engine;
 pub mod frames;
 pub mod host;
