@@ -35,8 +35,8 @@ pub enum Event {
         armed: bool,
         external: bool,
     },
-    /// PX4's CURRENT_MODE, sent at once on a change: once it has come, PX4's mode is taken from it
-    /// alone, so that a HEARTBEAT sent before a change and delivered after it cannot undo it.
+    /// CURRENT_MODE: PX4 sends it at once on a change. Once it has come from a PX4, the mode is taken
+    /// from it alone, so that a HEARTBEAT sent before a change and delivered after it cannot undo it.
     CurrentMode { external: bool },
     /// EXTENDED_SYS_STATE: whether the autopilot says it is in the air.
     LandedState { in_air: bool },
@@ -234,7 +234,9 @@ impl Engagement {
                 }
             }
             Event::CurrentMode { external } => {
-                if !self.autopilot.ardupilot {
+                // PX4's only: before a HEARTBEAT has said which autopilot sent it, its custom_mode
+                // cannot be read (an ArduPilot's, taken for PX4's, would hide its HEARTBEATs' modes).
+                if self.autopilot.seen && !self.autopilot.ardupilot {
                     self.autopilot.current_mode_seen = true;
                     self.mode_seen(external, &mut out);
                 }
@@ -411,7 +413,10 @@ mod tests {
     fn px4_gets_the_passive_stream_and_flies_once_in_offboard() {
         let mut m = Engagement::new(Engage::Manual, FAILSAFE);
         let out = period(&mut m, 0.0, healthy());
-        assert_eq!((out.send, texts(&out)), (Send::Nothing, vec!["SL: passive"]));
+        assert_eq!(
+            (out.send, texts(&out)),
+            (Send::Nothing, vec!["SL: passive"])
+        );
         m.handle(px4_heartbeat(true, false));
         let out = period(&mut m, 0.01, healthy());
         assert_eq!(out.send, Send::Setpoint { engaged: false });
