@@ -5,7 +5,7 @@
 
 use super::config::BridgeConfig;
 use super::engine::{EventRow, LogLine, SetpointRow};
-use super::service::BridgeError;
+use super::error::BridgeError;
 use crate::view::{self, JsonChannel, LogView, Rate, RowView, Sinks};
 use foxglove::Context;
 use serde::Serialize;

@@ -12,6 +12,7 @@
 //! - `host`: what it asks of the host's kernel: CPU affinity, and drops at its UDP socket.
 //! - `log_writer`: the log thread: the CSVs, the MCAP record and the live view.
 //! - `service`: the MAVLink service around the engine, `run(config, shutdown)`.
+//! - `error`: why the service could not run, which its log writer says too.
 
 pub mod announce;
 pub mod arrival_clock;
@@ -19,6 +20,7 @@ pub mod check;
 pub mod clock;
 pub mod config;
 pub mod engine;
+pub mod error;
 pub mod frames;
 pub mod host;
 pub mod log_writer;
@@ -30,4 +32,5 @@ pub mod tuning;
 
 pub use config::BridgeConfig;
 pub use engine::{BridgeReport, Engine, REARM_AUTO_ENGAGE};
-pub use service::{run, run_in, tuned_controller, BridgeError};
+pub use error::BridgeError;
+pub use service::{run, run_in, tuned_controller};

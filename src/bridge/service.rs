@@ -4,6 +4,7 @@
 
 use super::config::BridgeConfig;
 use super::engine::{BridgeReport, Engine, HealthRow, LogLine};
+use super::error::BridgeError;
 use super::log_writer;
 use super::tuning;
 use crate::wire::{Frame, MavMessage};
@@ -12,7 +13,6 @@ use slungload_core::CompliantController;
 use std::future::Future;
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::{Duration, Instant};
-use thiserror::Error;
 
 /// The engine's periodic work comes this often, in the autopilot's time: its watchdog's
 /// resolution, and the rate of the hold stream when states stop (100 Hz; PX4 wants more than 2 Hz).
@@ -22,42 +22,6 @@ const TICK_PERIOD: Duration = Duration::from_millis(10);
 
 /// Rows go to the log writer in batches at most this often (see [`Logs`]).
 const LOG_BATCH: Duration = Duration::from_millis(20);
-
-/// Why the bridge could not run.
-#[derive(Debug, Error)]
-pub enum BridgeError {
-    /// The link URL could not be opened.
-    #[error("cannot open link {url}: {source}")]
-    Link {
-        /// The URL.
-        url: String,
-        /// Why.
-        source: std::io::Error,
-    },
-    /// The scenario did not load.
-    #[error(transparent)]
-    Scenario(#[from] crate::scenario::ScenarioError),
-    /// The control core refused its config.
-    #[error("control core: {0}")]
-    Core(#[from] slungload_core::CoreError),
-    /// A log could not be written.
-    #[error("log: {0}")]
-    Log(String),
-    /// The signing key in the config is not usable.
-    #[error("signing: {0}")]
-    Signing(String),
-    /// The control loop could not be pinned to its CPU.
-    #[error("control_cpu = {cpu}: {source}")]
-    Affinity {
-        /// The CPU asked for.
-        cpu: usize,
-        /// Why.
-        source: nix::Error,
-    },
-    /// The controller's values cannot be served as MAVLink parameters.
-    #[error("tuning: {0}")]
-    Tuning(String),
-}
 
 /// The engine's report with the counters the service keeps: frames that did not parse, drops at
 /// the socket (`kernel_drops`, read from /proc by the caller), missed deadlines.
