@@ -11,6 +11,8 @@
 //! (ATTITUDE_TARGET thrust), start the bridge with its thrust curve calibrated from that, let it
 //! stream, switch to OFFBOARD, start the pushes, fly the paper scenario; then the [`Ending`].
 
+use super::modes;
+use super::setpoints::{read_setpoints, SetpointRow};
 use super::shoves::{shove_the_load, ShoveEvents, Shoved};
 use super::{firmware, Px4Error, GCS_PORT, ONBOARD_PORT, ONBOARD_REMOTE_PORT, SIMULATOR_PORT};
 use crate::bridge::{self, BridgeReport};
@@ -26,46 +28,6 @@ use serde::Serialize;
 use std::net::{SocketAddr, TcpListener, UdpSocket};
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
-
-/// PX4's custom modes (main << 16 | sub << 24), as HEARTBEAT carries them.
-pub mod modes {
-    /// AUTO.LOITER (Hold).
-    pub const HOLD: u32 = 4 << 16 | 3 << 24;
-    /// OFFBOARD.
-    pub const OFFBOARD: u32 = 6 << 16;
-    /// AUTO.RTL.
-    pub const RTL: u32 = 4 << 16 | 5 << 24;
-    /// AUTO.LAND.
-    pub const LAND: u32 = 4 << 16 | 6 << 24;
-
-    /// A mode's name, for reports.
-    pub fn name(custom_mode: u32) -> String {
-        let main = (custom_mode >> 16) & 0xFF;
-        let sub = custom_mode >> 24;
-        let main_name = match main {
-            1 => "MANUAL",
-            2 => "ALTCTL",
-            3 => "POSCTL",
-            4 => "AUTO",
-            5 => "ACRO",
-            6 => "OFFBOARD",
-            7 => "STABILIZED",
-            _ => "?",
-        };
-        let sub_name = match (main, sub) {
-            (4, 1) => ".READY",
-            (4, 2) => ".TAKEOFF",
-            (4, 3) => ".LOITER",
-            (4, 4) => ".MISSION",
-            (4, 5) => ".RTL",
-            (4, 6) => ".LAND",
-            (4, 8) => ".FOLLOW_TARGET",
-            (4, 9) => ".PRECLAND",
-            _ => "",
-        };
-        format!("{main_name}{sub_name}")
-    }
-}
 
 /// How to run the PX4 demo.
 #[derive(Debug, Clone)]
@@ -649,23 +611,6 @@ async fn spoil_the_load_state(
         rearmed_at_s,
         offboard_after_rearm_at_s,
     })
-}
-
-/// The bridge's `out/bridge/setpoints.csv`.
-pub(super) fn read_setpoints(out: &std::path::Path) -> Result<Vec<SetpointRow>, DemoError> {
-    let failed = |e: csv::Error| DemoError::Flight(e.to_string());
-    csv::Reader::from_path(out.join("bridge/setpoints.csv"))
-        .map_err(failed)?
-        .deserialize()
-        .collect::<Result<_, _>>()
-        .map_err(failed)
-}
-
-/// A row of the bridge's setpoints.csv, as the flights' measurements read it.
-#[derive(serde::Deserialize)]
-pub(super) struct SetpointRow {
-    pub(super) autopilot_time_s: f64,
-    pub(super) mode: String,
 }
 
 impl LossEvents {

@@ -3,7 +3,10 @@
 //!
 //! - [`sensors`]: HIL_SENSOR, HIL_GPS and HIL_STATE_QUATERNION from the plant's state, with noise.
 //! - [`firmware`]: finding, starting and stopping PX4, and the parameters of our airframe.
-//! - [`demo`]: `slungload demo --autopilot px4-sitl`.
+//! - [`demo`]: `slungload demo --autopilot px4-sitl`; [`shoves`], its shoves beyond what the
+//!   bridge complies with.
+//! - [`modes`]: PX4's custom modes. `setpoints`: the bridge's setpoints.csv, as the flights
+//!   read it.
 //! - this module: the lockstep loop. PX4 connects to TCP 4560 (+instance) as a client. Every
 //!   IMU period (4 ms, PX4's IMU_INTEG_RATE 250 Hz) the physics sends the sensors; PX4's clock is
 //!   their `time_usec`, so PX4's time moves only with ours. PX4 then runs its estimator and
@@ -14,7 +17,9 @@
 
 pub mod demo;
 pub mod firmware;
+pub mod modes;
 pub mod sensors;
+mod setpoints;
 pub mod shoves;
 
 use crate::lockstep::{

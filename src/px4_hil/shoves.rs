@@ -8,7 +8,8 @@
 //!
 //! PX4 must stay in OFFBOARD through both: neither stops the stream.
 
-use super::demo::{modes, read_setpoints};
+use super::modes;
+use super::setpoints::read_setpoints;
 use crate::demo::{DemoError, Pilot};
 use crate::lockstep::Physics;
 use crate::output;
