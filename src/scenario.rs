@@ -2,7 +2,6 @@
 
 use crate::airframe::{self, LoadModel, VehicleModel};
 use crate::config_file::{ConfigError, ConfigFile};
-use crate::sim::Actuation;
 use serde::{Deserialize, Serialize};
 use slungload_core::trajectory::HoverThenCircle;
 use slungload_core::ControllerConfig;
@@ -52,6 +51,47 @@ pub struct Scenario {
     pub controller: ControllerConfig,
     /// Windows over which the figures are computed.
     pub metrics: Metrics,
+}
+
+/// How the vehicle carries out a setpoint beyond what the plant's own loops model: truths about the
+/// airframe that the controller's config does not know (`[actuation]` in a scenario; default: none).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Actuation {
+    /// Thrust the rotors make per newton the controller commands (1: the controller's thrust model
+    /// is right; 0.85: the airframe makes 15 % less than it is asked for).
+    pub thrust_scale: f64,
+    /// Delay before the autopilot's attitude loop sees a new attitude target, s (the thrust goes
+    /// through at once). Rounded to whole physics steps.
+    pub attitude_delay_s: f64,
+}
+
+impl Default for Actuation {
+    fn default() -> Self {
+        Self {
+            thrust_scale: 1.0,
+            attitude_delay_s: 0.0,
+        }
+    }
+}
+
+impl Actuation {
+    /// Checks the ranges; returns what is wrong.
+    pub fn validate(&self) -> Result<(), String> {
+        if !(self.thrust_scale.is_finite() && self.thrust_scale > 0.0) {
+            return Err(format!(
+                "actuation.thrust_scale must be positive, got {}",
+                self.thrust_scale
+            ));
+        }
+        if !(self.attitude_delay_s.is_finite() && self.attitude_delay_s >= 0.0) {
+            return Err(format!(
+                "actuation.attitude_delay_s must be non-negative, got {}",
+                self.attitude_delay_s
+            ));
+        }
+        Ok(())
+    }
 }
 
 /// Where the figures are measured.
