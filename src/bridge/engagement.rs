@@ -166,6 +166,11 @@ impl Engagement {
         a.external && a.armed && (!a.ardupilot || a.in_air)
     }
 
+    /// Whether the autopilot's mode is OFFBOARD/GUIDED, armed or not.
+    pub fn in_external_mode(&self) -> bool {
+        self.autopilot.external
+    }
+
     /// Whether a HEARTBEAT has come: the autopilot's flavour is known.
     pub fn autopilot_seen(&self) -> bool {
         self.autopilot.seen

@@ -7,6 +7,7 @@
 //! - `state`: vehicle and load state from the wire, on the autopilot's clock (pure).
 //! - `engagement`: whether the bridge flies: engagement, holds, the stream stop and what the
 //!   operator is told, as one state machine (pure).
+//! - `engagement_table`: its transition table, walked from it, for docs/safety.md (pure).
 //! - `supervisor`: the state's health and the hold's timers, for `engagement` (pure).
 //! - `announce`: the operator's lines for each change of activity (pure).
 //! - `frames`: whether a motion-capture tracker's frame is the EKF's (pure).
@@ -23,6 +24,7 @@ pub mod check;
 pub mod clock;
 pub mod config;
 pub mod engagement;
+pub mod engagement_table;
 pub mod engine;
 pub mod error;
 pub mod frames;
