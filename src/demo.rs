@@ -11,6 +11,7 @@ use crate::record::Row;
 use crate::scenario::Scenario;
 use crate::sitl_server::{self, config::ForceStart, Counters, SitlConfig, SitlReport};
 use crate::summary::HoldFigures;
+use crate::wire::modes::{copter, px4};
 use crate::wire::{self, dialect::*, MavMessage};
 use mavlink::AsyncMavConnection;
 use serde::Serialize;
@@ -209,9 +210,9 @@ impl Pilot {
         .await
     }
 
-    /// Switches to the autopilot's custom mode `number` (MAV_CMD_DO_SET_MODE), which must be accepted.
-    pub(crate) async fn set_mode(&mut self, number: f32, what: &str) -> Result<(), DemoError> {
-        let p = [1.0, number, 0.0, 0.0, 0.0, 0.0, 0.0];
+    /// Switches ArduCopter to mode `number` (MAV_CMD_DO_SET_MODE), which must be accepted.
+    pub(crate) async fn set_mode(&mut self, number: u32, what: &str) -> Result<(), DemoError> {
+        let p = copter::set_mode_params(number);
         self.require(MavCmd::MAV_CMD_DO_SET_MODE, p, what).await
     }
 
@@ -864,7 +865,7 @@ async fn run_and_measure_with(
                     .await?;
                 pilot
                     .until("5 m in AUTO.LOITER", wall(20.0), |p| {
-                        p.altitude_m > 4.7 && p.custom_mode == (4 << 16 | 3 << 24)
+                        p.altitude_m > 4.7 && p.custom_mode == px4::HOLD
                     })
                     .await?;
                 pilot.wait_sim(5.0, wall(5.0)).await?; // let the load's swing from takeoff die down
@@ -872,7 +873,7 @@ async fn run_and_measure_with(
                 pilot
                     .require(
                         MavCmd::MAV_CMD_DO_SET_MODE,
-                        [1.0, 6.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+                        px4::set_mode_params(px4::OFFBOARD),
                         "OFFBOARD",
                     )
                     .await?;
@@ -886,7 +887,7 @@ async fn run_and_measure_with(
                 pilot
                     .require(
                         MavCmd::MAV_CMD_DO_SET_MODE,
-                        [1.0, 4.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+                        copter::set_mode_params(copter::GUIDED),
                         "GUIDED",
                     )
                     .await?;
@@ -913,8 +914,8 @@ async fn run_and_measure_with(
         pilot.wait_sim(options.fly_s, wall(options.fly_s)).await?;
         tracing::info!("pilot: hand back (AUTO.LOITER or LOITER) and land");
         let hold = match flavor {
-            Flavor::Px4 => [1.0, 4.0, 3.0, 0.0, 0.0, 0.0, 0.0], // AUTO.LOITER
-            Flavor::Ardupilot => [1.0, 5.0, 0.0, 0.0, 0.0, 0.0, 0.0], // LOITER
+            Flavor::Px4 => px4::set_mode_params(px4::HOLD),
+            Flavor::Ardupilot => copter::set_mode_params(copter::LOITER),
         };
         pilot
             .require(MavCmd::MAV_CMD_DO_SET_MODE, hold, "hand back")

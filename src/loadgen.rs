@@ -125,7 +125,7 @@ pub fn px4_offboard_heartbeat() -> MavMessage {
         autopilot: MavAutopilot::MAV_AUTOPILOT_PX4,
         base_mode: MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
             | MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED,
-        custom_mode: 6 << 16,
+        custom_mode: crate::wire::modes::px4::OFFBOARD,
         mavlink_version: 3,
         ..Default::default()
     })

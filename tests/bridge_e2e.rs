@@ -7,6 +7,7 @@ use slungload::bridge::{self, BridgeConfig};
 use slungload::demo::{self, DemoOptions};
 use slungload::output;
 use slungload::sitl_server::config::{Dropout, LoadTrackerFrame, LoadTrackerKind, SitlConfig};
+use slungload::wire::modes::copter;
 use slungload::wire::{self, dialect::*, MavMessage};
 use slungload_sitl::stock::Flavor;
 use std::time::Duration;
@@ -443,7 +444,7 @@ async fn ardupilot_without_guid_options_gets_no_setpoint() {
         c.command(
             1,
             MavCmd::MAV_CMD_DO_SET_MODE,
-            [1.0, 4.0, 0.0, 0.0, 0.0, 0.0, 0.0]
+            copter::set_mode_params(copter::GUIDED)
         )
         .await,
         MavResult::MAV_RESULT_ACCEPTED

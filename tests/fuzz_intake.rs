@@ -9,6 +9,7 @@ use common::{Client, Sitl};
 use slungload::bridge::{self, BridgeConfig};
 use slungload::fuzz::corpus::{self, Datagram, Recording};
 use slungload::fuzz::{Fuzzer, Options};
+use slungload::wire::modes::{copter, px4};
 use slungload::wire::{self, dialect::*, MavMessage};
 use slungload_sitl::stock::Flavor;
 use std::path::Path;
@@ -266,7 +267,7 @@ async fn record_flight(flavor: Flavor) -> Recording {
     if ardupilot {
         pilot.send(&set_param("GUID_OPTIONS", 8.0)).await;
         pilot.send(&set_param("ATC_ANGLE_BOOST", 0.0)).await;
-        let guided = [1.0, 4.0, 0.0, 0.0, 0.0, 0.0, 0.0];
+        let guided = copter::set_mode_params(copter::GUIDED);
         assert_eq!(
             pilot.command(1, MavCmd::MAV_CMD_DO_SET_MODE, guided).await,
             accepted
@@ -313,7 +314,7 @@ async fn record_flight(flavor: Flavor) -> Recording {
         })
         .await;
     if !ardupilot {
-        let offboard = [1.0, 6.0, 0.0, 0.0, 0.0, 0.0, 0.0];
+        let offboard = px4::set_mode_params(px4::OFFBOARD);
         assert_eq!(
             pilot
                 .command(1, MavCmd::MAV_CMD_DO_SET_MODE, offboard)
@@ -331,9 +332,9 @@ async fn record_flight(flavor: Flavor) -> Recording {
         .until("the flight", limit, |h| h.time_boot_ms > t_engaged + 2500)
         .await;
     let hand_back = if ardupilot {
-        [1.0, 5.0, 0.0, 0.0, 0.0, 0.0, 0.0]
+        copter::set_mode_params(copter::LOITER)
     } else {
-        [1.0, 4.0, 3.0, 0.0, 0.0, 0.0, 0.0]
+        px4::set_mode_params(px4::HOLD)
     };
     assert_eq!(
         pilot

@@ -4,7 +4,8 @@
 mod common;
 
 use common::{Client, Sitl, HOVER_THRUST};
-use slungload::sitl_server::modes::{custom_mode, px4_custom_mode};
+use slungload::sitl_server::modes::custom_mode;
+use slungload::wire::modes::{copter, px4};
 use slungload::wire::{self, dialect::*, MavMessage};
 use slungload_sitl::stock::{Flavor, Mode};
 use std::sync::atomic::Ordering;
@@ -48,7 +49,7 @@ async fn px4_flight_arm_takeoff_offboard_failsafe_land() {
     c.until("takeoff complete, in AUTO.LOITER", WAIT, |h| {
         h.heartbeat
             .as_ref()
-            .is_some_and(|hb| hb.custom_mode == px4_custom_mode(4, 3))
+            .is_some_and(|hb| hb.custom_mode == px4::HOLD)
             && h.position.as_ref().is_some_and(|p| p.z < -2.0)
     })
     .await;
@@ -60,7 +61,7 @@ async fn px4_flight_arm_takeoff_offboard_failsafe_land() {
     .await;
 
     // OFFBOARD without a stream is denied.
-    let offboard = [1.0, 6.0, 0.0, 0.0, 0.0, 0.0, 0.0];
+    let offboard = px4::set_mode_params(px4::OFFBOARD);
     assert_eq!(
         c.command(1, MavCmd::MAV_CMD_DO_SET_MODE, offboard).await,
         MavResult::MAV_RESULT_DENIED
@@ -115,8 +116,7 @@ async fn px4_flight_arm_takeoff_offboard_failsafe_land() {
     assert!(delay_s >= 0.9, "failsafe too early: {delay_s} s");
     c.until("AUTO.RTL after the failsafe", WAIT, |h| {
         h.heartbeat.as_ref().is_some_and(|hb| {
-            hb.custom_mode == px4_custom_mode(4, 5)
-                && hb.system_status == MavState::MAV_STATE_CRITICAL
+            hb.custom_mode == px4::RTL && hb.system_status == MavState::MAV_STATE_CRITICAL
         })
     })
     .await;
@@ -129,7 +129,7 @@ async fn px4_flight_arm_takeoff_offboard_failsafe_land() {
     })
     .await;
     // The operator hands back; then the stream may stop with no failsafe.
-    let hold = [1.0, 4.0, 3.0, 0.0, 0.0, 0.0, 0.0];
+    let hold = px4::set_mode_params(px4::HOLD);
     assert_eq!(
         c.command(1, MavCmd::MAV_CMD_DO_SET_MODE, hold).await,
         MavResult::MAV_RESULT_ACCEPTED
@@ -173,7 +173,7 @@ async fn airborne_in_offboard(sitl: &Sitl) -> Client {
     let start = c.heard.time_boot_ms;
     c.stream_until(HOVER_THRUST, 20, WAIT, |h| h.time_boot_ms > start + 1200)
         .await;
-    let offboard = [1.0, 6.0, 0.0, 0.0, 0.0, 0.0, 0.0];
+    let offboard = px4::set_mode_params(px4::OFFBOARD);
     assert_eq!(
         c.command(1, MavCmd::MAV_CMD_DO_SET_MODE, offboard).await,
         MavResult::MAV_RESULT_ACCEPTED
@@ -183,7 +183,7 @@ async fn airborne_in_offboard(sitl: &Sitl) -> Client {
 
 /// ArduPilot: GUIDED, arm, NAV_TAKEOFF to 3 m (relative, as ArduPilot takes it), and wait there.
 async fn guided_takeoff_to_3_m(c: &mut Client) {
-    let guided = [1.0, 4.0, 0.0, 0.0, 0.0, 0.0, 0.0];
+    let guided = copter::set_mode_params(copter::GUIDED);
     assert_eq!(
         c.command(1, MavCmd::MAV_CMD_DO_SET_MODE, guided).await,
         MavResult::MAV_RESULT_ACCEPTED
@@ -252,7 +252,11 @@ async fn ardupilot_flight_in_guided_with_guid_options_and_timeout() {
             .is_some_and(|hb| hb.autopilot == MavAutopilot::MAV_AUTOPILOT_ARDUPILOTMEGA)
     })
     .await;
-    assert_eq!(c.custom_mode(), Some(0), "boots in STABILIZE");
+    assert_eq!(
+        c.custom_mode(),
+        Some(copter::STABILIZE),
+        "boots in STABILIZE"
+    );
 
     // GUID_OPTIONS over the parameter protocol.
     c.send(&MavMessage::PARAM_SET(PARAM_SET_DATA {
@@ -271,7 +275,7 @@ async fn ardupilot_flight_in_guided_with_guid_options_and_timeout() {
     .await;
 
     guided_takeoff_to_3_m(&mut c).await;
-    assert_eq!(c.custom_mode(), Some(4), "GUIDED throughout");
+    assert_eq!(c.custom_mode(), Some(copter::GUIDED), "GUIDED throughout");
 
     // Attitude targets with thrust as thrust (GUID_OPTIONS bit 3): hover thrust holds height.
     let start = c.heard.time_boot_ms;
@@ -309,14 +313,14 @@ async fn ardupilot_flight_in_guided_with_guid_options_and_timeout() {
         (c.heard.position.as_ref().unwrap().z - z_hold).abs() < 0.5,
         "altitude hold after GUID_TIMEOUT"
     );
-    assert_eq!(c.custom_mode(), Some(4));
+    assert_eq!(c.custom_mode(), Some(copter::GUIDED));
 
     // LAND (mode 9) lands and disarms.
     assert_eq!(
         c.command(
             1,
             MavCmd::MAV_CMD_DO_SET_MODE,
-            [1.0, 9.0, 0.0, 0.0, 0.0, 0.0, 0.0]
+            copter::set_mode_params(copter::LAND)
         )
         .await,
         MavResult::MAV_RESULT_ACCEPTED

@@ -21,14 +21,11 @@ use crate::lockstep::{Airframe, PhysicsReport};
 use crate::sitl_server::config::ForceStart;
 use crate::summary::HoldFigures;
 use crate::wire::dialect::*;
+use crate::wire::modes::copter::{GUIDED, LAND};
 use serde::Serialize;
 use std::net::{SocketAddr, TcpListener, UdpSocket};
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
-
-/// ArduCopter's custom modes used here.
-const GUIDED: f32 = 4.0;
-const LAND: f32 = 9.0;
 
 /// How to run the firmware demo.
 #[derive(Debug, Clone)]
@@ -255,7 +252,7 @@ pub async fn run(options: FirmwareDemoOptions) -> Result<FirmwareDemoSummary, De
                             8 => levelled_height = h,
                             _ => hold = hold.max((h - levelled_height).abs()),
                         }
-                        guided &= pilot.armed && pilot.custom_mode == GUIDED as u32;
+                        guided &= pilot.armed && pilot.custom_mode == GUIDED;
                     }
                     Some((stopped_at_s, f64::from(drift), f64::from(hold), guided))
                 }

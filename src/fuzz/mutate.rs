@@ -4,6 +4,7 @@
 //! and reaches the bridge's logic; the byte-level ones test the parser itself.
 
 use crate::bridge::tuning;
+use crate::wire::modes::{copter, px4};
 use crate::wire::{self, dialect::*, MavMessage};
 use mavlink::{MavHeader, MavlinkVersion, Message};
 use rand::seq::SliceRandom;
@@ -407,9 +408,15 @@ fn typed(message: &mut MavMessage, rng: &mut ChaCha8Rng, what: Mutation) {
                 .expect("not empty")
             }
             1 => {
-                h.custom_mode = *[6 << 16, 4, 0, 4 << 16 | 3 << 24, rng.gen()]
-                    .choose(rng)
-                    .expect("not empty")
+                h.custom_mode = *[
+                    px4::OFFBOARD,
+                    copter::GUIDED,
+                    copter::STABILIZE,
+                    px4::HOLD,
+                    rng.gen(),
+                ]
+                .choose(rng)
+                .expect("not empty")
             }
             2 => h.base_mode = MavModeFlag::from_bits_truncate(rng.gen()),
             _ => h.base_mode ^= MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED,

@@ -11,7 +11,6 @@
 //! (ATTITUDE_TARGET thrust), start the bridge with its thrust curve calibrated from that, let it
 //! stream, switch to OFFBOARD, start the pushes, fly the paper scenario; then the [`Ending`].
 
-use super::modes;
 use super::setpoints::{read_setpoints, SetpointRow};
 use super::shoves::{shove_the_load, ShoveEvents, Shoved};
 use super::{firmware, Px4Error, GCS_PORT, ONBOARD_PORT, ONBOARD_REMOTE_PORT, SIMULATOR_PORT};
@@ -23,6 +22,7 @@ use crate::demo::{
 use crate::lockstep::{Airframe, PhysicsReport};
 use crate::sitl_server::config::ForceStart;
 use crate::summary::HoldFigures;
+use crate::wire::modes::px4 as modes;
 use crate::wire::{self, dialect::*, MavMessage};
 use serde::Serialize;
 use std::net::{SocketAddr, TcpListener, UdpSocket};
@@ -366,7 +366,7 @@ pub async fn run(options: Px4DemoOptions) -> Result<Px4DemoSummary, DemoError> {
                 pilot
                     .require(
                         MavCmd::MAV_CMD_DO_SET_MODE,
-                        [1.0, 4.0, 3.0, 0.0, 0.0, 0.0, 0.0],
+                        modes::set_mode_params(modes::HOLD),
                         "hand back",
                     )
                     .await?;
@@ -513,7 +513,7 @@ async fn enter_offboard(
         let _ = pilot
             .command(
                 MavCmd::MAV_CMD_DO_SET_MODE,
-                [1.0, 6.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+                modes::set_mode_params(modes::OFFBOARD),
             )
             .await?;
         let asked_ms = pilot.time_ms;

@@ -5,7 +5,7 @@
 //! - [`firmware`]: finding, starting and stopping PX4, and the parameters of our airframe.
 //! - [`demo`]: `slungload demo --autopilot px4-sitl`; [`shoves`], its shoves beyond what the
 //!   bridge complies with.
-//! - [`modes`]: PX4's custom modes. `setpoints`: the bridge's setpoints.csv, as the flights
+//! - `setpoints`: the bridge's setpoints.csv, as the flights
 //!   read it.
 //! - this module: the lockstep loop. PX4 connects to TCP 4560 (+instance) as a client. Every
 //!   IMU period (4 ms, PX4's IMU_INTEG_RATE 250 Hz) the physics sends the sensors; PX4's clock is
@@ -17,7 +17,6 @@
 
 pub mod demo;
 pub mod firmware;
-pub mod modes;
 pub mod sensors;
 mod setpoints;
 pub mod shoves;

@@ -8,12 +8,12 @@
 //!
 //! PX4 must stay in OFFBOARD through both: neither stops the stream.
 
-use super::modes;
 use super::setpoints::read_setpoints;
 use crate::demo::{DemoError, Pilot};
 use crate::lockstep::Physics;
 use crate::output;
 use crate::record::Row;
+use crate::wire::modes::px4 as modes;
 use serde::Serialize;
 use slungload_sitl::{Quat, Vec3};
 use std::path::Path;

@@ -658,7 +658,7 @@ impl Sitl {
                 self.ack(link, c.command, result, sender, component);
             }
             MavMessage::SET_MODE(m) => {
-                let (main, sub) = modes::px4_split(m.custom_mode);
+                let (main, sub) = crate::wire::modes::px4::split(m.custom_mode);
                 let (main, sub) = match self.config.flavor {
                     Flavor::Px4 => (main, sub),
                     Flavor::Ardupilot => (m.custom_mode, 0),

@@ -1,6 +1,8 @@
 //! MAVLink 2 on the wire, through the `mavlink` crate: datagrams to frames and back. No framing is
 //! written here; this module only keeps parsing apart from sockets, and counts what it cannot parse.
 
+pub mod modes;
+
 use mavlink::error::MessageReadError;
 use mavlink::{MAVLinkMessageRaw, MavHeader, MavlinkReader, MavlinkVersion, Message};
 
