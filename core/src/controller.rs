@@ -1,5 +1,7 @@
 //! The whole control step, in the one direction data flows:
 //! state in -> force estimator -> admittance filter -> transferred controller -> limits -> setpoint out.
+//!
+//! Its length past 600 lines is its unit tests' (about 170 lines): the whole step checked end to end.
 
 use crate::admittance::{Admittance, AdmittanceFilter};
 use crate::error::{check_finite, CoreError};

@@ -43,6 +43,8 @@
 //! [`LoadIdentificationStatus::cable_length_mismatch`] is set when they differ by more than
 //! `cable_tolerance_m`. With `adopt_cable_length` the model then uses the measured length (within
 //! `cable_bounds_ratio` of the configured one).
+//!
+//! Its length past 600 lines is its unit tests' (about 260 lines).
 
 use crate::error::CoreError;
 use crate::model::SystemParams;

@@ -2,6 +2,11 @@
 //! user can arm, take off, hold, and land with no companion. It also enforces the offboard and guided
 //! rules of the real firmware. It is pure logic: no MAVLink, no sockets, no clock. The server
 //! translates messages into these calls.
+//!
+//! It runs to about 680 lines because a stock autopilot's modes, arming, failsafes and landing
+//! detection are one state machine, whose transitions read best in one place. It is checked
+//! through the SITL's MAVLink tests (`tests/sitl_mavlink.rs`) and, rule by rule, against the real
+//! PX4 (`tests/conformance/`).
 
 use crate::autopilot::AttitudeTarget;
 use crate::plant::Plant;

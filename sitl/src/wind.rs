@@ -20,6 +20,9 @@
 //!
 //! The wind is one point model, the same air at both bodies: the shortest length scale (`L_w`, 3 m
 //! near the ground) is longer than the cable. The mean wind does not change with height.
+//!
+//! Its length past 600 lines is its unit tests' (about 280 lines): the scales, variances and
+//! correlations checked against MIL-F-8785C's.
 
 use crate::Vec3;
 use rand::{Rng, SeedableRng};

@@ -1,5 +1,7 @@
 //! `config/px4.toml`, `config/ardupilot.toml`: the bridge's links, identity, failsafes and thrust
 //! model, and the airframe it flies (`[vehicle]`, `[load]`, `[controller]`, as in [`crate::airframe`]).
+//!
+//! Its length past 600 lines is its unit tests': each bad value named by its field and line.
 
 use crate::airframe::{self, LoadModel, VehicleModel};
 use crate::config_file::{ConfigError, ConfigFile};

@@ -2,6 +2,9 @@
 //!
 //! A mutation that changes a frame's content re-computes its CRC, so that it gets past the parser
 //! and reaches the bridge's logic; the byte-level ones test the parser itself.
+//!
+//! It runs past 600 lines because every mutation is a small function beside its siblings, one list
+//! that the fuzzer draws from; split, the list would be read across files.
 
 use crate::bridge::tuning;
 use crate::wire::modes::{copter, px4};

@@ -4,7 +4,7 @@
 //! - [`sensors`]: HIL_SENSOR, HIL_GPS and HIL_STATE_QUATERNION from the plant's state, with noise.
 //! - [`firmware`]: finding, starting and stopping PX4, and the parameters of our airframe.
 //! - [`demo`]: `slungload demo --autopilot px4-sitl`; [`shoves`], its shoves beyond what the
-//!   bridge complies with.
+//!   bridge complies with; `tracker_loss`, the load tracker lost in OFFBOARD.
 //! - `setpoints`: the bridge's setpoints.csv, as the flights
 //!   read it.
 //! - this module: the lockstep loop. PX4 connects to TCP 4560 (+instance) as a client. Every
@@ -20,6 +20,7 @@ pub mod firmware;
 pub mod sensors;
 mod setpoints;
 pub mod shoves;
+mod tracker_loss;
 
 use crate::lockstep::{
     finish_report, specific_force_frd, Airframe, Physics, PhysicsError, PhysicsOptions,

@@ -5,6 +5,8 @@
 //! - `cable_angle`: an encoder at the hook that senses the load from the vehicle (no IO).
 //! - `modes`: flight modes on the wire.
 //! - `outdoor`: a GPS receiver's errors and the rotors' vibration, for a firmware's EKF (no IO).
+//! - `tracker_odometry`: what the load tracker sends (no IO).
+//! - `truth_log`: the ground truth's rows to `state.csv` and the live view, on a thread of their own.
 //! - `server`: the UDP service: `bind`, then `run(links, counters, shutdown)`.
 
 pub mod cable_angle;
@@ -13,6 +15,8 @@ pub mod modes;
 pub mod outdoor;
 pub mod pacer;
 pub mod server;
+pub mod tracker_odometry;
+pub mod truth_log;
 pub mod vehicle;
 
 pub use config::SitlConfig;

@@ -1,5 +1,9 @@
 //! The bridge's picture of the two bodies, from the autopilot's and the load tracker's messages,
 //! on the autopilot's clock. Pure: wall time comes in as an argument.
+//!
+//! Its length is its unit tests' (about 500 lines): the clocks, reorders, resets and the relative
+//! form's cases read best beside the tracker they check. The relative samples' alignment and the
+//! vehicle's samples brought to an instant are the modules `alignment` and `vehicle_sample`.
 
 use super::arrival_clock::ArrivalClock;
 use super::clock::ClockSync;
@@ -7,12 +11,15 @@ use super::config::{AutopilotClock, LoadClock};
 use slungload_core::{Measurement, Quat, Vec3};
 use std::collections::VecDeque;
 
+mod alignment;
+mod vehicle_sample;
+
+use alignment::Alignment;
+use vehicle_sample::{VehicleAt, VehicleSample, MAX_EXTRAPOLATION_S};
+
 /// A sample this much older than the last one (s) means the sender's clock was reset (a reboot):
 /// the old state is forgotten rather than the new one refused forever.
 const CLOCK_RESET_S: f64 = 1.0;
-
-/// The longest a body's state is extrapolated to bring both to one instant, s.
-const MAX_EXTRAPOLATION_S: f64 = 0.05;
 
 /// Why a sample was not taken.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -28,22 +35,6 @@ pub enum Rejected {
     /// In a frame the bridge does not take.
     UnknownFrame,
 }
-
-#[derive(Debug, Clone, Copy)]
-struct VehicleSample {
-    t_s: f64,
-    position: Vec3,
-    velocity: Vec3,
-    attitude: Quat,
-    /// Finite-difference acceleration from the previous sample, NED, m/s^2.
-    acceleration: Vec3,
-    /// Body rates, FRD, rad/s, and their finite-difference derivative, rad/s^2.
-    rates_frd: Vec3,
-    angular_acceleration_frd: Vec3,
-}
-
-/// How far back the attitude is turned to an instant older than every vehicle sample kept, s.
-const ATTITUDE_SPAN_S: f64 = 0.03;
 
 /// The longest a relative load sample waits for the vehicle's attitudes around its instant (the
 /// vehicle samples up to two interval middles past it, [`StateTracker::turn_at`]), counted from
@@ -67,213 +58,6 @@ const RELATIVE_QUEUE: usize = 16;
 /// samples is integrated along the vehicle's attitudes back to the gap's start, and a gap may last
 /// up to `load_stale_s` (200 ms) before the bridge holds.
 const VEHICLE_HISTORY: usize = 64;
-
-/// How many relative samples the alignment's high-pass spans (90 ms at 100 Hz): each sample's
-/// cable vector less the window's mean, at the window's middle.
-const ALIGNMENT_WINDOW: usize = 9;
-
-/// A window of relative samples spread wider than this (s) has a gap: it is not used.
-const ALIGNMENT_MAX_SPAN_S: f64 = 0.15;
-
-/// The alignment's memory, s: old samples count less, with this time constant, so that it follows
-/// an alignment that moves (PX4 SITL's moved by 6 ms in mid-flight; with a memory of 5 s, the
-/// 4 s it took put a push's estimate 2.7 N off).
-const ALIGNMENT_MEMORY_S: f64 = 1.0;
-
-/// What the alignment knows without samples, as `sum |hp(w x c)|^2`, m^2/s^2: a second of samples
-/// at 100 Hz of a vehicle turning at 0.02 rad/s with the load 1.2 m below; the paper flight on PX4
-/// gives 20 times as much a second. At first it is of no shift (the stamps as they come); what the
-/// memory forgets is given back at the shift of the moment, so that a hover or a calm hold, which
-/// tell nothing, keep the shift measured before rather than going back to none.
-const ALIGNMENT_PRIOR_M2PS2: f64 = 0.06;
-
-/// The largest shift the alignment takes, s, either way.
-const MAX_ALIGNMENT_S: f64 = 0.025;
-
-/// The alignment takes a window only while the cable keeps its length within this, m (an encoder
-/// at the hook reads angles only, and gives the cable's length as configured) ...
-const ALIGNMENT_LENGTH_TOLERANCE_M: f64 = 0.02;
-
-/// ... and hangs within 60 degrees of straight down (the cosine) ...
-const HANGING_COS: f64 = 0.5;
-
-/// ... and its high-pass moves across the vehicle's turn by at most this, m ...
-const ALIGNMENT_MAX_ACROSS_M: f64 = 0.003;
-
-/// ... while the vehicle turns the cable's end at this much at least, `|hp(w x c)|`, m/s.
-const ALIGNMENT_MIN_TURN_MPS: f64 = 0.02;
-
-/// Where a relative load sample's instant lies on the vehicle's attitude: the shift `s` such that
-/// the attitude the vehicle reported at `t + s` is the one of the load sample stamped `t`.
-///
-/// The relative form needs the vehicle's turn at the sample's own instant: the load's velocity
-/// `v_V + R (v_rel + w x r)` is the difference of two fast terms (the vehicle turns at 2-10 Hz
-/// under its attitude loop, and the sensor on it sees the cable turn the other way), and a
-/// mismatch `s` between them leaves `s R (dw/dt x r)`: an error of the load's velocity that
-/// follows the vehicle's angular acceleration. Through the estimator's `k_I m_L` it goes into the
-/// thrust, whose turn the firmware's stiff attitude loop answers with more angular acceleration: a
-/// loop. On PX4 SITL, that error added to motion capture's (absolute, exact) samples made the
-/// flight unstable for a mismatch of 2 ms (0.53 m of tracking) and left it as it was for 0.6 ms
-/// (0.037 m). The stamps alone do not give it: against the truth, PX4's ODOMETRY attitude was
-/// 2 ms late on the load tracker's stamps in some flights and 4 ms early in others (TIMESYNC reads
-/// a lockstep clock to its 4-ms frame), and moved by 6 ms within one; its body rates were 4 ms
-/// later still.
-///
-/// So it is measured, from the samples: the cable vector `c = R(t + s) r` moves smoothly (the
-/// pendulum), while the vehicle's turn moves fast; with the wrong shift, `c` carries
-/// `(s - s_true) w x c`. `s` is the least-squares shift that takes out of `c`'s high-pass what
-/// is along `w x c`'s, over about the last second ([`ALIGNMENT_MEMORY_S`]).
-#[derive(Debug, Clone)]
-struct Alignment {
-    /// The last samples: time, `c`, `dc/ds = w x c` (NED), and the shift they were made with.
-    window: VecDeque<(f64, Vec3, Vec3, f64)>,
-    /// `sum (|hp(u)|^2 s - hp(c) . hp(u))` and `sum |hp(u)|^2`, fading with [`ALIGNMENT_MEMORY_S`],
-    /// with the prior's share given back at the shift of the moment.
-    weighted: f64,
-    information: f64,
-    /// The shift, s.
-    shift_s: f64,
-}
-
-impl Default for Alignment {
-    fn default() -> Self {
-        Self {
-            window: VecDeque::with_capacity(ALIGNMENT_WINDOW),
-            weighted: 0.0,
-            information: ALIGNMENT_PRIOR_M2PS2,
-            shift_s: 0.0,
-        }
-    }
-}
-
-impl Alignment {
-    /// Takes the relative sample at `t_s`, whose cable vector `c` (NED) was made with the attitude
-    /// at `t_s + shift_s` and turns as `u = w x c` there.
-    fn take(&mut self, t_s: f64, c: Vec3, u: Vec3, shift_s: f64) {
-        if let Some(&(last_s, ..)) = self.window.back() {
-            if t_s <= last_s {
-                self.window.clear();
-            }
-        }
-        if self.window.len() == ALIGNMENT_WINDOW {
-            self.window.pop_front();
-        }
-        self.window.push_back((t_s, c, u, shift_s));
-        let (Some(first), Some(last)) = (self.window.front(), self.window.back()) else {
-            return;
-        };
-        if self.window.len() < ALIGNMENT_WINDOW || last.0 - first.0 > ALIGNMENT_MAX_SPAN_S {
-            return;
-        }
-        // The premise is a load that hangs on its cable: below the vehicle, a constant length
-        // away. One on the ground beside a landed vehicle moves as the vehicle rocks on its legs
-        // (it put the shift at its bound after a landing).
-        let lengths = self.window.iter().map(|w| w.1.norm());
-        let (shortest, longest) = lengths.fold((f64::INFINITY, 0.0f64), |(lo, hi), l| {
-            (lo.min(l), hi.max(l))
-        });
-        let hangs = |c: &Vec3| c.z > HANGING_COS * c.norm();
-        if longest - shortest > ALIGNMENT_LENGTH_TOLERANCE_M
-            || !self.window.iter().all(|w| hangs(&w.1))
-        {
-            return;
-        }
-        let n = ALIGNMENT_WINDOW as f64;
-        let mean_c = self.window.iter().map(|w| w.1).sum::<Vec3>() / n;
-        let mean_u = self.window.iter().map(|w| w.2).sum::<Vec3>() / n;
-        let (_, c_mid, u_mid, s_mid) = self.window[ALIGNMENT_WINDOW / 2];
-        let (hc, hu) = (c_mid - mean_c, u_mid - mean_u);
-        // A vehicle that barely turns tells little, and what it tells is more of the cable's own
-        // motion than of the shift (the windows that moved the shift at a landing turned at
-        // 0.003-0.008 m/s; a hover at 0.006, the paper flight at 0.11, median).
-        let turning = hu.norm_squared();
-        if turning < ALIGNMENT_MIN_TURN_MPS * ALIGNMENT_MIN_TURN_MPS {
-            return;
-        }
-        // A shift moves `c` along `u` only. What moves it across, or along by more than any
-        // shift could, is not the vehicle's turn (the load touching the ground, a hand, a jerk of
-        // the cable: 3-14 mm at a landing, against 1.3 mm at most in flight) and tells nothing of
-        // the shift.
-        let along = hc.dot(&hu) / turning;
-        if (hc - hu * along).norm() > ALIGNMENT_MAX_ACROSS_M
-            || (s_mid - along).abs() > 2.0 * MAX_ALIGNMENT_S
-        {
-            return;
-        }
-        let fade = (-(last.0 - self.window[ALIGNMENT_WINDOW - 2].0) / ALIGNMENT_MEMORY_S).exp();
-        let prior = (1.0 - fade) * ALIGNMENT_PRIOR_M2PS2;
-        self.weighted = fade * self.weighted + prior * self.shift_s + turning * (s_mid - along);
-        self.information = fade * self.information + prior + turning;
-        let shift = self.weighted / self.information;
-        if shift.is_finite() {
-            self.shift_s = shift.clamp(-MAX_ALIGNMENT_S, MAX_ALIGNMENT_S);
-        }
-    }
-}
-
-/// The vehicle brought to an instant.
-#[derive(Debug, Clone, Copy)]
-struct VehicleAt {
-    position: Vec3,
-    velocity: Vec3,
-    attitude: Quat,
-    rates_frd: Vec3,
-}
-
-impl VehicleSample {
-    /// The attitude turned to `t_s` either way, at the rates with the angular acceleration, over at
-    /// most [`MAX_EXTRAPOLATION_S`].
-    fn turned_to(&self, t_s: f64) -> Quat {
-        let dt = (t_s - self.t_s).clamp(-MAX_EXTRAPOLATION_S, MAX_EXTRAPOLATION_S);
-        let rates = self.rates_frd + self.angular_acceleration_frd * (0.5 * dt);
-        self.attitude * Quat::from_scaled_axis(rates * dt)
-    }
-
-    /// The vehicle at `t_s`, brought from this sample over at most [`MAX_EXTRAPOLATION_S`]: the
-    /// position and velocity (NED) with the finite-difference acceleration, the attitude and the
-    /// body rates with the finite-difference angular acceleration. The attitude matters as much as
-    /// the rest: a load sample 10 ms older than the vehicle's, balanced against the thrust along the
-    /// newer attitude, put the estimate 0.1-0.2 N off with a cable-angle sensor.
-    fn at(&self, t_s: f64) -> VehicleAt {
-        let dt = (t_s - self.t_s).clamp(-MAX_EXTRAPOLATION_S, MAX_EXTRAPOLATION_S);
-        let rates_frd = self.rates_frd + self.angular_acceleration_frd * dt;
-        // Instants between two kept samples are interpolated ([`VehicleAt::between`]); this
-        // brings the vehicle to one before every kept sample, or after the latest. Back, the
-        // attitude is turned at the rates of the time between: the thrust must be balanced along
-        // the attitude of the load's instant. It is not turned forward: after a lost vehicle
-        // sample the extrapolated turn put a 20 %-loss flight 0.25 m off and swung it 46 deg,
-        // where the last attitude held flies 0.045 m.
-        let turn_s = dt.clamp(-ATTITUDE_SPAN_S, 0.0);
-        VehicleAt {
-            position: self.position + self.velocity * dt + self.acceleration * (0.5 * dt * dt),
-            velocity: self.velocity + self.acceleration * dt,
-            attitude: self.turned_to(self.t_s + turn_s),
-            rates_frd,
-        }
-    }
-}
-
-impl VehicleAt {
-    /// The vehicle at `t_s` between samples `a` and `b` (`a.t_s <= t_s <= b.t_s`): the position by
-    /// the cubic through both positions and velocities, the velocity and the rates linearly, the
-    /// attitude by slerp. Measured values on both sides, where bringing one sample to the instant
-    /// with finite-difference accelerations would add their noise.
-    fn between(a: &VehicleSample, b: &VehicleSample, t_s: f64) -> Self {
-        let h = b.t_s - a.t_s;
-        let w = ((t_s - a.t_s) / h).clamp(0.0, 1.0);
-        let (w2, w3) = (w * w, w * w * w);
-        let position = a.position * (2.0 * w3 - 3.0 * w2 + 1.0)
-            + a.velocity * (h * (w3 - 2.0 * w2 + w))
-            + b.position * (-2.0 * w3 + 3.0 * w2)
-            + b.velocity * (h * (w3 - w2));
-        VehicleAt {
-            position,
-            velocity: a.velocity.lerp(&b.velocity, w),
-            attitude: a.attitude.slerp(&b.attitude, w),
-            rates_frd: a.rates_frd.lerp(&b.rates_frd, w),
-        }
-    }
-}
 
 #[derive(Debug, Clone, Copy)]
 struct LoadSample {

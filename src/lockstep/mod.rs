@@ -7,7 +7,8 @@
 //! - [`Tracker`]: the load tracker, a device of its own on a UDP link to the companion: ODOMETRY of
 //!   the load, HEARTBEAT, pushes by MAV_CMD_USER_1, and the [companion gate](Tracker::wait_for_companion).
 //! - [`TruthLog`]: the ground truth to `state.csv`, written off the physics thread.
-//! - [`FirmwareProcess`]: a firmware as a child process, in a temporary folder of its own.
+//! - [`FirmwareProcess`] (`process`): a firmware as a child process, in a temporary folder of its
+//!   own.
 //!
 //! **Why the gate.** A lockstep firmware runs as fast as its physics, and the physics as fast as the
 //! CPU allows; the companion runs on wall time. On a loaded machine the companion is starved while
@@ -21,18 +22,23 @@
 
 use crate::scenario::{Scenario, ScenarioError};
 use crate::sitl_server::config::SitlConfig;
-use crate::sitl_server::server::{load_tracker_odometry, spawn_truth_writer, PUSH_COMMAND};
+use crate::sitl_server::truth_log::spawn_truth_writer;
 use crate::sitl_server::vehicle::SimVehicle;
 use crate::sitl_server::SitlError;
-use crate::wire::{self, dialect::*, MavMessage};
 use serde::Serialize;
 use slungload_sitl::Vec3;
-use std::net::{SocketAddr, UdpSocket};
+use std::net::SocketAddr;
 use std::sync::atomic::{AtomicBool, AtomicI64, AtomicU64, Ordering};
 use std::sync::Arc;
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 use thiserror::Error;
+
+mod process;
+mod tracker;
+
+pub use process::{FirmwareProcess, Spawned};
+pub(crate) use tracker::Tracker;
 
 /// Where the load tracker sends by default (+10 per instance): the bridge's `load_link`
 /// (`udpin:127.0.0.1:14560`).
@@ -199,8 +205,6 @@ const PAPER_ROLL_INERTIA_KGM2: f64 = 0.025;
 /// ...and one rotor's thrust at full output times its arm, N m (15 N on 0.25 m).
 const PAPER_ROTOR_TORQUE_NM: f64 = 15.0 * 0.25;
 
-impl Airframe {}
-
 /// What the physics thread and its owner share.
 #[derive(Debug, Default)]
 pub(crate) struct Shared {
@@ -352,218 +356,9 @@ impl Drop for Physics {
     }
 }
 
-/// The load tracker: ODOMETRY of the load at its rate, each followed by a TIMESYNC request for the
-/// companion gate, HEARTBEAT at 1 Hz, and pushes by MAV_CMD_USER_1 (as `slungload push` sends) on
-/// its own UDP socket.
-pub(crate) struct Tracker {
-    socket: UdpSocket,
-    to: SocketAddr,
-    system: u8,
-    component: u8,
-    sequence: u8,
-    next_s: f64,
-    heartbeat_next_s: f64,
-    period_s: f64,
-    sent: u64,
-    max_lead_s: Option<f64>,
-    /// Stamp of the newest sample sent, and of the newest the companion answered (tracker clock),
-    /// ns as the TIMESYNC carries it.
-    last_sent_ns: Option<i64>,
-    answered_ns: Option<i64>,
-    /// When the companion last answered.
-    answered_at: Option<Instant>,
-    waits: u64,
-    wait_s: f64,
-}
-
-impl Tracker {
-    /// The tracker of `options`, on its own socket.
-    pub(crate) fn bind(options: &PhysicsOptions) -> Result<Self, PhysicsError> {
-        let socket = UdpSocket::bind(options.tracker_bind)
-            .map_err(PhysicsError::socket("load tracker socket"))?;
-        socket
-            .set_nonblocking(true)
-            .map_err(PhysicsError::socket("load tracker socket"))?;
-        Ok(Self {
-            socket,
-            to: options.tracker_to,
-            system: options.sitl.system_id(),
-            component: options.sitl.load_tracker_component,
-            sequence: 0,
-            next_s: 0.0,
-            heartbeat_next_s: 0.0,
-            period_s: 1.0 / options.sitl.load_tracker_rate_hz,
-            sent: 0,
-            max_lead_s: options.max_companion_lead_s,
-            last_sent_ns: None,
-            answered_ns: None,
-            answered_at: None,
-            waits: 0,
-            wait_s: 0.0,
-        })
-    }
-
-    /// Writes the tracker's figures into `report`.
-    pub(crate) fn report(&self, report: &mut PhysicsReport) {
-        report.tracker_samples = self.sent;
-        report.companion_waits = self.waits;
-        report.companion_wait_s = self.wait_s;
-    }
-
-    fn send(&mut self, to: SocketAddr, message: &MavMessage) {
-        self.sequence = self.sequence.wrapping_add(1);
-        let bytes = wire::encode(
-            &wire::header(self.system, self.component, self.sequence),
-            message,
-        );
-        // A full socket buffer drops one sample; the next one follows within a period.
-        let _ = self.socket.send_to(&bytes, to);
-    }
-
-    /// Sends what is due at the vehicle's time and takes what arrived. The stamps are on the
-    /// firmware's clock (the physics time plus `shared`'s clock offset).
-    pub(crate) fn step(&mut self, vehicle: &mut SimVehicle, config: &SitlConfig, shared: &Shared) {
-        let clock_offset_s = shared.clock_offset_s();
-        let now = vehicle.time_s();
-        if now + 1e-9 >= self.heartbeat_next_s {
-            self.heartbeat_next_s += 1.0;
-            let hb = HEARTBEAT_DATA {
-                mavtype: MavType::MAV_TYPE_GENERIC,
-                autopilot: MavAutopilot::MAV_AUTOPILOT_INVALID,
-                system_status: MavState::MAV_STATE_ACTIVE,
-                mavlink_version: 3,
-                ..Default::default()
-            };
-            self.send(self.to, &MavMessage::HEARTBEAT(hb));
-        }
-        if now + 1e-9 >= self.next_s {
-            self.next_s += self.period_s;
-            let dropped = shared.tracker_silent.load(Ordering::Relaxed)
-                || config
-                    .load_tracker_dropouts
-                    .iter()
-                    .any(|d| now >= d.start_s && now < d.end_s);
-            let sample = (!dropped)
-                .then(|| load_tracker_odometry(vehicle, config, now, clock_offset_s))
-                .flatten();
-            if let Some(mut odometry) = sample {
-                if let Some(offset) = shared.tracker_offset_ned_m.lock().ok().and_then(|o| *o) {
-                    // In the sample's own frame: the tracker is wrong by this much.
-                    odometry.x += offset.x as f32;
-                    odometry.y += offset.y as f32;
-                    odometry.z += offset.z as f32;
-                }
-                if shared.tracker_nan_once.swap(false, Ordering::Relaxed) {
-                    (odometry.x, odometry.vx) = (f32::NAN, f32::NAN);
-                }
-                let stamp_ns = odometry.time_usec as i64 * 1000;
-                self.send(self.to, &MavMessage::ODOMETRY(odometry));
-                self.sent += 1;
-                if self.max_lead_s.is_some() {
-                    // Answered once the companion has read the sample before it.
-                    let request = TIMESYNC_DATA {
-                        tc1: 0,
-                        ts1: stamp_ns,
-                        target_system: self.system,
-                        target_component: 0,
-                    };
-                    self.send(self.to, &MavMessage::TIMESYNC(request));
-                    self.last_sent_ns = Some(stamp_ns);
-                }
-            }
-        }
-        self.take_incoming(vehicle, shared);
-    }
-
-    /// Holds the physics while the companion has not answered the samples sent more than the lead
-    /// ago: returns once it has, or once it is gone ([`COMPANION_GONE`]), or when `stop` is set.
-    pub(crate) fn wait_for_companion(&mut self, vehicle: &mut SimVehicle, shared: &Shared) {
-        let stop = &shared.stop;
-        let Some(lead) = self.max_lead_s else {
-            return;
-        };
-        let lead_ns = (lead * 1e9) as i64;
-        let behind = |t: &Self| match (t.last_sent_ns, t.answered_ns) {
-            (Some(sent), Some(answered)) => sent - answered > lead_ns,
-            _ => false,
-        };
-        if !behind(self) {
-            return;
-        }
-        let started = Instant::now();
-        let mut waited = false;
-        while behind(self) && !stop.load(Ordering::Relaxed) {
-            if self
-                .answered_at
-                .is_none_or(|at| at.elapsed() > COMPANION_GONE)
-            {
-                break;
-            }
-            waited = true;
-            std::thread::sleep(Duration::from_micros(100));
-            self.take_incoming(vehicle, shared);
-        }
-        if waited {
-            self.waits += 1;
-            self.wait_s += started.elapsed().as_secs_f64();
-        }
-    }
-
-    /// Pushes (answered with COMMAND_ACK) and the companion's TIMESYNC answers.
-    fn take_incoming(&mut self, vehicle: &mut SimVehicle, shared: &Shared) {
-        let mut buf = [0u8; 2048];
-        while let Ok((n, from)) = self.socket.recv_from(&mut buf) {
-            for frame in wire::decode(&buf[..n]).frames {
-                match frame.message {
-                    // A request: the tracker's clock now, as a motion-capture PC answers.
-                    MavMessage::TIMESYNC(t) if t.tc1 == 0 => {
-                        let now_s = vehicle.time_s() + shared.clock_offset_s();
-                        let answer = TIMESYNC_DATA {
-                            tc1: (now_s * 1e9).round() as i64,
-                            ts1: t.ts1,
-                            target_system: u8::try_from(frame.header.system_id).unwrap_or(0),
-                            target_component: frame.header.component_id,
-                        };
-                        self.send(from, &MavMessage::TIMESYNC(answer));
-                    }
-                    MavMessage::TIMESYNC(t) => {
-                        if self.answered_ns.is_none_or(|a| t.ts1 > a) {
-                            self.answered_ns = Some(t.ts1);
-                        }
-                        self.answered_at = Some(Instant::now());
-                    }
-                    MavMessage::COMMAND_LONG(c)
-                        if c.target_system == self.system
-                            && c.target_component == self.component
-                            && c.command == PUSH_COMMAND =>
-                    {
-                        let force = Vec3::new(c.param1.into(), c.param2.into(), c.param3.into());
-                        let ok = force.iter().all(|x| x.is_finite()) && c.param4.is_finite();
-                        if ok {
-                            vehicle.push_load(force, c.param4.into());
-                            tracing::info!(?force, duration_s = c.param4, "push on the load");
-                        }
-                        let ack = COMMAND_ACK_DATA {
-                            command: c.command,
-                            result: if ok {
-                                MavResult::MAV_RESULT_ACCEPTED
-                            } else {
-                                MavResult::MAV_RESULT_DENIED
-                            },
-                            ..Default::default()
-                        };
-                        self.send(from, &MavMessage::COMMAND_ACK(ack));
-                    }
-                    _ => {}
-                }
-            }
-        }
-    }
-}
-
 /// The ground truth at `truth_rate_hz` to `state.csv`, by a thread of its own.
 pub(crate) struct TruthLog {
-    log: Option<crate::sitl_server::server::TruthLog>,
+    log: Option<crate::sitl_server::truth_log::TruthLog>,
     next_s: f64,
     period_s: f64,
 }
@@ -633,128 +428,4 @@ pub(crate) fn finish_report(report: &mut PhysicsReport, sim_time_s: f64, started
     } else {
         0.0
     };
-}
-
-/// What failed when a firmware was started: its folder (with the path) or the executable.
-#[derive(Debug)]
-pub enum Spawned {
-    /// The temporary folder or the log file.
-    Folder(String),
-    /// The executable.
-    Executable,
-}
-
-/// A firmware as a child process, in a temporary folder of its own that goes with it.
-///
-/// Both firmwares wait on their physics: ArduCopter acts on SIGTERM in its main loop, and PX4's
-/// modules stop on its lockstep clock. So [`Self::stop`] asks first (SIGTERM) while the physics still
-/// answers, and kills only after a grace period.
-pub struct FirmwareProcess {
-    child: std::process::Child,
-    folder: std::path::PathBuf,
-    name: &'static str,
-    keep_folder: bool,
-}
-
-impl FirmwareProcess {
-    /// A new, empty folder under the system's temporary folder, named for `what`, this process and
-    /// the time. On failure, its path and the error.
-    pub fn fresh_folder(what: &str) -> Result<std::path::PathBuf, (String, std::io::Error)> {
-        let stamp = std::time::SystemTime::now()
-            .duration_since(std::time::UNIX_EPOCH)
-            .map(|d| d.as_nanos())
-            .unwrap_or(0);
-        let folder =
-            std::env::temp_dir().join(format!("slungload-{what}-{}-{stamp}", std::process::id()));
-        std::fs::create_dir_all(&folder).map_err(|e| (folder.display().to_string(), e))?;
-        Ok(folder)
-    }
-
-    /// Runs `command` in `folder`, its console output (stdout and stderr) to `log` (none: a file in
-    /// the folder), stdin closed.
-    pub fn spawn(
-        name: &'static str,
-        mut command: std::process::Command,
-        folder: std::path::PathBuf,
-        log: Option<std::path::PathBuf>,
-    ) -> Result<Self, (Spawned, std::io::Error)> {
-        let log_path = log.unwrap_or_else(|| folder.join("firmware.log"));
-        let folder_error = |e| (Spawned::Folder(log_path.display().to_string()), e);
-        if let Some(dir) = log_path.parent() {
-            std::fs::create_dir_all(dir).map_err(folder_error)?;
-        }
-        let log = std::fs::File::create(&log_path).map_err(folder_error)?;
-        let err_log = log.try_clone().map_err(folder_error)?;
-        let child = command
-            .current_dir(&folder)
-            .stdin(std::process::Stdio::null())
-            .stdout(log)
-            .stderr(err_log)
-            .spawn()
-            .map_err(|e| (Spawned::Executable, e))?;
-        tracing::info!(pid = child.id(), folder = %folder.display(), log = %log_path.display(), "{name} started");
-        Ok(Self {
-            child,
-            folder,
-            name,
-            keep_folder: false,
-        })
-    }
-
-    /// Leaves its folder when it stops (its logs are there).
-    pub fn keep_folder(mut self) -> Self {
-        self.keep_folder = true;
-        self
-    }
-
-    /// The process id.
-    pub fn pid(&self) -> u32 {
-        self.child.id()
-    }
-
-    /// Its folder.
-    pub fn folder(&self) -> &std::path::Path {
-        &self.folder
-    }
-
-    /// Whether it has exited (and how).
-    pub fn exited(&mut self) -> Option<std::process::ExitStatus> {
-        self.child.try_wait().ok().flatten()
-    }
-
-    /// Asks it to stop (SIGTERM) and waits up to `grace`; kills it after that. Keep its physics
-    /// answering meanwhile.
-    pub fn stop(mut self, grace: Duration) {
-        self.terminate(grace);
-    }
-
-    fn terminate(&mut self, grace: Duration) {
-        if self.exited().is_none() {
-            let _ = std::process::Command::new("kill")
-                .args(["-TERM", &self.child.id().to_string()])
-                .status();
-            let deadline = Instant::now() + grace;
-            while self.exited().is_none() && Instant::now() < deadline {
-                std::thread::sleep(Duration::from_millis(20));
-            }
-            if self.exited().is_none() {
-                tracing::warn!(
-                    pid = self.child.id(),
-                    "{} did not stop on SIGTERM; killing it",
-                    self.name
-                );
-                let _ = self.child.kill();
-                let _ = self.child.wait();
-            }
-        }
-        if !self.keep_folder {
-            let _ = std::fs::remove_dir_all(&self.folder);
-        }
-    }
-}
-
-impl Drop for FirmwareProcess {
-    fn drop(&mut self) {
-        self.terminate(Duration::from_millis(500));
-    }
 }
