@@ -12,6 +12,9 @@
 //! The air moves too ([`wind`]): a mean wind with Dryden turbulence, whose drag acts on both bodies
 //! through the plant's drag areas.
 //!
+//! Several vehicles can carry one load together ([`formation`]): each on its own cable, each
+//! cable taut or slack on its own, with the same airframe, cable, ground and air code.
+//!
 //! Conventions: NED world, FRD body, quaternions rotate body to NED, SI units; the cable direction
 //! `q` points from the vehicle to the load.
 
@@ -19,16 +22,21 @@
 #![warn(missing_docs)]
 
 pub mod autopilot;
+mod cable;
 pub mod disturbance;
+pub mod formation;
 pub mod plant;
 pub mod quad;
 pub mod stock;
+pub mod vehicle;
 pub mod wind;
 
 pub use autopilot::{AttitudeGains, AttitudeTarget};
 pub use disturbance::{DisturbanceConfig, Disturbances, ForceProfile, Push};
+pub use formation::{Formation, FormationParams, FormationState};
 pub use plant::{Plant, PlantParams, PlantState};
 pub use quad::{QuadParams, QuadRotors};
+pub use vehicle::{VehicleParams, VehicleState};
 pub use wind::{Turbulence, Wind, WindConfig, WindError};
 
 /// 3-vector, in the frame its name says.

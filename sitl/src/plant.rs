@@ -1,21 +1,20 @@
 //! The two-body plant: vehicle rigid body, rotors, autopilot attitude loop, cable and load.
 
-use crate::autopilot::{AttitudeController, AttitudeGains, AttitudeTarget};
+use crate::autopilot::{AttitudeGains, AttitudeTarget};
+use crate::cable::{
+    cable_direction, centripetal_mps2, disturbance_pair_n, enforce_cable, TAUT_TOLERANCE_M,
+};
+use crate::vehicle::{Airframe, VehicleParams};
 use crate::{Quat, Vec3};
-use nalgebra::{Matrix3, Quaternion};
+use nalgebra::Quaternion;
 use serde::{Deserialize, Serialize};
 
 const E3: Vec3 = Vec3::new(0.0, 0.0, 1.0);
 
-/// A cable this close to full length (m) counts as at full length: the integrator's drift is far
-/// smaller, a cable starting to go slack grows past it within one step.
-const TAUT_TOLERANCE_M: f64 = 1e-7;
-/// A radial relative speed (m/s) above minus this, on a cable that was pulling, is integrator drift.
-const DRIFT_SPEED_MPS: f64 = 1e-5;
 /// The ISA's air density at sea level, kg/m^3.
 pub const SEA_LEVEL_AIR_DENSITY_KGPM3: f64 = 1.225;
 
-fn sea_level_air_density() -> f64 {
+pub(crate) fn sea_level_air_density() -> f64 {
     SEA_LEVEL_AIR_DENSITY_KGPM3
 }
 
@@ -70,6 +69,20 @@ pub struct PlantParams {
 }
 
 impl PlantParams {
+    /// The vehicle's part: its airframe, rotors, autopilot and cable.
+    pub fn vehicle(&self) -> VehicleParams {
+        VehicleParams {
+            vehicle_mass_kg: self.vehicle_mass_kg,
+            vehicle_inertia_kgm2: self.vehicle_inertia_kgm2,
+            cable_length_m: self.cable_length_m,
+            max_thrust_n: self.max_thrust_n,
+            max_torque_nm: self.max_torque_nm,
+            rotor_time_constant_s: self.rotor_time_constant_s,
+            autopilot: self.autopilot,
+            vehicle_drag_area_m2: self.vehicle_drag_area_m2,
+        }
+    }
+
     /// Checks the parameters' ranges; returns the name of the first bad one.
     pub fn validate(&self) -> Result<(), &'static str> {
         let ok = |x: f64| x.is_finite() && x > 0.0;
@@ -150,15 +163,11 @@ pub struct ExternalInputs {
 #[derive(Debug, Clone)]
 pub struct Plant {
     params: PlantParams,
-    inertia: Matrix3<f64>,
-    /// The principal inertia as a vector: the body axes are principal, so J w is component-wise.
-    inertia_diag: Vec3,
+    /// The vehicle's rotors, attitude loop and rotation.
+    airframe: Airframe,
     state: PlantState,
-    thrust_n: f64,
-    torque_frd_nm: Vec3,
     /// The forces of the last step, to compute the tension on demand.
     last_external: ExternalInputs,
-    autopilot: AttitudeController,
     /// False once the load is released: the load then flies free and the cable carries nothing.
     load_attached: bool,
 }
@@ -176,16 +185,11 @@ struct Rates {
 impl Plant {
     /// A plant at `state`, rotors producing hover thrust for vehicle and load.
     pub fn new(params: PlantParams, state: PlantState) -> Self {
-        let inertia = Matrix3::from_diagonal(&Vec3::from(params.vehicle_inertia_kgm2));
         let hover = (params.vehicle_mass_kg + params.load_mass_kg) * params.gravity_mps2;
         Self {
-            inertia,
-            inertia_diag: Vec3::from(params.vehicle_inertia_kgm2),
+            airframe: Airframe::new(params.vehicle(), hover),
             state,
-            thrust_n: hover.min(params.max_thrust_n),
-            torque_frd_nm: Vec3::zeros(),
             last_external: ExternalInputs::default(),
-            autopilot: AttitudeController::new(params.autopilot),
             load_attached: true,
             params,
         }
@@ -208,7 +212,7 @@ impl Plant {
 
     /// The collective thrust the rotors make now, N.
     pub fn thrust_n(&self) -> f64 {
-        self.thrust_n
+        self.airframe.thrust_n
     }
 
     /// The cable tension now, under the forces of the last step, N (0 when slack or released).
@@ -254,30 +258,17 @@ impl Plant {
 
     /// The thrust vector `T r3` that acts now, NED, N.
     pub fn thrust_vector_ned_n(&self) -> Vec3 {
-        self.state.vehicle_attitude * E3 * self.thrust_n
+        self.state.vehicle_attitude * E3 * self.airframe.thrust_n
     }
 
     /// Advances `dt_s`: the autopilot flies `target`, the rotors follow, and the bodies move.
     pub fn step(&mut self, target: &AttitudeTarget, external: &ExternalInputs, dt_s: f64) {
-        let p = self.params;
-        let torque_cmd = self.autopilot.torque(
+        self.airframe.drive(
             target,
             &self.state.vehicle_attitude,
             &self.state.vehicle_rate_frd_radps,
-            &self.inertia,
             dt_s,
         );
-        // Rotors: first-order lag towards the saturated commands, integrated exactly over the step.
-        let alpha = if p.rotor_time_constant_s > 0.0 {
-            1.0 - (-dt_s / p.rotor_time_constant_s).exp()
-        } else {
-            1.0
-        };
-        let thrust_cmd = target.thrust_n.clamp(0.0, p.max_thrust_n);
-        let torque_cmd =
-            torque_cmd.zip_map(&Vec3::from(p.max_torque_nm), |t, max| t.clamp(-max, max));
-        self.thrust_n += alpha * (thrust_cmd - self.thrust_n);
-        self.torque_frd_nm += (torque_cmd - self.torque_frd_nm) * alpha;
         self.integrate(external, dt_s);
     }
 
@@ -290,8 +281,8 @@ impl Plant {
         external: &ExternalInputs,
         dt_s: f64,
     ) {
-        self.thrust_n = thrust_n;
-        self.torque_frd_nm = torque_frd_nm;
+        self.airframe.thrust_n = thrust_n;
+        self.airframe.torque_frd_nm = torque_frd_nm;
         self.integrate(external, dt_s);
     }
 
@@ -337,11 +328,15 @@ impl Plant {
     /// drag to the vehicle as physics does.
     fn forces(&self, s: &PlantState, external: &ExternalInputs, q: &Vec3) -> (Vec3, Vec3) {
         let p = &self.params;
-        // d2 as the internal pair +/- mu l (d2 x q): q x (F/m_L + F/m_V)/l = (d2)_perp.
-        let mu = p.vehicle_mass_kg * p.load_mass_kg / (p.vehicle_mass_kg + p.load_mass_kg);
-        let pair = external.cable_accel_disturbance_radps2.cross(q) * (mu * p.cable_length_m);
+        let pair = disturbance_pair_n(
+            &external.cable_accel_disturbance_radps2,
+            q,
+            p.vehicle_mass_kg,
+            p.load_mass_kg,
+            p.cable_length_m,
+        );
         let (drag_vehicle, drag_load) = self.drag(s, &external.wind_ned_mps);
-        let vehicle = -(s.vehicle_attitude * E3) * self.thrust_n
+        let vehicle = self.airframe.thrust_force_ned_n(&s.vehicle_attitude)
             + E3 * (p.vehicle_mass_kg * p.gravity_mps2)
             - pair
             + drag_vehicle;
@@ -359,34 +354,36 @@ impl Plant {
         taut: bool,
     ) -> (f64, Vec3, Vec3, Vec3) {
         let p = &self.params;
-        let offset = s.load_position_ned_m - s.vehicle_position_ned_m;
-        let distance = offset.norm().max(1e-9);
-        let q = offset / distance;
+        let (q, distance) = cable_direction(&s.vehicle_position_ned_m, &s.load_position_ned_m);
         let (f_vehicle, f_load) = self.forces(s, external, &q);
         if !taut {
             return (0.0, q, f_vehicle, f_load);
         }
         // q.(a_L - a_V) = -|dv_perp|^2 / d keeps the length: solve for the tension t.
-        let dv = s.load_velocity_ned_mps - s.vehicle_velocity_ned_mps;
-        let dv_perp_sq = dv.norm_squared() - q.dot(&dv).powi(2);
+        let centripetal = centripetal_mps2(
+            &q,
+            distance,
+            &s.vehicle_velocity_ned_mps,
+            &s.load_velocity_ned_mps,
+        );
         let free = f_load / p.load_mass_kg - f_vehicle / p.vehicle_mass_kg;
         let reduced_mass =
             p.vehicle_mass_kg * p.load_mass_kg / (p.vehicle_mass_kg + p.load_mass_kg);
-        let t = reduced_mass * (q.dot(&free) + dv_perp_sq / distance);
+        let t = reduced_mass * (q.dot(&free) + centripetal);
         (t.max(0.0), q, f_vehicle, f_load)
     }
 
     fn rates(&self, s: &PlantState, external: &ExternalInputs, taut: bool) -> Rates {
         let p = &self.params;
         let (t, q, f_vehicle, f_load) = self.tension(s, external, taut);
-        let w = s.vehicle_rate_frd_radps;
-        let omega = Quaternion::new(0.0, w.x, w.y, w.z);
+        let (attitude_dot, rate_dot) = self
+            .airframe
+            .rotation_rates(&s.vehicle_attitude, &s.vehicle_rate_frd_radps);
         Rates {
             vehicle_velocity: s.vehicle_velocity_ned_mps,
             vehicle_accel: (f_vehicle + q * t) / p.vehicle_mass_kg,
-            attitude_dot: s.vehicle_attitude.quaternion() * omega * 0.5,
-            rate_dot: (self.torque_frd_nm - w.cross(&self.inertia_diag.component_mul(&w)))
-                .component_div(&self.inertia_diag),
+            attitude_dot,
+            rate_dot,
             load_velocity: s.load_velocity_ned_mps,
             load_accel: (f_load - q * t) / p.load_mass_kg,
         }
@@ -394,17 +391,20 @@ impl Plant {
 
     /// Whether the vehicle rests on the ground (with the rotors unable to lift it).
     pub fn vehicle_on_ground(&self) -> bool {
-        self.params
-            .ground_down_m
-            .is_some_and(|g| self.state.vehicle_position_ned_m.z >= g - 1e-3)
-            && self.thrust_n < self.params.vehicle_mass_kg * self.params.gravity_mps2
+        self.params.ground_down_m.is_some_and(|g| {
+            self.airframe.on_ground(
+                &self.state.vehicle_position_ned_m,
+                g,
+                self.params.gravity_mps2,
+            )
+        })
     }
 
     /// The ground is a floor with friction for both bodies: no body goes below it, a body on it stops
     /// sinking and its horizontal motion dies out; a vehicle resting on it sits level (the ground's
     /// reaction torque), keeping its heading.
     fn enforce_ground(&mut self, ground: f64, dt_s: f64) {
-        let friction = (-dt_s / 0.05).exp();
+        let friction = ground_friction(dt_s);
         let on_ground = self.vehicle_on_ground();
         let s = &mut self.state;
         for (p, v) in [
@@ -414,17 +414,10 @@ impl Plant {
             ),
             (&mut s.load_position_ned_m, &mut s.load_velocity_ned_mps),
         ] {
-            if p.z >= ground {
-                p.z = ground;
-                v.z = v.z.min(0.0);
-                v.x *= friction;
-                v.y *= friction;
-            }
+            floor(p, v, ground, friction);
         }
         if on_ground {
-            let (_, _, yaw) = s.vehicle_attitude.euler_angles();
-            s.vehicle_attitude = Quat::from_euler_angles(0.0, 0.0, yaw);
-            s.vehicle_rate_frd_radps = Vec3::zeros();
+            sit_level(&mut s.vehicle_attitude, &mut s.vehicle_rate_frd_radps);
         }
     }
 
@@ -437,25 +430,45 @@ impl Plant {
     fn enforce_cable(&mut self, was_taut: bool) {
         let p = &self.params;
         let s = &mut self.state;
-        let offset = s.load_position_ned_m - s.vehicle_position_ned_m;
-        let distance = offset.norm();
-        if distance < 1e-9 {
-            return;
-        }
-        let q = offset / distance;
-        let total = p.vehicle_mass_kg + p.load_mass_kg;
-        let (share_vehicle, share_load) = (p.load_mass_kg / total, p.vehicle_mass_kg / total);
-        let stretch = distance - p.cable_length_m;
-        let radial_speed = q.dot(&(s.load_velocity_ned_mps - s.vehicle_velocity_ned_mps));
-        if stretch > 0.0 || (was_taut && stretch > -TAUT_TOLERANCE_M) {
-            s.vehicle_position_ned_m += q * (stretch * share_vehicle);
-            s.load_position_ned_m -= q * (stretch * share_load);
-            if radial_speed > 0.0 || (was_taut && radial_speed > -DRIFT_SPEED_MPS) {
-                s.vehicle_velocity_ned_mps += q * (radial_speed * share_vehicle);
-                s.load_velocity_ned_mps -= q * (radial_speed * share_load);
-            }
-        }
+        enforce_cable(
+            (
+                &mut s.vehicle_position_ned_m,
+                &mut s.vehicle_velocity_ned_mps,
+                p.vehicle_mass_kg,
+            ),
+            (
+                &mut s.load_position_ned_m,
+                &mut s.load_velocity_ned_mps,
+                p.load_mass_kg,
+            ),
+            p.cable_length_m,
+            was_taut,
+        );
     }
+}
+
+/// The ground's friction over a step of `dt_s`: the factor by which a body on it keeps its
+/// horizontal velocity (a 0.05 s time constant).
+pub(crate) fn ground_friction(dt_s: f64) -> f64 {
+    (-dt_s / 0.05).exp()
+}
+
+/// The ground as a floor with friction for one body: it does not go below `ground`, stops sinking
+/// on it, and its horizontal motion dies out by `friction` per step.
+pub(crate) fn floor(p: &mut Vec3, v: &mut Vec3, ground: f64, friction: f64) {
+    if p.z >= ground {
+        p.z = ground;
+        v.z = v.z.min(0.0);
+        v.x *= friction;
+        v.y *= friction;
+    }
+}
+
+/// A vehicle resting on the ground sits level (the ground's reaction torque), keeping its heading.
+pub(crate) fn sit_level(attitude: &mut Quat, rate_frd_radps: &mut Vec3) {
+    let (_, _, yaw) = attitude.euler_angles();
+    *attitude = Quat::from_euler_angles(0.0, 0.0, yaw);
+    *rate_frd_radps = Vec3::zeros();
 }
 
 fn advance(s: &PlantState, k: &Rates, h: f64) -> PlantState {
@@ -473,6 +486,7 @@ fn advance(s: &PlantState, k: &Rates, h: f64) -> PlantState {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use nalgebra::Matrix3;
 
     fn params(gravity: f64) -> PlantParams {
         PlantParams {
@@ -533,7 +547,7 @@ mod tests {
         s.load_velocity_ned_mps -= q * q.dot(&dv);
         let mut plant = Plant::new(p, s);
         let (e0, m0, l0) = (
-            energy(&p, plant.state(), &plant.inertia),
+            energy(&p, plant.state(), &plant.airframe.inertia),
             momentum(&p, plant.state()),
             angular_momentum(&p, plant.state()),
         );
@@ -543,7 +557,7 @@ mod tests {
             min_tension = min_tension.min(plant.tension_n());
         }
         let s = plant.state();
-        let e1 = energy(&p, s, &plant.inertia);
+        let e1 = energy(&p, s, &plant.airframe.inertia);
         assert!(((e1 - e0) / e0).abs() < 1e-7, "energy {e0} -> {e1}");
         assert!((momentum(&p, s) - m0).norm() < 1e-9);
         assert!(
@@ -567,11 +581,11 @@ mod tests {
         let mut s = PlantState::hanging(Vec3::new(0.0, 0.0, -3.0), p.cable_length_m);
         s.load_velocity_ned_mps = Vec3::new(0.8, 0.0, 0.0);
         let mut plant = Plant::new(p, s);
-        let e0 = energy(&p, plant.state(), &plant.inertia);
+        let e0 = energy(&p, plant.state(), &plant.airframe.inertia);
         for _ in 0..3000 {
             plant.step_mechanics(0.0, Vec3::zeros(), &ExternalInputs::default(), 1e-3);
         }
-        let e1 = energy(&p, plant.state(), &plant.inertia);
+        let e1 = energy(&p, plant.state(), &plant.airframe.inertia);
         assert!((e1 - e0).abs() < 1e-6 * (1.0 + e0.abs()), "{e0} -> {e1}");
     }
 
@@ -609,7 +623,7 @@ mod tests {
         s.load_velocity_ned_mps = E3 * 2.0; // flying away from the vehicle
         let mut plant = Plant::new(p, s);
         let (e0, m0) = (
-            energy(&p, plant.state(), &plant.inertia),
+            energy(&p, plant.state(), &plant.airframe.inertia),
             momentum(&p, plant.state()),
         );
         for _ in 0..400 {
@@ -618,7 +632,7 @@ mod tests {
         let st = *plant.state();
         assert!((momentum(&p, &st) - m0).norm() < 1e-9);
         assert!(
-            energy(&p, &st, &plant.inertia) < 0.5 * e0,
+            energy(&p, &st, &plant.airframe.inertia) < 0.5 * e0,
             "the catch dissipates the radial energy"
         );
         assert!(plant.cable_stretch_m() <= 1e-9);
