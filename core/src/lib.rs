@@ -4,6 +4,8 @@
 //! the momentum-based force estimator (eq. 20-21), the admittance filter (eq. 13),
 //! multirotor flight controllers (eq. 22-24 and Lee's geometric law), and the
 //! transfer of any of them to the load (eq. 25-27).
+//! For a load carried by 2 to 4 vehicles, [`formation`] shares the cable force the load needs
+//! out among them, one cable direction and tension each, the vehicles apart by construction.
 //!
 //! The crate is `no_std` outside its own tests: it *cannot* open a file, a socket or
 //! read a clock, so the same code runs unchanged in the in-process simulation, behind the
@@ -32,6 +34,7 @@ pub mod error;
 pub mod estimator;
 pub mod flat;
 pub mod flight_controller;
+pub mod formation;
 pub mod jet;
 pub mod load_identification;
 pub mod math;

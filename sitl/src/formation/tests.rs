@@ -1,6 +1,8 @@
 //! The formation plant's tests: against the two-body [`Plant`] (one vehicle), against the
 //! independent model of [`super::reference`] (every cable taut), against the analytic hanging
-//! equilibrium, and on its conservation laws and each cable's slack, catch and contact.
+//! equilibrium, against the core's allocation, and on its conservation laws and each cable's
+//! slack, catch and contact. (Past 600 lines: each check sets up its own flight, and splitting
+//! them would scatter the shared helpers; the reference model is apart, in `reference.rs`.)
 
 use super::reference::{RefVehicle, Reference};
 use super::*;
@@ -568,4 +570,65 @@ fn the_parameters_are_checked() {
     p = params(3, G);
     p.load_mass_kg = f64::NAN;
     assert_eq!(p.validate(), Err("load_mass_kg"));
+}
+
+/// The core's allocation and the plant agree on the conventions: for a load held against its
+/// weight and a steady push, the core shares out the cable force the load needs (tilt limited, so
+/// the tensions are uneven); vehicles hung where it says, each rotor holding its weight and its
+/// cable's pull, stay still, and the plant's tensions are the core's.
+#[test]
+fn the_plant_holds_the_core_allocation() {
+    use slungload_core::formation::{FormationAllocator, FormationConfig};
+    let push = Vec3::new(1.5, -2.0, 0.0);
+    for n in 2..=MAX_VEHICLES {
+        let p = params(n, G);
+        let mut cable_lengths_m = [1.0; 4];
+        cable_lengths_m[..n].copy_from_slice(&CABLES_M[..n]);
+        let allocator = FormationAllocator::new(FormationConfig {
+            count: n,
+            cable_lengths_m,
+            cone_angle_rad: 30f64.to_radians(),
+            // A pair's line nearly along the push: a pair leans across its line only by tilting.
+            heading_rad: push.y.atan2(push.x) + 0.1,
+            max_tilt_rad: 5f64.to_radians(),
+            min_tension_n: 0.1,
+            min_separation_m: 0.5,
+        })
+        .unwrap();
+        let demand = -(E3 * (p.load_mass_kg * G) + push);
+        let a = allocator.allocate(&demand).unwrap();
+        assert!(!a.clamped());
+        let load = Vec3::new(0.0, 0.0, -10.0);
+        let mut s = FormationState::cone(&p, load, 0.0, 0.0);
+        let mut u = Vec::new();
+        for (i, v) in s.vehicles.iter_mut().enumerate() {
+            let share = a.shares()[i];
+            v.position_ned_m = a.attachment_ned_m(&load, i);
+            u.push(
+                E3 * (p.vehicles[i].vehicle_mass_kg * G) + share.cable_dir_ned * share.tension_n,
+            );
+            v.attitude = along(&u[i]);
+        }
+        let external = ExternalInputs {
+            load_force_ned_n: push,
+            ..Default::default()
+        };
+        let mut formation = Formation::new(p, s.clone());
+        let thrusts: Vec<f64> = u.iter().map(|u| u.norm()).collect();
+        for _ in 0..2000 {
+            formation.step_mechanics(&thrusts, &vec![Vec3::zeros(); n], &external, DT);
+        }
+        let end = formation.state();
+        assert!((end.load_position_ned_m - load).norm() < 1e-9);
+        for (i, t) in formation.tensions_n().iter().enumerate() {
+            assert!((end.vehicles[i].position_ned_m - s.vehicles[i].position_ned_m).norm() < 1e-9);
+            let want = a.shares()[i].tension_n;
+            assert!(
+                (t - want).abs() < 1e-9 * want,
+                "n={n} cable {i}: {t} vs {want}"
+            );
+        }
+        let shares: Vec<f64> = a.shares().iter().map(|s| s.tension_n).collect();
+        println!("core allocation n={n}: tensions {shares:.3?} N held");
+    }
 }
