@@ -1,4 +1,8 @@
 //! The two-body plant: vehicle rigid body, rotors, autopilot attitude loop, cable and load.
+//!
+//! Its length past 600 lines is its unit tests' (about 420 lines): the physics checked against
+//! conservation laws, the analytic drag and a hanging load's equilibrium angle in wind (the
+//! constrained two-body model written apart is `tests/two_body_replay.rs`).
 
 use crate::autopilot::{AttitudeGains, AttitudeTarget};
 use crate::cable::{
