@@ -2,8 +2,11 @@
 //! interface in lockstep: the whole demo flight (EKF, GUIDED, arm, takeoff, hover-thrust measurement,
 //! hand-over, the paper scenario with its pushes, LAND), measured on the plant's ground truth.
 //!
-//! It needs the firmware at ../shared/ardupilot/arducopter (docs/ardupilot.md, "Building the
-//! firmware", says how to build it); without it the test says so and passes.
+//! Each test needs the firmware at ../shared/ardupilot/arducopter (or
+//! `$SLUNGLOAD_SHARED_DIR/ardupilot/arducopter`; docs/ardupilot.md, "Building the firmware", says how
+//! to build it), so each is `#[ignore]`d: `cargo test` lists them as ignored, and with
+//! `--include-ignored` (README's test command, CI's) each runs and fails, saying what is missing,
+//! without the firmware.
 
 mod common;
 
@@ -27,29 +30,26 @@ struct SetpointRow {
     thrust_normalized: f64,
 }
 
-/// The paper flight on the firmware, or `None` (and why) without the firmware.
-async fn paper_flight(name: &str) -> Option<(FirmwareDemoSummary, tempfile::TempDir)> {
+/// The firmware, or a failure that says what is missing.
+fn required_firmware(test: &str) -> std::path::PathBuf {
+    let path = common::shared_dir().join("ardupilot/arducopter");
+    common::required_firmware(test, firmware::resolve(Some(&path)))
+}
+
+/// The paper flight on the firmware.
+async fn paper_flight(name: &str) -> (FirmwareDemoSummary, tempfile::TempDir) {
     fly(name, Flight::paper(Flavor::Ardupilot).unwrap(), 30.0).await
 }
 
-/// `flight` on the firmware for `fly_s` after the pushes start, or `None` without the firmware.
-async fn fly(
-    name: &str,
-    flight: Flight,
-    fly_s: f64,
-) -> Option<(FirmwareDemoSummary, tempfile::TempDir)> {
-    let firmware = match firmware::resolve(None) {
-        Ok(path) => path,
-        Err(e) => {
-            eprintln!("SKIPPED {name}: {e}");
-            return None;
-        }
-    };
+/// `flight` on the firmware for `fly_s` after the pushes start.
+async fn fly(name: &str, flight: Flight, fly_s: f64) -> (FirmwareDemoSummary, tempfile::TempDir) {
+    let firmware = required_firmware(name);
+    let speedup = 10.0;
     let out = tempfile::tempdir().unwrap();
     let started = Instant::now();
     let s = demo::run(FirmwareDemoOptions {
         firmware,
-        speedup: 10.0,
+        speedup,
         out: out.path().to_path_buf(),
         fly_s,
         ending: Ending::Land,
@@ -58,6 +58,7 @@ async fn fly(
     .await
     .unwrap();
     let wall_s = started.elapsed().as_secs_f64();
+    common::assert_paced(&s.physics, speedup, wall_s);
     common::describe_firmware_flight(
         name,
         s.tracking_rms_m,
@@ -66,15 +67,14 @@ async fn fly(
         &s.physics,
         wall_s,
     );
-    Some((s, out))
+    (s, out)
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+#[ignore = "needs the real ArduCopter at ../shared/ardupilot/arducopter (run with --include-ignored)"]
 async fn the_bridge_flies_the_paper_scenario_on_the_ardupilot_firmware() {
     let _one = FIRMWARE.lock().await;
-    let Some((s, out)) = paper_flight("ardupilot paper flight").await else {
-        return;
-    };
+    let (s, out) = paper_flight("ardupilot paper flight").await;
     common::assert_firmware_paper_flight(s.tracking_rms_m, &s.holds);
     // The thrust calibration from the firmware's own hover: the plant's rotors make 60 N in all, and
     // the firmware scales its command by its air-density compensation (a few per cent at 488 m).
@@ -83,10 +83,9 @@ async fn the_bridge_flies_the_paper_scenario_on_the_ardupilot_firmware() {
         "calibrated {} N for 60 N of rotors",
         s.calibrated_max_thrust_n
     );
-    // Lockstep: every packet answered once, none lost, and faster than real time.
+    // Lockstep: every packet answered once, none lost.
     assert_eq!(s.physics.bad_packets, 0);
     assert_eq!(s.physics.missed_frames, 0);
-    assert!(s.physics.real_time_factor > 1.0);
     // The load tracker's clock is the firmware's.
     assert!(
         s.clock_offset_s.abs() < 0.2,
@@ -113,12 +112,11 @@ async fn the_bridge_flies_the_paper_scenario_on_the_ardupilot_firmware() {
 /// (the companion gate), and the bridge takes the firmware's time from its stamps, not from its
 /// wall clock (`autopilot_clock = "lockstep"`), so the verdict is the idle machine's.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+#[ignore = "needs the real ArduCopter at ../shared/ardupilot/arducopter (run with --include-ignored)"]
 async fn the_ardupilot_paper_flight_holds_on_a_loaded_machine() {
     let _one = FIRMWARE.lock().await;
     let _load = common::BusyLoops::start(2);
-    let Some((s, _out)) = paper_flight("ardupilot paper flight, loaded").await else {
-        return;
-    };
+    let (s, _out) = paper_flight("ardupilot paper flight, loaded").await;
     common::assert_firmware_paper_flight(s.tracking_rms_m, &s.holds);
     assert_eq!(s.physics.bad_packets, 0);
 }
@@ -127,6 +125,7 @@ async fn the_ardupilot_paper_flight_holds_on_a_loaded_machine() {
 /// bridge learns the drag as wind and compensates it, so the load holds its reference instead of
 /// yielding 0.29 m downwind as to a push (measured 0.049-0.062 m, the flight's own tracking).
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+#[ignore = "needs the real ArduCopter at ../shared/ardupilot/arducopter (run with --include-ignored)"]
 async fn in_a_steady_wind_the_load_holds_its_reference_on_ardupilot() {
     let _one = FIRMWARE.lock().await;
     let scenario = common::steady_wind_scenario();
@@ -140,9 +139,7 @@ async fn in_a_steady_wind_the_load_holds_its_reference_on_ardupilot() {
         bridge_command: None,
         live: None,
     };
-    let Some((s, _out)) = fly("ardupilot steady wind", flight, 20.0).await else {
-        return;
-    };
+    let (s, _out) = fly("ardupilot steady wind", flight, 20.0).await;
     common::assert_holds_in_steady_wind(s.reference_offset_rms_m, s.tracking_rms_m, stiffness_npm);
     assert_eq!(s.bridge.setpoint_rows, s.bridge.setpoints_sent);
 }
@@ -152,14 +149,13 @@ async fn in_a_steady_wind_the_load_holds_its_reference_on_ardupilot() {
 /// horizontal error and the vibrating IMU. The setpoints move from one to the next at most twice as
 /// much as with motion capture on ArduCopter (2.58 deg and 0.188 N RMS measured, README's table).
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+#[ignore = "needs the real ArduCopter at ../shared/ardupilot/arducopter (run with --include-ignored)"]
 async fn outdoors_the_encoder_and_ekf3_on_gps_fly_the_paper_scenario() {
     let _one = FIRMWARE.lock().await;
     let mut flight = Flight::paper(Flavor::Ardupilot).unwrap();
     flight.sitl.load_tracker.kind = LoadTrackerKind::CableAngle;
     flight.sitl.set_vehicle_state(VehicleState::OutdoorGps);
-    let Some((s, _out)) = fly("ardupilot outdoors", flight, 30.0).await else {
-        return;
-    };
+    let (s, _out) = fly("ardupilot outdoors", flight, 30.0).await;
     common::assert_outdoor_flight(
         s.estimate_tracking_rms_m,
         &s.holds,
@@ -174,14 +170,9 @@ async fn outdoors_the_encoder_and_ekf3_on_gps_fly_the_paper_scenario() {
 /// holds its height, in GUIDED, until the pilot lands. Until then it flies the last setpoint, so
 /// the height drifts some first; the two are bounded apart.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+#[ignore = "needs the real ArduCopter at ../shared/ardupilot/arducopter (run with --include-ignored)"]
 async fn when_the_bridge_stops_the_firmware_levels_and_holds_height() {
-    let firmware = match firmware::resolve(None) {
-        Ok(path) => path,
-        Err(e) => {
-            eprintln!("SKIPPED when_the_bridge_stops_the_firmware_levels_and_holds_height: {e}");
-            return;
-        }
-    };
+    let firmware = required_firmware("when_the_bridge_stops_the_firmware_levels_and_holds_height");
     let _one = FIRMWARE.lock().await;
     let out = tempfile::tempdir().unwrap();
     let s = demo::run(FirmwareDemoOptions {

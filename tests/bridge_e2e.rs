@@ -33,19 +33,25 @@ fn setpoints(path: &std::path::Path) -> Vec<SetpointRow> {
 
 /// Flies the demo in `flavor` and checks it: the paper figures on the SITL's ground truth (tracking
 /// within 1.5x of its bound for the link's latency, compliance and estimation within theirs), every
-/// setpoint logged and sane, and the pilot's hand-back obeyed at once and for good.
+/// setpoint logged and sane, and the pilot's hand-back obeyed at once and for good. Returns the
+/// bridge's setpoints.
 async fn fly_and_check_the_paper_flight(
     flavor: Flavor,
     speedup: f64,
     edit: impl FnOnce(&mut SitlConfig, &mut BridgeConfig),
-) {
+) -> Vec<SetpointRow> {
     let (mut sitl, mut bridge) = demo::default_configs(flavor).unwrap();
     edit(&mut sitl, &mut bridge);
-    fly_and_check(flavor, speedup, sitl, bridge).await;
+    fly_and_check(flavor, speedup, sitl, bridge).await
 }
 
 /// As [`fly_and_check_the_paper_flight`], for the airframe and bridge of `sitl` and `bridge`.
-async fn fly_and_check(flavor: Flavor, speedup: f64, sitl: SitlConfig, bridge: BridgeConfig) {
+async fn fly_and_check(
+    flavor: Flavor,
+    speedup: f64,
+    sitl: SitlConfig,
+    bridge: BridgeConfig,
+) -> Vec<SetpointRow> {
     let out = tempfile::tempdir().unwrap();
     let options = DemoOptions {
         speedup,
@@ -110,6 +116,7 @@ async fn fly_and_check(flavor: Flavor, speedup: f64, sitl: SitlConfig, bridge: B
         "never re-engaged"
     );
     assert_eq!(summary.bridge.disengagements, 1);
+    rows
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -184,10 +191,12 @@ async fn the_load_sensed_from_the_vehicle_is_placed_where_it_is() {
 }
 
 /// The same flight with the control loop at a fixed 100 Hz of the autopilot's clock instead of on
-/// each load sample (at speedup 5, a 2 ms wall period).
+/// each load sample (at speedup 5, a 2 ms wall period). The load tracker sends at 200 Hz here, so
+/// that a step on each sample would be told apart: the setpoints come 10 ms apart, not 5.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn paper_flight_at_a_fixed_control_rate() {
-    fly_and_check_the_paper_flight(Flavor::Px4, 5.0, |_, bridge| {
+    let rows = fly_and_check_the_paper_flight(Flavor::Px4, 5.0, |sitl, bridge| {
+        sitl.load_tracker_rate_hz = 200.0;
         bridge.control_rate_hz = Some(100.0);
         // Each tick asks how old the state is by the wall clock, and at speedup 5 a 20 ms stall of
         // this shared machine would be 100 ms of the SITL's time: the thresholds are scaled for it.
@@ -195,6 +204,23 @@ async fn paper_flight_at_a_fixed_control_rate() {
         bridge.failsafe.load_stale_s = 0.4;
     })
     .await;
+    let engaged: Vec<f64> = rows
+        .iter()
+        .filter(|r| r.mode == "engaged")
+        .map(|r| r.autopilot_time_s)
+        .collect();
+    assert!(engaged.len() > 1000, "{} engaged setpoints", engaged.len());
+    let mut gaps: Vec<f64> = engaged.windows(2).map(|w| w[1] - w[0]).collect();
+    gaps.sort_by(f64::total_cmp);
+    let median = gaps[gaps.len() / 2];
+    assert!(
+        (median - 0.010).abs() < 0.002,
+        "setpoints a median {median} s apart at 100 Hz"
+    );
+    // And on the whole at most 100 per second of the autopilot's clock while engaged, not the
+    // tracker's 200 (fewer, by the ticks a loaded machine made late: skipped, not burst).
+    let rate = (engaged.len() - 1) as f64 / (engaged[engaged.len() - 1] - engaged[0]);
+    assert!(rate <= 105.0, "{rate} setpoints/s");
 }
 
 /// The same flight against the SITL's ArduPilot flavour, in GUIDED with GUID_OPTIONS 8; the load

@@ -177,11 +177,37 @@ fn bad_scenarios_are_a_clear_error_not_a_panic() {
     );
 }
 
+/// `--help` lists every subcommand with what it does, each subcommand has a `--help` of its own
+/// that names its usage, and `sim --help` names its flags.
 #[test]
 fn help_documents_the_subcommands() {
     let o = slungload(&["--help"]);
-    assert!(o.status.success());
-    assert!(String::from_utf8_lossy(&o.stdout).contains("sim"));
+    assert!(o.status.success(), "{}", stderr(&o));
+    let text = String::from_utf8_lossy(&o.stdout);
+    let listed: Vec<(&str, &str)> = text
+        .lines()
+        .skip_while(|l| l.trim() != "Commands:")
+        .skip(1)
+        .take_while(|l| !l.trim().is_empty())
+        .filter_map(|l| l.trim().split_once(char::is_whitespace))
+        .map(|(name, about)| (name, about.trim()))
+        .collect();
+    let names: Vec<&str> = listed.iter().map(|(n, _)| *n).collect();
+    assert_eq!(
+        names,
+        ["sim", "sitl", "push", "bridge", "check", "tuning", "demo", "sweep", "fuzz", "help"],
+        "{text}"
+    );
+    for (name, about) in listed.iter().filter(|(n, _)| *n != "help") {
+        assert!(about.len() > 20, "{name}: {about:?}");
+        let o = slungload(&[name, "--help"]);
+        assert!(o.status.success(), "{name} --help: {}", stderr(&o));
+        let help = String::from_utf8_lossy(&o.stdout);
+        assert!(
+            help.contains(&format!("Usage: slungload {name}")),
+            "{name} --help:\n{help}"
+        );
+    }
     let o = slungload(&["sim", "--help"]);
     let text = String::from_utf8_lossy(&o.stdout);
     for flag in [

@@ -231,11 +231,11 @@ fn sigterm_while_streaming_loses_nothing() {
     let bridge = Bridge::start();
     let mut ap = autopilot(&bridge);
     let before = ap.hold_rate(PERIOD, 500, None);
-    // The signal lands while states keep coming.
+    // The signal lands while states keep coming: 300 ms into a stream of 1 s.
     let pid = bridge.child.id();
     let streaming = std::thread::spawn(move || {
         let figures = ap.hold_rate(PERIOD, 250, None);
-        figures.latencies.len()
+        (figures.latencies.len(), figures.missed)
     });
     std::thread::sleep(Duration::from_millis(300));
     let ok = Command::new("kill")
@@ -245,8 +245,14 @@ fn sigterm_while_streaming_loses_nothing() {
         .success();
     assert!(ok);
     let (status, out, logs) = bridge.wait();
-    let during = streaming.join().unwrap();
+    let (during, unanswered) = streaming.join().unwrap();
     assert!(status.success(), "{status}");
+    // While streaming: answered up to the signal, and silent for the rest of the stream after it
+    // (a few missed answers besides are the machine's; 175 cycles came after the signal).
+    assert!(
+        during > 0 && unanswered >= 50,
+        "{during} answered and {unanswered} not in the stream the signal cut"
+    );
     let report: serde_json::Value = serde_json::from_str(&out).unwrap();
     let sent = report_u64(&report, "setpoints_sent");
     let received = before.latencies.len() + during;

@@ -4,8 +4,10 @@
 //! AUTO.LAND), measured on the plant's ground truth; the same flight with two busy loops beside it;
 //! and the load tracker lost in OFFBOARD, against PX4's own failsafe.
 //!
-//! It needs the firmware at ../shared/px4 (docs/px4.md, "The real PX4 firmware on our plant");
-//! without it each test says so and passes.
+//! Each test needs the firmware at ../shared/px4 (or `$SLUNGLOAD_SHARED_DIR/px4`; docs/px4.md, "The
+//! real PX4 firmware on our plant"), so each is `#[ignore]`d: `cargo test` lists them as ignored,
+//! and with `--include-ignored` (README's test command, CI's) each runs and fails, saying what is
+//! missing, without the firmware.
 
 mod common;
 
@@ -21,7 +23,7 @@ use tokio::sync::Mutex;
 /// One firmware at a time: each takes a core, and the flights are timed in sim time.
 static FIRMWARE: Mutex<()> = Mutex::const_new(());
 
-async fn fly(name: &str, fly_s: f64, ending: Ending) -> Option<Px4DemoSummary> {
+async fn fly(name: &str, fly_s: f64, ending: Ending) -> Px4DemoSummary {
     fly_with(name, fly_s, ending, |_| {}).await
 }
 
@@ -30,14 +32,11 @@ async fn fly_with(
     fly_s: f64,
     ending: Ending,
     edit: impl FnOnce(&mut Px4DemoOptions),
-) -> Option<Px4DemoSummary> {
-    let firmware = match firmware::resolve(None) {
-        Ok(path) => path,
-        Err(e) => {
-            eprintln!("SKIPPED {name}: {e}");
-            return None;
-        }
-    };
+) -> Px4DemoSummary {
+    let firmware = common::required_firmware(
+        name,
+        firmware::resolve(Some(&common::shared_dir().join("px4"))),
+    );
     let out = tempfile::tempdir().unwrap();
     let started = Instant::now();
     let mut options = Px4DemoOptions {
@@ -51,8 +50,10 @@ async fn fly_with(
         flight: Flight::paper(Flavor::Px4).unwrap(),
     };
     edit(&mut options);
+    let speedup = options.speedup;
     let s = demo::run(options).await.unwrap();
     let wall_s = started.elapsed().as_secs_f64();
+    common::assert_paced(&s.physics, speedup, wall_s);
     common::describe_firmware_flight(
         name,
         s.tracking_rms_m,
@@ -61,15 +62,14 @@ async fn fly_with(
         &s.physics,
         wall_s,
     );
-    Some(s)
+    s
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+#[ignore = "needs the real PX4 at ../shared/px4 (run with --include-ignored)"]
 async fn the_bridge_flies_the_paper_scenario_on_the_px4_firmware() {
     let _one = FIRMWARE.lock().await;
-    let Some(s) = fly("px4 paper flight", 30.0, Ending::HandBack).await else {
-        return;
-    };
+    let s = fly("px4 paper flight", 30.0, Ending::HandBack).await;
     common::assert_firmware_paper_flight(s.tracking_rms_m, &s.holds);
     // The hover thrust PX4 commands is what the plant needs: 29.42 N of 60 N.
     assert!(
@@ -88,7 +88,6 @@ async fn the_bridge_flies_the_paper_scenario_on_the_px4_firmware() {
         s.physics.steps
     );
     assert_eq!(s.physics.bad_packets, 0);
-    assert!(s.physics.real_time_factor > 1.0);
     assert!(
         s.clock_offset_s.abs() < 0.05,
         "clock offset {}",
@@ -119,13 +118,14 @@ async fn the_bridge_flies_the_paper_scenario_on_the_px4_firmware() {
 /// learns the drag as wind and compensates it, a third on the load and the rest by the thrust, so
 /// the load holds its reference (measured 0.009 m RMS) instead of yielding 0.29 m downwind.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+#[ignore = "needs the real PX4 at ../shared/px4 (run with --include-ignored)"]
 async fn in_a_steady_wind_the_load_holds_its_reference_on_px4() {
     let _one = FIRMWARE.lock().await;
     let scenario = common::steady_wind_scenario();
     let (sitl, bridge) =
         slungload::demo::airframe_configs(Flavor::Px4, scenario.path().to_str(), None).unwrap();
     let stiffness_npm = bridge.controller.admittance.stiffness_npm[0];
-    let Some(s) = fly_with("px4 steady wind", 20.0, Ending::HandBack, |o| {
+    let s = fly_with("px4 steady wind", 20.0, Ending::HandBack, |o| {
         o.flight = Flight {
             sitl,
             bridge,
@@ -133,10 +133,7 @@ async fn in_a_steady_wind_the_load_holds_its_reference_on_px4() {
             live: None,
         };
     })
-    .await
-    else {
-        return;
-    };
+    .await;
     common::assert_holds_in_steady_wind(s.reference_offset_rms_m, s.tracking_rms_m, stiffness_npm);
     assert_eq!(s.bridge.setpoint_rows, s.bridge.setpoints_sent);
 }
@@ -148,16 +145,14 @@ async fn in_a_steady_wind_the_load_holds_its_reference_on_px4() {
 /// as with motion capture on PX4 (1.06 deg and 0.075 N RMS measured, README's table), and the
 /// bridge never holds while engaged.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+#[ignore = "needs the real PX4 at ../shared/px4 (run with --include-ignored)"]
 async fn outdoors_the_encoder_and_ekf2_on_gps_fly_the_paper_scenario() {
     let _one = FIRMWARE.lock().await;
-    let Some(s) = fly_with("px4 outdoors", 30.0, Ending::HandBack, |o| {
+    let s = fly_with("px4 outdoors", 30.0, Ending::HandBack, |o| {
         o.flight.sitl.load_tracker.kind = LoadTrackerKind::CableAngle;
         o.flight.sitl.set_vehicle_state(VehicleState::OutdoorGps);
     })
-    .await
-    else {
-        return;
-    };
+    .await;
     common::assert_outdoor_flight(
         s.estimate_tracking_rms_m,
         &s.holds,
@@ -173,12 +168,11 @@ async fn outdoors_the_encoder_and_ekf2_on_gps_fly_the_paper_scenario() {
 /// The same flight with two busy loops on this 2-core machine: the lockstep waits for the bridge
 /// (the companion gate), so the verdict is the idle machine's.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+#[ignore = "needs the real PX4 at ../shared/px4 (run with --include-ignored)"]
 async fn the_px4_paper_flight_holds_on_a_loaded_machine() {
     let _one = FIRMWARE.lock().await;
     let _load = common::BusyLoops::start(2);
-    let Some(s) = fly("px4 paper flight, loaded", 30.0, Ending::HandBack).await else {
-        return;
-    };
+    let s = fly("px4 paper flight, loaded", 30.0, Ending::HandBack).await;
     common::assert_firmware_paper_flight(s.tracking_rms_m, &s.holds);
     assert_eq!(s.bad_attitude_targets, 0);
 }
@@ -190,9 +184,7 @@ async fn the_px4_paper_flight_holds_on_a_loaded_machine() {
 /// PX4 does, by itself.
 async fn a_bad_load_state_hands_to_px4s_failsafe(name: &str, fault: LoadFault) {
     let _one = FIRMWARE.lock().await;
-    let Some(s) = fly(name, 10.0, Ending::LoadFault(fault)).await else {
-        return;
-    };
+    let s = fly(name, 10.0, Ending::LoadFault(fault)).await;
     let lost = s.tracker_lost.clone().unwrap();
     eprintln!("{name}: {lost:#?}");
     // The hold: level at hover thrust for hold_s (2 s), from when the state is bad (a stale load
@@ -244,11 +236,13 @@ async fn a_bad_load_state_hands_to_px4s_failsafe(name: &str, fault: LoadFault) {
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+#[ignore = "needs the real PX4 at ../shared/px4 (run with --include-ignored)"]
 async fn when_the_tracker_is_lost_px4s_failsafe_flies_and_the_bridge_waits_for_the_operator() {
     a_bad_load_state_hands_to_px4s_failsafe("px4 tracker lost", LoadFault::Lost).await;
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+#[ignore = "needs the real PX4 at ../shared/px4 (run with --include-ignored)"]
 async fn when_the_load_is_not_a_cable_length_away_px4s_failsafe_flies() {
     // Down: a sideways error of 0.5 m leaves the load 1.3 m away, within the 0.3 m tolerance.
     let fault = LoadFault::Offset([0.0, 0.0, 0.5]);
@@ -263,11 +257,10 @@ async fn when_the_load_is_not_a_cable_length_away_px4s_failsafe_flies() {
 /// OFFBOARD through both, since the stream never stops. (Without the cable-angle hold, this lift
 /// had the bridge pull the vehicle down after the load: it lost 4.3 m and the load hit the ground.)
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+#[ignore = "needs the real PX4 at ../shared/px4 (run with --include-ignored)"]
 async fn when_the_load_is_lifted_and_shoved_the_bridge_holds_then_freezes_and_px4_stays_offboard() {
     let _one = FIRMWARE.lock().await;
-    let Some(s) = fly("px4 load shoved", 12.0, Ending::Shoved).await else {
-        return;
-    };
+    let s = fly("px4 load shoved", 12.0, Ending::Shoved).await;
     let shoved = s.shoved.expect("the shoves' figures");
     eprintln!("{shoved:#?}");
     let (_, first_hold_s, _) = shoved.lift_holds.first().expect("a hold for the lift");
@@ -327,6 +320,7 @@ async fn when_the_load_is_lifted_and_shoved_the_bridge_holds_then_freezes_and_px
 /// payload only, mavlink_main.cpp:1251-1254), so the bridge drops it as badly signed. Signed tuning
 /// needs a link to the bridge that does not pass through PX4.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+#[ignore = "needs the real PX4 at ../shared/px4 (run with --include-ignored)"]
 async fn with_signing_px4_flies_the_signed_setpoints_and_no_tuning_gets_through_px4() {
     let _one = FIRMWARE.lock().await;
     let signing = Signing {
@@ -335,9 +329,7 @@ async fn with_signing_px4_flies_the_signed_setpoints_and_no_tuning_gets_through_
         link_id: 3,
     };
     let sign = |o: &mut Px4DemoOptions| o.signing = Some(signing);
-    let Some(s) = fly_with("px4 signed", 10.0, Ending::HandBack, sign).await else {
-        return;
-    };
+    let s = fly_with("px4 signed", 10.0, Ending::HandBack, sign).await;
     assert_eq!(s.unsigned_tuning_answered, Some(None));
     // The unsigned PARAM_SET and the unsigned position target.
     assert_eq!(s.bridge.unsigned_refused, 2, "{:?}", s.bridge);
@@ -364,6 +356,7 @@ async fn with_signing_px4_flies_the_signed_setpoints_and_no_tuning_gets_through_
 /// (The bridge's TIMESYNC requests for the tracker must go on the tracker's link: sent on the
 /// autopilot's, they never reach it, and it never synchronizes.)
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+#[ignore = "needs the real PX4 at ../shared/px4 (run with --include-ignored)"]
 async fn a_tracker_on_its_own_clock_is_mapped_onto_px4s_and_the_flight_holds() {
     let _one = FIRMWARE.lock().await;
     // TIMESYNC measures both clocks against the bridge's wall clock, so the lockstep must run at a
@@ -373,9 +366,7 @@ async fn a_tracker_on_its_own_clock_is_mapped_onto_px4s_and_the_flight_holds() {
         o.tracker_own_clock_s = Some(1000.0);
         o.speedup = 2.0;
     };
-    let Some(s) = fly_with("px4 own-clock tracker", 30.0, Ending::HandBack, own).await else {
-        return;
-    };
+    let s = fly_with("px4 own-clock tracker", 30.0, Ending::HandBack, own).await;
     common::assert_firmware_paper_flight(s.tracking_rms_m, &s.holds);
     // The samples before both clocks were measured were refused (the bridge, passive then, held
     // the vehicle for want of a load state), and the NaN one.

@@ -444,13 +444,60 @@ async fn telemetry_streams_intervals_params_timesync_load_tracker_and_truth_log(
         "TIMESYNC is in sim time"
     );
 
-    // A push on the load, through the load tracker component.
+    // A push on the load, through the load tracker component: 2 N north for 1 s.
     let push = [2.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0];
+    let push_sent_s = f64::from(c.heard.time_boot_ms) / 1e3;
     assert_eq!(
         c.command(25, MavCmd::MAV_CMD_USER_1, push).await,
         MavResult::MAV_RESULT_ACCEPTED
     );
-    sitl.stop().await;
+    let push_acked_s = f64::from(c.heard.time_boot_ms) / 1e3;
+    c.until("half a second of the push", WAIT, |h| {
+        f64::from(h.time_boot_ms) / 1e3 > push_acked_s + 0.5
+    })
+    .await;
+    let report = sitl.stop().await;
+
+    // The truth log: a row every 10 ms of sim time (truth_rate_hz 100) up to where the SITL
+    // stopped, the load lying 0.3 m north, and the push in its true force from when it was taken.
+    let truth = slungload::output::read_state_csv(&logs.path().join("state.csv")).unwrap();
+    assert!(truth.len() > 100, "{} truth rows", truth.len());
+    for w in truth.windows(2) {
+        let dt = w[1].t - w[0].t;
+        assert!((0.005..0.015).contains(&dt), "truth rows {dt} s apart");
+    }
+    let last = truth.last().unwrap().t;
+    assert!(
+        (last - report.sim_time_s).abs() < 0.05,
+        "truth logged to {last} s of {} s",
+        report.sim_time_s
+    );
+    assert!((truth[0].p_l_x - truth[0].p_v_x - 0.3).abs() < 0.01);
+    let force = |r: &slungload::record::Row| [r.f_ext_x, r.f_ext_y, r.f_ext_z];
+    let pushed_at = truth
+        .iter()
+        .find(|r| force(r) != [Some(0.0); 3])
+        .expect("the push in the truth log")
+        .t;
+    // From when the command was sent to a little after its ack was heard (the client's clock is the
+    // last ATTITUDE it read, some tens of ms of sim time behind the SITL's at 10x).
+    assert!(
+        pushed_at >= push_sent_s && pushed_at < push_acked_s + 0.2,
+        "pushed at {pushed_at} s, the command sent at {push_sent_s} s and acked by {push_acked_s} s"
+    );
+    let pushed: Vec<_> = truth
+        .iter()
+        .filter(|r| r.t >= pushed_at && r.t < pushed_at + 0.25)
+        .collect();
+    assert!(pushed.len() >= 20, "{} rows of the push", pushed.len());
+    for r in pushed {
+        assert_eq!(
+            force(r),
+            [Some(2.0), Some(0.0), Some(0.0)],
+            "the push at {}",
+            r.t
+        );
+    }
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -523,18 +570,52 @@ async fn bad_input_is_dropped_counted_and_the_sitl_keeps_running() {
     assert_eq!(report.rejected_setpoints, 2);
 }
 
+/// Two SITLs in one process, as PX4's `-i`: each on its own sockets with its own system id (1 + the
+/// instance), both running at once, and what one is told does not reach the other.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn two_instances_side_by_side() {
     let a = Sitl::start(|c| c.instance = 0).await;
     let b = Sitl::start(|c| c.instance = 1).await;
+    assert_ne!(a.offboard, b.offboard);
+    assert_ne!(a.gcs, b.gcs);
     let mut ca = Client::connect(a.offboard).await;
     let mut cb = Client::connect(b.offboard).await;
     ca.until("heartbeat a", WAIT, |h| h.heartbeat.is_some())
         .await;
     cb.until("heartbeat b", WAIT, |h| h.heartbeat.is_some())
         .await;
-    a.stop().await;
-    b.stop().await;
+    assert_eq!(ca.heard.system_id, Some(1), "instance 0 is system 1");
+    assert_eq!(cb.heard.system_id, Some(2), "instance 1 is system 2");
+    // Side by side: each one's clock goes on while the other's does.
+    for _ in 0..2 {
+        let (ta, tb) = (ca.heard.time_boot_ms, cb.heard.time_boot_ms);
+        ca.until("a's clock", WAIT, |h| h.time_boot_ms > ta + 200)
+            .await;
+        cb.until("b's clock", WAIT, |h| h.time_boot_ms > tb + 200)
+            .await;
+    }
+    // Arm instance 0 (system 1): instance 1 stays disarmed.
+    assert_eq!(
+        ca.command(1, MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, arm())
+            .await,
+        MavResult::MAV_RESULT_ACCEPTED
+    );
+    ca.until("a armed", WAIT, |h| {
+        h.heartbeat.as_ref().is_some_and(|hb| {
+            hb.base_mode
+                .contains(MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED)
+        })
+    })
+    .await;
+    let tb = cb.heard.time_boot_ms;
+    cb.until("b's heartbeats after a armed", WAIT, |h| {
+        h.time_boot_ms > tb + 1500
+    })
+    .await;
+    assert!(!cb.armed(), "arming instance 0 armed instance 1");
+    let (ra, rb) = (a.stop().await, b.stop().await);
+    assert_eq!(rb.commands, 0, "{rb:?}");
+    assert!(ra.commands >= 1, "{ra:?}");
 }
 
 /// PX4: ATTITUDE_IGNORE means rate control; the body rates are then the command.

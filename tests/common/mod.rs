@@ -56,6 +56,8 @@ impl Sitl {
 #[derive(Debug, Default, Clone)]
 pub struct Heard {
     pub heartbeat: Option<HEARTBEAT_DATA>,
+    /// The system id of the autopilot whose heartbeat was heard last.
+    pub system_id: Option<u8>,
     pub acks: Vec<COMMAND_ACK_DATA>,
     pub texts: Vec<(u32, String)>,
     pub time_boot_ms: u32,
@@ -119,7 +121,10 @@ impl Client {
             for frame in wire::decode(&buf[..n]).frames {
                 let from = (frame.header.system_id as u8, frame.header.component_id);
                 match frame.message {
-                    MavMessage::HEARTBEAT(h) if from.1 == 1 => self.heard.heartbeat = Some(h),
+                    MavMessage::HEARTBEAT(h) if from.1 == 1 => {
+                        self.heard.heartbeat = Some(h);
+                        self.heard.system_id = Some(from.0);
+                    }
                     MavMessage::COMMAND_ACK(a) => self.heard.acks.push(a),
                     MavMessage::STATUSTEXT(t) => {
                         let text = slungload::wire::text(&t.text);
@@ -406,4 +411,45 @@ pub fn assert_outdoor_flight(
     assert!(steps.attitude_rms_deg <= most[0], "{steps:?}");
     assert!(steps.thrust_rms_n <= most[1], "{steps:?}");
     assert_eq!(steps.holds_while_engaged, 0, "{steps:?}");
+}
+
+/// A firmware flight's physics ran at most `speedup` times real time, by the test's own clock
+/// (`wall_s`, the whole flight from before the firmware started): the firmware's `--speedup` paces
+/// the lockstep, on any machine. How near it came is the machine's figure, printed as RTF, and not
+/// a verdict (a loaded machine runs slower, and the lockstep waits for it).
+pub fn assert_paced(physics: &slungload::lockstep::PhysicsReport, speedup: f64, wall_s: f64) {
+    assert!(physics.sim_time_s > 0.0, "{physics:?}");
+    assert!(
+        physics.wall_time_s <= wall_s,
+        "the physics counted {:.2} s of wall time in a {wall_s:.2} s flight",
+        physics.wall_time_s
+    );
+    assert!(
+        physics.sim_time_s <= speedup * wall_s,
+        "{:.2} s of sim time in {wall_s:.2} s of wall time at speedup {speedup}",
+        physics.sim_time_s
+    );
+}
+
+/// The folder the firmware tests take the firmware from: `$SLUNGLOAD_SHARED_DIR` when set, else
+/// `../shared` beside this repository (`px4/` and `ardupilot/arducopter` in it).
+pub fn shared_dir() -> std::path::PathBuf {
+    match std::env::var_os("SLUNGLOAD_SHARED_DIR") {
+        Some(dir) => dir.into(),
+        None => std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared"),
+    }
+}
+
+/// A firmware test's firmware, `found` from [`shared_dir`], or a failure that says what is missing:
+/// these tests are `#[ignore]`d, so one that runs (`--include-ignored`) needs its firmware.
+pub fn required_firmware<E: std::fmt::Display>(
+    test: &str,
+    found: Result<std::path::PathBuf, E>,
+) -> std::path::PathBuf {
+    found.unwrap_or_else(|e| {
+        panic!(
+            "{test} needs the firmware: {e}. The firmware folder is {} (SLUNGLOAD_SHARED_DIR, else ../shared); without the firmware, run the tests without --include-ignored",
+            shared_dir().display()
+        )
+    })
 }
