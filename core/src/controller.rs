@@ -411,11 +411,15 @@ impl CompliantController {
             return Err(CoreError::NonFinite("reference"));
         }
         let load = Self::load_state(measurement)?;
-        // Work on a copy and commit only if the whole step succeeds.
-        let mut next = self.clone();
-        let output = next.step_inner(measurement, &load, sampled, reference, dt_s, fresh_load)?;
-        *self = next;
-        Ok(output)
+        // All or nothing: a step that fails leaves the controller as it was. It steps in place,
+        // with the state before it kept to put back, rather than on a copy committed after: one
+        // copy of the controller a step instead of two (they were a ninth of a step's instructions).
+        let before = self.clone();
+        let stepped = self.step_inner(measurement, &load, sampled, reference, dt_s, fresh_load);
+        if stepped.is_err() {
+            *self = before;
+        }
+        stepped
     }
 
     fn step_inner(
@@ -427,7 +431,8 @@ impl CompliantController {
         dt_s: f64,
         fresh_load: Option<LoadInterval>,
     ) -> Result<StepOutput, CoreError> {
-        let cfg = self.config;
+        // The two settings the step reads, not a copy of the whole config (448 bytes) a step.
+        let (mode, limits) = (self.config.mode, self.config.limits);
         let commanded_n = self.advance_thrust_belief(dt_s);
         // What the rotors make of a command: its identified scale (1 until identified).
         let scale = self.identification.thrust_scale();
@@ -442,7 +447,7 @@ impl CompliantController {
         let thrust_command_vector = body_z * (estimated_thrust_n / scale);
 
         // The estimate of every force the model misses, made with the identified mass...
-        let force_estimate = match (cfg.mode, fresh_load) {
+        let force_estimate = match (mode, fresh_load) {
             (Mode::Transferred, Some(interval)) => Some(
                 self.estimator.update(
                     &EstimatorInput {
@@ -496,7 +501,7 @@ impl CompliantController {
             Some(_) => Some(self.identification.status()),
             None => None,
         };
-        let integral_force = match cfg.mode {
+        let integral_force = match mode {
             Mode::Baseline => {
                 self.integrate_position_error(&load.position_ned_m, &desired.position_ned_m, dt_s)
             }
@@ -513,7 +518,7 @@ impl CompliantController {
         let setpoint = limit(
             &(thrust_vector_ned_n / self.identification.thrust_scale()),
             desired.yaw_rad,
-            &cfg.limits,
+            &limits,
         )?;
         self.last_thrust_command_n = Some(setpoint.thrust_n);
         Ok(StepOutput {
@@ -704,6 +709,30 @@ mod tests {
             Err(CoreError::BadTimeStep(_))
         ));
         // The next good step is exactly what it would have been without the bad ones.
+        let a = clean.step(&hanging(0.2), &reference, 0.01).unwrap();
+        let b = hit.step(&hanging(0.2), &reference, 0.01).unwrap();
+        assert_eq!(a, b);
+    }
+
+    /// A step that fails only at its end (its setpoint not finite, after the estimator, the
+    /// admittance and the identification have all stepped) is undone as wholly as one refused at the
+    /// door: the next good step is exactly what it would have been without it.
+    #[test]
+    fn a_step_that_fails_at_its_end_is_undone() {
+        let reference = FlatReference::hold(Vec3::new(0.0, 0.0, -3.0), 0.0);
+        let (mut clean, mut hit) = (
+            CompliantController::new(config()).unwrap(),
+            CompliantController::new(config()).unwrap(),
+        );
+        for c in [&mut clean, &mut hit] {
+            c.step(&hanging(0.1), &reference, 0.01).unwrap();
+        }
+        let mut overflowing = reference;
+        overflowing.acceleration_ned_mps2 = Vec3::new(1e308, 0.0, 0.0);
+        assert_eq!(
+            hit.step(&hanging(0.1), &overflowing, 0.01),
+            Err(CoreError::NonFiniteOutput)
+        );
         let a = clean.step(&hanging(0.2), &reference, 0.01).unwrap();
         let b = hit.step(&hanging(0.2), &reference, 0.01).unwrap();
         assert_eq!(a, b);
