@@ -347,7 +347,12 @@ impl Engine {
                 if c.target_component == self.config.component_id
                     && c.command == REARM_AUTO_ENGAGE =>
             {
-                self.engagement_event(Event::OperatorRearm);
+                // The bridge's component of another vehicle's system is another bridge.
+                if c.target_system == 0 || c.target_system == self.config.autopilot_system {
+                    self.engagement_event(Event::OperatorRearm);
+                } else {
+                    self.misaddressed("COMMAND_LONG");
+                }
             }
             _ if from_autopilot || from_tracker => {}
             _ => {
@@ -1074,6 +1079,14 @@ mod tests {
             0,
             "the tracker is back, and the bridge stays silent"
         );
+        // A re-arm for the bridge of another vehicle (system 2) is not this one's.
+        rig.frame(
+            255,
+            crate::wire::command_long(2, 191, REARM_AUTO_ENGAGE, [0.0; 7]),
+        );
+        rig.fly(1.0);
+        assert_eq!(rig.setpoints(), 0, "another system's re-arm: still silent");
+        assert_eq!(rig.engine.report().wrong_target, 1);
         rig.frame(
             255,
             crate::wire::command_long(1, 191, REARM_AUTO_ENGAGE, [0.0; 7]),
