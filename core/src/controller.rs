@@ -15,9 +15,9 @@ use crate::load_identification::{
 use crate::model::{LoadState, SystemParams};
 use crate::setpoint::{limit, AttitudeSetpoint, Limits};
 use crate::steady_force::{SteadyForce, SteadyForceConfig};
+use crate::thrust::ThrustBelief;
 use crate::transfer::{ForceCompensation, Transfer};
 use crate::{Quat, Vec3, E3};
-use num_traits::Float;
 use serde::{Deserialize, Serialize};
 
 /// Which controller runs.
@@ -59,6 +59,33 @@ pub struct BaselineIntegral {
     pub gain_per_s3: f64,
     /// Anti-windup: largest force the integrator may command, N.
     pub max_force_n: f64,
+}
+
+impl BaselineIntegral {
+    /// One step of the baseline's integrator: the integrator is the disturbance estimate of a PID
+    /// loop. It acts as a known force `m_L k_i int(p_L - p_des) dt` that the flight controller
+    /// cancels, so a load pushed to +x gets an extra `-k_i int(...)` of commanded acceleration.
+    /// `integral` (m s) is advanced by `position_error_m` (`p_L - p_des`, m) over `dt_s` and
+    /// clamped (anti-windup); returns the force, N, NED.
+    pub fn integrate(
+        &self,
+        integral: &mut Vec3,
+        load_mass_kg: f64,
+        position_error_m: &Vec3,
+        dt_s: f64,
+    ) -> Vec3 {
+        *integral += position_error_m * dt_s;
+        let force = *integral * (load_mass_kg * self.gain_per_s3);
+        let max = self.max_force_n;
+        if force.norm() > max {
+            // Anti-windup: keep the integral where it produces exactly the largest force.
+            let scaled = force * (max / force.norm());
+            *integral = scaled / (load_mass_kg * self.gain_per_s3);
+            scaled
+        } else {
+            force
+        }
+    }
 }
 
 /// Everything the control core needs, as it appears in a config file.
@@ -219,10 +246,8 @@ pub struct CompliantController {
     identification: LoadIdentification,
     /// Baseline: the integral of the load position error, m s.
     position_error_integral: Vec3,
-    /// The thrust commanded at the last step, N (`None` before the first).
-    last_thrust_command_n: Option<f64>,
-    /// The command as the rotors' lag has let it through so far, in commanded newtons.
-    thrust_lagged_command_n: Option<f64>,
+    /// What the rotors make of the commands so far, in commanded newtons.
+    thrust_belief: ThrustBelief,
     /// While set, the admittance filter holds its offset (the force estimate is not trusted).
     admittance_frozen: bool,
     /// The wind learnt from the estimate.
@@ -247,8 +272,7 @@ impl CompliantController {
             admittance: AdmittanceFilter::new(config.admittance),
             identification: LoadIdentification::new(config.load_identification, config.system),
             position_error_integral: Vec3::zeros(),
-            last_thrust_command_n: None,
-            thrust_lagged_command_n: None,
+            thrust_belief: ThrustBelief::default(),
             admittance_frozen: false,
             steady_force: SteadyForce::new(config.steady_force),
             config,
@@ -316,8 +340,7 @@ impl CompliantController {
         self.admittance.reset();
         self.steady_force.reset();
         self.position_error_integral = Vec3::zeros();
-        self.last_thrust_command_n = None;
-        self.thrust_lagged_command_n = None;
+        self.thrust_belief = ThrustBelief::default();
     }
 
     /// One control step of `dt_s` seconds: `reference` is the load's reference `p_ref` at this instant.
@@ -497,9 +520,12 @@ impl CompliantController {
             None => None,
         };
         let integral_force = match cfg.mode {
-            Mode::Baseline => {
-                self.integrate_position_error(&load.position_ned_m, &desired.position_ned_m, dt_s)
-            }
+            Mode::Baseline => cfg.baseline_integral.integrate(
+                &mut self.position_error_integral,
+                cfg.system.load_mass_kg,
+                &(load.position_ned_m - desired.position_ned_m),
+                dt_s,
+            ),
             Mode::Transferred => Vec3::zeros(),
         };
         // The wind's share on the vehicle is the vehicle's thrust's to meet, not the cable's.
@@ -515,7 +541,7 @@ impl CompliantController {
             desired.yaw_rad,
             &cfg.limits,
         )?;
-        self.last_thrust_command_n = Some(setpoint.thrust_n);
+        self.thrust_belief.commanded(setpoint.thrust_n);
         Ok(StepOutput {
             setpoint,
             desired,
@@ -538,47 +564,13 @@ impl CompliantController {
         self.transfer.set_params(params);
     }
 
-    /// The thrust acting now, in commanded newtons: a first-order lag of the last command. Before
-    /// the first command the vehicle is taken to hover with its load (engagement happens in hover).
+    /// The thrust acting now, in commanded newtons. Before the first command the vehicle is taken
+    /// to hover with its load (engagement happens in hover).
     fn advance_thrust_belief(&mut self, dt_s: f64) -> f64 {
         let p = self.identification.params();
         let hover = p.total_mass_kg() * p.gravity_mps2 / self.identification.thrust_scale();
-        let believed = self.thrust_lagged_command_n.unwrap_or(hover);
-        let command = self.last_thrust_command_n.unwrap_or(believed);
-        let tau = self.config.rotor_time_constant_s;
-        let alpha = if tau > 0.0 {
-            1.0 - Float::exp(-dt_s / tau)
-        } else {
-            1.0
-        };
-        let next = believed + alpha * (command - believed);
-        self.thrust_lagged_command_n = Some(next);
-        next
-    }
-
-    /// Baseline: the integrator is the disturbance estimate of a PID loop. It acts as a known force
-    /// `m_L k_i int(p_L - p_des) dt` that the flight controller cancels, so a load pushed to +x gets an
-    /// extra `-k_i int(...)` of commanded acceleration. Clamped (anti-windup).
-    fn integrate_position_error(
-        &mut self,
-        load_position: &Vec3,
-        desired_position: &Vec3,
-        dt_s: f64,
-    ) -> Vec3 {
-        let cfg = &self.config;
-        self.position_error_integral += (load_position - desired_position) * dt_s;
-        let force = self.position_error_integral
-            * (cfg.system.load_mass_kg * cfg.baseline_integral.gain_per_s3);
-        let max = cfg.baseline_integral.max_force_n;
-        if force.norm() > max {
-            // Anti-windup: keep the integral where it produces exactly the largest force.
-            let scaled = force * (max / force.norm());
-            self.position_error_integral =
-                scaled / (cfg.system.load_mass_kg * cfg.baseline_integral.gain_per_s3);
-            scaled
-        } else {
-            force
-        }
+        self.thrust_belief
+            .advance(hover, self.config.rotor_time_constant_s, dt_s)
     }
 }
 

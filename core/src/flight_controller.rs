@@ -3,7 +3,7 @@
 //! A [`FlightController`] maps a reduced state and a flat reference to a thrust and an axis
 //! angular acceleration. It knows nothing of cables: [`crate::transfer`] is what lets it fly a load.
 
-use crate::flat::{axis_feed_forward, FlatReference, ReducedState};
+use crate::flat::{axis_feed_forward, AxisFeedForward, FlatReference, ReducedState};
 use crate::math::{reject, rotation_vector_between, so3_exp, thrust_axis};
 use crate::{Vec3, E3};
 use serde::{Deserialize, Serialize};
@@ -45,6 +45,18 @@ pub trait FlightController {
         reference: &FlatReference,
         known_force_ned_n: &Vec3,
     ) -> AxisCommand;
+
+    /// The attitude part alone: the angular acceleration that steers the axis `r`, turning at
+    /// `W` (`axis_rate_ned_radps`), onto `axis_desired_ned` with the feed-forward `ff`, orthogonal
+    /// to `r`. [`FlightController::command`] is the translational loop followed by this; a
+    /// formation ([`crate::formation_controller`]) flies each vehicle's cable with it alone.
+    fn axis_accel(
+        &self,
+        axis_ned: &Vec3,
+        axis_rate_ned_radps: &Vec3,
+        axis_desired_ned: &Vec3,
+        ff: &AxisFeedForward,
+    ) -> Vec3;
 }
 
 /// Gains shared by both controllers: a PD position loop and a PD loop of the thrust axis.
@@ -63,8 +75,9 @@ pub struct Gains {
 
 impl Gains {
     /// The thrust vector `T r_d` the translational loop wants (both controllers share it): eq. 22,
-    /// `F_d = m(-k_T (p~, v~) + a_d)`, then `T r_d = m g e3 - F_d + F_known`.
-    fn desired_thrust_vector(
+    /// `F_d = m(-k_T (p~, v~) + a_d)`, then `T r_d = m g e3 - F_d + F_known`. The state's axis is
+    /// not used.
+    pub fn desired_thrust_vector(
         &self,
         body: &Body,
         state: &ReducedState,
@@ -104,21 +117,34 @@ impl FlightController for SeedPd {
         let thrust_n = thrust_vector.norm();
         let axis_d = thrust_axis(&thrust_vector);
         let ff = axis_feed_forward(reference, m, body.gravity_mps2, known_force_ned_n);
+        AxisCommand {
+            thrust_n,
+            axis_accel_ned_radps2: self.axis_accel(
+                &state.axis_ned,
+                &state.axis_rate_ned_radps,
+                &axis_d,
+                &ff,
+            ),
+            axis_desired_ned: axis_d,
+        }
+    }
 
+    fn axis_accel(
+        &self,
+        r: &Vec3,
+        axis_rate_ned_radps: &Vec3,
+        axis_d: &Vec3,
+        ff: &AxisFeedForward,
+    ) -> Vec3 {
         // Eq. 23 on the sphere: xi_e is the rotation vector taking r_d onto r, exp(xi_e) carries the
         // desired rate and acceleration into the actual axis' tangent plane.
-        let r = state.axis_ned;
-        let xi_e = rotation_vector_between(&axis_d, &r);
+        let xi_e = rotation_vector_between(axis_d, r);
         let transport = so3_exp(&xi_e);
-        let omega_e = state.axis_rate_ned_radps - transport * ff.rate_ned_radps;
+        let omega_e = axis_rate_ned_radps - transport * ff.rate_ned_radps;
         let tau = -xi_e * self.gains.axis_angle - omega_e * self.gains.axis_rate
             + transport * ff.accel_ned_radps2;
         // Eq. 24: project onto the plane orthogonal to the axis.
-        AxisCommand {
-            thrust_n,
-            axis_accel_ned_radps2: reject(&tau, &r),
-            axis_desired_ned: axis_d,
-        }
+        reject(&tau, r)
     }
 }
 
@@ -147,21 +173,24 @@ impl FlightController for LeeGeometric {
         let thrust_n = desired.dot(&r).max(0.0);
         let axis_d = thrust_axis(&desired);
         let ff = axis_feed_forward(reference, m, body.gravity_mps2, known_force_ned_n);
-        let w = state.axis_rate_ned_radps;
-        let e_r = axis_d.cross(&r);
-        let w_d_perp = reject(&ff.rate_ned_radps, &r);
+        AxisCommand {
+            thrust_n,
+            axis_accel_ned_radps2: self.axis_accel(&r, &state.axis_rate_ned_radps, &axis_d, &ff),
+            axis_desired_ned: axis_d,
+        }
+    }
+
+    fn axis_accel(&self, r: &Vec3, w: &Vec3, axis_d: &Vec3, ff: &AxisFeedForward) -> Vec3 {
+        let e_r = axis_d.cross(r);
+        let w_d_perp = reject(&ff.rate_ned_radps, r);
         let e_w = w - w_d_perp;
         // tau = -k_r e_r - k_W e_W - (r . W_d) dr/dt - r^2 dW_d/dt, with r^2 x = -(x)_perp.
-        let r_dot = w.cross(&r);
+        let r_dot = w.cross(r);
         let tau = -e_r * self.gains.axis_angle
             - e_w * self.gains.axis_rate
             - r_dot * r.dot(&ff.rate_ned_radps)
-            + reject(&ff.accel_ned_radps2, &r);
-        AxisCommand {
-            thrust_n,
-            axis_accel_ned_radps2: reject(&tau, &r),
-            axis_desired_ned: axis_d,
-        }
+            + reject(&ff.accel_ned_radps2, r);
+        reject(&tau, r)
     }
 }
 
@@ -215,6 +244,13 @@ impl FlightController for AnyFlightController {
             AnyFlightController::LeeGeometric(c) => {
                 c.command(body, state, reference, known_force_ned_n)
             }
+        }
+    }
+
+    fn axis_accel(&self, r: &Vec3, w: &Vec3, axis_d: &Vec3, ff: &AxisFeedForward) -> Vec3 {
+        match self {
+            AnyFlightController::SeedPd(c) => c.axis_accel(r, w, axis_d, ff),
+            AnyFlightController::LeeGeometric(c) => c.axis_accel(r, w, axis_d, ff),
         }
     }
 }

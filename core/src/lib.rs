@@ -5,7 +5,8 @@
 //! multirotor flight controllers (eq. 22-24 and Lee's geometric law), and the
 //! transfer of any of them to the load (eq. 25-27).
 //! For a load carried by 2 to 4 vehicles, [`formation`] shares the cable force the load needs
-//! out among them, one cable direction and tension each, the vehicles apart by construction.
+//! out among them, one cable direction and tension each, the vehicles apart by construction, and
+//! [`formation_controller`] flies them: the load's law, then each vehicle's cable loop.
 //!
 //! The crate is `no_std` outside its own tests: it *cannot* open a file, a socket or
 //! read a clock, so the same code runs unchanged in the in-process simulation, behind the
@@ -35,6 +36,7 @@ pub mod estimator;
 pub mod flat;
 pub mod flight_controller;
 pub mod formation;
+pub mod formation_controller;
 pub mod jet;
 pub mod load_identification;
 pub mod math;

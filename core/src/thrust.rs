@@ -79,6 +79,38 @@ impl ThrustCurve {
     }
 }
 
+/// The thrust the rotors make now, believed from the commands sent: a first-order lag of the
+/// last command through the rotors' time constant, in commanded newtons.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct ThrustBelief {
+    /// The command as the lag has let it through so far (`None` before the first step).
+    lagged_n: Option<f64>,
+    /// The last command (`None` before the first).
+    last_command_n: Option<f64>,
+}
+
+impl ThrustBelief {
+    /// Advances the belief by `dt_s` through a lag of `time_constant_s` (0: the command acts at
+    /// once) and returns it. Before any command the rotors are believed to make `hover_n`.
+    pub fn advance(&mut self, hover_n: f64, time_constant_s: f64, dt_s: f64) -> f64 {
+        let believed = self.lagged_n.unwrap_or(hover_n);
+        let command = self.last_command_n.unwrap_or(believed);
+        let alpha = if time_constant_s > 0.0 {
+            1.0 - Float::exp(-dt_s / time_constant_s)
+        } else {
+            1.0
+        };
+        let next = believed + alpha * (command - believed);
+        self.lagged_n = Some(next);
+        next
+    }
+
+    /// The command just sent, N.
+    pub fn commanded(&mut self, thrust_n: f64) {
+        self.last_command_n = Some(thrust_n);
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
