@@ -8,7 +8,9 @@
 //!   flight controllers, transfer). No IO, no clock.
 //! - [`slungload_sitl`]: the physical plant that stands in for the airframe.
 //! - this crate: scenarios ([`scenario`]), the in-process closed loop ([`sim`]), and its outputs
-//!   ([`record`], [`summary`], [`output`], [`plots`]); the `slungload` binary is its command line.
+//!   ([`record`], [`summary`], [`output`], [`plots`]); for a load carried by 2 to 4 vehicles,
+//!   [`formation_scenario`], [`formation_sim`] and [`formation_plots`]. The `slungload` binary is
+//!   its command line.
 
 #![forbid(unsafe_code)]
 
@@ -19,6 +21,9 @@ pub mod config_file;
 pub mod demo;
 pub mod faults;
 pub mod flight_figures;
+pub mod formation_plots;
+pub mod formation_scenario;
+pub mod formation_sim;
 pub mod fuzz;
 pub mod loadgen;
 pub mod lockstep;

@@ -1,7 +1,7 @@
-//! Writing a flight's files: `state.csv` and `summary.json`.
+//! Writing a flight's files: `state.csv` and `summary.json`, of one vehicle or a formation.
 
+use crate::formation_sim::FormationRow;
 use crate::record::Row;
-use crate::summary::Summary;
 use std::fs::File;
 use std::io::{BufWriter, Write};
 use std::path::Path;
@@ -44,6 +44,29 @@ pub fn write_state_csv(path: &Path, rows: &[Row]) -> Result<(), OutputError> {
     })
 }
 
+/// Writes a formation's `rows` as CSV with a header line ([`FormationRow::csv_header`]).
+pub fn write_formation_state_csv(
+    path: &Path,
+    rows: &[FormationRow],
+    mode: &str,
+) -> Result<(), OutputError> {
+    let csv_err = |source| OutputError::Csv {
+        path: path.display().to_string(),
+        source,
+    };
+    let mut w = csv::Writer::from_path(path).map_err(csv_err)?;
+    let count = rows.first().map_or(0, |r| r.vehicles.len());
+    w.write_record(FormationRow::csv_header(count))
+        .map_err(csv_err)?;
+    for row in rows {
+        w.write_record(row.csv_record(mode)).map_err(csv_err)?;
+    }
+    w.flush().map_err(|source| OutputError::Io {
+        path: path.display().to_string(),
+        source,
+    })
+}
+
 /// Reads a `state.csv` back.
 pub fn read_state_csv(path: &Path) -> Result<Vec<Row>, OutputError> {
     let csv_err = |source| OutputError::Csv {
@@ -56,8 +79,8 @@ pub fn read_state_csv(path: &Path) -> Result<Vec<Row>, OutputError> {
         .map_err(csv_err)
 }
 
-/// Writes the summary as pretty JSON.
-pub fn write_summary(path: &Path, summary: &Summary) -> Result<(), OutputError> {
+/// Writes the summary (a [`crate::summary::Summary`], or a formation's) as pretty JSON.
+pub fn write_summary(path: &Path, summary: &impl serde::Serialize) -> Result<(), OutputError> {
     let io_err = |source| OutputError::Io {
         path: path.display().to_string(),
         source,

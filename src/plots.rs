@@ -25,27 +25,27 @@ pub(crate) fn canvas(path: &Path, size: (u32, u32)) -> DrawingArea<BitMapBackend
 #[derive(Debug, Error)]
 #[error("plot {file}: {message}")]
 pub struct PlotError {
-    file: String,
-    message: String,
+    pub(crate) file: String,
+    pub(crate) message: String,
 }
 
 /// One line of a panel.
-struct Series<'a> {
-    label: &'a str,
-    points: Vec<(f64, f64)>,
-    color: RGBColor,
-    dashed: bool,
+pub(crate) struct Series<'a> {
+    pub(crate) label: &'a str,
+    pub(crate) points: Vec<(f64, f64)>,
+    pub(crate) color: RGBColor,
+    pub(crate) dashed: bool,
 }
 
 /// One panel (one y axis) of a time-series figure.
-struct Panel<'a> {
-    y_label: &'a str,
-    series: Vec<Series<'a>>,
+pub(crate) struct Panel<'a> {
+    pub(crate) y_label: &'a str,
+    pub(crate) series: Vec<Series<'a>>,
 }
 
-const SOLID: RGBColor = RGBColor(31, 119, 180);
-const DESIRED: RGBColor = RGBColor(214, 39, 40);
-const THIRD: RGBColor = RGBColor(44, 160, 44);
+pub(crate) const SOLID: RGBColor = RGBColor(31, 119, 180);
+pub(crate) const DESIRED: RGBColor = RGBColor(214, 39, 40);
+pub(crate) const THIRD: RGBColor = RGBColor(44, 160, 44);
 
 fn series<'a>(
     rows: &[Row],
@@ -62,7 +62,11 @@ fn series<'a>(
     }
 }
 
-fn draw_time_series(path: &Path, title: &str, panels: &[Panel<'_>]) -> Result<(), PlotError> {
+pub(crate) fn draw_time_series(
+    path: &Path,
+    title: &str,
+    panels: &[Panel<'_>],
+) -> Result<(), PlotError> {
     let err = |e: &dyn std::fmt::Display| PlotError {
         file: path.display().to_string(),
         message: e.to_string(),

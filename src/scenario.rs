@@ -137,28 +137,8 @@ impl Scenario {
     /// Loads `name_or_path`: a file under `config/` (`paper` -> `config/paper.toml`), a path to a TOML
     /// file, or else a scenario built into the binary.
     pub fn load(name_or_path: &str) -> Result<Self, ScenarioError> {
-        let as_path = Path::new(name_or_path);
-        let path = if as_path.extension().is_some() || as_path.components().count() > 1 {
-            as_path.to_path_buf()
-        } else {
-            Path::new("config").join(format!("{name_or_path}.toml"))
-        };
-        match std::fs::read_to_string(&path) {
-            Ok(text) => Self::parse(&text, &path.display().to_string()),
-            Err(source) => match BUILT_IN.iter().find(|(n, _)| *n == name_or_path) {
-                Some((n, text)) => Self::parse(text, &format!("built-in '{n}'")),
-                None => Err(ScenarioError::NotFound {
-                    name: name_or_path.to_string(),
-                    builtins: BUILT_IN
-                        .iter()
-                        .map(|(n, _)| *n)
-                        .collect::<Vec<_>>()
-                        .join(", "),
-                    path,
-                    source,
-                }),
-            },
-        }
+        let (text, origin) = read(name_or_path, &BUILT_IN)?;
+        Self::parse(&text, &origin)
     }
 
     /// Parses and validates a scenario's TOML text; `origin` names it in errors.
@@ -182,43 +162,12 @@ impl Scenario {
 
     /// Checks ranges and consistency.
     pub fn validate(&self) -> Result<(), String> {
-        let positive = |name: &str, x: f64| {
-            if x.is_finite() && x > 0.0 {
-                Ok(())
-            } else {
-                Err(format!("{name} must be positive, got {x}"))
-            }
-        };
-        positive("duration_s", self.duration_s)?;
-        positive("control_rate_hz", self.control_rate_hz)?;
-        positive("physics_rate_hz", self.physics_rate_hz)?;
-        if self.physics_rate_hz < 500.0 {
-            return Err(format!(
-                "physics_rate_hz must be at least 500, got {}",
-                self.physics_rate_hz
-            ));
-        }
-        let ratio = self.physics_rate_hz / self.control_rate_hz;
-        if (ratio - ratio.round()).abs() > 1e-9 || ratio < 1.0 {
-            return Err(format!(
-                "physics_rate_hz ({}) must be an integer multiple of control_rate_hz ({})",
-                self.physics_rate_hz, self.control_rate_hz
-            ));
-        }
-        positive("reference.period_s", self.reference.period_s)?;
-        if !(self.reference.blend_s > 0.0 && self.reference.radius_m >= 0.0) {
-            return Err(
-                "reference.blend_s must be positive and reference.radius_m non-negative".into(),
-            );
-        }
-        if let Some(bad) = self
-            .external_force
-            .pushes
-            .iter()
-            .position(|p| !p.is_valid())
-        {
-            return Err(format!("external_force.pushes[{bad}]: times must be ordered start <= full <= release <= end"));
-        }
+        check_flight(
+            [self.duration_s, self.control_rate_hz, self.physics_rate_hz],
+            &self.reference,
+            &self.external_force,
+            &self.metrics,
+        )?;
         self.plant
             .validate()
             .map_err(|name| format!("plant.{name} is out of range"))?;
@@ -228,18 +177,90 @@ impl Scenario {
         self.actuation.validate()?;
         self.controller
             .validate()
-            .map_err(|e| format!("controller: {e}"))?;
-        let [a, b] = self.metrics.tracking_window_s;
-        if a.partial_cmp(&b) != Some(std::cmp::Ordering::Less) {
-            return Err("metrics.tracking_window_s must be [start, end] with start < end".into());
-        }
-        Ok(())
+            .map_err(|e| format!("controller: {e}"))
     }
 
     /// Control steps per physics step ratio.
     pub fn physics_steps_per_control(&self) -> usize {
         (self.physics_rate_hz / self.control_rate_hz).round() as usize
     }
+}
+
+/// The text of scenario `name_or_path` and where it came from: a file under `config/`
+/// (`paper` -> `config/paper.toml`), a path to a TOML file, or else one of `built_in`.
+pub(crate) fn read(
+    name_or_path: &str,
+    built_in: &[(&str, &str)],
+) -> Result<(String, String), ScenarioError> {
+    let as_path = Path::new(name_or_path);
+    let path = if as_path.extension().is_some() || as_path.components().count() > 1 {
+        as_path.to_path_buf()
+    } else {
+        Path::new("config").join(format!("{name_or_path}.toml"))
+    };
+    match std::fs::read_to_string(&path) {
+        Ok(text) => Ok((text, path.display().to_string())),
+        Err(source) => match built_in.iter().find(|(n, _)| *n == name_or_path) {
+            Some((n, text)) => Ok((text.to_string(), format!("built-in '{n}'"))),
+            None => Err(ScenarioError::NotFound {
+                name: name_or_path.to_string(),
+                builtins: built_in
+                    .iter()
+                    .map(|(n, _)| *n)
+                    .collect::<Vec<_>>()
+                    .join(", "),
+                path,
+                source,
+            }),
+        },
+    }
+}
+
+/// The checks every flight shares: `[duration_s, control_rate_hz, physics_rate_hz]`, the
+/// reference, the pushes' times and the metrics' window.
+pub(crate) fn check_flight(
+    [duration_s, control_rate_hz, physics_rate_hz]: [f64; 3],
+    reference: &HoverThenCircle,
+    external_force: &ForceProfile,
+    metrics: &Metrics,
+) -> Result<(), String> {
+    let positive = |name: &str, x: f64| {
+        if x.is_finite() && x > 0.0 {
+            Ok(())
+        } else {
+            Err(format!("{name} must be positive, got {x}"))
+        }
+    };
+    positive("duration_s", duration_s)?;
+    positive("control_rate_hz", control_rate_hz)?;
+    positive("physics_rate_hz", physics_rate_hz)?;
+    if physics_rate_hz < 500.0 {
+        return Err(format!(
+            "physics_rate_hz must be at least 500, got {physics_rate_hz}"
+        ));
+    }
+    let ratio = physics_rate_hz / control_rate_hz;
+    if (ratio - ratio.round()).abs() > 1e-9 || ratio < 1.0 {
+        return Err(format!(
+            "physics_rate_hz ({physics_rate_hz}) must be an integer multiple of control_rate_hz ({control_rate_hz})"
+        ));
+    }
+    positive("reference.period_s", reference.period_s)?;
+    if !(reference.blend_s > 0.0 && reference.radius_m >= 0.0) {
+        return Err(
+            "reference.blend_s must be positive and reference.radius_m non-negative".into(),
+        );
+    }
+    if let Some(bad) = external_force.pushes.iter().position(|p| !p.is_valid()) {
+        return Err(format!(
+            "external_force.pushes[{bad}]: times must be ordered start <= full <= release <= end"
+        ));
+    }
+    let [a, b] = metrics.tracking_window_s;
+    if a.partial_cmp(&b) != Some(std::cmp::Ordering::Less) {
+        return Err("metrics.tracking_window_s must be [start, end] with start < end".into());
+    }
+    Ok(())
 }
 
 #[cfg(test)]

@@ -31,6 +31,23 @@ pub struct HoldFigures {
     pub load_displacement_m: f64,
 }
 
+/// One control step as the hold figures read it, NED.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct HoldSample {
+    /// Time, s.
+    pub t_s: f64,
+    /// The reference `p_ref`, m.
+    pub reference: Vec3,
+    /// The compliant desired position `p_des`, m.
+    pub desired: Vec3,
+    /// The true external force, N.
+    pub force_true: Vec3,
+    /// The estimated force, N (`None` without an estimator).
+    pub force_estimate: Option<Vec3>,
+    /// The load's true position, m.
+    pub load_position: Vec3,
+}
+
 impl HoldFigures {
     /// The figures of the hold that ends at `release_s`, from `rows` (time-ordered, holding the
     /// true force, the reference and the desired position), each with the load's true position,
@@ -41,19 +58,43 @@ impl HoldFigures {
         release_s: f64,
         stiffness: &Vec3,
     ) -> Option<Self> {
-        let window = (release_s - HOLD_AVERAGE_S - 1e-9)..=(release_s + 1e-9);
+        let window = hold_window(release_s);
+        let samples = rows
+            .into_iter()
+            .filter(|(r, _)| window.contains(&r.t))
+            .map(|(row, load_position)| {
+                Some(HoldSample {
+                    t_s: row.t,
+                    reference: row.reference()?,
+                    desired: row.desired()?,
+                    force_true: row.force_true()?,
+                    force_estimate: row.force_estimate(),
+                    load_position,
+                })
+            })
+            .collect::<Option<Vec<_>>>()?;
+        Self::of_samples(samples, release_s, stiffness)
+    }
+
+    /// As [`HoldFigures::over`], from the samples themselves (those outside the hold's last
+    /// [`HOLD_AVERAGE_S`] are skipped).
+    pub fn of_samples(
+        samples: impl IntoIterator<Item = HoldSample>,
+        release_s: f64,
+        stiffness: &Vec3,
+    ) -> Option<Self> {
+        let window = hold_window(release_s);
         let mut n = 0.0;
         let (mut f, mut offset, mut displacement) = (Vec3::zeros(), Vec3::zeros(), Vec3::zeros());
         let mut f_hat = Some(Vec3::zeros());
         let mut t_s = None;
-        for (row, load_position) in rows.into_iter().filter(|(r, _)| window.contains(&r.t)) {
-            let reference = row.reference()?;
-            f += row.force_true()?;
-            offset += row.desired()? - reference;
-            displacement += load_position - reference;
-            f_hat = f_hat.zip(row.force_estimate()).map(|(sum, e)| sum + e);
+        for sample in samples.into_iter().filter(|s| window.contains(&s.t_s)) {
+            f += sample.force_true;
+            offset += sample.desired - sample.reference;
+            displacement += sample.load_position - sample.reference;
+            f_hat = f_hat.zip(sample.force_estimate).map(|(sum, e)| sum + e);
             n += 1.0;
-            t_s = Some(row.t);
+            t_s = Some(sample.t_s);
         }
         let t_s = t_s?;
         let (f, offset, displacement) = (f / n, offset / n, displacement / n);
@@ -70,6 +111,11 @@ impl HoldFigures {
             load_displacement_m: displacement.norm(),
         })
     }
+}
+
+/// The last [`HOLD_AVERAGE_S`] of a hold released at `release_s`.
+fn hold_window(release_s: f64) -> std::ops::RangeInclusive<f64> {
+    (release_s - HOLD_AVERAGE_S - 1e-9)..=(release_s + 1e-9)
 }
 
 /// The figures of a whole flight.

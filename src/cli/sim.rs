@@ -1,7 +1,8 @@
 //! `slungload sim`: a scenario in-process, plant and control core in one loop, with the command
 //! line's choices of controller, estimator, seed and loop delay laid over the scenario's. Writes
 //! state.csv, summary.json, flight.mcap and the plots, prints the figures, and with `--live`
-//! replays the flight to Foxglove.
+//! replays the flight to Foxglove. A formation scenario (one with `[[vehicles]]`, as
+//! `config/duo.toml`) flies the formation's loop instead ([`run_formation`]).
 
 use anyhow::{Context, Result};
 use clap::ValueEnum;
@@ -95,6 +96,9 @@ enum CompensationArg {
 }
 
 pub fn run(args: SimArgs) -> Result<()> {
+    if slungload::formation_scenario::is_formation(&args.scenario) {
+        return run_formation(args);
+    }
     let mut scenario = Scenario::load(&args.scenario)?;
     if let Some(c) = args.controller {
         scenario.controller.mode = match c {
@@ -224,5 +228,114 @@ pub fn run(args: SimArgs) -> Result<()> {
         slungload::view::replay_rows(&context, "/sim", &rows)?;
         live.close()?;
     }
+    Ok(())
+}
+
+/// `sim` on a formation scenario: the same outputs (state.csv with every vehicle's columns,
+/// summary.json, the plots), from `formation_sim`. The single vehicle's options that a formation
+/// has no counterpart for are refused.
+fn run_formation(args: SimArgs) -> Result<()> {
+    use slungload::formation_scenario::FormationScenario;
+    use slungload::formation_sim::{self, FormationSummary};
+    let unsupported = [
+        (args.estimator.is_some(), "--estimator"),
+        (args.compensation.is_some(), "--compensation"),
+        (args.loop_delay_ms != 0.0, "--loop-delay-ms"),
+        (args.predict, "--predict"),
+        (args.live.is_some(), "--live"),
+    ];
+    if let Some((_, flag)) = unsupported.iter().find(|(given, _)| *given) {
+        anyhow::bail!("{flag} is not available for a formation scenario");
+    }
+    let mut scenario = FormationScenario::load(&args.scenario)?;
+    if let Some(c) = args.controller {
+        scenario.controller.mode = match c {
+            ControllerArg::Transferred => Mode::Transferred,
+            ControllerArg::Baseline => Mode::Baseline,
+        };
+    }
+    if let Some(f) = args.flight_controller {
+        scenario.controller.flight_controller = match f {
+            FlightControllerArg::SeedPd => FlightControllerKind::SeedPd,
+            FlightControllerArg::LeeGeometric => FlightControllerKind::LeeGeometric,
+        };
+    }
+    if let Some(d) = args.duration {
+        scenario.duration_s = d;
+    }
+    scenario
+        .validate()
+        .map_err(|reason| anyhow::anyhow!("scenario {}: {reason}", args.scenario))?;
+    let options = RunOptions {
+        seed: args.seed.unwrap_or(scenario.seed),
+        disturbances: !args.no_disturbance,
+    };
+    let mode = scenario.controller.mode.name();
+    tracing::info!(target: "slungload", scenario = %scenario.name, mode, vehicles = scenario.vehicles.len(), seed = options.seed, "simulating {} s", scenario.duration_s);
+    let started = Instant::now();
+    let rows =
+        formation_sim::run(&scenario, options).context("the control core rejected a step")?;
+    let elapsed = started.elapsed().as_secs_f64();
+    std::fs::create_dir_all(&args.out)
+        .with_context(|| format!("cannot create {}", args.out.display()))?;
+    let mut summary = FormationSummary::of(&scenario, &rows, options);
+    summary.realtime_factor = Some(scenario.duration_s / elapsed.max(1e-9));
+    output::write_formation_state_csv(&args.out.join("state.csv"), &rows, mode)?;
+    output::write_summary(&args.out.join("summary.json"), &summary)?;
+    if !args.no_plots {
+        let files = slungload::formation_plots::write_all(&args.out, &rows)?;
+        tracing::info!(target: "slungload", "wrote {} plots", files.len());
+    }
+    println!(
+        "scenario {} ({mode}, {} vehicles), seed {}, disturbances {}",
+        summary.scenario,
+        summary.vehicles,
+        summary.seed,
+        if summary.disturbances { "on" } else { "off" }
+    );
+    println!(
+        "  tracking RMS |p_L - p_des| over [{}, {}] s: {:.4} m (max {:.4} m)",
+        summary.tracking_window_s[0],
+        summary.tracking_window_s[1],
+        summary.tracking_rms_m,
+        summary.tracking_max_m
+    );
+    for (i, h) in summary.holds.iter().enumerate() {
+        let est = h
+            .estimation_error_n
+            .map_or("-".to_string(), |e| format!("{e:.3} N"));
+        println!(
+            "  push {} at t = {:.2} s: |f_hat - f_ext| = {est}, p_des - p_ref off K^-1 f by {:.1} %, load displaced {:.3} m",
+            i + 1,
+            h.t_s,
+            100.0 * h.compliance_error_ratio,
+            h.load_displacement_m
+        );
+    }
+    let tensions: Vec<String> = summary
+        .tension_range_n
+        .iter()
+        .map(|[lo, hi]| format!("{lo:.2}..{hi:.2}"))
+        .collect();
+    println!(
+        "  vehicles at least {:.3} m apart (config {:.3} m), max tilt {:.1} deg, tensions {} N",
+        summary.min_separation_m,
+        summary.configured_min_separation_m,
+        summary.max_tilt_deg,
+        tensions.join(", ")
+    );
+    println!(
+        "  shares clamped {:.1} % of steps, demands refused {} steps, a cable slack {} steps",
+        100.0 * summary.clamped_fraction,
+        summary.refused_steps,
+        summary.slack_steps
+    );
+    println!(
+        "  real-time factor {:.0}x ({:.1} ms for {} s)",
+        summary.realtime_factor.unwrap_or(0.0),
+        elapsed * 1e3,
+        scenario.duration_s
+    );
+    println!("  wrote {}", args.out.display());
     Ok(())
 }
