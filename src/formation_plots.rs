@@ -17,6 +17,9 @@ const VEHICLE_LABELS: [&str; 4] = ["vehicle 1", "vehicle 2", "vehicle 3", "vehic
 const SHARE_LABELS: [&str; 4] = ["share 1", "share 2", "share 3", "share 4"];
 const AXES: [&str; 3] = ["north [m]", "east [m]", "down [m]"];
 
+/// A labelled, coloured path of (east, north) points.
+type PathLine<'a> = (&'a str, RGBColor, Vec<(f64, f64)>);
+
 fn points(rows: &[FormationRow], f: impl Fn(&FormationRow) -> Option<f64>) -> Vec<(f64, f64)> {
     rows.iter().filter_map(|r| Some((r.t, f(r)?))).collect()
 }
@@ -150,7 +153,7 @@ fn draw_top_view(path: &Path, rows: &[FormationRow]) -> Result<(), PlotError> {
         .draw()
         .map_err(|e| err(&e))?;
     let east_north = |p: &slungload_sitl::Vec3| (p.y, p.x);
-    let mut lines: Vec<(&str, RGBColor, Vec<(f64, f64)>)> = vec![
+    let mut lines: Vec<PathLine<'_>> = vec![
         (
             "reference p_ref",
             THIRD,

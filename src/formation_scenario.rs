@@ -248,7 +248,7 @@ mod tests {
         let p = v.vehicle_params();
         assert_eq!(p[0].vehicle_mass_kg, a.vehicle_mass_kg);
         assert_eq!(p[1].vehicle_mass_kg, 2.5);
-        let one = text.replacen("[[vehicles]]", "", 1);
+        let one = text.replacen("\n[[vehicles]]\n", "\n", 1);
         let err = FormationScenario::parse(&one, "x.toml")
             .unwrap_err()
             .to_string();
