@@ -31,6 +31,7 @@
 
 use crate::model::{CableMap, LoadState, SystemParams};
 use crate::{Vec3, E3};
+use num_traits::Float;
 use serde::{Deserialize, Serialize};
 
 /// Which momentum the estimator balances.
@@ -146,7 +147,7 @@ impl ForceEstimator {
                 _ => running.model_rate * dt_s,
             };
             let shown = (momentum - running.momentum - impulse) / dt_s;
-            let keep = self.gain_per_s.map(|k| (-k * dt_s).exp());
+            let keep = self.gain_per_s.map(|k| Float::exp(-k * dt_s));
             running.estimate = shown + (running.estimate - shown).component_mul(&keep);
         }
         running.momentum = momentum;
