@@ -87,29 +87,17 @@ impl PlantParams {
         }
     }
 
-    /// Checks the parameters' ranges; returns the name of the first bad one.
+    /// Checks the parameters' ranges; returns the name of the first bad one: the vehicle's (as
+    /// [`VehicleParams::validate`] checks them), then the load's and the air's.
     pub fn validate(&self) -> Result<(), &'static str> {
+        self.vehicle().validate()?;
         let ok = |x: f64| x.is_finite() && x > 0.0;
-        let non_negative = |x: f64| x.is_finite() && x >= 0.0;
-        let checks: [(&'static str, bool); 10] = [
-            ("vehicle_mass_kg", ok(self.vehicle_mass_kg)),
-            (
-                "vehicle_inertia_kgm2",
-                self.vehicle_inertia_kgm2.iter().all(|&x| ok(x)),
-            ),
+        let checks: [(&'static str, bool); 3] = [
             ("load_mass_kg", ok(self.load_mass_kg)),
-            ("cable_length_m", ok(self.cable_length_m)),
-            ("max_thrust_n", ok(self.max_thrust_n)),
-            ("max_torque_nm", self.max_torque_nm.iter().all(|&x| ok(x))),
             (
-                "rotor_time_constant_s",
-                self.rotor_time_constant_s.is_finite() && self.rotor_time_constant_s >= 0.0,
+                "load_drag_area_m2",
+                self.load_drag_area_m2.is_finite() && self.load_drag_area_m2 >= 0.0,
             ),
-            (
-                "vehicle_drag_area_m2",
-                non_negative(self.vehicle_drag_area_m2),
-            ),
-            ("load_drag_area_m2", non_negative(self.load_drag_area_m2)),
             ("air_density_kgpm3", ok(self.air_density_kgpm3)),
         ];
         match checks.iter().find(|(_, good)| !good) {

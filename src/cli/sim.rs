@@ -174,25 +174,12 @@ pub fn run(args: SimArgs) -> Result<()> {
         summary.seed,
         if summary.disturbances { "on" } else { "off" }
     );
-    println!(
-        "  tracking RMS |p_L - p_des| over [{}, {}] s: {:.4} m (max {:.4} m)",
-        summary.tracking_window_s[0],
-        summary.tracking_window_s[1],
+    print_tracking_and_pushes(
+        summary.tracking_window_s,
         summary.tracking_rms_m,
-        summary.tracking_max_m
+        summary.tracking_max_m,
+        &summary.holds,
     );
-    for (i, h) in summary.holds.iter().enumerate() {
-        let est = h
-            .estimation_error_n
-            .map_or("-".to_string(), |e| format!("{e:.3} N"));
-        println!(
-            "  push {} at t = {:.2} s: |f_hat - f_ext| = {est}, p_des - p_ref off K^-1 f by {:.1} %, load displaced {:.3} m",
-            i + 1,
-            h.t_s,
-            100.0 * h.compliance_error_ratio,
-            h.load_displacement_m
-        );
-    }
     if let Some(i) = &summary.identified {
         println!(
             "  identified: load mass {:.3} kg (config {} kg), thrust scale {:.3}, cable {:.3} m (config {} m)",
@@ -293,25 +280,12 @@ fn run_formation(args: SimArgs) -> Result<()> {
         summary.seed,
         if summary.disturbances { "on" } else { "off" }
     );
-    println!(
-        "  tracking RMS |p_L - p_des| over [{}, {}] s: {:.4} m (max {:.4} m)",
-        summary.tracking_window_s[0],
-        summary.tracking_window_s[1],
+    print_tracking_and_pushes(
+        summary.tracking_window_s,
         summary.tracking_rms_m,
-        summary.tracking_max_m
+        summary.tracking_max_m,
+        &summary.holds,
     );
-    for (i, h) in summary.holds.iter().enumerate() {
-        let est = h
-            .estimation_error_n
-            .map_or("-".to_string(), |e| format!("{e:.3} N"));
-        println!(
-            "  push {} at t = {:.2} s: |f_hat - f_ext| = {est}, p_des - p_ref off K^-1 f by {:.1} %, load displaced {:.3} m",
-            i + 1,
-            h.t_s,
-            100.0 * h.compliance_error_ratio,
-            h.load_displacement_m
-        );
-    }
     let tensions: Vec<String> = summary
         .tension_range_n
         .iter()
@@ -338,4 +312,30 @@ fn run_formation(args: SimArgs) -> Result<()> {
     );
     println!("  wrote {}", args.out.display());
     Ok(())
+}
+
+/// The load's tracking over `window_s` and each push's estimate and compliance, one line each: the
+/// same for one vehicle and for a formation.
+fn print_tracking_and_pushes(
+    window_s: [f64; 2],
+    rms_m: f64,
+    max_m: f64,
+    holds: &[slungload::summary::HoldFigures],
+) {
+    println!(
+        "  tracking RMS |p_L - p_des| over [{}, {}] s: {rms_m:.4} m (max {max_m:.4} m)",
+        window_s[0], window_s[1]
+    );
+    for (i, h) in holds.iter().enumerate() {
+        let est = h
+            .estimation_error_n
+            .map_or("-".to_string(), |e| format!("{e:.3} N"));
+        println!(
+            "  push {} at t = {:.2} s: |f_hat - f_ext| = {est}, p_des - p_ref off K^-1 f by {:.1} %, load displaced {:.3} m",
+            i + 1,
+            h.t_s,
+            100.0 * h.compliance_error_ratio,
+            h.load_displacement_m
+        );
+    }
 }
