@@ -208,7 +208,16 @@ mod tests {
             line.push(i as f64 * 1e-3, i);
         }
         let got: Vec<i32> = std::iter::from_fn(|| line.pop_due(10.0)).collect();
-        assert_eq!(got.len() as u64, 1000 + line.counts.duplicated);
+        // Counted from what came out, not from the line's own counter: every item arrives, once or
+        // twice, and about a tenth twice (1000 draws at 0.1: 100, 3 sigma 28).
+        let mut copies = vec![0u32; 1000];
+        for &i in &got {
+            copies[i as usize] += 1;
+        }
+        assert!(copies.iter().all(|&n| n == 1 || n == 2), "{copies:?}");
+        let twice = copies.iter().filter(|&&n| n == 2).count();
+        assert!((72..=128).contains(&twice), "{twice} duplicated");
+        assert_eq!(twice as u64, line.counts.duplicated);
         assert!(
             got.windows(2).any(|w| w[1] < w[0]),
             "some items must arrive out of order"

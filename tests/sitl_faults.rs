@@ -97,12 +97,24 @@ async fn inbound_latency_delays_what_the_sitl_hears() {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn speedup_one_follows_the_wall_clock_and_counts_what_slips() {
     let busy = common::BusyLoops::start(2);
+    // The test's own clock, around the SITL's whole life: the SITL's account is checked against it
+    // below, not only against itself.
+    let started = std::time::Instant::now();
     let sitl = Sitl::start(|c| c.speedup = 1.0).await;
     let mut c = Client::connect(sitl.offboard).await;
     c.until("1 s of sim time", WAIT, |h| h.time_boot_ms >= 1000)
         .await;
     let report = sitl.stop().await;
+    let own_wall_s = started.elapsed().as_secs_f64();
     drop(busy);
+    // At speedup 1 the sim never runs ahead of the wall clock, by the test's clock; and the pacer's
+    // wall time lies within the test's.
+    assert!(
+        report.sim_time_s <= own_wall_s + 0.002 && report.wall_time_s <= own_wall_s,
+        "sim {:.4} s, the SITL's wall {:.4} s, the test's {own_wall_s:.4} s",
+        report.sim_time_s,
+        report.wall_time_s
+    );
     let accounted = report.wall_time_s - report.slipped_wall_s;
     // The pacer's lag bound at speedup 1 (10 ms), and one physics step.
     let tolerance = 0.01 + 0.002;

@@ -45,9 +45,21 @@ fn quick_sweep_writes_its_table_and_heat_map() {
     let rms: f64 = field(&rows[0], "tracking_rms_m").parse().unwrap();
     assert!(rms > 0.0 && rms < 0.15, "clean cell tracking {rms}");
     // Whether each cell stayed inside is a figure of the machine's load too (the SITL runs at 10x);
-    // tests/bridge_e2e.rs holds the clean flight to its bounds. Here: every cell has a verdict.
+    // tests/bridge_e2e.rs holds the clean flight to its bounds. Here: each cell's verdict agrees with
+    // its own figures against the published bounds: a cell called inside has every figure there and
+    // within its bound (so one with a figure missing or beyond its bound is called outside).
+    use slungload::sweep::faults::BOUNDS;
     for r in &rows {
-        assert!(["true", "false"].contains(&field(r, "inside_bounds").as_str()));
+        let figure = |name: &str| field(r, name).parse::<f64>().ok();
+        let within = |name: &str, bound: f64| figure(name).is_some_and(|x| x <= bound);
+        let figures_within = within("tracking_rms_m", BOUNDS.tracking_rms_m)
+            && within("estimation_error_n", BOUNDS.estimation_error_n)
+            && within("compliance_error", BOUNDS.compliance_error);
+        match field(r, "inside_bounds").as_str() {
+            "true" => assert!(figures_within, "called inside: {r:?}"),
+            "false" => {}
+            other => panic!("inside_bounds is {other:?}"),
+        }
     }
 
     let png = std::fs::read(out.join("faults_heatmap.png")).unwrap();

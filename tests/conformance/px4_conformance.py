@@ -866,6 +866,8 @@ def main():
     ap.add_argument("--fall-limit", type=float, default=1.0,
                     help="rule 6 stops early once the vehicle has lost this much height, m")
     args = ap.parse_args()
+    # Absolute: the firmware's bin folder is linked from a temporary folder of its own.
+    args.px4_dir = str(Path(args.px4_dir).resolve())
 
     sides = [args.only] if args.only else ["px4", "ours"]
     results = {}
