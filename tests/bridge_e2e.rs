@@ -1,4 +1,7 @@
 //! The bridge and the SITL as separate MAVLink peers over loopback UDP, with the SITL's speedup.
+//!
+//! It runs past 700 lines because each test is one whole flight (the demo's, faults, holds, targets,
+//! tuning) over the same two peers and helpers; split, the helpers would be shared across files.
 
 mod common;
 

@@ -79,6 +79,26 @@ enum FlightControllerArg {
     LeeGeometric,
 }
 
+impl ControllerArg {
+    /// The core's mode it chooses.
+    fn mode(self) -> Mode {
+        match self {
+            ControllerArg::Transferred => Mode::Transferred,
+            ControllerArg::Baseline => Mode::Baseline,
+        }
+    }
+}
+
+impl FlightControllerArg {
+    /// The core's flight controller it chooses.
+    fn kind(self) -> FlightControllerKind {
+        match self {
+            FlightControllerArg::SeedPd => FlightControllerKind::SeedPd,
+            FlightControllerArg::LeeGeometric => FlightControllerKind::LeeGeometric,
+        }
+    }
+}
+
 #[derive(Clone, Copy, ValueEnum)]
 enum EstimatorArg {
     /// Total momentum of vehicle and load (unbiased).
@@ -101,16 +121,10 @@ pub fn run(args: SimArgs) -> Result<()> {
     }
     let mut scenario = Scenario::load(&args.scenario)?;
     if let Some(c) = args.controller {
-        scenario.controller.mode = match c {
-            ControllerArg::Transferred => Mode::Transferred,
-            ControllerArg::Baseline => Mode::Baseline,
-        };
+        scenario.controller.mode = c.mode();
     }
     if let Some(f) = args.flight_controller {
-        scenario.controller.flight_controller = match f {
-            FlightControllerArg::SeedPd => FlightControllerKind::SeedPd,
-            FlightControllerArg::LeeGeometric => FlightControllerKind::LeeGeometric,
-        };
+        scenario.controller.flight_controller = f.kind();
     }
     if let Some(e) = args.estimator {
         scenario.controller.estimator.momentum = match e {
@@ -236,16 +250,10 @@ fn run_formation(args: SimArgs) -> Result<()> {
     }
     let mut scenario = FormationScenario::load(&args.scenario)?;
     if let Some(c) = args.controller {
-        scenario.controller.mode = match c {
-            ControllerArg::Transferred => Mode::Transferred,
-            ControllerArg::Baseline => Mode::Baseline,
-        };
+        scenario.controller.mode = c.mode();
     }
     if let Some(f) = args.flight_controller {
-        scenario.controller.flight_controller = match f {
-            FlightControllerArg::SeedPd => FlightControllerKind::SeedPd,
-            FlightControllerArg::LeeGeometric => FlightControllerKind::LeeGeometric,
-        };
+        scenario.controller.flight_controller = f.kind();
     }
     if let Some(d) = args.duration {
         scenario.duration_s = d;
