@@ -162,6 +162,20 @@ pub struct Failsafe {
     pub max_cable_angle_deg: f64,
 }
 
+/// `config/px4.toml`'s failsafe thresholds, as a constant: what the engagement table in
+/// docs/safety.md is walked with, and what the bridge's unit tests hold to (a test checks that it is
+/// the shipped file's).
+pub(crate) const PX4_FAILSAFE: Failsafe = Failsafe {
+    vehicle_stale_s: 0.1,
+    load_stale_s: 0.2,
+    hold_s: 2.0,
+    slack_tension_n: 2.0,
+    slack_s: 0.3,
+    max_force_estimate_n: 10.0,
+    cable_length_tolerance_m: 0.3,
+    max_cable_angle_deg: 60.0,
+};
+
 fn default_max_cable_angle_deg() -> f64 {
     60.0
 }
@@ -587,6 +601,11 @@ const STREAM_HZ: std::ops::RangeInclusive<f64> = 0.1..=1000.0;
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn px4_failsafe_is_the_shipped_configs() {
+        assert_eq!(BridgeConfig::built_in(false).failsafe, PX4_FAILSAFE);
+    }
 
     /// The tuning file belongs to its config: beside it, or in the state directory it names, or
     /// where an absolute path says; never in the working directory.

@@ -364,33 +364,12 @@ impl Engagement {
 mod tests {
     use super::*;
 
-    pub(crate) const FAILSAFE: Failsafe = Failsafe {
-        vehicle_stale_s: 0.1,
-        load_stale_s: 0.2,
-        hold_s: 2.0,
-        slack_tension_n: 2.0,
-        slack_s: 0.3,
-        max_force_estimate_n: 10.0,
-        cable_length_tolerance_m: 0.3,
-        max_cable_angle_deg: 60.0,
-    };
-
-    fn healthy() -> Health {
-        Health {
-            vehicle_age_s: Some(0.01),
-            load_age_s: Some(0.01),
-            tension_n: Some(9.8),
-            step_ok: true,
-            cable_plausible: true,
-            cable_angle_rad: Some(0.1),
-            frames_disagree: false,
-        }
-    }
+    pub(crate) const FAILSAFE: Failsafe = crate::bridge::config::PX4_FAILSAFE;
 
     fn stale_load() -> Health {
         Health {
             load_age_s: Some(1.0),
-            ..healthy()
+            ..Health::good()
         }
     }
 
@@ -417,17 +396,17 @@ mod tests {
     #[test]
     fn px4_gets_the_passive_stream_and_flies_once_in_offboard() {
         let mut m = Engagement::new(Engage::Manual, FAILSAFE);
-        let out = period(&mut m, 0.0, healthy());
+        let out = period(&mut m, 0.0, Health::good());
         assert_eq!(
             (out.send, texts(&out)),
             (Send::Nothing, vec!["SL: passive"])
         );
         m.handle(px4_heartbeat(true, false));
-        let out = period(&mut m, 0.01, healthy());
+        let out = period(&mut m, 0.01, Health::good());
         assert_eq!(out.send, Send::Setpoint { engaged: false });
         assert!(out.told.is_empty());
         m.handle(px4_heartbeat(true, true));
-        let out = period(&mut m, 0.02, healthy());
+        let out = period(&mut m, 0.02, Health::good());
         assert_eq!(out.send, Send::Setpoint { engaged: true });
         assert_eq!(texts(&out), ["SL: engaged, flying the load"]);
     }
@@ -436,7 +415,7 @@ mod tests {
     fn engaging_straight_into_a_hold_says_both_in_order() {
         let mut m = Engagement::new(Engage::Manual, FAILSAFE);
         m.handle(px4_heartbeat(true, false));
-        period(&mut m, 0.0, healthy());
+        period(&mut m, 0.0, Health::good());
         period(&mut m, 0.01, stale_load());
         m.handle(px4_heartbeat(true, true));
         let out = period(&mut m, 0.02, stale_load());
@@ -454,7 +433,7 @@ mod tests {
     fn a_stream_stop_outlasts_px4_s_return_to_offboard_until_rearmed() {
         let mut m = Engagement::new(Engage::Manual, FAILSAFE);
         m.handle(px4_heartbeat(true, true));
-        period(&mut m, 0.0, healthy());
+        period(&mut m, 0.0, Health::good());
         period(&mut m, 0.1, stale_load());
         let out = period(&mut m, 2.2, stale_load());
         assert_eq!(out.changes, [Change::StreamStopped(HoldReason::StaleLoad)]);
@@ -462,13 +441,13 @@ mod tests {
         m.handle(px4_heartbeat(true, false));
         m.handle(px4_heartbeat(true, true));
         for k in 0..100 {
-            let out = period(&mut m, 3.0 + f64::from(k) * 0.01, healthy());
+            let out = period(&mut m, 3.0 + f64::from(k) * 0.01, Health::good());
             assert_eq!(out.send, Send::Nothing);
         }
         let out = m.handle(Event::OperatorRearm);
         assert_eq!(texts(&out), ["SL: re-armed, streaming"]);
         assert_eq!(
-            period(&mut m, 4.1, healthy()).send,
+            period(&mut m, 4.1, Health::good()).send,
             Send::Setpoint { engaged: true }
         );
     }
@@ -504,41 +483,41 @@ mod tests {
             external: true,
         });
         // GUIDED on the ground: its own takeoff, not the bridge's.
-        let out = period(&mut m, 0.0, healthy());
+        let out = period(&mut m, 0.0, Health::good());
         assert_eq!(out.send, Send::Nothing);
         assert_eq!(out.changes, [Change::AwaitingGuidOptions]);
         m.handle(Event::GuidOptions {
             thrust_as_thrust: true,
         });
-        assert_eq!(period(&mut m, 0.01, healthy()).send, Send::Nothing);
+        assert_eq!(period(&mut m, 0.01, Health::good()).send, Send::Nothing);
         m.handle(Event::LandedState { in_air: true });
         assert_eq!(
-            period(&mut m, 0.02, healthy()).send,
+            period(&mut m, 0.02, Health::good()).send,
             Send::Setpoint { engaged: true }
         );
         m.handle(Event::GuidOptions {
             thrust_as_thrust: false,
         });
-        assert_eq!(period(&mut m, 0.03, healthy()).send, Send::Nothing);
+        assert_eq!(period(&mut m, 0.03, Health::good()).send, Send::Nothing);
     }
 
     #[test]
     fn auto_engagement_asks_once_and_never_after_the_pilot_took_over() {
         let mut m = Engagement::new(Engage::Auto, FAILSAFE);
         m.handle(px4_heartbeat(true, false));
-        assert_eq!(period(&mut m, 0.0, healthy()).mode_request, None);
+        assert_eq!(period(&mut m, 0.0, Health::good()).mode_request, None);
         m.handle(Event::LandedState { in_air: true });
         assert_eq!(
-            period(&mut m, 0.01, healthy()).mode_request,
+            period(&mut m, 0.01, Health::good()).mode_request,
             Some(ModeRequest::Offboard)
         );
-        assert_eq!(period(&mut m, 0.02, healthy()).mode_request, None);
+        assert_eq!(period(&mut m, 0.02, Health::good()).mode_request, None);
         m.handle(px4_heartbeat(true, true));
         m.handle(px4_heartbeat(true, false));
-        assert_eq!(period(&mut m, 0.03, healthy()).mode_request, None);
+        assert_eq!(period(&mut m, 0.03, Health::good()).mode_request, None);
         m.handle(Event::OperatorRearm);
         assert_eq!(
-            period(&mut m, 0.04, healthy()).mode_request,
+            period(&mut m, 0.04, Health::good()).mode_request,
             Some(ModeRequest::Offboard)
         );
     }
@@ -549,7 +528,7 @@ mod tests {
         m.handle(px4_heartbeat(true, true));
         let bad = Health {
             step_ok: false,
-            ..healthy()
+            ..Health::good()
         };
         assert_eq!(
             period(&mut m, 0.0, bad).send,

@@ -9,33 +9,12 @@ use super::engagement::{Engagement, Event, Send};
 use super::supervisor::Health;
 
 /// The failsafe thresholds of the table: `config/px4.toml`'s.
-const FAILSAFE: Failsafe = Failsafe {
-    vehicle_stale_s: 0.1,
-    load_stale_s: 0.2,
-    hold_s: 2.0,
-    slack_tension_n: 2.0,
-    slack_s: 0.3,
-    max_force_estimate_n: 10.0,
-    cable_length_tolerance_m: 0.3,
-    max_cable_angle_deg: 60.0,
-};
-
-fn good() -> Health {
-    Health {
-        vehicle_age_s: Some(0.01),
-        load_age_s: Some(0.01),
-        tension_n: Some(9.8),
-        step_ok: true,
-        cable_plausible: true,
-        cable_angle_rad: Some(0.1),
-        frames_disagree: false,
-    }
-}
+const FAILSAFE: Failsafe = super::config::PX4_FAILSAFE;
 
 fn stale_load() -> Health {
     Health {
         load_age_s: None,
-        ..good()
+        ..Health::good()
     }
 }
 
@@ -83,7 +62,7 @@ impl Walk {
                 self.now_s += after_s;
                 self.machine.handle(Event::Period {
                     now_s: self.now_s,
-                    health: if ok { good() } else { stale_load() },
+                    health: if ok { Health::good() } else { stale_load() },
                     controller_setpoint: true,
                 })
             }

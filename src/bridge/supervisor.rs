@@ -154,22 +154,11 @@ impl Supervisor {
     }
 }
 
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    const F: Failsafe = Failsafe {
-        vehicle_stale_s: 0.1,
-        load_stale_s: 0.2,
-        hold_s: 2.0,
-        slack_tension_n: 2.0,
-        slack_s: 0.3,
-        max_force_estimate_n: 10.0,
-        cable_length_tolerance_m: 0.3,
-        max_cable_angle_deg: 60.0,
-    };
-
-    fn healthy() -> Health {
+impl Health {
+    /// A period with nothing wrong: both states fresh (10 ms), the 1 kg load's weight on a taut
+    /// cable 0.1 rad from straight down, the step made, the frames agreeing. The engagement table
+    /// and the tests start from it.
+    pub(crate) fn good() -> Self {
         Health {
             vehicle_age_s: Some(0.01),
             load_age_s: Some(0.01),
@@ -180,13 +169,20 @@ mod tests {
             frames_disagree: false,
         }
     }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const F: Failsafe = crate::bridge::config::PX4_FAILSAFE;
 
     #[test]
     fn a_cable_swung_out_holds_at_once_and_flies_again_once_it_hangs() {
         let mut s = Supervisor::new(F);
         let swung = |deg: f64| Health {
             cable_angle_rad: Some(deg.to_radians()),
-            ..healthy()
+            ..Health::good()
         };
         assert_eq!(s.decide(0.0, &swung(59.0)), Decision::Fly);
         assert_eq!(
@@ -213,10 +209,10 @@ mod tests {
     #[test]
     fn stale_load_holds_then_falls_silent_then_recovers() {
         let mut s = Supervisor::new(F);
-        assert_eq!(s.decide(0.0, &healthy()), Decision::Fly);
+        assert_eq!(s.decide(0.0, &Health::good()), Decision::Fly);
         let stale = Health {
             load_age_s: Some(0.25),
-            ..healthy()
+            ..Health::good()
         };
         assert_eq!(s.decide(1.0, &stale), Decision::Hold(HoldReason::StaleLoad));
         assert_eq!(s.decide(2.9, &stale), Decision::Hold(HoldReason::StaleLoad));
@@ -224,7 +220,7 @@ mod tests {
             s.decide(3.0, &stale),
             Decision::Silent(HoldReason::StaleLoad)
         );
-        assert_eq!(s.decide(3.5, &healthy()), Decision::Fly);
+        assert_eq!(s.decide(3.5, &Health::good()), Decision::Fly);
     }
 
     #[test]
@@ -232,7 +228,7 @@ mod tests {
         let mut s = Supervisor::new(F);
         let slack = Health {
             tension_n: Some(0.5),
-            ..healthy()
+            ..Health::good()
         };
         assert_eq!(s.decide(0.0, &slack), Decision::Fly);
         assert_eq!(s.decide(0.2, &slack), Decision::Fly);
@@ -240,7 +236,7 @@ mod tests {
             s.decide(0.31, &slack),
             Decision::Hold(HoldReason::SlackCable)
         );
-        assert_eq!(s.decide(0.4, &healthy()), Decision::Fly);
+        assert_eq!(s.decide(0.4, &Health::good()), Decision::Fly);
     }
 
     #[test]
@@ -248,7 +244,7 @@ mod tests {
         let mut s = Supervisor::new(F);
         let none = Health {
             vehicle_age_s: None,
-            ..healthy()
+            ..Health::good()
         };
         assert_eq!(
             s.decide(0.0, &none),
@@ -260,7 +256,7 @@ mod tests {
                 0.0,
                 &Health {
                     step_ok: false,
-                    ..healthy()
+                    ..Health::good()
                 }
             ),
             Decision::Hold(HoldReason::BadStep)
@@ -275,12 +271,12 @@ mod tests {
         let mut s = Supervisor::new(F);
         let stale = Health {
             load_age_s: Some(0.25),
-            ..healthy()
+            ..Health::good()
         };
         let mut silent_at = None;
         for k in 0..40 {
             let t = f64::from(k) * 0.1;
-            let health = if k % 4 == 3 { healthy() } else { stale };
+            let health = if k % 4 == 3 { Health::good() } else { stale };
             if matches!(s.decide(t, &health), Decision::Silent(_)) {
                 silent_at.get_or_insert(t);
             }
@@ -292,7 +288,7 @@ mod tests {
         assert_eq!(s.decide(0.0, &stale), Decision::Hold(HoldReason::StaleLoad));
         for k in 1..=10 {
             assert_eq!(
-                s.decide(1.0 + f64::from(k) * 0.1, &healthy()),
+                s.decide(1.0 + f64::from(k) * 0.1, &Health::good()),
                 Decision::Fly
             );
         }
