@@ -29,6 +29,16 @@ pub struct HoldFigures {
     pub compliance_error_ratio: f64,
     /// `|p_L - p_ref|`, m: how far the load actually yielded.
     pub load_displacement_m: f64,
+    /// The force that the vehicle estimate's tilt error puts into the estimate, N, NED:
+    /// `T (r3_est - r3_true)`, the thrust along the body axis the estimator is told less along the
+    /// one it has. No estimator on that state can tell it from a push (an EKF's tilt error of 0.4
+    /// degrees at 30 N is 0.2 N). Absent where the truth is not known.
+    #[serde(default)]
+    pub estimate_attitude_force_n: Option<[f64; 3]>,
+    /// The compliance error with that force taken as one the admittance filter rightly yields to:
+    /// `|(p_des - p_ref) - K^-1 (f_ext + f_att)| / |K^-1 f_ext|`.
+    #[serde(default)]
+    pub compliance_error_beyond_attitude: Option<f64>,
 }
 
 /// One control step as the hold figures read it, NED.
@@ -109,7 +119,36 @@ impl HoldFigures {
             expected_offset_m: arr(&expected),
             compliance_error_ratio: (offset - expected).norm() / expected.norm().max(1e-12),
             load_displacement_m: displacement.norm(),
+            estimate_attitude_force_n: None,
+            compliance_error_beyond_attitude: None,
         })
+    }
+
+    /// These figures with `force` (N, NED) as [`Self::estimate_attitude_force_n`], for an
+    /// admittance of stiffness `K` per axis.
+    pub fn with_attitude_force(self, force: Vec3, stiffness: &Vec3) -> Self {
+        let expected = Vec3::from(self.expected_offset_m);
+        let yielded = Vec3::from(self.compliant_offset_m);
+        let with_force = expected + force.component_div(stiffness);
+        Self {
+            estimate_attitude_force_n: Some(arr(&force)),
+            compliance_error_beyond_attitude: Some(
+                (yielded - with_force).norm() / expected.norm().max(1e-12),
+            ),
+            ..self
+        }
+    }
+
+    /// `|f_hat - f_ext - f_att|`, N: the estimate's error beyond what the vehicle estimate's
+    /// attitude error puts into it (`None` without an estimate or without that force).
+    pub fn estimation_error_beyond_attitude_n(&self) -> Option<f64> {
+        let f_att = Vec3::from(self.estimate_attitude_force_n?);
+        Some((Vec3::from(self.f_hat_n?) - Vec3::from(self.f_ext_n) - f_att).norm())
+    }
+
+    /// Whether a row at `t_s` falls in the window these figures average over.
+    pub fn averages_over(&self, t_s: f64) -> bool {
+        hold_window(self.t_s).contains(&t_s)
     }
 }
 
@@ -259,4 +298,37 @@ fn config_name<T: Serialize>(value: &T) -> String {
         .ok()
         .and_then(|v| v.as_str().map(str::to_string))
         .unwrap_or_default()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A hold whose estimate carries a push of 2 N north and 0.2 N east that the vehicle
+    /// estimate's tilt error put there, on an admittance of 4 N/m that yielded to all of it.
+    #[test]
+    fn a_tilt_error_s_force_is_taken_out_of_the_estimate_and_the_compliance() {
+        let stiffness = Vec3::new(4.0, 4.0, 4.0);
+        let (push, tilt_force) = (Vec3::new(2.0, 0.0, 0.0), Vec3::new(0.0, 0.2, 0.0));
+        let sample = |t_s| HoldSample {
+            t_s,
+            reference: Vec3::zeros(),
+            desired: (push + tilt_force) / 4.0,
+            force_true: push,
+            force_estimate: Some(push + tilt_force),
+            load_position: push / 4.0,
+        };
+        let hold = HoldFigures::of_samples(
+            (0..50).map(|i| sample(9.5 + 0.01 * f64::from(i))),
+            10.0,
+            &stiffness,
+        )
+        .unwrap();
+        assert!((hold.estimation_error_n.unwrap() - 0.2).abs() < 1e-9);
+        assert!((hold.compliance_error_ratio - 0.1).abs() < 1e-9);
+        assert_eq!(hold.estimation_error_beyond_attitude_n(), None);
+        let hold = hold.with_attitude_force(tilt_force, &stiffness);
+        assert!(hold.estimation_error_beyond_attitude_n().unwrap() < 1e-9);
+        assert!(hold.compliance_error_beyond_attitude.unwrap() < 1e-9);
+    }
 }

@@ -129,9 +129,13 @@ async fn the_ardupilot_paper_flight_holds_on_a_loaded_machine() {
 async fn in_a_steady_wind_the_load_holds_its_reference_on_ardupilot() {
     let _one = FIRMWARE.lock().await;
     let scenario = common::steady_wind_scenario();
-    let (sitl, bridge) =
-        slungload::demo::airframe_configs(Flavor::Ardupilot, scenario.path().to_str(), None)
-            .unwrap();
+    let (sitl, bridge) = slungload::demo::airframe_configs(
+        Flavor::Ardupilot,
+        scenario.path().to_str(),
+        None,
+        slungload::sitl_server::config::VehicleState::Exact,
+    )
+    .unwrap();
     let stiffness_npm = bridge.controller.admittance.stiffness_npm[0];
     let flight = Flight {
         sitl,

@@ -135,6 +135,7 @@ async fn an_airframe_of_one_s_own_flies_inside_the_bounds() {
         Flavor::Px4,
         Some("long_cable"),
         Some(std::path::Path::new("config/px4_long_cable.toml")),
+        slungload::sitl_server::config::VehicleState::Exact,
     )
     .unwrap();
     assert_eq!(bridge.controller.system.cable_length_m, 2.0);

@@ -15,6 +15,7 @@ use slungload::bridge::config::Signing;
 use slungload::demo::Flight;
 use slungload::px4_hil::demo::{self, Ending, LoadFault, Px4DemoOptions, Px4DemoSummary};
 use slungload::px4_hil::firmware;
+use slungload::sitl_server::config::VehicleState;
 use slungload_sitl::stock::Flavor;
 use std::time::Instant;
 use tokio::sync::Mutex;
@@ -121,8 +122,13 @@ async fn the_bridge_flies_the_paper_scenario_on_the_px4_firmware() {
 async fn in_a_steady_wind_the_load_holds_its_reference_on_px4() {
     let _one = FIRMWARE.lock().await;
     let scenario = common::steady_wind_scenario();
-    let (sitl, bridge) =
-        slungload::demo::airframe_configs(Flavor::Px4, scenario.path().to_str(), None).unwrap();
+    let (sitl, bridge) = slungload::demo::airframe_configs(
+        Flavor::Px4,
+        scenario.path().to_str(),
+        None,
+        VehicleState::Exact,
+    )
+    .unwrap();
     let stiffness_npm = bridge.controller.admittance.stiffness_npm[0];
     let s = fly_with("px4 steady wind", 20.0, Ending::HandBack, |o| {
         o.flight = Flight {
@@ -144,19 +150,22 @@ async fn in_a_steady_wind_the_load_holds_its_reference_on_px4() {
 /// as with motion capture on PX4 (1.06 deg and 0.075 N RMS measured, README's table), and the
 /// bridge never holds while engaged.
 ///
-/// Known to go out of these bounds in about half the flights on an idle machine (docs/own-airframe.md,
-/// "Outdoors"): a vertical oscillation of the force estimate and the load after a push, on EKF2's
-/// vertical velocity, and the thrust-scale fit drifting after push 1. So it is built only with
-/// `--features known-out-of-bounds`, until the bridge flies it inside every time.
-#[cfg(feature = "known-out-of-bounds")]
+/// It flies config/px4_outdoor.toml, the demo's outdoor default: on config/px4.toml's estimator
+/// gain (10/s) the flight went out in about half the flights, its tilt circling at 3 Hz and growing
+/// to the tilt limit (docs/own-airframe.md, "Outdoors").
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 #[ignore = "needs the real PX4 at ../shared/px4 (run with --include-ignored)"]
 async fn outdoors_the_encoder_and_ekf2_on_gps_fly_the_paper_scenario() {
     let _one = FIRMWARE.lock().await;
+    let (mut sitl, bridge) =
+        slungload::demo::airframe_configs(Flavor::Px4, None, None, VehicleState::OutdoorGps)
+            .unwrap();
+    // What the demo flies outdoors without --config: config/px4_outdoor.toml's estimator.
+    assert_eq!(bridge.controller.estimator.gain_per_s, [5.0; 3]);
+    sitl.load_tracker.kind = slungload::sitl_server::config::LoadTrackerKind::CableAngle;
     let s = fly_with("px4 outdoors", 30.0, Ending::HandBack, |o| {
-        use slungload::sitl_server::config::{LoadTrackerKind, VehicleState};
-        o.flight.sitl.load_tracker.kind = LoadTrackerKind::CableAngle;
-        o.flight.sitl.set_vehicle_state(VehicleState::OutdoorGps);
+        o.flight.sitl = sitl;
+        o.flight.bridge = bridge;
     })
     .await;
     common::assert_outdoor_flight(

@@ -349,6 +349,7 @@ fn record_flight_mcap() -> bool {
 pub type BridgeConfigError = ConfigError;
 
 const PX4: &str = include_str!("../../config/px4.toml");
+const PX4_OUTDOOR: &str = include_str!("../../config/px4_outdoor.toml");
 const ARDUPILOT: &str = include_str!("../../config/ardupilot.toml");
 
 impl BridgeConfig {
@@ -418,6 +419,13 @@ impl BridgeConfig {
             (PX4, "built-in px4.toml")
         };
         Self::parse(text, name).expect("the built-in configs are valid")
+    }
+
+    /// `config/px4_outdoor.toml`, built in: PX4 outdoors, the vehicle's state from EKF2 on GPS
+    /// (config/px4.toml with the force estimator's gain that EKF2's state needs).
+    pub fn built_in_px4_outdoor() -> Self {
+        Self::parse(PX4_OUTDOOR, "built-in px4_outdoor.toml")
+            .expect("the built-in configs are valid")
     }
 
     /// Parses and validates a config read from no file: a relative `tuning_file` is dropped,
@@ -601,6 +609,20 @@ const STREAM_HZ: std::ops::RangeInclusive<f64> = 0.1..=1000.0;
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The outdoor config is config/px4.toml but for the estimator's gain (and its own tuning
+    /// file): what px4.toml says of every other field holds for it, and stays so.
+    #[test]
+    fn the_outdoor_config_is_px4_toml_but_for_the_estimator_gain() {
+        let indoors = BridgeConfig::built_in(false);
+        let mut outdoors = BridgeConfig::built_in_px4_outdoor();
+        assert_eq!(outdoors.controller.estimator.gain_per_s, [5.0; 3]);
+        assert_eq!(indoors.controller.estimator.gain_per_s, [10.0; 3]);
+        outdoors.controller.estimator.gain_per_s = indoors.controller.estimator.gain_per_s;
+        let as_toml = |c: &BridgeConfig| toml::Value::try_from(c).unwrap();
+        assert_eq!(as_toml(&outdoors), as_toml(&indoors));
+        BridgeConfig::load(Some(Path::new("config/px4_outdoor.toml"))).unwrap();
+    }
 
     #[test]
     fn px4_failsafe_is_the_shipped_configs() {

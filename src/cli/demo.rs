@@ -49,7 +49,8 @@ pub struct DemoArgs {
     #[arg(long)]
     scenario: Option<String>,
     /// The bridge config the bridge flies with (default: the built-in config/px4.toml or
-    /// config/ardupilot.toml, the paper's airframe).
+    /// config/ardupilot.toml, the paper's airframe; on PX4 with `--vehicle-state outdoor-gps`,
+    /// config/px4_outdoor.toml).
     #[arg(long)]
     config: Option<PathBuf>,
     /// Fly with a bridge of its own process, this command line (`bridge` and its flags are
@@ -123,6 +124,17 @@ fn print_flight_figures(fly_s: f64, figures: &FlightFigures) {
             100.0 * h.compliance_error_ratio,
             h.load_displacement_m
         );
+        if let (Some(f), Some(e), Some(c)) = (
+            h.estimate_attitude_force_n,
+            h.estimation_error_beyond_attitude_n(),
+            h.compliance_error_beyond_attitude,
+        ) {
+            println!(
+                "    the vehicle estimate's tilt error puts {:.3} N into f_hat; less that, |f_hat - f_ext| = {e:.3} N and p_des - p_ref is off by {:.1} %",
+                slungload_core::Vec3::from(f).norm(),
+                100.0 * c
+            );
+        }
     }
     let (s, e) = (figures.setpoint_steps, figures.vehicle_estimate);
     println!(
@@ -199,10 +211,10 @@ pub fn run(args: DemoArgs) -> Result<()> {
         flavor,
         args.scenario.as_deref(),
         args.config.as_deref(),
+        args.vehicle_state,
     )?;
     sitl.load_tracker_frame = args.load_frame;
     sitl.load_tracker.kind = args.load_sensor;
-    sitl.set_vehicle_state(args.vehicle_state);
     let live = args
         .live
         .map(|address| slungload::view::LiveConfig { address });
@@ -233,9 +245,12 @@ pub fn run(args: DemoArgs) -> Result<()> {
         None => runtime()?.block_on(slungload::demo::run_with(options, sitl, bridge))?,
         Some(command) => {
             let config = args.config.clone().unwrap_or_else(|| {
-                PathBuf::from(match flavor {
-                    slungload_sitl::stock::Flavor::Ardupilot => "config/ardupilot.toml",
-                    slungload_sitl::stock::Flavor::Px4 => "config/px4.toml",
+                use slungload::sitl_server::config::VehicleState;
+                use slungload_sitl::stock::Flavor;
+                PathBuf::from(match (flavor, args.vehicle_state) {
+                    (Flavor::Ardupilot, _) => "config/ardupilot.toml",
+                    (Flavor::Px4, VehicleState::OutdoorGps) => "config/px4_outdoor.toml",
+                    (Flavor::Px4, VehicleState::Exact) => "config/px4.toml",
                 })
             });
             let process = slungload::demo::BridgeProcess {

@@ -6,6 +6,7 @@ use super::DemoError;
 use crate::bridge::config::AutopilotClock;
 use crate::bridge::{self, BridgeConfig, BridgeReport};
 use crate::scenario::Scenario;
+use crate::sitl_server::config::VehicleState;
 use crate::sitl_server::SitlConfig;
 use slungload_sitl::stock::Flavor;
 use std::path::{Path, PathBuf};
@@ -57,27 +58,31 @@ pub(crate) fn free_udp_port() -> Result<u16, DemoError> {
 
 /// The configs the demo uses: the built-in SITL config in `flavor`, and the matching bridge config.
 pub fn default_configs(flavor: Flavor) -> Result<(SitlConfig, BridgeConfig), DemoError> {
-    airframe_configs(flavor, None, None)
+    airframe_configs(flavor, None, None, VehicleState::Exact)
 }
 
 /// The configs of a demo of an airframe of one's own: the SITL simulating `scenario` (a name under
-/// `config/` or a path; none: the built-in SITL config's), and the bridge flying with `bridge_file`
-/// (none: the built-in bridge config of `flavor`, the paper's airframe).
+/// `config/` or a path; none: the built-in SITL config's) with the vehicle's state from
+/// `vehicle_state`, and the bridge flying with `bridge_file` (none: the built-in bridge config of
+/// `flavor`, the paper's airframe; on PX4 outdoors, config/px4_outdoor.toml).
 pub fn airframe_configs(
     flavor: Flavor,
     scenario: Option<&str>,
     bridge_file: Option<&Path>,
+    vehicle_state: VehicleState,
 ) -> Result<(SitlConfig, BridgeConfig), DemoError> {
     let mut sitl = SitlConfig::load(None).map_err(|e| DemoError::Config(e.to_string()))?;
     sitl.flavor = flavor;
+    sitl.set_vehicle_state(vehicle_state);
     if let Some(name) = scenario {
         sitl.scenario = name.to_string();
     }
-    let mut bridge = match bridge_file {
-        Some(path) => {
+    let mut bridge = match (bridge_file, flavor, vehicle_state) {
+        (Some(path), _, _) => {
             BridgeConfig::load(Some(path)).map_err(|e| DemoError::Config(e.to_string()))?
         }
-        None => BridgeConfig::built_in(flavor == Flavor::Ardupilot),
+        (None, Flavor::Px4, VehicleState::OutdoorGps) => BridgeConfig::built_in_px4_outdoor(),
+        (None, flavor, _) => BridgeConfig::built_in(flavor == Flavor::Ardupilot),
     };
     // The demo flies the scenario's reference; a deployed bridge holds the load where it was
     // engaged.

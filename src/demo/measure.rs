@@ -21,6 +21,17 @@ fn truth_at(truth: &[Row], t: f64) -> Option<&Row> {
         .min_by(|a, b| (a.t - t).abs().total_cmp(&(b.t - t).abs()))
 }
 
+/// The mean over `rows` of the force that the vehicle estimate's tilt error puts into the force
+/// estimate ([`HoldFigures::estimate_attitude_force_n`]): the thrust the bridge knew (`thrust_n`)
+/// along the body axis it was told, less along the true one.
+fn attitude_force<'a>(rows: impl Iterator<Item = &'a Row>, truth: &[Row]) -> Option<Vec3> {
+    let body_down = |r: &Row| r.attitude() * Vec3::z();
+    let (sum, n) = rows
+        .filter_map(|r| Some(r.thrust_n * (body_down(r) - body_down(truth_at(truth, r.t)?))))
+        .fold((Vec3::zeros(), 0.0), |(sum, n), f| (sum + f, n + 1.0));
+    (n > 0.0).then(|| sum / n)
+}
+
 pub(super) fn measure(
     options: &DemoOptions,
     yardstick: &Yardstick,
@@ -145,7 +156,14 @@ pub(crate) fn measure_flight(
             let engaged = rows.iter().filter(|r| r.mode == "engaged");
             let with_truth =
                 engaged.filter_map(|r| Some((r, truth_at(&truth, r.t)?.load_position())));
-            HoldFigures::over(with_truth, origin + push.release_s, &stiffness)
+            let hold = HoldFigures::over(with_truth, origin + push.release_s, &stiffness)?;
+            let in_hold = rows
+                .iter()
+                .filter(|r| r.mode == "engaged" && hold.averages_over(r.t));
+            Some(match attitude_force(in_hold, &truth) {
+                Some(force) => hold.with_attitude_force(force, &stiffness),
+                None => hold,
+            })
         })
         .collect();
     let engaged: Vec<Row> = rows

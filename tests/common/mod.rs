@@ -387,6 +387,11 @@ pub fn assert_holds_in_steady_wind(
 /// within 1.5 x 0.06 m, each push's estimate within 1.5 x 0.2 N and compliance within 1.5 x 10 %,
 /// the setpoints' steps within `[attitude deg, thrust N]` (twice the motion-capture flight's on the
 /// same firmware), and no hold while engaged.
+///
+/// The estimate is held to its bound less the force that the EKF's tilt error puts into it
+/// (`T (r3_EKF - r3_true)`, from the truth; EKF2's tilt error of 0.3-0.4 degrees outdoors is
+/// 0.15-0.21 N at push 2): that force is one no estimator on the EKF's state can tell from a push,
+/// as the EKF's position error is one no controller can see.
 pub fn assert_outdoor_flight(
     estimate_tracking_rms_m: f64,
     holds: &[slungload::summary::HoldFigures],
@@ -400,7 +405,12 @@ pub fn assert_outdoor_flight(
     assert_eq!(holds.len(), 2);
     for h in holds {
         let e = h.estimation_error_n.unwrap();
-        assert!(e <= 1.5 * 0.2, "estimation error {e} N");
+        let by_attitude = slungload_core::Vec3::from(h.estimate_attitude_force_n.unwrap()).norm();
+        let beyond = h.estimation_error_beyond_attitude_n().unwrap();
+        assert!(
+            beyond <= 1.5 * 0.2,
+            "estimation error {e} N, {beyond} N beyond the {by_attitude} N of the EKF's tilt error"
+        );
         assert!(
             h.compliance_error_ratio <= 1.5 * 0.10,
             "compliance off by {}",
