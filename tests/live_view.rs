@@ -223,18 +223,48 @@ async fn a_bridge_killed_leaves_an_mcap_that_reads_up_to_its_last_chunk() {
     let dir = tempfile::tempdir().unwrap();
     let status = fly_a_bridge_until(dir.path(), 60, "-KILL").await;
     assert!(!status.success());
-    let (ok, report) = read_mcap(dir.path(), true);
+    let flush_s = slungload::bridge::log_writer::LOG_FLUSH_S.to_string();
+    let (ok, report) = read_mcap_with(dir.path(), true, &["--flush-s", &flush_s]);
     assert!(ok, "{report:#}");
     assert_eq!(
         report["complete"], false,
         "a killed file has no footer: {report:#}"
     );
-    // Chunks are finished every 0.5 s with the CSV's rows: the setpoints the CSV had at the kill
-    // are, but for the last half second, in the MCAP.
-    assert!(
-        report["setpoint_messages"].as_u64().unwrap() >= 1,
-        "{report:#}"
-    );
+    // Chunks are finished with each flush of the CSV's rows: the rows the CSV had at the kill are
+    // in the MCAP, but for those of the last flush (the reader counts them from the rows' own
+    // wall-clock stamps). On the ground the passive stream lasts until the slack cable's hold
+    // stops it, a second or so: most of its rows may fall in the last flush.
+    let messages = report["setpoint_messages"].as_u64().unwrap();
+    let before_last_flush = report["rows_before_the_last_flush"].as_u64().unwrap();
+    assert!(messages >= before_last_flush.max(1), "{report:#}");
+    // And a file damaged before its end is not taken for a cut one.
+    let damaged = tempfile::tempdir().unwrap();
+    std::fs::copy(
+        dir.path().join("setpoints.csv"),
+        damaged.path().join("setpoints.csv"),
+    )
+    .unwrap();
+    let mut bytes = std::fs::read(dir.path().join("flight.mcap")).unwrap();
+    let inner = first_chunk_records(&bytes);
+    bytes[inner + 1..inner + 9].copy_from_slice(&[0xff; 8]);
+    std::fs::write(damaged.path().join("flight.mcap"), bytes).unwrap();
+    let (ok, report) = read_mcap_with(damaged.path(), true, &["--flush-s", &flush_s]);
+    assert!(!ok, "{report:#}");
+    assert!(report["problem"].as_str().unwrap().contains("corrupt"), "{report:#}");
+}
+
+/// Where the records inside an MCAP file's first chunk start: after the magic, records are an
+/// opcode byte, a u64 length and the content; a chunk (0x06) holds its times, size and CRC, its
+/// compression's name, and its records' length before them.
+fn first_chunk_records(mcap: &[u8]) -> usize {
+    let u64_at = |at: usize| u64::from_le_bytes(mcap[at..at + 8].try_into().unwrap()) as usize;
+    let mut at = 8;
+    while mcap[at] != 0x06 {
+        at += 9 + u64_at(at + 1);
+    }
+    let compression = at + 9 + 8 + 8 + 8 + 4;
+    let name_len = u32::from_le_bytes(mcap[compression..compression + 4].try_into().unwrap());
+    compression + 4 + name_len as usize + 8
 }
 
 /// `sim` records its flight (`/sim/...`, every row in `/sim/state`), and with `--live` replays it
