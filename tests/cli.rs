@@ -223,9 +223,11 @@ fn help_documents_the_subcommands() {
     }
 }
 
-/// `slungload check` on a config of an airframe of one's own: its figures, and no warning; the same
-/// config with its cable loop tuned below the pendulum gets the warning; a bad value is refused
-/// with the file, the line and the field.
+/// `slungload check` on a config of an airframe of one's own: its figures, and the one warning it
+/// earns (a light load on a long cable: the estimate's noise reaches the vehicle 3.3 times as
+/// strongly as on the paper's airframe), gone at the estimator gain it names; the same config with
+/// its cable loop tuned below the pendulum gets that warning instead; a bad value is refused with
+/// the file, the line and the field.
 #[test]
 fn check_prints_an_airframe_s_figures_and_warns_of_a_soft_cable_loop() {
     let o = slungload(&["check", "config/px4_long_cable.toml"]);
@@ -238,13 +240,26 @@ fn check_prints_an_airframe_s_figures_and_warns_of_a_soft_cable_loop() {
         "cable loop                        6.00 rad/s, damping 1.00",
         "tilt for the largest push         22.2 deg",
         "0.250, 0.250, 0.250 m per N",
-        "no warnings",
+        // 10/s x 2.0 m x 36/s^2 / (0.5 kg x 9.80665 m/s^2) = 146.8, over 50: 50 / 146.8 x 10/s.
+        "estimate's noise to the vehicle   146.8 m/s^3 per N",
+        "warning: the force estimate's noise reaches the vehicle's acceleration with a gain of 147",
+        "lower controller.estimator.gain_per_s to 3.4/s or below",
     ] {
         assert!(stdout.contains(expected), "{expected:?} not in:\n{stdout}");
     }
+    assert_eq!(stdout.matches("warning:").count(), 1, "{stdout}");
 
     let dir = tempfile::tempdir().unwrap();
     let text = std::fs::read_to_string("config/px4_long_cable.toml").unwrap();
+    let calm_path = dir.path().join("calm.toml");
+    std::fs::write(
+        &calm_path,
+        text.replace("gain_per_s = [10.0, 10.0, 10.0]", "gain_per_s = [3.0, 3.0, 3.0]"),
+    )
+    .unwrap();
+    let o = slungload(&["check", calm_path.to_str().unwrap(), "--deny-warnings"]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stdout));
+    assert!(String::from_utf8_lossy(&o.stdout).contains("no warnings"));
     // A cable loop of 2 rad/s, below the 2.21 rad/s pendulum (and the position loop slowed with it).
     let soft = text
         .replace("axis_angle = 36.0", "axis_angle = 4.0")

@@ -22,6 +22,15 @@ pub const MIN_CABLE_DAMPING: f64 = 0.8;
 /// Hover above this normalized thrust leaves too little to tilt, climb and resist a push.
 pub const MAX_HOVER_THRUST: f64 = 0.7;
 
+/// The largest gain from the force estimate's noise to the vehicle's acceleration, `k_I l k_q /
+/// (m_L g)`, 1/s^3 m per N (the estimate enters the cable's desired direction as `f_hat / (m_L g)`,
+/// the cable loop turns a direction error into acceleration by `l k_q`, and the estimate's noise
+/// grows with its gain `k_I`). Measured on the real PX4 and ArduCopter firmware on our plant
+/// (docs/own-airframe.md, "The long cable on the real firmware"): 44 flew on both (the paper's
+/// airframe at 10/s, the long cable at 3/s); 59 (the long cable at 4/s) was lost at push 2 in 3
+/// PX4 flights of 3, 147 (at 10/s) on both firmwares.
+pub const MAX_ESTIMATE_NOISE_GAIN: f64 = 50.0;
+
 /// The steady wind of the wind figure, m/s: a fresh breeze that a small multirotor still flies in.
 pub const WIND_FIGURE_SPEED_MPS: f64 = 5.0;
 /// The drag areas `Cd A` the wind figure assumes, m^2: a bridge config has none. Those of the
@@ -143,6 +152,15 @@ pub fn check(config: &BridgeConfig) -> Findings {
             loops.cable_radps / loops.position_radps
         ),
     );
+    let estimator_gain = c.estimator.gain_per_s[0].max(c.estimator.gain_per_s[1]);
+    let noise_gain = estimator_gain * s.cable_length_m * c.gains.axis_angle
+        / (s.load_mass_kg * s.gravity_mps2);
+    figure(
+        "estimate's noise to the vehicle",
+        format!(
+            "{noise_gain:.1} m/s^3 per N (k_I {estimator_gain:.1}/s x l k_q / (m_L g)), at most {MAX_ESTIMATE_NOISE_GAIN:.0}"
+        ),
+    );
     let stiffness = c
         .admittance
         .stiffness_npm
@@ -254,6 +272,13 @@ pub fn check(config: &BridgeConfig) -> Findings {
             config.targets.max_distance_m
         ));
     }
+    if noise_gain > MAX_ESTIMATE_NOISE_GAIN {
+        warn(format!(
+            "the force estimate's noise reaches the vehicle's acceleration with a gain of {noise_gain:.0} (k_I l k_q / (m_L g)), above {MAX_ESTIMATE_NOISE_GAIN:.0}: a light load on a long cable turns the estimate's noise into the vehicle's tilt, and the real firmware lost such an airframe; lower controller.estimator.gain_per_s to {:.1}/s or below",
+            // Rounded down: the gain named must be enough.
+            (10.0 * MAX_ESTIMATE_NOISE_GAIN * estimator_gain / noise_gain).floor() / 10.0
+        ));
+    }
     if hover > MAX_HOVER_THRUST {
         warn(format!(
             "hover takes {hover:.2} of full thrust, above {MAX_HOVER_THRUST}: too little is left to tilt, climb and resist a push; check thrust_curve or hover_calibration"
@@ -287,6 +312,11 @@ mod tests {
             assert_eq!(found.warnings.len(), 1, "{:?}", found.warnings);
             assert!(found.warnings[0].contains(expect), "{:?}", found.warnings);
         };
+        // The estimator at 12/s: 12 x 1.2 x 36 / 9.80665 = 52.9, over 50.
+        warned(
+            |c| c.controller.estimator.gain_per_s = [12.0; 3],
+            "estimator.gain_per_s to 11.3/s",
+        );
         // A cable loop at 2 rad/s, critically damped: below the 2.86 rad/s pendulum.
         warned(
             |c| {
