@@ -146,7 +146,8 @@ impl HoldFigures {
         Some((Vec3::from(self.f_hat_n?) - Vec3::from(self.f_ext_n) - f_att).norm())
     }
 
-    /// Whether a row at `t_s` falls in the window these figures average over.
+    /// Whether a row at `t_s` falls in the window these figures average over (the last
+    /// [`HOLD_AVERAGE_S`] up to the hold's last sample).
     pub fn averages_over(&self, t_s: f64) -> bool {
         hold_window(self.t_s).contains(&t_s)
     }
