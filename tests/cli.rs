@@ -254,7 +254,10 @@ fn check_prints_an_airframe_s_figures_and_warns_of_a_soft_cable_loop() {
     let calm_path = dir.path().join("calm.toml");
     std::fs::write(
         &calm_path,
-        text.replace("gain_per_s = [10.0, 10.0, 10.0]", "gain_per_s = [3.0, 3.0, 3.0]"),
+        text.replace(
+            "gain_per_s = [10.0, 10.0, 10.0]",
+            "gain_per_s = [3.0, 3.0, 3.0]",
+        ),
     )
     .unwrap();
     let o = slungload(&["check", calm_path.to_str().unwrap(), "--deny-warnings"]);

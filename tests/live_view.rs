@@ -149,6 +149,18 @@ fn rows(file: &Path) -> usize {
     std::fs::read_to_string(file).map_or(0, |t| t.lines().count().saturating_sub(1))
 }
 
+/// A child process that is killed if the test panics before it ends (else it outlives the test).
+struct KilledOnDrop(std::process::Child);
+
+impl Drop for KilledOnDrop {
+    fn drop(&mut self) {
+        if let Ok(None) = self.0.try_wait() {
+            let _ = self.0.kill();
+            let _ = self.0.wait();
+        }
+    }
+}
+
 /// A bridge process against the bundled SITL (in this process), logging to `dir`, once it has
 /// logged `setpoints` rows; then `signal` ends it.
 async fn fly_a_bridge_until(
@@ -170,16 +182,18 @@ async fn fly_a_bridge_until(
             let _ = stopped.await;
         },
     ));
-    let mut bridge = Command::new(env!("CARGO_BIN_EXE_slungload"))
-        .args(["bridge", "--link", &format!("udpout:{offboard}"), "--log"])
-        .arg(dir)
-        .arg("--tuning-file")
-        .arg(dir.join("tuning.toml"))
-        .env("RUST_LOG", "warn")
-        .stdout(Stdio::null())
-        .stderr(Stdio::null())
-        .spawn()
-        .unwrap();
+    let mut bridge = KilledOnDrop(
+        Command::new(env!("CARGO_BIN_EXE_slungload"))
+            .args(["bridge", "--link", &format!("udpout:{offboard}"), "--log"])
+            .arg(dir)
+            .arg("--tuning-file")
+            .arg(dir.join("tuning.toml"))
+            .env("RUST_LOG", "warn")
+            .stdout(Stdio::null())
+            .stderr(Stdio::null())
+            .spawn()
+            .unwrap(),
+    );
     let started = Instant::now();
     while rows(&dir.join("setpoints.csv")) < setpoints {
         assert!(
@@ -187,16 +201,16 @@ async fn fly_a_bridge_until(
             "the bridge logged {} setpoints in 60 s",
             rows(&dir.join("setpoints.csv"))
         );
-        assert!(bridge.try_wait().unwrap().is_none(), "the bridge stopped");
+        assert!(bridge.0.try_wait().unwrap().is_none(), "the bridge stopped");
         tokio::time::sleep(Duration::from_millis(50)).await;
     }
     let ok = Command::new("kill")
-        .args([signal, &bridge.id().to_string()])
+        .args([signal, &bridge.0.id().to_string()])
         .status()
         .unwrap()
         .success();
     assert!(ok);
-    let status = bridge.wait().unwrap();
+    let status = bridge.0.wait().unwrap();
     let _ = stop.send(());
     sitl_task.await.unwrap().unwrap();
     status
@@ -250,7 +264,10 @@ async fn a_bridge_killed_leaves_an_mcap_that_reads_up_to_its_last_chunk() {
     std::fs::write(damaged.path().join("flight.mcap"), bytes).unwrap();
     let (ok, report) = read_mcap_with(damaged.path(), true, &["--flush-s", &flush_s]);
     assert!(!ok, "{report:#}");
-    assert!(report["problem"].as_str().unwrap().contains("corrupt"), "{report:#}");
+    assert!(
+        report["problem"].as_str().unwrap().contains("corrupt"),
+        "{report:#}"
+    );
 }
 
 /// Where the records inside an MCAP file's first chunk start: after the magic, records are an

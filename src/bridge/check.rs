@@ -153,8 +153,8 @@ pub fn check(config: &BridgeConfig) -> Findings {
         ),
     );
     let estimator_gain = c.estimator.gain_per_s[0].max(c.estimator.gain_per_s[1]);
-    let noise_gain = estimator_gain * s.cable_length_m * c.gains.axis_angle
-        / (s.load_mass_kg * s.gravity_mps2);
+    let noise_gain =
+        estimator_gain * s.cable_length_m * c.gains.axis_angle / (s.load_mass_kg * s.gravity_mps2);
     figure(
         "estimate's noise to the vehicle",
         format!(
