@@ -226,8 +226,8 @@ fn help_documents_the_subcommands() {
 /// `slungload check` on a config of an airframe of one's own: its figures, and the one warning it
 /// earns (a light load on a long cable: the estimate's noise reaches the vehicle 3.3 times as
 /// strongly as on the paper's airframe), gone at the estimator gain it names; the same config with
-/// its cable loop tuned below the pendulum gets that warning instead; a bad value is refused with
-/// the file, the line and the field.
+/// its cable loop tuned below the pendulum gets the pendulum's warning instead; a bad value is
+/// refused with the file, the line and the field.
 #[test]
 fn check_prints_an_airframe_s_figures_and_warns_of_a_soft_cable_loop() {
     let o = slungload(&["check", "config/px4_long_cable.toml"]);

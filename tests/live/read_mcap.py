@@ -9,8 +9,9 @@ schemas, and checks that the `/bridge/setpoint` messages equal the rows of setpo
 field, in order. With --truncated (a file cut by kill -9: no summary, perhaps half a chunk at the
 end) it reads the records up to the last whole one (any that does not decode before it is an
 error, not a cut), and checks that those messages are the first rows of setpoints.csv and hold
-every row but those of the last --flush-s. With --layout, every topic a Foxglove layout names is in the record, and
-every field path it plots (`/bridge/series.f_hat_ned_n.x`) is in that topic's first JSON message.
+every row but those of the last --flush-s. With --layout, every topic a Foxglove layout names is
+in the record, and every field path it plots (`/bridge/series.f_hat_ned_n.x`) is in that topic's
+first JSON message.
 Prints one JSON report; exits 0 when every check holds.
 """
 
@@ -54,7 +55,7 @@ def read_to_last_chunk(path):
     """The same from a file cut anywhere, up to its last whole record; and whether it is whole.
 
     Only a cut at the end is taken for one: the records before it must decode, every one, or the
-    file is corrupt (an McapError raised here, not taken for a cut)."""
+    file is corrupt (the error is raised from here, not taken for a cut)."""
     with open(path, "rb") as f:
         data = f.read()
     if not data.startswith(MAGIC):
