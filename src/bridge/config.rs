@@ -348,6 +348,29 @@ fn record_flight_mcap() -> bool {
 /// A config that cannot be used: the file, the line and the field, and what is allowed.
 pub type BridgeConfigError = ConfigError;
 
+/// A bridge config shipped under `config/` and built into the binary.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Shipped {
+    /// `config/px4.toml`: PX4, the paper's airframe.
+    Px4,
+    /// `config/px4_outdoor.toml`: the same outdoors, the vehicle's state from EKF2 on GPS (the
+    /// force estimator at the gain EKF2's state needs).
+    Px4Outdoor,
+    /// `config/ardupilot.toml`: ArduPilot Copter, the paper's airframe.
+    Ardupilot,
+}
+
+impl Shipped {
+    /// Its file's name under `config/`.
+    pub fn file_name(self) -> &'static str {
+        match self {
+            Shipped::Px4 => "px4.toml",
+            Shipped::Px4Outdoor => "px4_outdoor.toml",
+            Shipped::Ardupilot => "ardupilot.toml",
+        }
+    }
+}
+
 const PX4: &str = include_str!("../../config/px4.toml");
 const PX4_OUTDOOR: &str = include_str!("../../config/px4_outdoor.toml");
 const ARDUPILOT: &str = include_str!("../../config/ardupilot.toml");
@@ -413,18 +436,21 @@ impl BridgeConfig {
 
     /// The config built into the binary for `config/px4.toml` or `config/ardupilot.toml`.
     pub fn built_in(ardupilot: bool) -> Self {
-        let (text, name) = if ardupilot {
-            (ARDUPILOT, "built-in ardupilot.toml")
+        Self::shipped(if ardupilot {
+            Shipped::Ardupilot
         } else {
-            (PX4, "built-in px4.toml")
-        };
-        Self::parse(text, name).expect("the built-in configs are valid")
+            Shipped::Px4
+        })
     }
 
-    /// `config/px4_outdoor.toml`, built in: PX4 outdoors, the vehicle's state from EKF2 on GPS
-    /// (config/px4.toml with the force estimator's gain that EKF2's state needs).
-    pub fn built_in_px4_outdoor() -> Self {
-        Self::parse(PX4_OUTDOOR, "built-in px4_outdoor.toml")
+    /// The shipped config `which`, as built into the binary.
+    pub fn shipped(which: Shipped) -> Self {
+        let text = match which {
+            Shipped::Px4 => PX4,
+            Shipped::Px4Outdoor => PX4_OUTDOOR,
+            Shipped::Ardupilot => ARDUPILOT,
+        };
+        Self::parse(text, &format!("built-in {}", which.file_name()))
             .expect("the built-in configs are valid")
     }
 
@@ -615,7 +641,7 @@ mod tests {
     #[test]
     fn the_outdoor_config_is_px4_toml_but_for_the_estimator_gain() {
         let indoors = BridgeConfig::built_in(false);
-        let mut outdoors = BridgeConfig::built_in_px4_outdoor();
+        let mut outdoors = BridgeConfig::shipped(Shipped::Px4Outdoor);
         assert_eq!(outdoors.controller.estimator.gain_per_s, [5.0; 3]);
         assert_eq!(indoors.controller.estimator.gain_per_s, [10.0; 3]);
         outdoors.controller.estimator.gain_per_s = indoors.controller.estimator.gain_per_s;

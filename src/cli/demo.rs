@@ -245,13 +245,8 @@ pub fn run(args: DemoArgs) -> Result<()> {
         None => runtime()?.block_on(slungload::demo::run_with(options, sitl, bridge))?,
         Some(command) => {
             let config = args.config.clone().unwrap_or_else(|| {
-                use slungload::sitl_server::config::VehicleState;
-                use slungload_sitl::stock::Flavor;
-                PathBuf::from(match (flavor, args.vehicle_state) {
-                    (Flavor::Ardupilot, _) => "config/ardupilot.toml",
-                    (Flavor::Px4, VehicleState::OutdoorGps) => "config/px4_outdoor.toml",
-                    (Flavor::Px4, VehicleState::Exact) => "config/px4.toml",
-                })
+                let shipped = slungload::demo::shipped_bridge_config(flavor, args.vehicle_state);
+                PathBuf::from("config").join(shipped.file_name())
             });
             let process = slungload::demo::BridgeProcess {
                 command: command.split_whitespace().map(str::to_string).collect(),

@@ -3,7 +3,7 @@
 //! yardstick its figures are measured against.
 
 use super::DemoError;
-use crate::bridge::config::AutopilotClock;
+use crate::bridge::config::{AutopilotClock, Shipped};
 use crate::bridge::{self, BridgeConfig, BridgeReport};
 use crate::scenario::Scenario;
 use crate::sitl_server::config::VehicleState;
@@ -61,6 +61,16 @@ pub fn default_configs(flavor: Flavor) -> Result<(SitlConfig, BridgeConfig), Dem
     airframe_configs(flavor, None, None, VehicleState::Exact)
 }
 
+/// The shipped bridge config a demo of `flavor` flies without one of its own: the paper's
+/// airframe, and on PX4 outdoors the force estimator that EKF2's state needs.
+pub fn shipped_bridge_config(flavor: Flavor, vehicle_state: VehicleState) -> Shipped {
+    match (flavor, vehicle_state) {
+        (Flavor::Ardupilot, _) => Shipped::Ardupilot,
+        (Flavor::Px4, VehicleState::OutdoorGps) => Shipped::Px4Outdoor,
+        (Flavor::Px4, VehicleState::Exact) => Shipped::Px4,
+    }
+}
+
 /// The configs of a demo of an airframe of one's own: the SITL simulating `scenario` (a name under
 /// `config/` or a path; none: the built-in SITL config's) with the vehicle's state from
 /// `vehicle_state`, and the bridge flying with `bridge_file` (none: the built-in bridge config of
@@ -77,12 +87,11 @@ pub fn airframe_configs(
     if let Some(name) = scenario {
         sitl.scenario = name.to_string();
     }
-    let mut bridge = match (bridge_file, flavor, vehicle_state) {
-        (Some(path), _, _) => {
+    let mut bridge = match bridge_file {
+        Some(path) => {
             BridgeConfig::load(Some(path)).map_err(|e| DemoError::Config(e.to_string()))?
         }
-        (None, Flavor::Px4, VehicleState::OutdoorGps) => BridgeConfig::built_in_px4_outdoor(),
-        (None, flavor, _) => BridgeConfig::built_in(flavor == Flavor::Ardupilot),
+        None => BridgeConfig::shipped(shipped_bridge_config(flavor, vehicle_state)),
     };
     // The demo flies the scenario's reference; a deployed bridge holds the load where it was
     // engaged.

@@ -30,7 +30,7 @@ mod measure;
 mod pilot;
 
 use flight::own_tuning_file;
-pub use flight::{airframe_configs, default_configs, BridgeProcess, Flight};
+pub use flight::{airframe_configs, default_configs, shipped_bridge_config, BridgeProcess, Flight};
 pub(crate) use flight::{firmware_bridge, flight_view, free_udp_port, RunningBridge, Yardstick};
 pub(crate) use measure::measure_pushed_flight;
 pub(crate) use pilot::{measure_clock_offset, measure_hover, Pilot, PilotLink};
