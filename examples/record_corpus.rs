@@ -80,6 +80,15 @@ fn gcs_frames() -> Vec<Vec<u8>> {
     ]
 }
 
+/// Sends `command` with `params` to the autopilot (component 1), which must accept it.
+async fn command_accepted(pilot: &mut Client, command: MavCmd, params: [f32; 7]) {
+    assert_eq!(
+        pilot.command(1, command, params).await,
+        MavResult::MAV_RESULT_ACCEPTED,
+        "{command:?}"
+    );
+}
+
 async fn record_flight(flavor: Flavor) -> Recording {
     let ardupilot = flavor == Flavor::Ardupilot;
     let sitl = Sitl::start(|c| {
@@ -148,39 +157,19 @@ async fn record_flight(flavor: Flavor) -> Recording {
             param_type: MavParamType::MAV_PARAM_TYPE_REAL32,
         })
     };
-    let accepted = MavResult::MAV_RESULT_ACCEPTED;
     let arm = [1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0];
     if ardupilot {
         pilot.send(&set_param("GUID_OPTIONS", 8.0)).await;
         pilot.send(&set_param("ATC_ANGLE_BOOST", 0.0)).await;
         let guided = copter::set_mode_params(copter::GUIDED);
-        assert_eq!(
-            pilot.command(1, MavCmd::MAV_CMD_DO_SET_MODE, guided).await,
-            accepted
-        );
-        assert_eq!(
-            pilot
-                .command(1, MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, arm)
-                .await,
-            accepted
-        );
+        command_accepted(&mut pilot, MavCmd::MAV_CMD_DO_SET_MODE, guided).await;
+        command_accepted(&mut pilot, MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, arm).await;
         let takeoff = [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 5.0];
-        assert_eq!(
-            pilot.command(1, MavCmd::MAV_CMD_NAV_TAKEOFF, takeoff).await,
-            accepted
-        );
+        command_accepted(&mut pilot, MavCmd::MAV_CMD_NAV_TAKEOFF, takeoff).await;
     } else {
-        assert_eq!(
-            pilot
-                .command(1, MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, arm)
-                .await,
-            accepted
-        );
+        command_accepted(&mut pilot, MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, arm).await;
         let takeoff = [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 488.0 + 5.0];
-        assert_eq!(
-            pilot.command(1, MavCmd::MAV_CMD_NAV_TAKEOFF, takeoff).await,
-            accepted
-        );
+        command_accepted(&mut pilot, MavCmd::MAV_CMD_NAV_TAKEOFF, takeoff).await;
     }
     // The climb is long and says little that the boot and the flight do not: keep half a second of it.
     let t_climb = pilot.heard.time_boot_ms;
@@ -201,12 +190,7 @@ async fn record_flight(flavor: Flavor) -> Recording {
         .await;
     if !ardupilot {
         let offboard = px4::set_mode_params(px4::OFFBOARD);
-        assert_eq!(
-            pilot
-                .command(1, MavCmd::MAV_CMD_DO_SET_MODE, offboard)
-                .await,
-            accepted
-        );
+        command_accepted(&mut pilot, MavCmd::MAV_CMD_DO_SET_MODE, offboard).await;
     }
     let t_engaged = pilot.heard.time_boot_ms;
     for (k, frame) in gcs_frames().into_iter().enumerate() {
@@ -222,12 +206,7 @@ async fn record_flight(flavor: Flavor) -> Recording {
     } else {
         px4::set_mode_params(px4::HOLD)
     };
-    assert_eq!(
-        pilot
-            .command(1, MavCmd::MAV_CMD_DO_SET_MODE, hand_back)
-            .await,
-        accepted
-    );
+    command_accepted(&mut pilot, MavCmd::MAV_CMD_DO_SET_MODE, hand_back).await;
     let t_back = pilot.heard.time_boot_ms;
     pilot
         .until("after the hand-back", limit, |h| {

@@ -680,16 +680,18 @@ mod tests {
         );
     }
 
+    /// A controller that has flown one good step on `reference`: two of them are twins, for a
+    /// test that sends one something bad and compares the next good step.
+    fn twin_after_a_step(reference: &FlatReference) -> CompliantController {
+        let mut c = CompliantController::new(config()).unwrap();
+        c.step(&hanging(0.1), reference, 0.01).unwrap();
+        c
+    }
+
     #[test]
     fn a_bad_sample_leaves_the_state_untouched() {
         let reference = FlatReference::hold(Vec3::new(0.0, 0.0, -3.0), 0.0);
-        let (mut clean, mut hit) = (
-            CompliantController::new(config()).unwrap(),
-            CompliantController::new(config()).unwrap(),
-        );
-        for c in [&mut clean, &mut hit] {
-            c.step(&hanging(0.1), &reference, 0.01).unwrap();
-        }
+        let (mut clean, mut hit) = (twin_after_a_step(&reference), twin_after_a_step(&reference));
         let mut bad = hanging(0.1);
         bad.load_velocity_ned_mps.x = f64::NAN;
         assert_eq!(
@@ -712,13 +714,7 @@ mod tests {
     #[test]
     fn a_step_that_fails_at_its_end_is_undone() {
         let reference = FlatReference::hold(Vec3::new(0.0, 0.0, -3.0), 0.0);
-        let (mut clean, mut hit) = (
-            CompliantController::new(config()).unwrap(),
-            CompliantController::new(config()).unwrap(),
-        );
-        for c in [&mut clean, &mut hit] {
-            c.step(&hanging(0.1), &reference, 0.01).unwrap();
-        }
+        let (mut clean, mut hit) = (twin_after_a_step(&reference), twin_after_a_step(&reference));
         let mut overflowing = reference;
         overflowing.acceleration_ned_mps2 = Vec3::new(1e308, 0.0, 0.0);
         assert_eq!(

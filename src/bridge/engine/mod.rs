@@ -801,6 +801,23 @@ mod tests {
                 })
                 .collect()
         }
+
+        /// The message ids of the SET_MESSAGE_INTERVAL requests sent since the outbox was last
+        /// taken (the outbox is emptied).
+        fn interval_requests(&mut self) -> Vec<u32> {
+            self.engine
+                .take_outbox()
+                .iter()
+                .filter_map(|(_, m)| match m {
+                    MavMessage::COMMAND_LONG(c)
+                        if c.command == MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL =>
+                    {
+                        Some(c.param1 as u32)
+                    }
+                    _ => None,
+                })
+                .collect()
+        }
     }
 
     #[test]
@@ -835,20 +852,6 @@ mod tests {
 
     #[test]
     fn stream_requests_go_one_at_a_time_and_again_until_answered() {
-        let requested = |rig: &mut Rig| -> Vec<u32> {
-            rig.engine
-                .take_outbox()
-                .iter()
-                .filter_map(|(_, m)| match m {
-                    MavMessage::COMMAND_LONG(c)
-                        if c.command == MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL =>
-                    {
-                        Some(c.param1 as u32)
-                    }
-                    _ => None,
-                })
-                .collect()
-        };
         let answer = |rig: &mut Rig, result| {
             let to = rig.engine.config().component_id;
             rig.frame(
@@ -865,23 +868,23 @@ mod tests {
         let mut rig = Rig::new(|_| {});
         rig.fly(0.1);
         // ODOMETRY first, alone; unanswered, it goes again every 0.25 s.
-        assert_eq!(requested(&mut rig), vec![331]);
+        assert_eq!(rig.interval_requests(), vec![331]);
         rig.fly(0.5);
-        assert_eq!(requested(&mut rig), vec![331, 331]);
+        assert_eq!(rig.interval_requests(), vec![331, 331]);
         // Each answer (a refusal too, as PX4's to HEARTBEAT) sends the next at once: HEARTBEAT,
         // CURRENT_MODE, then EXTENDED_SYS_STATE.
         answer(&mut rig, MavResult::MAV_RESULT_ACCEPTED);
-        assert_eq!(requested(&mut rig), vec![0]);
+        assert_eq!(rig.interval_requests(), vec![0]);
         answer(&mut rig, MavResult::MAV_RESULT_FAILED);
-        assert_eq!(requested(&mut rig), vec![436]);
+        assert_eq!(rig.interval_requests(), vec![436]);
         answer(&mut rig, MavResult::MAV_RESULT_ACCEPTED);
-        assert_eq!(requested(&mut rig), vec![245]);
+        assert_eq!(rig.interval_requests(), vec![245]);
         answer(&mut rig, MavResult::MAV_RESULT_ACCEPTED);
         // Then nothing until the periodic round, 2 s after the round began.
         rig.fly(1.2);
-        assert_eq!(requested(&mut rig), Vec::<u32>::new());
+        assert_eq!(rig.interval_requests(), Vec::<u32>::new());
         rig.fly(0.3);
-        assert_eq!(requested(&mut rig), vec![331]);
+        assert_eq!(rig.interval_requests(), vec![331]);
     }
 
     #[test]
@@ -1103,20 +1106,6 @@ mod tests {
     /// bridge's, and is counted.
     #[test]
     fn an_ack_addressed_to_someone_else_is_ignored_and_counted() {
-        let requested = |rig: &mut Rig| -> Vec<u32> {
-            rig.engine
-                .take_outbox()
-                .iter()
-                .filter_map(|(_, m)| match m {
-                    MavMessage::COMMAND_LONG(c)
-                        if c.command == MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL =>
-                    {
-                        Some(c.param1 as u32)
-                    }
-                    _ => None,
-                })
-                .collect()
-        };
         let ack = |target_system, target_component| {
             MavMessage::COMMAND_ACK(COMMAND_ACK_DATA {
                 command: MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL,
@@ -1128,21 +1117,21 @@ mod tests {
         };
         let mut rig = Rig::new(|_| {});
         rig.fly(0.1);
-        assert_eq!(requested(&mut rig), vec![331]);
+        assert_eq!(rig.interval_requests(), vec![331]);
         let us = rig.engine.config().component_id;
         // To the ground station, to the autopilot's own component, to the bridge's id on another
         // system: none is the bridge's.
         for (system, component) in [(1, 190), (1, 1), (2, us)] {
             rig.frame(1, ack(system, component));
         }
-        assert_eq!(requested(&mut rig), Vec::<u32>::new());
+        assert_eq!(rig.interval_requests(), Vec::<u32>::new());
         assert_eq!(rig.engine.report().wrong_target, 3);
         assert_eq!(rig.engine.report().foreign_messages, 0);
         // MAVLink 1's ACK has no targets: taken; and then one to the bridge.
         rig.frame(1, ack(0, 0));
-        assert_eq!(requested(&mut rig), vec![0]);
+        assert_eq!(rig.interval_requests(), vec![0]);
         rig.frame(1, ack(1, us));
-        assert_eq!(requested(&mut rig), vec![436]);
+        assert_eq!(rig.interval_requests(), vec![436]);
         assert_eq!(rig.engine.report().wrong_target, 3);
     }
 
